@@ -1,0 +1,68 @@
+"""Simplified polar VFH for anti-collision and obstacle avoidance, paper Eqs. (14)-(20)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def sector_density(rangers_m: np.ndarray, safe_distance_m: float) -> np.ndarray:
+    """Eq. (15): f(k) = (1 - min(d_s, d(k)) / d_s)^2 per sector."""
+    return (1.0 - np.minimum(safe_distance_m, rangers_m) / safe_distance_m) ** 2
+
+
+def smoothing_weights(window: int) -> np.ndarray:
+    """Eq. (16): w(i) = (l - |i| + 1) / sum, for i = -l..l."""
+    i = np.arange(-window, window + 1)
+    w = (window - np.abs(i) + 1).astype(float)
+    return w / w.sum()
+
+
+def smoothed_density(rangers_m: np.ndarray, safe_distance_m: float, window: int) -> np.ndarray:
+    """Eq. (14): rho_k = sum_i w(i) f(k + i); neighbours outside the FOV weigh 0 (Eq. 16)."""
+    f = sector_density(rangers_m, safe_distance_m)
+    return np.convolve(f, smoothing_weights(window)[::-1], mode="same")
+
+
+def choose_sector(rho: np.ndarray, target_sector: int, tol: float = 1e-12) -> int:
+    """Eq. (17): the unique argmin of rho, else the minimiser closest to the target sector.
+
+    Sectors are indexed -a..a (0 = straight ahead); further ties go to the smaller |k|.
+    """
+    a = (len(rho) - 1) // 2
+    ks = np.arange(-a, a + 1)
+    cands = ks[rho <= rho.min() + tol]
+    if len(cands) == 1:
+        return int(cands[0])
+    dist = np.abs(cands - target_sector)
+    best = cands[dist == dist.min()]
+    return int(best[np.argmin(np.abs(best))])
+
+
+def avoidance_command(
+    rangers_m: np.ndarray,
+    target_sector: int,
+    safe_distance_m: float,
+    window: int,
+    step_rad: float,
+    v_cap_mps: float,
+    omega_max_radps: float,
+) -> tuple[float, float, int]:
+    """Eqs. (17)-(20): (v, omega, k_s).
+
+    The paper's v = rho_min cos(k_s beta) is a distance, not a speed: scale the speed cap
+    by the clearance in the chosen sector over d_s, times cos(k_s beta), never negative
+    (a sector behind the shoulder turns the robot in place). omega turns toward the
+    chosen sector, limited by omega_max (left positive).
+    """
+    rho = smoothed_density(rangers_m, safe_distance_m, window)
+    k_s = choose_sector(rho, target_sector)
+    a = (len(rangers_m) - 1) // 2
+    clearance = min(1.0, float(rangers_m[k_s + a]) / safe_distance_m)
+    v = v_cap_mps * clearance * max(0.0, float(np.cos(k_s * step_rad)))
+    omega = float(np.clip(k_s * step_rad, -omega_max_radps, omega_max_radps))
+    return v, omega, k_s
+
+
+def sector_of(bearing_rad: float, step_rad: float, half_sectors: int) -> int:
+    """The sector index (-a..a) containing a direction in the robot's frame (clipped to the FOV)."""
+    return int(np.clip(round(bearing_rad / step_rad), -half_sectors, half_sectors))

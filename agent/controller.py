@@ -1,0 +1,360 @@
+"""The robot's whole decision logic as one pure function (DESIGN section 3).
+
+decide(observation, memory, params) -> (command, broadcast, memory). The in-process
+engine and the robot process both call it; nothing here knows about transport,
+positions or the world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agent.avoidance import avoidance_command, sector_of
+from agent.control_law import l_phi_command, relative_to_target
+from agent.geometry import rotate, wrap_angle
+from agent.params import ControllerParams
+from agent.wire import (
+    LEADER,
+    LEFT,
+    NO_ROLE,
+    NO_TARGET,
+    RIGHT,
+    S1_SEARCH,
+    S2_AVOID,
+    S3_FORM,
+    Broadcast,
+    Command,
+    Observation,
+)
+
+NAN = float("nan")
+_MASK64 = (1 << 64) - 1
+
+# FSM inputs of Eq. (6)
+I1_NOBODY, I2_TOO_CLOSE, I3_OTHERS = 1, 2, 3
+
+
+@dataclass(frozen=True)
+class Memory:
+    """Everything a robot carries from one tick to the next."""
+
+    robot_id: int
+    is_leader: bool
+    role: int = NO_ROLE
+    state: int = S1_SEARCH
+    leader_heading_rad: float = NAN  # freshest relayed leader (route) heading
+    leader_age_ticks: int = -1  # its age; -1 when unknown
+    last_leader_heading_rad: float = NAN  # kept after the relay expires, for catch-up
+    lost_ticks: int = 0  # consecutive ticks with nobody visible
+    rng_state: int = 0
+    search_v_mps: float = 0.0
+    search_omega_radps: float = 0.0
+    search_ticks_left: int = 0
+    odometry_m: float = 0.0  # leader: distance travelled, drives the route
+    route_heading_rad: float = NAN
+    leg_index: int = 0
+    target_id: int = NO_TARGET
+    last_v_mps: float = 0.0
+    # dead-reckoned vector (compass frame) from this robot to where the swarm was last seen,
+    # moved on at leader speed along the leader heading while out of sight (no GPS needed)
+    swarm_dx_m: float = NAN
+    swarm_dy_m: float = NAN
+
+
+def initial_memory(robot_id: int, is_leader: bool, seed: int) -> Memory:
+    """A robot's memory at power-on; its random generator is seeded by run seed and id."""
+    return Memory(
+        robot_id=robot_id,
+        is_leader=is_leader,
+        role=LEADER if is_leader else NO_ROLE,
+        rng_state=(seed * 1_000_003 + robot_id * 7919 + 1) & _MASK64,
+    )
+
+
+def _uniform(state: int) -> tuple[float, int]:
+    """splitmix64: a pure, portable generator whose state lives in Memory."""
+    state = (state + 0x9E3779B97F4A7C15) & _MASK64
+    z = state
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    z ^= z >> 31
+    return z / 2.0**64, state
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """Members both seen (geometry) and heard (broadcast), aligned arrays."""
+
+    id: np.ndarray
+    range_m: np.ndarray
+    bearing_rad: np.ndarray
+    heading_rad: np.ndarray
+    role: np.ndarray
+    leader_heading_rad: np.ndarray
+    leader_age_ticks: np.ndarray
+    v_mps: np.ndarray
+    omega_radps: np.ndarray
+
+
+def join_seen_and_heard(obs: Observation) -> Neighbours:
+    inbox = obs.inbox
+    if len(inbox) == 0 or len(obs.seen_id) == 0:
+        seen = np.zeros(0, dtype=np.int64)
+        heard = seen
+    else:
+        order = np.argsort(inbox.sender_id, kind="stable")
+        ids_sorted = inbox.sender_id[order]
+        pos = np.minimum(np.searchsorted(ids_sorted, obs.seen_id), len(ids_sorted) - 1)
+        ok = ids_sorted[pos] == obs.seen_id
+        seen = np.flatnonzero(ok)
+        heard = order[pos[ok]]
+    return Neighbours(
+        id=obs.seen_id[seen],
+        range_m=obs.seen_range_m[seen],
+        bearing_rad=obs.seen_bearing_rad[seen],
+        heading_rad=inbox.heading_rad[heard],
+        role=inbox.role[heard],
+        leader_heading_rad=inbox.leader_heading_rad[heard],
+        leader_age_ticks=inbox.leader_age_ticks[heard],
+        v_mps=inbox.v_mps[heard],
+        omega_radps=inbox.omega_radps[heard],
+    )
+
+
+def fsm_input(rangers_m: np.ndarray, seen_count: int, safe_distance_m: float) -> int:
+    """Eq. (6): I2 (something inside d_s) has priority, then I1 (nobody visible), else I3."""
+    if len(rangers_m) and float(np.min(rangers_m)) < safe_distance_m:
+        return I2_TOO_CLOSE
+    if seen_count == 0:
+        return I1_NOBODY
+    return I3_OTHERS
+
+
+def relay_leader_heading(mem: Memory, nb: Neighbours, max_age_ticks: int) -> tuple[float, int]:
+    """DESIGN 3.4: take the freshest heard leader heading, one tick older; forget it past max age."""
+    heading, age = mem.leader_heading_rad, (mem.leader_age_ticks + 1 if mem.leader_age_ticks >= 0 else -1)
+    known = np.flatnonzero((nb.leader_age_ticks >= 0) & np.isfinite(nb.leader_heading_rad))
+    if len(known):
+        k = known[np.argmin(nb.leader_age_ticks[known])]
+        cand = int(nb.leader_age_ticks[k]) + 1
+        if age < 0 or cand < age:
+            heading, age = float(nb.leader_heading_rad[k]), cand
+    if age > max_age_ticks:
+        return NAN, -1
+    return heading, age
+
+
+def choose_role(role: int, own_heading_rad: float, nb: Neighbours) -> int:
+    """DESIGN 3.5: from the leader's bearing minus heading error, else copy the nearest; kept once taken."""
+    if role != NO_ROLE:
+        return role
+    lead = np.flatnonzero(nb.role == LEADER)
+    if len(lead):
+        k = lead[0]
+        side = wrap_angle(nb.bearing_rad[k] - (nb.heading_rad[k] - own_heading_rad))
+        return LEFT if side < 0 else RIGHT
+    sided = np.flatnonzero((nb.role == LEFT) | (nb.role == RIGHT))
+    if len(sided):
+        return int(nb.role[sided[np.argmin(nb.range_m[sided])]])
+    return NO_ROLE
+
+
+def choose_target(
+    nb: Neighbours, role: int, own_heading_rad: float, leader_heading_rad: float, ahead_margin_m: float
+) -> int | None:
+    """DESIGN 3.6 cascade: index into nb of the member to follow, or None.
+
+    Nearest same-role member ahead (in the leader-aligned frame), else the leader if
+    visible, else the nearest informed member ahead. Targets always lie ahead, so no
+    cycle of robots following each other can form.
+    """
+    if len(nb.id) == 0:
+        return None
+    forward = nb.range_m * np.cos(nb.bearing_rad + own_heading_rad - leader_heading_rad)
+    ahead = forward > ahead_margin_m
+    if role in (LEFT, RIGHT):
+        same = np.flatnonzero(ahead & (nb.role == role))
+        if len(same):
+            return int(same[np.argmin(nb.range_m[same])])
+    lead = np.flatnonzero(nb.role == LEADER)
+    if len(lead):
+        return int(lead[0])
+    informed = np.flatnonzero(ahead & (nb.leader_age_ticks >= 0))
+    if len(informed):
+        return int(informed[np.argmin(nb.range_m[informed])])
+    return None
+
+
+def side_of_target(nb: Neighbours, k: int, own_heading_rad: float, leader_heading_rad: float) -> int:
+    """The part a roleless robot joins: the side of its target it already is on."""
+    lateral = nb.range_m[k] * math.sin(nb.bearing_rad[k] + own_heading_rad - leader_heading_rad)
+    return LEFT if lateral < 0 else RIGHT  # target to my right -> I am on the left
+
+
+def _slot_bearing(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float, l_d: float) -> float:
+    """Bearing (own frame) of the follower's slot: target position plus l_d at phi_d in its frame."""
+    tx, ty = nb.range_m[k] * math.cos(nb.bearing_rad[k]), nb.range_m[k] * math.sin(nb.bearing_rad[k])
+    sx, sy = rotate(l_d * math.cos(desired_phi_rad), l_d * math.sin(desired_phi_rad),
+                    float(nb.heading_rad[k]) - own_heading_rad)
+    return math.atan2(ty + sy, tx + sx)
+
+
+def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> tuple[float, float]:
+    return speed_mps, p.heading_gain_per_s * heading_error_rad
+
+
+def _clip(v: float, omega: float, p: ControllerParams) -> tuple[float, float]:
+    v = 0.0 if not math.isfinite(v) else min(max(v, 0.0), p.v_max_mps)
+    omega = 0.0 if not math.isfinite(omega) else min(max(omega, -p.omega_max_radps), p.omega_max_radps)
+    return v, omega
+
+
+def _avoid(obs: Observation, desired_bearing_rad: float, v_cap_mps: float, p: ControllerParams) -> tuple[float, float]:
+    half = (p.ranger_count - 1) // 2
+    v, omega, _ = avoidance_command(
+        obs.rangers_m, sector_of(desired_bearing_rad, p.ranger_step_rad, half), p.safe_distance_m,
+        p.vfh_window, p.ranger_step_rad, v_cap_mps, p.omega_max_radps,
+    )
+    return v, omega
+
+
+def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, Memory]:
+    """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
+    lost_s = mem.lost_ticks * p.dt_s
+    if math.isfinite(mem.last_leader_heading_rad) and lost_s < p.catchup_give_up_s:
+        scan_s = 2 * math.pi / p.omega_max_radps
+        near = math.hypot(mem.swarm_dx_m, mem.swarm_dy_m) < p.rendezvous_radius_m if math.isfinite(
+            mem.swarm_dx_m) else False
+        if near or lost_s % p.catchup_scan_period_s > p.catchup_scan_period_s - scan_s:
+            return 0.2 * p.leader_speed_mps, p.omega_max_radps, mem  # a full turn shows the blind zone
+        goal = (math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) if math.isfinite(mem.swarm_dx_m)
+                else mem.last_leader_heading_rad)
+        v, w = _steer(float(wrap_angle(goal - obs.heading_rad)), p.catchup_speed_factor * p.leader_speed_mps, p)
+        return v, w, mem
+    if mem.search_ticks_left <= 0:
+        u1, rng = _uniform(mem.rng_state)
+        u2, rng = _uniform(rng)
+        mem = replace(
+            mem,
+            rng_state=rng,
+            search_v_mps=u1 * p.search_speed_fraction * p.v_max_mps,
+            search_omega_radps=u2 * p.omega_max_radps,
+            search_ticks_left=max(1, round(p.search_hold_s / p.dt_s)),
+        )
+    return mem.search_v_mps, mem.search_omega_radps, replace(mem, search_ticks_left=mem.search_ticks_left - 1)
+
+
+def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int | None, ref: float,
+                    p: ControllerParams) -> tuple[float, float]:
+    """Where the swarm is, relative to me in the compass frame: my target when I see one,
+    else the last estimate moved on by the leader's motion minus my own (odometry)."""
+    if target is not None:
+        a = float(nb.bearing_rad[target]) + obs.heading_rad
+        return float(nb.range_m[target]) * math.cos(a), float(nb.range_m[target]) * math.sin(a)
+    if not (math.isfinite(mem.swarm_dx_m) and math.isfinite(ref)):
+        return NAN, NAN
+    step = p.leader_speed_mps * p.dt_s
+    own = mem.last_v_mps * p.dt_s
+    return (mem.swarm_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
+            mem.swarm_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
+
+
+def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
+    """DESIGN 3.9: drive the route (legs by own odometry), avoid like everyone else."""
+    odometry = mem.odometry_m + mem.last_v_mps * p.dt_s
+    route_h = mem.route_heading_rad if math.isfinite(mem.route_heading_rad) else p.route_heading_rad
+    leg = mem.leg_index
+    if leg < len(p.route) and odometry >= p.route[leg].after_m:
+        to_go = wrap_angle(p.route[leg].heading_rad - route_h)
+        turn = p.route[leg].turn_rate_radps * p.dt_s
+        if abs(to_go) <= turn:
+            route_h, leg = p.route[leg].heading_rad, leg + 1
+        else:
+            route_h = float(wrap_angle(route_h + math.copysign(turn, to_go)))
+    err = float(wrap_angle(route_h - obs.heading_rad))
+    if fsm_input(obs.rangers_m, 1, p.safe_distance_m) == I2_TOO_CLOSE:
+        state = S2_AVOID
+        v, omega = _avoid(obs, err, p.leader_speed_mps, p)
+    else:
+        state = S3_FORM
+        v, omega = _steer(err, p.leader_speed_mps, p)
+    v, omega = _clip(v, omega, p)
+    mem = replace(mem, state=state, odometry_m=odometry, route_heading_rad=route_h, leg_index=leg, last_v_mps=v)
+    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET)
+    return Command(obs.tick, v, omega), bc, mem
+
+
+def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
+    """Algorithm 1: one control step of one robot."""
+    if mem.is_leader:
+        return _lead(obs, mem, p)
+    nb = join_seen_and_heard(obs)
+    lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks)
+    informed = lage >= 0
+    role = choose_role(mem.role, obs.heading_rad, nb)
+
+    # the frame that defines "ahead": the relayed leader heading, else the last one known
+    # (stale, but common to the group, so no cycle of followers can form)
+    ref = lh if informed else mem.last_leader_heading_rad
+    target = None
+    desired_phi = math.pi  # never informed: fall in directly behind
+    if math.isfinite(ref):
+        target = choose_target(nb, role, obs.heading_rad, ref, p.ahead_margin_m)
+        if target is not None and role == NO_ROLE:
+            role = side_of_target(nb, target, obs.heading_rad, ref)
+        if role != NO_ROLE:
+            desired_phi = p.desired_bearing_rad(role)
+    elif len(nb.id):
+        front = np.flatnonzero(np.abs(nb.bearing_rad) < 0.5 * math.pi)
+        pool = front if len(front) else np.arange(len(nb.id))
+        target = int(pool[np.argmin(nb.range_m[pool])])
+
+    inp = fsm_input(obs.rangers_m, len(obs.seen_id), p.safe_distance_m)
+    sdx, sdy = _swarm_estimate(obs, mem, nb, target, ref, p)
+    mem = replace(
+        mem,
+        swarm_dx_m=sdx,
+        swarm_dy_m=sdy,
+        role=role,
+        leader_heading_rad=lh,
+        leader_age_ticks=lage,
+        last_leader_heading_rad=lh if informed else mem.last_leader_heading_rad,
+        lost_ticks=mem.lost_ticks + 1 if inp == I1_NOBODY else 0,
+        target_id=int(nb.id[target]) if target is not None else NO_TARGET,
+    )
+
+    if inp == I1_NOBODY:
+        state = S1_SEARCH
+        v, omega, mem = _search(obs, mem, p)
+    elif inp == I2_TOO_CLOSE:
+        state = S2_AVOID
+        if target is not None:
+            desired = _slot_bearing(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m)
+        else:
+            ref = lh if informed else mem.last_leader_heading_rad
+            desired = float(wrap_angle(ref - obs.heading_rad)) if math.isfinite(ref) else 0.0
+        v, omega = _avoid(obs, desired, p.v_max_mps, p)
+    else:
+        state = S3_FORM
+        if target is None and not informed and math.isfinite(ref):
+            state = S1_SEARCH  # stale and nobody ahead: the swarm is elsewhere, catch up
+            v, omega, mem = _search(obs, mem, p)
+        elif target is not None:
+            rel = relative_to_target(
+                float(nb.range_m[target]), float(nb.bearing_rad[target]),
+                float(wrap_angle(nb.heading_rad[target] - obs.heading_rad)), p.offset_d_m,
+            )
+            v, omega = l_phi_command(
+                rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]), float(nb.omega_radps[target]),
+                p.k_l_per_s, p.k_phi_per_s, p.offset_d_m, p.law,
+            )
+        else:  # informed, but everyone visible is behind: drift on so the swarm catches up
+            v, omega = _steer(float(wrap_angle(lh - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
+
+    v, omega = _clip(v, omega, p)
+    mem = replace(mem, state=state, last_v_mps=v)
+    bc = Broadcast(mem.robot_id, obs.heading_rad, role, lh, lage, v, omega, state, mem.target_id)
+    return Command(obs.tick, v, omega), bc, mem

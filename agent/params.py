@@ -1,0 +1,97 @@
+"""Controller parameters (paper Section 4 defaults) and the Eq. (18) safety check."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+LAWS = ("solved", "paper")
+
+
+@dataclass(frozen=True)
+class RouteLeg:
+    """A leg of the leader's route, triggered by its own odometry (no GPS)."""
+
+    after_m: float  # odometry at which the leg starts
+    heading_rad: float  # compass heading the route turns to
+    turn_rate_radps: float  # how fast the route heading turns
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    safe_distance_m: float = 5.0  # d_s
+    desired_distance_m: float = 6.0  # l_d = 1.2 d_s
+    v_angle_rad: float = math.radians(100.0)  # gamma, the V's opening angle
+    fov_rad: float = math.radians(250.0)
+    v_max_mps: float = 2.0
+    omega_max_radps: float = 1.0
+    dt_s: float = 0.1  # update cycle T
+    leader_speed_mps: float = 1.0
+    k_l_per_s: float = 0.5  # Eq. (10) gain on distance
+    k_phi_per_s: float = 0.5  # Eq. (10) gain on bearing
+    offset_d_m: float = 0.3  # control-point offset d of Eq. (9)-(11)
+    law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed
+    ranger_count: int = 9  # 2a + 1 sectors
+    ranger_width_rad: float = math.radians(30.0)
+    ranger_max_m: float = 10.0
+    vfh_window: int = 1  # l of Eq. (14)
+    leader_heading_max_age_ticks: int = 50
+    search_hold_s: float = 4.0  # S1: hold a random (v, omega) this long
+    search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
+    catchup_speed_factor: float = 1.3  # S1 catch-up: this times the leader speed
+    catchup_give_up_s: float = 90.0
+    catchup_scan_period_s: float = 20.0  # a full scanning turn this often
+    rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
+    wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
+    ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
+    heading_gain_per_s: float = 1.0  # leader / catch-up steering gain
+    route_heading_rad: float = math.pi / 2  # leader's initial route heading
+    route: tuple[RouteLeg, ...] = field(default_factory=tuple)
+
+    @property
+    def ranger_centers_rad(self) -> tuple[float, ...]:
+        """Nine sector centres spread so the outer edges meet the FOV edges (+-125 deg)."""
+        n = self.ranger_count
+        span = self.fov_rad - self.ranger_width_rad
+        return tuple(-0.5 * span + span * k / (n - 1) for k in range(n))
+
+    @property
+    def ranger_step_rad(self) -> float:
+        """beta of Eq. (19)-(20): angular step between sector centres."""
+        return (self.fov_rad - self.ranger_width_rad) / (self.ranger_count - 1)
+
+    def desired_bearing_rad(self, role: int) -> float:
+        """phi_d: where a follower sits in its target's frame (left part behind-left)."""
+        from agent.wire import LEFT
+
+        phi = math.pi - 0.5 * self.v_angle_rad
+        return phi if role == LEFT else -phi
+
+
+def safety_coefficient(p: ControllerParams) -> float:
+    """K_s of Eq. (18): d_s = K_s (v_max / omega_max + v_max T)."""
+    return p.safe_distance_m / (p.v_max_mps / p.omega_max_radps + p.v_max_mps * p.dt_s)
+
+
+def check_params(p: ControllerParams) -> list[str]:
+    """Problems with a parameter set, each naming the parameter; empty when usable."""
+    problems = []
+    for name in ("safe_distance_m", "desired_distance_m", "v_max_mps", "omega_max_radps", "dt_s", "offset_d_m"):
+        if not getattr(p, name) > 0:
+            problems.append(f"{name} must be > 0 (got {getattr(p, name)})")
+    if not 0 < p.v_angle_rad < math.pi:
+        problems.append("v_angle must lie in (0, 180) degrees")
+    if not 0 < p.fov_rad <= 2 * math.pi:
+        problems.append("fov must lie in (0, 360] degrees")
+    if p.law not in LAWS:
+        problems.append(f"law must be one of {LAWS} (got {p.law!r})")
+    if p.ranger_count < 3 or p.ranger_count % 2 == 0:
+        problems.append("ranger_count must be odd and >= 3")
+    if p.leader_speed_mps > p.v_max_mps:
+        problems.append("leader_speed_mps must not exceed v_max_mps")
+    if not problems and safety_coefficient(p) <= 1.0:
+        problems.append(
+            f"Eq. (18) violated: K_s = {safety_coefficient(p):.2f} <= 1 for d_s = {p.safe_distance_m} m, "
+            f"v_max = {p.v_max_mps} m/s, omega_max = {p.omega_max_radps} rad/s, T = {p.dt_s} s"
+        )
+    return problems

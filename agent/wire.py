@@ -1,0 +1,210 @@
+"""Wire types exchanged between robots and the world, and their msgpack forms.
+
+Every message decoder validates shape, types and finiteness and raises WireError
+naming the field, so the world can count and reject garbage instead of crashing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import msgpack
+import numpy as np
+
+# roles
+NO_ROLE, LEFT, RIGHT, LEADER = 0, 1, 2, 3
+ROLE_NAMES = {NO_ROLE: "none", LEFT: "left", RIGHT: "right", LEADER: "leader"}
+# FSM states of Fig. 3
+S1_SEARCH, S2_AVOID, S3_FORM = 1, 2, 3
+STATE_NAMES = {S1_SEARCH: "search", S2_AVOID: "avoid", S3_FORM: "form"}
+NO_TARGET = -1
+
+
+class WireError(ValueError):
+    """A message that cannot be used; the text names the field."""
+
+
+@dataclass(frozen=True)
+class Command:
+    tick: int
+    v_mps: float
+    omega_radps: float
+
+
+@dataclass(frozen=True)
+class Broadcast:
+    """What a robot tells the members that can see it."""
+
+    sender_id: int
+    heading_rad: float
+    role: int
+    leader_heading_rad: float  # nan when unknown
+    leader_age_ticks: int  # 0 for the leader, -1 when unknown
+    v_mps: float
+    omega_radps: float
+    state: int
+    target_id: int
+
+
+BROADCAST_FIELDS = tuple(f.name for f in fields(Broadcast))
+_INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id")
+
+
+@dataclass(frozen=True)
+class BroadcastBatch:
+    """Several broadcasts as aligned arrays (one entry per sender)."""
+
+    sender_id: np.ndarray
+    heading_rad: np.ndarray
+    role: np.ndarray
+    leader_heading_rad: np.ndarray
+    leader_age_ticks: np.ndarray
+    v_mps: np.ndarray
+    omega_radps: np.ndarray
+    state: np.ndarray
+    target_id: np.ndarray
+
+    @staticmethod
+    def empty() -> BroadcastBatch:
+        return BroadcastBatch(**{n: np.zeros(0, np.int64 if n in _INT_FIELDS else float) for n in BROADCAST_FIELDS})
+
+    @staticmethod
+    def from_broadcasts(items: list[Broadcast]) -> BroadcastBatch:
+        if not items:
+            return BroadcastBatch.empty()
+        return BroadcastBatch(
+            **{
+                n: np.array([getattr(b, n) for b in items], dtype=np.int64 if n in _INT_FIELDS else float)
+                for n in BROADCAST_FIELDS
+            }
+        )
+
+    def __len__(self) -> int:
+        return len(self.sender_id)
+
+    def take(self, index: np.ndarray) -> BroadcastBatch:
+        return BroadcastBatch(**{n: getattr(self, n)[index] for n in BROADCAST_FIELDS})
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One robot's sensor frame: what a real robot would have, in its own frame."""
+
+    tick: int
+    time_s: float
+    heading_rad: float  # own compass heading
+    seen_id: np.ndarray  # members inside the v-TVCS (Eq. 5)
+    seen_range_m: np.ndarray
+    seen_bearing_rad: np.ndarray
+    inbox: BroadcastBatch  # broadcasts of members it can see
+    rangers_m: np.ndarray  # nine range sensors, right to left
+
+
+# ---------------------------------------------------------------- packing
+
+
+def pack(obj: dict) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def _unpack_map(payload: bytes, what: str) -> dict:
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises several types on garbage
+        raise WireError(f"{what}: not msgpack ({type(exc).__name__})") from None
+    if not isinstance(obj, dict):
+        raise WireError(f"{what}: expected a map, got {type(obj).__name__}")
+    return obj
+
+
+def _number(obj: dict, key: str, what: str, *, integer: bool = False, finite: bool = True):
+    if key not in obj:
+        raise WireError(f"{what}: missing field {key!r}")
+    val = obj[key]
+    if isinstance(val, bool) or not isinstance(val, (int, float)):
+        raise WireError(f"{what}: field {key!r} must be a number, got {type(val).__name__}")
+    if integer:
+        if not isinstance(val, int) or not -(2**62) < val < 2**62:
+            raise WireError(f"{what}: field {key!r} must be an integer")
+        return val
+    val = float(val)
+    if finite and not math.isfinite(val):
+        raise WireError(f"{what}: field {key!r} is not finite")
+    return val
+
+
+def pack_command(c: Command) -> bytes:
+    return pack({"tick": c.tick, "v_mps": c.v_mps, "omega_radps": c.omega_radps})
+
+
+def unpack_command(payload: bytes) -> Command:
+    obj = _unpack_map(payload, "cmd")
+    return Command(
+        tick=_number(obj, "tick", "cmd", integer=True),
+        v_mps=_number(obj, "v_mps", "cmd"),
+        omega_radps=_number(obj, "omega_radps", "cmd"),
+    )
+
+
+def broadcast_to_dict(b: Broadcast) -> dict:
+    return {n: getattr(b, n) for n in BROADCAST_FIELDS}
+
+
+def pack_broadcast(tick: int, b: Broadcast) -> bytes:
+    return pack({"tick": tick, **broadcast_to_dict(b)})
+
+
+def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
+    vals = {}
+    for n in BROADCAST_FIELDS:
+        vals[n] = _number(obj, n, what, integer=n in _INT_FIELDS, finite=n != "leader_heading_rad")
+    if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES:
+        raise WireError(f"{what}: role or state out of range")
+    if math.isinf(vals["leader_heading_rad"]):
+        raise WireError(f"{what}: field 'leader_heading_rad' is infinite")
+    return Broadcast(**vals)
+
+
+def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast]:
+    obj = _unpack_map(payload, "bcast")
+    return _number(obj, "tick", "bcast", integer=True), broadcast_from_dict(obj)
+
+
+def pack_observation(o: Observation) -> bytes:
+    return pack(
+        {
+            "tick": o.tick,
+            "time_s": o.time_s,
+            "heading_rad": o.heading_rad,
+            "seen": [o.seen_id.tolist(), o.seen_range_m.tolist(), o.seen_bearing_rad.tolist()],
+            "inbox": {n: getattr(o.inbox, n).tolist() for n in BROADCAST_FIELDS},
+            "rangers_m": o.rangers_m.tolist(),
+        }
+    )
+
+
+def unpack_observation(payload: bytes) -> Observation:
+    obj = _unpack_map(payload, "sense")
+    try:
+        ids, ranges, bearings = obj["seen"]
+        inbox = BroadcastBatch(
+            **{n: np.asarray(obj["inbox"][n], dtype=np.int64 if n in _INT_FIELDS else float) for n in BROADCAST_FIELDS}
+        )
+        obs = Observation(
+            tick=int(obj["tick"]),
+            time_s=float(obj["time_s"]),
+            heading_rad=float(obj["heading_rad"]),
+            seen_id=np.asarray(ids, dtype=np.int64),
+            seen_range_m=np.asarray(ranges, dtype=float),
+            seen_bearing_rad=np.asarray(bearings, dtype=float),
+            inbox=inbox,
+            rangers_m=np.asarray(obj["rangers_m"], dtype=float),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise WireError(f"sense: malformed frame ({exc})") from None
+    if not (len(obs.seen_id) == len(obs.seen_range_m) == len(obs.seen_bearing_rad)):
+        raise WireError("sense: seen arrays differ in length")
+    if len({len(getattr(inbox, n)) for n in BROADCAST_FIELDS}) != 1:
+        raise WireError("sense: inbox arrays differ in length")
+    return obs

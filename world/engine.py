@@ -1,0 +1,51 @@
+"""The in-process engine: the world step and the same controller, no transport."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from agent.controller import decide, initial_memory
+from world.monitor import RunMonitor
+from world.scenario import Scenario
+from world.step import BroadcastTable, WorldConfig, advance, initial_state, sense
+
+
+def run_inproc(
+    scenario: Scenario,
+    seed: int,
+    duration_s: float | None = None,
+    progress: Callable[[RunMonitor, object], None] | None = None,
+    on_tick: Callable | None = None,
+) -> tuple[dict, RunMonitor]:
+    """Run a scenario to its end (final formation or time limit, or duration_s); returns (summary, monitor)."""
+    cfg = WorldConfig.from_scenario(scenario)
+    p = scenario.params
+    state = initial_state(scenario, seed)
+    table = BroadcastTable(cfg.n)
+    memory = {i: initial_memory(i, i == state.leader, seed) for i in range(cfg.n)}
+    monitor = RunMonitor(scenario, seed)
+    v = np.zeros(cfg.n)
+    w = np.zeros(cfg.n)
+    steps = 0
+    t0 = time.perf_counter()
+    while True:
+        frames = sense(state, table, cfg)
+        v[:] = 0.0
+        w[:] = 0.0
+        for i, obs in frames.items():
+            cmd, bc, memory[i] = decide(obs, memory[i], p)
+            v[i], w[i] = cmd.v_mps, cmd.omega_radps
+            table.put(bc)
+        steps += len(frames)
+        done = monitor.observe(state, table)
+        if on_tick is not None:
+            on_tick(state, table, v, w, monitor)
+        if progress is not None and state.tick % 50 == 0:
+            progress(monitor, state)
+        if done or (duration_s is not None and state.time_s >= duration_s - 1e-9):
+            break
+        state = advance(state, v, w, cfg)
+    return monitor.summary(state, table, "inproc", time.perf_counter() - t0, steps), monitor

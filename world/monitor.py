@@ -1,0 +1,101 @@
+"""Watches a run from ground truth: formation windows, disturbances, events, the summary.
+
+Used alike by the in-process engine and the world process, so both report the same.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.wire import LEFT, RIGHT
+from world.metrics import FormationSample, FormationTracker, sample
+from world.scenario import Scenario
+from world.step import BroadcastTable, WorldState
+
+
+@dataclass
+class RunMonitor:
+    scenario: Scenario
+    seed: int
+    history_every_ticks: int = 10
+    tracker: FormationTracker = None
+    leader_travel_m: float = 0.0
+    formed_at_s: float | None = None
+    last: FormationSample | None = None
+    events: list = field(default_factory=list)  # (time_s, kind, text)
+    trail: list = field(default_factory=list)  # poses every history_every_ticks
+    series: list = field(default_factory=list)  # (time_s, max|e_l|/l_d, max|e_phi| rad, in_slot, alive)
+    _prev_leader_xy: np.ndarray | None = None
+    _prev_ok: bool = False
+
+    def __post_init__(self):
+        self.tracker = FormationTracker(self.scenario.formed_hold_s)
+
+    def observe(self, state: WorldState, table: BroadcastTable) -> bool:
+        """Feed the state at tick k with the broadcasts decided at k; True once the run is done."""
+        s = self.scenario
+        lead = state.leader
+        xy = state.pose[lead, :2]
+        if self._prev_leader_xy is not None:
+            self.leader_travel_m += float(np.hypot(*(xy - self._prev_leader_xy)))
+        self._prev_leader_xy = xy.copy()
+        states = np.where(table.has, table.batch.state, 0)
+        roles = np.where(table.has, table.batch.role, 0)
+        targets = np.where(table.has, table.batch.target_id, -1)
+        smp = sample(state.pose, state.alive, states, roles, targets, lead, s.params.desired_distance_m,
+                     s.params.desired_bearing_rad(LEFT))
+        self.last = smp
+        if state.tick % self.history_every_ticks == 0:
+            self.trail.append(state.pose.copy())
+            self.series.append((state.time_s, smp.max_abs_el_frac, smp.max_abs_ephi_rad, smp.in_slot,
+                                int(state.alive.sum())))
+        settled = self.leader_travel_m >= s.settle_after_leader_m
+        if settled and self.tracker.settle_time_s is None and s.settle_after_leader_m > 0:
+            self.event(state.time_s, "settled", f"disturbances over (leader travelled {self.leader_travel_m:.0f} m)")
+        final = self.tracker.update(state.time_s, smp.ok, settled)
+        if len(self.tracker.windows) and self.tracker.windows[-1] == self.tracker.run_start_s and not self._prev_ok:
+            self._prev_ok = True
+            self.event(self.tracker.run_start_s, "formed", f"formed at {self.tracker.run_start_s:.1f} s "
+                       f"(held {s.formed_hold_s:g} s)")
+        if self.tracker.run_start_s is None:
+            self._prev_ok = False
+        if final is not None and self.formed_at_s is None:
+            self.formed_at_s = final
+            return True
+        return state.time_s >= s.time_limit_s
+
+    def event(self, time_s: float, kind: str, text: str) -> None:
+        self.events.append((round(time_s, 3), kind, text))
+
+    def summary(self, state: WorldState, table: BroadcastTable, mode: str, wall_time_s: float,
+                robot_steps: int) -> dict:
+        s = self.scenario
+        roles = np.where(table.has & state.alive, table.batch.role, 0)
+        return {
+            "scenario": s.name,
+            "seed": self.seed,
+            "robots": s.robots,
+            "mode": mode,
+            "sensing_radius_m": s.sensing_radius_m,
+            "success": self.formed_at_s is not None,
+            "formed_at_s": self.formed_at_s,
+            "first_formed_at_s": self.tracker.first_formed_s,
+            "settled_at_s": self.tracker.settle_time_s,
+            "sim_time_s": round(state.time_s, 6),
+            "ticks": state.tick,
+            "dt_s": s.params.dt_s,
+            "wall_time_s": round(wall_time_s, 3),
+            "robot_steps_per_s": round(robot_steps / wall_time_s, 1) if wall_time_s > 0 else None,
+            "contacts": state.contacts,
+            "min_separation_m": round(state.min_separation_m, 4) if math.isfinite(state.min_separation_m) else None,
+            "left": int(np.sum(roles == LEFT)),
+            "right": int(np.sum(roles == RIGHT)),
+            "alive": int(state.alive.sum()),
+            "in_slot": self.last.in_slot if self.last else 0,
+            "leader_travel_m": round(self.leader_travel_m, 2),
+            "events": [list(e) for e in self.events],
+            "final_poses": [[i, float(p[0]), float(p[1]), float(p[2])] for i, p in enumerate(state.pose)],
+        }

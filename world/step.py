@@ -1,0 +1,142 @@
+"""The world step, pure: sense every robot (Eq. 5, rangers, relay) and advance physics (Eq. 1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agent.params import ControllerParams
+from agent.wire import BROADCAST_FIELDS, Broadcast, BroadcastBatch, Observation
+from world.physics import move
+from world.scenario import Scenario, initial_poses
+from world.sensing import rangers, relative_geometry, visibility
+from world.shapes import ObstacleArrays
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything fixed for one run."""
+
+    n: int
+    dt_s: float
+    sensing_radius_m: float
+    fov_rad: float
+    body_radius_m: float
+    obstacles: ObstacleArrays
+    ranger_centers_rad: np.ndarray
+    ranger_width_rad: float
+    ranger_max_m: float
+    dead_body_is_obstacle: bool
+    params: ControllerParams
+
+    @staticmethod
+    def from_scenario(s: Scenario) -> WorldConfig:
+        p = s.params
+        return WorldConfig(
+            n=s.robots, dt_s=p.dt_s, sensing_radius_m=s.sensing_radius_m, fov_rad=p.fov_rad,
+            body_radius_m=s.body_radius_m, obstacles=ObstacleArrays.build(s.all_obstacles),
+            ranger_centers_rad=np.array(p.ranger_centers_rad), ranger_width_rad=p.ranger_width_rad,
+            ranger_max_m=p.ranger_max_m, dead_body_is_obstacle=s.dead_body == "obstacle", params=p,
+        )
+
+
+@dataclass(frozen=True)
+class WorldState:
+    tick: int
+    time_s: float
+    pose: np.ndarray  # (N, 3) x_m, y_m, heading_rad in world frame
+    alive: np.ndarray  # (N,) bool
+    in_contact: np.ndarray  # (N,) bool: the last move was refused
+    contacts: int  # contact episodes so far
+    min_separation_m: float  # smallest centre-to-centre distance between live robots so far
+    leader: int = 0
+
+
+def initial_state(s: Scenario, seed: int) -> WorldState:
+    pose = initial_poses(s, seed)
+    n = len(pose)
+    return WorldState(0, 0.0, pose, np.ones(n, bool), np.zeros(n, bool), 0, _min_separation(pose, np.ones(n, bool)))
+
+
+def _min_separation(pose: np.ndarray, alive: np.ndarray) -> float:
+    xy = pose[alive, :2]
+    if len(xy) < 2:
+        return float("inf")
+    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
+    np.fill_diagonal(d, np.inf)
+    return float(d.min())
+
+
+class BroadcastTable:
+    """The latest broadcast of every robot, as arrays indexed by robot id."""
+
+    def __init__(self, n: int):
+        self.batch = BroadcastBatch(**{name: np.zeros(n, getattr(BroadcastBatch.empty(), name).dtype)
+                                       for name in BROADCAST_FIELDS})
+        self.batch.sender_id[:] = np.arange(n)
+        self.batch.target_id[:] = -1
+        self.batch.leader_age_ticks[:] = -1
+        self.has = np.zeros(n, bool)
+
+    def put(self, b: Broadcast) -> None:
+        i = b.sender_id
+        for name in BROADCAST_FIELDS:
+            getattr(self.batch, name)[i] = getattr(b, name)
+        self.has[i] = True
+
+    def forget(self, i: int) -> None:
+        self.has[i] = False
+
+
+def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
+          relay_mask: np.ndarray | None = None) -> dict[int, Observation]:
+    """Each live robot's sensor frame. relay_mask (N, N), if given, drops individual relays."""
+    pose, alive = state.pose, state.alive
+    dist, bearing = relative_geometry(pose)
+    vis = visibility(dist, bearing, cfg.sensing_radius_m, cfg.fov_rad, alive)
+    bodies = alive | cfg.dead_body_is_obstacle
+    body_idx = np.flatnonzero(bodies)
+    live = np.flatnonzero(alive)
+    self_row = np.searchsorted(body_idx, live)
+    rng_m = rangers(pose[live], pose[body_idx, :2], np.full(len(body_idx), cfg.body_radius_m), cfg.obstacles,
+                    cfg.ranger_centers_rad, cfg.ranger_width_rad, cfg.ranger_max_m, self_row)
+    heard = vis & table.has[None, :]
+    if relay_mask is not None:
+        heard &= relay_mask
+    out = {}
+    for row, i in enumerate(live):
+        seen = np.flatnonzero(vis[i])
+        out[int(i)] = Observation(
+            tick=state.tick,
+            time_s=state.time_s,
+            heading_rad=float(pose[i, 2]),
+            seen_id=seen,
+            seen_range_m=dist[i, seen],
+            seen_bearing_rad=bearing[i, seen],
+            inbox=table.batch.take(np.flatnonzero(heard[i])),
+            rangers_m=rng_m[row],
+        )
+    return out
+
+
+def advance(state: WorldState, v_mps: np.ndarray, omega_radps: np.ndarray, cfg: WorldConfig) -> WorldState:
+    """Eq. (1) for all robots; dead ones do not move; refused moves are contacts."""
+    v = np.where(state.alive, v_mps, 0.0)
+    w = np.where(state.alive, omega_radps, 0.0)
+    bodies = state.alive | cfg.dead_body_is_obstacle
+    pose = state.pose.copy()
+    moved, refused = move(state.pose[bodies], v[bodies], w[bodies], cfg.dt_s, cfg.body_radius_m, cfg.obstacles)
+    pose[bodies] = moved
+    contact = np.zeros(len(pose), bool)
+    contact[np.flatnonzero(bodies)] = refused
+    new_episodes = int(np.sum(contact & ~state.in_contact))
+    return replace(
+        state,
+        tick=state.tick + 1,
+        time_s=(state.tick + 1) * cfg.dt_s,
+        pose=pose,
+        in_contact=contact,
+        contacts=state.contacts + new_episodes,
+        min_separation_m=min(state.min_separation_m, _min_separation(pose, state.alive)),
+    )
