@@ -23,14 +23,19 @@ def smoothed_density(rangers_m: np.ndarray, safe_distance_m: float, window: int)
     return np.convolve(f, smoothing_weights(window)[::-1], mode="same")
 
 
-def choose_sector(rho: np.ndarray, target_sector: int, tol: float = 1e-12) -> int:
+def choose_sector(rho: np.ndarray, target_sector: int, side: int = 0, tol: float = 1e-12) -> int:
     """Eq. (17): the unique argmin of rho, else the minimiser closest to the target sector.
 
     Sectors are indexed -a..a (0 = straight ahead); further ties go to the smaller |k|.
+    side (+1 left, -1 right, 0 none) keeps a robot going round an obstacle on the side
+    it chose first: without it, a blocked target direction makes it flip between the
+    free sectors either side every tick and stall (a VFH local minimum).
     """
     a = (len(rho) - 1) // 2
     ks = np.arange(-a, a + 1)
     cands = ks[rho <= rho.min() + tol]
+    if side and np.any(cands * side >= 0):
+        cands = cands[cands * side >= 0]
     if len(cands) == 1:
         return int(cands[0])
     dist = np.abs(cands - target_sector)
@@ -46,6 +51,7 @@ def avoidance_command(
     step_rad: float,
     v_cap_mps: float,
     omega_max_radps: float,
+    side: int = 0,
 ) -> tuple[float, float, int]:
     """Eqs. (17)-(20): (v, omega, k_s).
 
@@ -55,7 +61,7 @@ def avoidance_command(
     chosen sector, limited by omega_max (left positive).
     """
     rho = smoothed_density(rangers_m, safe_distance_m, window)
-    k_s = choose_sector(rho, target_sector)
+    k_s = choose_sector(rho, target_sector, side)
     a = (len(rangers_m) - 1) // 2
     clearance = min(1.0, float(rangers_m[k_s + a]) / safe_distance_m)
     v = v_cap_mps * clearance * max(0.0, float(np.cos(k_s * step_rad)))

@@ -62,6 +62,8 @@ class Memory:
     # moved on at leader speed along the leader heading while out of sight (no GPS needed)
     swarm_dx_m: float = NAN
     swarm_dy_m: float = NAN
+    avoid_side: int = 0  # +1 / -1: the side S2 goes round on; kept a while after leaving S2
+    avoid_side_ticks: int = 0
 
 
 def initial_memory(robot_id: int, is_leader: bool, seed: int) -> Memory:
@@ -212,13 +214,21 @@ def _clip(v: float, omega: float, p: ControllerParams) -> tuple[float, float]:
     return v, omega
 
 
-def _avoid(obs: Observation, desired_bearing_rad: float, v_cap_mps: float, p: ControllerParams) -> tuple[float, float]:
+def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps: float,
+           p: ControllerParams) -> tuple[float, float, Memory]:
     half = (p.ranger_count - 1) // 2
-    v, omega, _ = avoidance_command(
+    side = mem.avoid_side if mem.avoid_side_ticks > 0 and mem.is_leader else 0
+    v, omega, k_s = avoidance_command(
         obs.rangers_m, sector_of(desired_bearing_rad, p.ranger_step_rad, half), p.safe_distance_m,
-        p.vfh_window, p.ranger_step_rad, v_cap_mps, p.omega_max_radps,
+        p.vfh_window, p.ranger_step_rad, v_cap_mps, p.omega_max_radps, side,
     )
-    return v, omega
+    if k_s:
+        side = 1 if k_s > 0 else -1
+    return v, omega, replace(mem, avoid_side=side, avoid_side_ticks=round(p.avoid_side_hold_s / p.dt_s))
+
+
+def _age_avoid_side(mem: Memory) -> Memory:
+    return replace(mem, avoid_side_ticks=mem.avoid_side_ticks - 1) if mem.avoid_side_ticks > 0 else mem
 
 
 def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, Memory]:
@@ -275,9 +285,10 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
         else:
             route_h = float(wrap_angle(route_h + math.copysign(turn, to_go)))
     err = float(wrap_angle(route_h - obs.heading_rad))
+    mem = _age_avoid_side(mem)
     if fsm_input(obs.rangers_m, 1, p.safe_distance_m) == I2_TOO_CLOSE:
         state = S2_AVOID
-        v, omega = _avoid(obs, err, p.leader_speed_mps, p)
+        v, omega, mem = _avoid(obs, mem, err, p.leader_speed_mps, p)
     else:
         state = S3_FORM
         v, omega = _steer(err, p.leader_speed_mps, p)
@@ -315,7 +326,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     inp = fsm_input(obs.rangers_m, len(obs.seen_id), p.safe_distance_m)
     sdx, sdy = _swarm_estimate(obs, mem, nb, target, ref, p)
     mem = replace(
-        mem,
+        _age_avoid_side(mem),
         swarm_dx_m=sdx,
         swarm_dy_m=sdy,
         role=role,
@@ -333,10 +344,11 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         state = S2_AVOID
         if target is not None:
             desired = _slot_bearing(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m)
+        elif math.isfinite(mem.swarm_dx_m):  # catching up along a wall: still head for the swarm
+            desired = float(wrap_angle(math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) - obs.heading_rad))
         else:
-            ref = lh if informed else mem.last_leader_heading_rad
             desired = float(wrap_angle(ref - obs.heading_rad)) if math.isfinite(ref) else 0.0
-        v, omega = _avoid(obs, desired, p.v_max_mps, p)
+        v, omega, mem = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM
         if target is None and not informed and math.isfinite(ref):

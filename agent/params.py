@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 LAWS = ("solved", "paper")
 
@@ -35,6 +35,7 @@ class ControllerParams:
     ranger_width_rad: float = math.radians(30.0)
     ranger_max_m: float = 10.0
     vfh_window: int = 1  # l of Eq. (14)
+    avoid_side_hold_s: float = 3.0  # keep going round on the same side this long after S2
     leader_heading_max_age_ticks: int = 50
     search_hold_s: float = 4.0  # S1: hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
@@ -95,3 +96,24 @@ def check_params(p: ControllerParams) -> list[str]:
             f"v_max = {p.v_max_mps} m/s, omega_max = {p.omega_max_radps} rad/s, T = {p.dt_s} s"
         )
     return problems
+
+
+def params_to_dict(p: ControllerParams) -> dict:
+    """The parameters as plain data (for the world/scenario queryable)."""
+    out = {f.name: getattr(p, f.name) for f in fields(ControllerParams) if f.name != "route"}
+    out["route"] = [[leg.after_m, leg.heading_rad, leg.turn_rate_radps] for leg in p.route]
+    return out
+
+
+def params_from_dict(d: dict) -> ControllerParams:
+    """Inverse of params_to_dict; unknown or badly typed fields raise ValueError naming them."""
+    names = {f.name: f for f in fields(ControllerParams)}
+    kw = {}
+    for k, v in d.items():
+        if k not in names:
+            raise ValueError(f"unknown parameter {k!r}")
+        if k == "route":
+            kw[k] = tuple(RouteLeg(float(a), float(h), float(r)) for a, h, r in v)
+        else:
+            kw[k] = type(getattr(ControllerParams(), k))(v)
+    return ControllerParams(**kw)

@@ -134,17 +134,23 @@ def _number(obj: dict, key: str, what: str, *, integer: bool = False, finite: bo
     return val
 
 
-def pack_command(c: Command) -> bytes:
-    return pack({"tick": c.tick, "v_mps": c.v_mps, "omega_radps": c.omega_radps})
+def pack_command(c: Command, instance: int | None = None) -> bytes:
+    obj = {"tick": c.tick, "v_mps": c.v_mps, "omega_radps": c.omega_radps}
+    if instance is not None:
+        obj["instance"] = instance
+    return pack(obj)
 
 
-def unpack_command(payload: bytes) -> Command:
+def unpack_command(payload: bytes) -> tuple[Command, int | None]:
+    """The command and the sender's process instance number (None if absent)."""
     obj = _unpack_map(payload, "cmd")
-    return Command(
+    cmd = Command(
         tick=_number(obj, "tick", "cmd", integer=True),
         v_mps=_number(obj, "v_mps", "cmd"),
         omega_radps=_number(obj, "omega_radps", "cmd"),
     )
+    inst = obj.get("instance")
+    return cmd, inst if isinstance(inst, int) and not isinstance(inst, bool) else None
 
 
 def broadcast_to_dict(b: Broadcast) -> dict:

@@ -67,12 +67,17 @@ class RunMonitor:
             return True
         return state.time_s >= s.time_limit_s
 
+    def final_table(self, table: BroadcastTable) -> None:
+        self.final_roles = np.where(table.has, table.batch.role, 0)
+        self.final_targets = np.where(table.has, table.batch.target_id, -1)
+
     def event(self, time_s: float, kind: str, text: str) -> None:
         self.events.append((round(time_s, 3), kind, text))
 
     def summary(self, state: WorldState, table: BroadcastTable, mode: str, wall_time_s: float,
                 robot_steps: int) -> dict:
         s = self.scenario
+        self.final_table(table)
         roles = np.where(table.has & state.alive, table.batch.role, 0)
         return {
             "scenario": s.name,

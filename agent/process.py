@@ -1,0 +1,151 @@
+"""The robot process: a thin Zenoh shell around the pure controller.
+
+It subscribes only to its own sensor frame, publishes its broadcast and command, holds
+a liveliness token, stops its wheels if frames stop for the watchdog period, and exits
+with a clear message when the world is gone. It imports neither world, viz nor rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import random
+import signal
+import sys
+import threading
+import time
+
+import zenoh
+
+from agent.controller import decide, initial_memory
+from agent.params import params_from_dict
+from agent.transport import DEFAULT_ENDPOINT, client_config, keys
+from agent.wire import Command, WireError, pack_broadcast, pack_command, unpack_observation
+
+STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
+EXIT_OK, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 3, 4, 2
+
+
+def log(robot_id: int, msg: str) -> None:
+    print(f"robot {robot_id}: {msg}", file=sys.stderr, flush=True)
+
+
+def fetch_setup(session, scenario_key: str, robot_id: int, wait_s: float) -> dict:
+    """Ask the world's queryable for parameters; retried until wait_s runs out."""
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        for reply in session.get(scenario_key, timeout=1.0):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        time.sleep(0.2)
+    raise TimeoutError(f"no answer on {scenario_key} within {wait_s:g} s")
+
+
+def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float) -> int:
+    k = keys(run_id)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000)))
+    except zenoh.ZError as exc:
+        log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({exc})")
+        return EXIT_NO_WORLD
+    try:
+        return _loop(session, robot_id, k, wait_world_s, watchdog_s, stop)
+    finally:
+        session.close()
+
+
+def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, stop: threading.Event) -> int:
+    try:
+        setup = fetch_setup(session, k["scenario"], robot_id, wait_world_s)
+        params = params_from_dict(setup["params"])
+        if not 0 <= robot_id < int(setup["robots"]):
+            log(robot_id, f"id out of range: this run has robots 0..{int(setup['robots']) - 1}")
+            return EXIT_BAD_SETUP
+    except TimeoutError as exc:
+        log(robot_id, f"no world for run {k['root']}: {exc}")
+        return EXIT_NO_WORLD
+    except (KeyError, ValueError, TypeError) as exc:
+        log(robot_id, f"unusable scenario reply: {exc}")
+        return EXIT_BAD_SETUP
+
+    frames: queue.Queue = queue.Queue()
+    world_gone = threading.Event()
+
+    def on_frame(sample):  # Zenoh thread: no Zenoh calls, no blocking
+        frames.put(sample.payload.to_bytes())
+
+    def on_world_liveliness(sample):
+        if sample.kind == zenoh.SampleKind.DELETE:
+            world_gone.set()
+            frames.put(None)
+
+    memory = initial_memory(robot_id, robot_id == int(setup["leader"]), int(setup["seed"]))
+    instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
+    sub = session.declare_subscriber(k["sense"].format(id=robot_id), on_frame)
+    world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness)
+    cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
+    bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
+    token = session.liveliness().declare_token(k["alive"].format(id=robot_id))
+    last_frame = time.monotonic()
+    stopped_wheels = False
+    code = EXIT_OK
+    try:
+        while not stop.is_set():
+            try:
+                payload = frames.get(timeout=0.1)
+            except queue.Empty:
+                payload = b""
+            if payload is None or world_gone.is_set():
+                cmd_pub.put(pack_command(STOP, instance))
+                log(robot_id, "world gone: wheels stopped, exiting")
+                code = EXIT_WORLD_GONE
+                break
+            if not payload:
+                if time.monotonic() - last_frame > watchdog_s and not stopped_wheels:
+                    stopped_wheels = True  # no frames: stop the wheels (the world holds v = 0)
+                    cmd_pub.put(pack_command(STOP, instance))
+                    log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
+                continue
+            try:
+                obs = unpack_observation(payload)
+            except WireError as exc:
+                log(robot_id, f"ignored a bad sensor frame: {exc}")
+                continue
+            last_frame = time.monotonic()
+            stopped_wheels = False
+            cmd, bc, memory = decide(obs, memory, params)
+            bc_pub.put(pack_broadcast(obs.tick, bc))
+            cmd_pub.put(pack_command(cmd, instance))
+    finally:
+        token.undeclare()
+        sub.undeclare()
+        world_sub.undeclare()
+    return code
+
+
+def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=prog, description="One robot of a vformation swarm, as its own process.")
+    ap.add_argument("--id", type=int, required=True, help="robot id (0 is the leader)")
+    ap.add_argument("--connect", action="append", default=None,
+                    help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT})")
+    ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
+    ap.add_argument("--wait-world", type=float, default=10.0, help="seconds to wait for the world (default 10)")
+    ap.add_argument("--watchdog", type=float, default=1.0,
+                    help="stop the wheels after this many seconds without a sensor frame (default 1)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("RUST_LOG", "error")
+    return run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world, args.watchdog)

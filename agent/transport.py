@@ -1,0 +1,57 @@
+"""Zenoh session configs and key expressions (DESIGN section 2). Thin; no logic."""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def keys(run_id: str) -> dict[str, str]:
+    root = f"vform/{run_id}"
+    return {
+        "root": root,
+        "sense": root + "/agent/{id}/sense",
+        "cmd": root + "/agent/{id}/cmd",
+        "bcast": root + "/agent/{id}/bcast",
+        "cmd_all": root + "/agent/*/cmd",
+        "bcast_all": root + "/agent/*/bcast",
+        "alive": root + "/alive/{id}",
+        "alive_all": root + "/alive/*",
+        "world_alive": root + "/alive/world",
+        "state": root + "/world/state",
+        "scenario": root + "/world/scenario",
+    }
+
+
+def _base(mode: str, lease_ms: int) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    # short lease: a hung (SIGSTOPped) peer is noticed in about a second, not ten
+    c.insert_json5("transport/link/tx/lease", str(lease_ms))
+    return c
+
+
+def router_config(listen: list[str], lease_ms: int = 1000) -> zenoh.Config:
+    c = _base("router", lease_ms)
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return c
+
+
+def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = 1000) -> zenoh.Config:
+    c = _base("client", lease_ms)
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("connect/timeout_ms", str(timeout_ms))
+    return c
+
+
+def id_from_key(key: str, run_root: str) -> int | None:
+    """The robot id in vform/<run>/agent/<id>/... or alive/<id>; None if not a number."""
+    rest = key[len(run_root) + 1:].split("/")
+    try:
+        return int(rest[1])
+    except (IndexError, ValueError):
+        return None

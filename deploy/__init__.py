@@ -1,0 +1,1 @@
+"""The vform command line: launcher, fault injection, benchmarks."""

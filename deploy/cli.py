@@ -1,0 +1,91 @@
+"""vform: the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from world.scenario import ScenarioError, builtin_names, describe, load_scenario
+
+
+def _scenario(args) -> object:
+    s = load_scenario(args.scenario)
+    if getattr(args, "radius", None) is not None:
+        s = s.with_radius(args.radius)
+    return s
+
+
+def cmd_scenarios(args) -> int:
+    for name in builtin_names():
+        print(describe(load_scenario(name)))
+    return 0
+
+
+def cmd_sim(args) -> int:
+    from world.progress import Progress
+    from deploy.summary import format_summary
+    from world.engine import run_inproc
+
+    s = _scenario(args)
+    if args.duration is not None and not args.duration > 0:
+        raise ScenarioError(f"--duration must be > 0 (got {args.duration})")
+    total = args.duration or s.time_limit_s
+    bar = Progress(f"{s.name} seed {args.seed}", total)
+    recorder = None
+    if args.record:
+        from viz.record import InprocRecorder
+
+        recorder = InprocRecorder(s, args.seed, args.record)
+    try:
+        summary, monitor = run_inproc(
+            s, args.seed, args.duration,
+            progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
+            on_tick=recorder.on_tick if recorder else None,
+        )
+    finally:
+        bar.close()
+        if recorder:
+            recorder.close()
+    if args.plot:
+        from viz.plot import plot_trajectories
+
+        plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles, targets=monitor.final_targets)
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
+                                 "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p.set_defaults(func=cmd_scenarios)
+
+    p = sub.add_parser("sim", help="run a scenario in-process (no transport) and print a summary")
+    p.add_argument("scenario", help="built-in name (see 'vform scenarios') or path to a .toml file")
+    p.add_argument("--seed", type=int, default=0, help="random seed for the start layout and robots (default 0)")
+    p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
+    p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
+    p.set_defaults(func=cmd_sim)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"vform: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vform: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

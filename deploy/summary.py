@@ -1,0 +1,23 @@
+"""Human-readable run summaries."""
+
+from __future__ import annotations
+
+
+def format_summary(s: dict) -> str:
+    def t(x):
+        return "-" if x is None else f"{x:.1f} s"
+
+    lines = [
+        f"scenario {s['scenario']}  seed {s['seed']}  robots {s['robots']}  mode {s['mode']}  R {s['sensing_radius_m']:g} m",
+        f"  success        {'yes' if s['success'] else 'no'}",
+        f"  formed at      {t(s['formed_at_s'])} (first formed {t(s['first_formed_at_s'])}, "
+        f"disturbances over {t(s['settled_at_s'])})",
+        f"  in slot        {s['in_slot']}/{s['alive'] - 1} followers; left {s['left']}, right {s['right']}",
+        f"  contacts       {s['contacts']}  min separation {s['min_separation_m']} m",
+        f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
+        f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",
+    ]
+    for key in ("processes_started", "processes_left", "bad_messages", "run_dir"):
+        if key in s:
+            lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")
+    return "\n".join(lines)

@@ -1,0 +1,5 @@
+import sys
+
+from world.process import main
+
+sys.exit(main())

@@ -1,0 +1,308 @@
+"""The world process: embedded Zenoh router, physics, sensing and relay for a swarm of robot processes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agent.params import params_to_dict
+from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
+from agent.wire import pack, pack_observation
+from world.inbox import Inbox
+from world.monitor import RunMonitor
+from world.scenario import Scenario, ScenarioError, load_scenario
+from world.shapes import Circle, Rect
+from world.step import BroadcastTable, WorldConfig, advance, initial_state, sense
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_ROBOTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+MODES = ("lockstep", "realtime")
+
+
+def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
+    """What world/scenario answers: enough for a robot to set itself up, and for a logger to draw."""
+    obstacles = []
+    for o in s.all_obstacles:
+        if isinstance(o, Circle):
+            obstacles.append({"kind": "circle", "x_m": o.x_m, "y_m": o.y_m, "radius_m": o.radius_m})
+        elif isinstance(o, Rect):
+            obstacles.append({"kind": "rect", "x_m": [o.x_min_m, o.x_max_m], "y_m": [o.y_min_m, o.y_max_m]})
+    return json.dumps({
+        "run_id": run_id, "scenario": s.name, "robots": s.robots, "leader": 0, "seed": seed,
+        "sensing_radius_m": s.sensing_radius_m, "body_radius_m": s.body_radius_m,
+        "arena": {"x_m": s.arena_x_m, "y_m": s.arena_y_m} if s.arena_x_m else None,
+        "obstacles": obstacles, "params": params_to_dict(s.params),
+    }).encode()
+
+
+def state_message(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_events: list) -> bytes:
+    smp = monitor.last
+    return pack({
+        "tick": state.tick, "time_s": state.time_s,
+        "pose": state.pose.ravel().tolist(), "alive": state.alive.tolist(),
+        "v_mps": np.asarray(v).tolist(), "omega_radps": np.asarray(w).tolist(),
+        "state": np.where(table.has, table.batch.state, 0).tolist(),
+        "role": np.where(table.has, table.batch.role, 0).tolist(),
+        "target": np.where(table.has, table.batch.target_id, -1).tolist(),
+        "contacts": state.contacts, "leader": state.leader,
+        "in_slot": smp.in_slot, "followers": smp.followers,
+        "max_abs_el_frac": smp.max_abs_el_frac, "max_abs_ephi_rad": smp.max_abs_ephi_rad,
+        "formed": smp.ok, "events": new_events,
+    })
+
+
+class World:
+    def __init__(self, s: Scenario, seed: int, run_id: str, listen: list[str], mode: str,
+                 tick_timeout_s: float, quiet: bool):
+        self.s, self.seed, self.run_id, self.mode = s, seed, run_id, mode
+        self.k = keys(run_id)
+        self.cfg = WorldConfig.from_scenario(s)
+        self.n = s.robots
+        self.tick_timeout_s = tick_timeout_s
+        self.quiet = quiet
+        self.stop = threading.Event()
+        self.wake = threading.Event()
+        self.inbox = Inbox(self.n, self.k["root"], s.params.v_max_mps, s.params.omega_max_radps, quiet)
+        self.tokens: set[int] = set()
+        self.lively: list = []  # (kind, id) liveliness changes from the Zenoh thread
+        self.session = zenoh.open(router_config(listen))
+        self.missed_ticks = 0
+        self.latency_ms: list[float] = []
+        self.late_cmds = 0
+        self.expected_cmds = 0
+
+    # -- Zenoh callbacks: append and wake, nothing else
+    def _on_msg(self, kind):
+        def cb(sample):
+            self.inbox.raw.append((kind, str(sample.key_expr), sample.payload.to_bytes(), time.perf_counter()))
+            self.wake.set()
+        return cb
+
+    def _on_alive(self, sample):
+        rid = id_from_key(str(sample.key_expr), self.k["root"])
+        if rid is not None:
+            self.lively.append((sample.kind == zenoh.SampleKind.PUT, rid))
+            self.wake.set()
+
+    def open(self) -> None:
+        z = self.session
+        reply = scenario_reply(self.s, self.seed, self.run_id)
+        self._decls = [
+            z.declare_subscriber(self.k["cmd_all"], self._on_msg("cmd")),
+            z.declare_subscriber(self.k["bcast_all"], self._on_msg("bcast")),
+            z.liveliness().declare_subscriber(self.k["alive_all"], self._on_alive, history=True),
+            z.declare_queryable(self.k["scenario"], lambda q: q.reply(q.key_expr, reply)),
+        ]
+        self.token = z.liveliness().declare_token(self.k["world_alive"])
+        self.state_pub = z.declare_publisher(self.k["state"], congestion_control=zenoh.CongestionControl.BLOCK)
+        self.sense_pub = [z.declare_publisher(self.k["sense"].format(id=i),
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+                          for i in range(self.n)]
+
+    def close(self) -> None:
+        try:
+            self.token.undeclare()
+            for d in self._decls:
+                d.undeclare()
+        except Exception:
+            pass
+        self.session.close()
+
+    def _liveliness(self) -> list[tuple[bool, int]]:
+        changes = []
+        while self.lively:
+            up, rid = self.lively.pop(0)
+            if 0 <= rid < self.n:
+                (self.tokens.add if up else self.tokens.discard)(rid)
+                changes.append((up, rid))
+        return changes
+
+    def wait_for_robots(self, timeout_s: float) -> list[int]:
+        """Block until every expected robot holds its token; returns the missing ids on timeout."""
+        deadline = time.monotonic() + timeout_s
+        last_note = 0.0
+        while not self.stop.is_set():
+            self._liveliness()
+            missing = sorted(set(range(self.n)) - self.tokens)
+            if not missing:
+                return []
+            now = time.monotonic()
+            if now > deadline:
+                return missing
+            if now - last_note > 2.0 and not self.quiet:
+                print(f"world: waiting for robots: {len(self.tokens)}/{self.n} alive", file=sys.stderr, flush=True)
+                last_note = now
+            self.wake.wait(0.1)
+            self.wake.clear()
+        return sorted(set(range(self.n)) - self.tokens)
+
+    def run(self, duration_s: float | None, progress=None) -> dict:
+        s, cfg = self.s, self.cfg
+        state = initial_state(s, self.seed)
+        table = BroadcastTable(self.n)
+        monitor = RunMonitor(s, self.seed)
+        v, w = np.zeros(self.n), np.zeros(self.n)
+        steps, t0 = 0, time.perf_counter()
+        next_tick = time.perf_counter()
+        seen_events = 0
+        while not self.stop.is_set():
+            for up, rid in self._liveliness():
+                if not up and state.alive[rid]:
+                    state.alive[rid] = False
+                    table.forget(rid)
+                    self.inbox.release(rid)
+                    monitor.event(state.time_s, "died", f"robot {rid} died (liveliness token gone)")
+                elif up and not state.alive[rid]:
+                    state.alive[rid] = True
+                    monitor.event(state.time_s, "rejoined", f"robot {rid} rejoined")
+            frames = sense(state, table, cfg)
+            sent = time.perf_counter()
+            for i, obs in frames.items():
+                self.sense_pub[i].put(pack_observation(obs))
+            live = state.alive.copy()
+            if self.mode == "lockstep":
+                self._collect_lockstep(state.tick, live)
+            else:
+                next_tick += cfg.dt_s
+                self._collect_realtime(state.tick, live, next_tick, sent)
+            v[:] = 0.0
+            w[:] = 0.0
+            for i in np.flatnonzero(state.alive):
+                c = self.inbox.cmd.get(int(i))
+                if c is not None and (self.mode == "realtime" or c[0].tick == state.tick):
+                    v[i], w[i] = c[0].v_mps, c[0].omega_radps
+                b = self.inbox.bcast.get(int(i))
+                if b is not None:
+                    table.put(b[1])
+            steps += len(frames)
+            done = monitor.observe(state, table)
+            new_events = monitor.events[seen_events:]
+            seen_events = len(monitor.events)
+            self.state_pub.put(state_message(state, table, v, w, monitor, [list(e) for e in new_events]))
+            if progress is not None and state.tick % 10 == 0:
+                progress(monitor, state)
+            if done or (duration_s is not None and state.time_s >= duration_s - 1e-9):
+                break
+            state = advance(state, v, w, cfg)
+        summary = monitor.summary(state, table, self.mode, time.perf_counter() - t0, steps)
+        summary["interrupted"] = self.stop.is_set()
+        summary["bad_messages"] = dict(self.inbox.bad)
+        summary["missed_ticks"] = self.missed_ticks
+        if self.mode == "realtime":
+            lat = np.array(self.latency_ms) if self.latency_ms else np.array([np.nan])
+            summary["late_command_fraction"] = round(self.late_cmds / max(1, self.expected_cmds), 5)
+            summary["latency_p50_ms"] = round(float(np.nanpercentile(lat, 50)), 3)
+            summary["latency_p99_ms"] = round(float(np.nanpercentile(lat, 99)), 3)
+        return summary
+
+    def _drain(self, tick: int) -> None:
+        self.inbox.drain(tick)
+
+    def _collect_lockstep(self, tick: int, live: np.ndarray) -> None:
+        """Wait for every live robot's tick-k command and broadcast (a robot that misses the timeout holds v = 0)."""
+        deadline = time.perf_counter() + self.tick_timeout_s
+        while not self.stop.is_set():
+            self._drain(tick)
+            for up, rid in self._liveliness_peek():
+                if not up:
+                    live[rid] = False
+            if self.inbox.answered(tick, live)[live].all():
+                return
+            if time.perf_counter() > deadline:
+                self.missed_ticks += int((~self.inbox.answered(tick, live))[live].sum())
+                return
+            self.wake.wait(0.05)
+            self.wake.clear()
+
+    def _liveliness_peek(self) -> list[tuple[bool, int]]:
+        return list(self.lively)
+
+    def _collect_realtime(self, tick: int, live: np.ndarray, deadline: float, sent: float) -> None:
+        """Wall-clock tick: take what has arrived by the deadline (zero-order hold of the latest command)."""
+        while not self.stop.is_set():
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                break
+            self.wake.wait(min(remaining, 0.01))
+            self.wake.clear()
+        self._drain(tick)
+        answered = self.inbox.answered(tick, live)
+        self.expected_cmds += int(live.sum())
+        self.late_cmds += int((~answered)[live].sum())
+        for i in np.flatnonzero(answered):
+            self.latency_ms.append((self.inbox.cmd[int(i)][1] - sent) * 1000.0)
+
+
+def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=prog, description="The world process of a vformation run: embedded Zenoh "
+                                 "router, physics, field-of-view-limited sensing and broadcast relay.")
+    ap.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--radius", type=float, help="override the sensing radius R in metres")
+    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    ap.add_argument("--mode", choices=MODES, default="lockstep")
+    ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
+    ap.add_argument("--run-id", default="default")
+    ap.add_argument("--wait-robots", type=float, default=60.0, help="seconds to wait for every robot before tick 0")
+    ap.add_argument("--tick-timeout", type=float, default=2.0,
+                    help="lockstep: seconds to wait for a robot's command before holding it still")
+    ap.add_argument("--summary-out", help="write the JSON summary to this file")
+    ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        s = load_scenario(args.scenario)
+        if args.radius is not None:
+            s = s.with_radius(args.radius)
+    except ScenarioError as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        world = World(s, args.seed, args.run_id, args.listen or [DEFAULT_ENDPOINT], args.mode, args.tick_timeout,
+                      args.quiet)
+    except zenoh.ZError as exc:
+        print(f"world: error: cannot listen on {', '.join(args.listen or [DEFAULT_ENDPOINT])}: {exc}",
+              file=sys.stderr)
+        return EXIT_USAGE
+
+    def on_signal(signum, frame):
+        world.stop.set()
+        world.wake.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    from world.progress import Progress
+
+    bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
+                   enabled=sys.stderr.isatty() and not args.quiet)
+    try:
+        world.open()
+        missing = world.wait_for_robots(args.wait_robots)
+        if missing and not world.stop.is_set():
+            shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
+            print(f"world: error: robots did not come up within {args.wait_robots:g} s: missing ids {shown}",
+                  file=sys.stderr)
+            return EXIT_NO_ROBOTS
+        if world.stop.is_set():
+            return EXIT_INTERRUPTED
+        summary = world.run(args.duration, lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/"
+                                                                             f"{m.last.followers}"))
+    finally:
+        bar.close()
+        world.close()
+    if args.summary_out:
+        Path(args.summary_out).write_text(json.dumps(summary, indent=1))
+    if args.json:
+        print(json.dumps(summary))
+    return EXIT_INTERRUPTED if summary["interrupted"] else EXIT_OK

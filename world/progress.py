@@ -1,0 +1,31 @@
+"""One-line progress on stderr, only when it is a terminal."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    def __init__(self, label: str, total_s: float, enabled: bool | None = None):
+        self.label = label
+        self.total_s = total_s
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+
+    def update(self, sim_time_s: float, extra: str = "") -> None:
+        now = time.perf_counter()
+        if not self.enabled or now - self._last < 0.2:
+            return
+        self._last = now
+        frac = min(1.0, sim_time_s / self.total_s) if self.total_s else 0.0
+        bar = "#" * int(frac * 30)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] t={sim_time_s:7.1f}/{self.total_s:.0f} s "
+                         f"wall {now - self.t0:6.1f} s {extra}\x1b[K")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
