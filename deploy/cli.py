@@ -23,9 +23,9 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_sim(args) -> int:
-    from world.progress import Progress
     from deploy.summary import format_summary
     from world.engine import run_inproc
+    from world.progress import Progress
 
     s = _scenario(args)
     if args.duration is not None and not args.duration > 0:
@@ -55,6 +55,34 @@ def cmd_sim(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    from deploy.launcher import launch
+    from deploy.summary import format_summary
+
+    s = _scenario(args)
+    code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
+                           args.duration, record=not args.no_record, runs_dir=args.runs_dir)
+    if summary is None:
+        print("vform: the run produced no summary", file=sys.stderr)
+        return code or 3
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    if summary.get("processes_left"):
+        print(f"vform: warning: {summary['processes_left']} processes outlived the run", file=sys.stderr)
+    return code
+
+
+def cmd_world(args) -> int:
+    from world.process import main as world_main
+
+    return world_main(args.rest)
+
+
+def cmd_agent(args) -> int:
+    from agent.process import main as agent_main
+
+    return agent_main(args.rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
@@ -72,6 +100,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
     p.set_defaults(func=cmd_sim)
+
+    from agent.transport import DEFAULT_ENDPOINT
+
+    p = sub.add_parser("run", help="run a scenario as real processes: world (Zenoh router), logger, one per robot")
+    p.add_argument("scenario", help="built-in name or path to a .toml file")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT, help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
+    p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
+    p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    p.set_defaults(func=cmd_run)
+
+    for name, text in (("world", "the world process alone (for multi-host runs); see 'vform world -- --help'"),
+                       ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'")):
+        p = sub.add_parser(name, help=text, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+        p.set_defaults(func=cmd_world if name == "world" else cmd_agent)
     return ap
 
 

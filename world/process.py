@@ -42,9 +42,10 @@ def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
     }).encode()
 
 
-def state_message(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_events: list) -> bytes:
+def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_events: list) -> dict:
+    """The world/state message: ground truth of one tick, for loggers and tools."""
     smp = monitor.last
-    return pack({
+    return {
         "tick": state.tick, "time_s": state.time_s,
         "pose": state.pose.ravel().tolist(), "alive": state.alive.tolist(),
         "v_mps": np.asarray(v).tolist(), "omega_radps": np.asarray(w).tolist(),
@@ -55,7 +56,7 @@ def state_message(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_e
         "in_slot": smp.in_slot, "followers": smp.followers,
         "max_abs_el_frac": smp.max_abs_el_frac, "max_abs_ephi_rad": smp.max_abs_ephi_rad,
         "formed": smp.ok, "events": new_events,
-    })
+    }
 
 
 class World:
@@ -185,13 +186,14 @@ class World:
             done = monitor.observe(state, table)
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
-            self.state_pub.put(state_message(state, table, v, w, monitor, [list(e) for e in new_events]))
+            self.state_pub.put(pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events])))
             if progress is not None and state.tick % 10 == 0:
                 progress(monitor, state)
             if done or (duration_s is not None and state.time_s >= duration_s - 1e-9):
                 break
             state = advance(state, v, w, cfg)
         summary = monitor.summary(state, table, self.mode, time.perf_counter() - t0, steps)
+        self.monitor, self.final_alive = monitor, state.alive.copy()
         summary["interrupted"] = self.stop.is_set()
         summary["bad_messages"] = dict(self.inbox.bad)
         summary["missed_ticks"] = self.missed_ticks
@@ -254,6 +256,7 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--tick-timeout", type=float, default=2.0,
                     help="lockstep: seconds to wait for a robot's command before holding it still")
     ap.add_argument("--summary-out", help="write the JSON summary to this file")
+    ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -303,6 +306,10 @@ def main(argv: list[str] | None = None) -> int:
         world.close()
     if args.summary_out:
         Path(args.summary_out).write_text(json.dumps(summary, indent=1))
+    if args.trail_out:
+        m = world.monitor
+        np.savez_compressed(args.trail_out, trail=np.array(m.trail), roles=m.final_roles, targets=m.final_targets,
+                            alive=world.final_alive)
     if args.json:
         print(json.dumps(summary))
     return EXIT_INTERRUPTED if summary["interrupted"] else EXIT_OK

@@ -1,0 +1,177 @@
+"""vform run: the world, the logger and one OS process per robot; nothing outlives the run."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from agent.transport import DEFAULT_ENDPOINT
+from world.scenario import ScenarioError
+
+EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec: no Zenoh session exists here
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass
+
+
+def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
+    if not endpoint.startswith("tcp/"):
+        raise ScenarioError(f"--listen {endpoint!r}: only tcp/HOST:PORT endpoints are supported")
+    host, _, port = endpoint[4:].rpartition(":")
+    try:
+        return host.strip("[]"), int(port)
+    except ValueError:
+        raise ScenarioError(f"--listen {endpoint!r}: expected tcp/HOST:PORT") from None
+
+
+def check_port_free(endpoint: str) -> None:
+    host, port = parse_tcp_endpoint(endpoint)
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise ScenarioError(f"cannot listen on {endpoint}: {exc.strerror} (another run or router uses it? "
+                                "pick another with --listen tcp/127.0.0.1:PORT)") from None
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
+
+
+class Swarm:
+    """The child processes of one run."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = run_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.log = open(run_dir / "processes.log", "ab")
+        self.started = 0
+
+    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False) -> subprocess.Popen:
+        p = subprocess.Popen(
+            [sys.executable, *argv], stdin=subprocess.DEVNULL, stdout=self.log,
+            stderr=None if inherit_stderr else self.log, start_new_session=True, preexec_fn=_die_with_parent,
+        )
+        self.procs[name] = p
+        self.started += 1
+        return p
+
+    def alive(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is None]
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM everyone still running, then SIGKILL whoever is left after the grace period."""
+        for n in self.alive():
+            self.procs[n].send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        while self.alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for n in self.alive():
+            self.procs[n].kill()
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def left(self) -> int:
+        return len(self.alive())
+
+    def close(self) -> None:
+        self.log.close()
+
+
+def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
+           duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
+           extra_world_args: list[str] | None = None, on_started=None) -> tuple[int, dict | None]:
+    check_port_free(listen)
+    run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
+    run_dir = Path(runs_dir) / run_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    swarm = Swarm(run_dir)
+    interrupted = []
+
+    def on_signal(signum, frame):
+        interrupted.append(signum)
+        w = swarm.procs.get("world")
+        if w is not None and w.poll() is None:
+            w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    connect = listen.replace("0.0.0.0", "127.0.0.1")
+    world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
+                  "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),
+                  "--trail-out", str(run_dir / "trail.npz"), *(extra_world_args or [])]
+    if radius is not None:
+        world_args += ["--radius", str(radius)]
+    if duration is not None:
+        world_args += ["--duration", str(duration)]
+    code = EXIT_OK
+    summary = None
+    try:
+        world = swarm.spawn("world", world_args, inherit_stderr=True)
+        if record:
+            swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
+                                   "--save", str(run_dir / "run.rrd")])
+        print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
+        for i in range(robots):
+            if interrupted or world.poll() is not None:
+                break
+            swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id])
+        if on_started is not None:
+            on_started(swarm)
+        while world.poll() is None:
+            time.sleep(0.05)
+        rc = world.returncode
+        if interrupted or rc == 130:
+            code = EXIT_INTERRUPTED
+        elif rc != 0:
+            code = EXIT_WORLD_FAILED
+            print(f"vform: the world process failed (exit code {rc}); see {run_dir / 'processes.log'}",
+                  file=sys.stderr)
+    finally:
+        swarm.stop_all()
+        left = swarm.left()
+        swarm.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    ws = run_dir / "world-summary.json"
+    if ws.exists():
+        summary = json.loads(ws.read_text())
+        summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir),
+                       robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
+                                         and p.returncode not in (0, 4, -15)})
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        if plot and (run_dir / "trail.npz").exists():
+            _plot(run_dir, scenario, radius)
+    return code, summary
+
+
+def _plot(run_dir: Path, scenario: str, radius: float | None) -> None:
+    import numpy as np
+
+    from viz.plot import plot_trajectories
+    from world.scenario import load_scenario
+
+    s = load_scenario(scenario)
+    d = np.load(run_dir / "trail.npz")
+    plot_trajectories(d["trail"], s, str(run_dir / "trajectories.png"), roles=d["roles"], targets=d["targets"],
+                      alive=d["alive"])
+
+
+def default_listen() -> str:
+    return DEFAULT_ENDPOINT

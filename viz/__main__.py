@@ -1,0 +1,5 @@
+import sys
+
+from viz.logger import main
+
+sys.exit(main())

@@ -1,0 +1,81 @@
+"""The logger process: world/state and world/scenario from Zenoh into a Rerun .rrd file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections import deque
+
+import msgpack
+import zenoh
+
+from agent.transport import DEFAULT_ENDPOINT, client_config, keys
+from viz.rerun_log import RunLog
+
+FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
+
+
+def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
+    k = keys(run_id)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    try:
+        session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000)))
+    except zenoh.ZError as exc:
+        print(f"logger: no world reachable at {', '.join(connect)}: {exc}", file=sys.stderr)
+        return 3
+    log = RunLog("vformation", run_id, save)
+    queue: deque = deque()
+    world_gone = threading.Event()
+    try:
+        sub = session.declare_subscriber(k["state"], lambda s: queue.append(s.payload.to_bytes()))
+        wsub = session.liveliness().declare_subscriber(
+            k["world_alive"], lambda s: world_gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
+        got_static = False
+        deadline = time.monotonic() + wait_s
+        while not got_static and time.monotonic() < deadline and not stop.is_set():
+            for reply in session.get(k["scenario"], timeout=1.0):
+                if reply.ok is not None:
+                    log.static(json.loads(reply.ok.payload.to_bytes()))
+                    got_static = True
+            if not got_static:
+                time.sleep(0.2)
+        last_flush = time.monotonic()
+        bad = 0
+        while not stop.is_set():
+            if not queue:
+                if world_gone.is_set():
+                    break
+                time.sleep(0.005)
+                continue
+            while queue:
+                try:
+                    log.tick(msgpack.unpackb(queue.popleft(), raw=False))
+                except (ValueError, KeyError, TypeError) as exc:
+                    bad += 1
+                    if bad == 1:
+                        print(f"logger: skipped a bad world/state message: {exc}", file=sys.stderr)
+            if time.monotonic() - last_flush > FLUSH_EVERY_S:
+                log.rec.flush()
+                last_flush = time.monotonic()
+        sub.undeclare()
+        wsub.undeclare()
+    finally:
+        log.close()
+        session.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="vform viz", description="Record a running swarm's world/state into a .rrd.")
+    ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    ap.add_argument("--run-id", default="default")
+    ap.add_argument("--save", required=True, metavar="FILE.rrd")
+    ap.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the world")
+    args = ap.parse_args(argv)
+    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait)

@@ -1,0 +1,104 @@
+"""The recording layout, shared by the logger process and in-process recording.
+
+Entities: world/arena, world/obstacles (static); world/robots (one batched Points2D a
+tick, coloured by role, labelled by id), world/headings, world/links (follower ->
+target), world/trails, world/fov (toggleable); metrics/* scalars; events (TextLog).
+Timelines: tick (sequence) and sim_time (duration).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rerun as rr
+
+ROLE_RGB = {0: (150, 150, 150), 1: (31, 119, 180), 2: (214, 39, 40), 3: (20, 20, 20)}
+TRAIL_EVERY_TICKS = 10  # trails and FOV sectors are refreshed once a simulated second
+TRAIL_POINTS = 600  # last 600 s of trail
+FOV_ARC_POINTS = 12
+
+
+class RunLog:
+    def __init__(self, app_id: str, recording_id: str, path: str):
+        self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
+        self.rec.save(path)
+        self.trail: list[np.ndarray] = []
+        self.fov_rad = math.radians(250.0)
+        self.radius_m = 30.0
+
+    def static(self, info: dict) -> None:
+        """Arena and obstacles from the world/scenario reply."""
+        rec = self.rec
+        p = info.get("params", {})
+        self.fov_rad = float(p.get("fov_rad", self.fov_rad))
+        self.radius_m = float(info.get("sensing_radius_m", self.radius_m))
+        rects = [o for o in info.get("obstacles", []) if o["kind"] == "rect"]
+        circles = [o for o in info.get("obstacles", []) if o["kind"] == "circle"]
+        if rects:
+            mins = [[o["x_m"][0], o["y_m"][0]] for o in rects]
+            sizes = [[o["x_m"][1] - o["x_m"][0], o["y_m"][1] - o["y_m"][0]] for o in rects]
+            rec.log("world/obstacles/rects", rr.Boxes2D(mins=mins, sizes=sizes, colors=(120, 120, 120)), static=True)
+        if circles:
+            rec.log("world/obstacles/circles", rr.Points2D([[o["x_m"], o["y_m"]] for o in circles],
+                                                           radii=[o["radius_m"] for o in circles],
+                                                           colors=(120, 120, 120)), static=True)
+        rec.log("world/scenario", rr.TextDocument(
+            f"scenario {info.get('scenario')} seed {info.get('seed')} robots {info.get('robots')} "
+            f"R {self.radius_m:g} m"), static=True)
+
+    def tick(self, msg: dict) -> None:
+        rec = self.rec
+        k, t = int(msg["tick"]), float(msg["time_s"])
+        rec.set_time("tick", sequence=k)
+        rec.set_time("sim_time", duration=t)
+        pose = np.asarray(msg["pose"], float).reshape(-1, 3)
+        n = len(pose)
+        alive = np.asarray(msg["alive"], bool)
+        role = np.asarray(msg["role"], int)
+        target = np.asarray(msg["target"], int)
+        colors = np.array([ROLE_RGB.get(int(r), ROLE_RGB[0]) for r in role], np.uint8)
+        colors[~alive] = (0, 0, 0)
+        rec.log("world/robots", rr.Points2D(pose[:, :2], radii=0.3, colors=colors,
+                                            labels=[str(i) for i in range(n)], class_ids=role))
+        rec.log("world/headings", rr.Arrows2D(origins=pose[:, :2],
+                                              vectors=np.c_[np.cos(pose[:, 2]), np.sin(pose[:, 2])] * 1.5,
+                                              colors=colors))
+        has = (target >= 0) & (target < n) & alive
+        idx = np.flatnonzero(has)
+        strips = np.stack([pose[idx, :2], pose[target[idx], :2]], axis=1) if len(idx) else np.zeros((0, 2, 2))
+        rec.log("world/links", rr.LineStrips2D(strips, colors=(44, 160, 44)))
+        rec.log("metrics/in_slot", rr.Scalars(float(msg["in_slot"])))
+        rec.log("metrics/alive", rr.Scalars(float(alive.sum())))
+        rec.log("metrics/contacts", rr.Scalars(float(msg["contacts"])))
+        rec.log("metrics/formed", rr.Scalars(1.0 if msg["formed"] else 0.0))
+        for name, key, scale in (("e_l_over_l_d", "max_abs_el_frac", 1.0), ("e_phi_deg", "max_abs_ephi_rad",
+                                                                               180 / math.pi)):
+            val = msg[key]
+            if val is not None and math.isfinite(val):
+                rec.log(f"metrics/{name}", rr.Scalars(float(val) * scale))
+        states = np.asarray(msg["state"], int)
+        for code, name in ((1, "search"), (2, "avoid"), (3, "form")):
+            rec.log(f"metrics/fsm/{name}", rr.Scalars(float(np.sum((states == code) & alive))))
+        for ev in msg.get("events", []):
+            rec.log("events", rr.TextLog(f"[{ev[1]}] {ev[2]}", level=rr.TextLogLevel.INFO))
+        if k % TRAIL_EVERY_TICKS == 0:
+            self.trail.append(pose[:, :2].copy())
+            self.trail = self.trail[-TRAIL_POINTS:]
+            tr = np.stack(self.trail, axis=1)  # (N, T, 2)
+            rec.log("world/trails", rr.LineStrips2D(list(tr), colors=colors, radii=0.08))
+            rec.log("world/fov", rr.LineStrips2D(self._fov(pose[alive]), colors=(200, 200, 200, 60), radii=0.05))
+
+    def _fov(self, pose: np.ndarray) -> list[np.ndarray]:
+        half = 0.5 * self.fov_rad
+        a = pose[:, 2:3] + np.linspace(-half, half, FOV_ARC_POINTS)[None, :]
+        arc = np.stack([pose[:, 0:1] + self.radius_m * np.cos(a), pose[:, 1:2] + self.radius_m * np.sin(a)], -1)
+        centre = pose[:, None, :2]
+        return list(np.concatenate([centre, arc, centre], axis=1))
+
+    def event(self, text: str) -> None:
+        self.rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
