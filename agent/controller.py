@@ -247,13 +247,17 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
     if mem.search_ticks_left <= 0:
         u1, rng = _uniform(mem.rng_state)
         u2, rng = _uniform(rng)
-        mem = replace(
-            mem,
-            rng_state=rng,
-            search_v_mps=u1 * p.search_speed_fraction * p.v_max_mps,
-            search_omega_radps=u2 * p.omega_max_radps,
-            search_ticks_left=max(1, round(p.search_hold_s / p.dt_s)),
-        )
+        if p.search == "paper":  # Eq. (8) as printed: a random forward and turn speed, held a while
+            v, w, hold_s = u1 * p.search_speed_fraction * p.v_max_mps, u2 * p.omega_max_radps, p.search_hold_s
+        elif mem.search_omega_radps == 0.0:
+            # scan: a full turn, slowly, shows everything within R; the random extra part of a
+            # turn sends the dash that follows off in a random direction
+            v, w = 0.1 * p.v_max_mps, p.omega_max_radps
+            hold_s = (1.0 + u2) * 2 * math.pi / p.omega_max_radps
+        else:  # then dash: Eq. (8)'s turning alone never leaves the spot
+            v, w, hold_s = p.v_max_mps, 0.0, p.search_dash_s * (0.5 + u1)
+        mem = replace(mem, rng_state=rng, search_v_mps=v, search_omega_radps=w,
+                      search_ticks_left=max(1, round(hold_s / p.dt_s)))
     return mem.search_v_mps, mem.search_omega_radps, replace(mem, search_ticks_left=mem.search_ticks_left - 1)
 
 

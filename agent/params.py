@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 LAWS = ("solved", "paper")
+SEARCHES = ("scan_dash", "paper")
 
 
 @dataclass(frozen=True)
@@ -27,7 +28,7 @@ class ControllerParams:
     omega_max_radps: float = 1.0
     dt_s: float = 0.1  # update cycle T
     leader_speed_mps: float = 1.0
-    k_l_per_s: float = 0.5  # Eq. (10) gain on distance
+    k_l_per_s: float = 1.0  # Eq. (10) gain on distance
     k_phi_per_s: float = 0.5  # Eq. (10) gain on bearing
     offset_d_m: float = 0.3  # control-point offset d of Eq. (9)-(11)
     law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed
@@ -37,7 +38,9 @@ class ControllerParams:
     vfh_window: int = 1  # l of Eq. (14)
     avoid_side_hold_s: float = 3.0  # keep going round on the same side this long after S2
     leader_heading_max_age_ticks: int = 50
-    search_hold_s: float = 4.0  # S1: hold a random (v, omega) this long
+    search: str = "scan_dash"  # S1: "scan_dash" (full turn, then a straight dash) or "paper" (Eq. 8 as printed)
+    search_dash_s: float = 10.0  # mean length of a dash
+    search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
     catchup_speed_factor: float = 1.3  # S1 catch-up: this times the leader speed
     catchup_give_up_s: float = 90.0
@@ -84,6 +87,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append("v_angle must lie in (0, 180) degrees")
     if not 0 < p.fov_rad <= 2 * math.pi:
         problems.append("fov must lie in (0, 360] degrees")
+    if p.search not in SEARCHES:
+        problems.append(f"search must be one of {SEARCHES} (got {p.search!r})")
     if p.law not in LAWS:
         problems.append(f"law must be one of {LAWS} (got {p.law!r})")
     if p.ranger_count < 3 or p.ranger_count % 2 == 0:

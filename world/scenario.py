@@ -46,6 +46,7 @@ class Scenario:
     dead_body: str = "obstacle"
     formed_hold_s: float = 10.0
     params: ControllerParams = field(default_factory=ControllerParams)
+    spawn_poses: tuple = ()  # hand-placed followers (x_m, y_m, heading_rad); the rest are random
 
     @property
     def all_obstacles(self) -> tuple:
@@ -63,7 +64,7 @@ _SCENARIO_KEYS = {"name", "description", "robots", "sensing_radius_m", "time_lim
                   "body_radius_m", "dead_body", "formed_hold_s"}
 _LEADER_KEYS = {"x_m", "y_m", "heading_deg", "speed_mps", "route"}
 _LEG_KEYS = {"after_m", "heading_deg", "turn_rate_radps"}
-_SPAWN_KEYS = {"x_m", "y_m", "min_separation_m"}
+_SPAWN_KEYS = {"x_m", "y_m", "min_separation_m", "poses"}
 _ARENA_KEYS = {"x_m", "y_m"}
 _CIRCLE_KEYS = {"kind", "x_m", "y_m", "radius_m"}
 _RECT_KEYS = {"kind", "x_m", "y_m"}
@@ -152,6 +153,15 @@ def parse_scenario(text: str, source: str) -> Scenario:
             turn_rate_radps=float(r.num(leg, "turn_rate_radps", where, positive=True)),
         ))
 
+    poses = []
+    for i, pz in enumerate(sp.get("poses", [])):
+        if (not isinstance(pz, list) or len(pz) != 3
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in pz)):
+            r.fail(f"spawn.poses[{i}]", f"must be [x_m, y_m, heading_deg], got {pz!r}")
+        poses.append((float(pz[0]), float(pz[1]), math.radians(pz[2])))
+    if len(poses) > robots - 1:
+        r.fail("spawn.poses", f"{len(poses)} poses for {robots - 1} followers")
+
     overrides = {}
     defaults = ControllerParams()
     for k, v in ctl.items():
@@ -210,6 +220,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
         dead_body=dead,
         formed_hold_s=float(r.num(sc, "formed_hold_s", "scenario", 10.0, positive=True)),
         params=params,
+        spawn_poses=tuple(poses),
     )
     return scen
 
@@ -243,7 +254,9 @@ def initial_poses(s: Scenario, seed: int) -> np.ndarray:
     obs = ObstacleArrays.build(s.all_obstacles)
     pose = np.zeros((s.robots, 3))
     pose[0] = (s.leader_x_m, s.leader_y_m, s.leader_heading_rad)
-    placed = 1
+    for i, pz in enumerate(s.spawn_poses):
+        pose[1 + i] = pz
+    placed = 1 + len(s.spawn_poses)
     tries = 0
     while placed < s.robots:
         tries += 1
