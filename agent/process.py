@@ -43,7 +43,8 @@ def fetch_setup(session, scenario_key: str, robot_id: int, wait_s: float) -> dic
     raise TimeoutError(f"no answer on {scenario_key} within {wait_s:g} s")
 
 
-def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float) -> int:
+def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
+        world_timeout_s: float = 5.0) -> int:
     k = keys(run_id)
     stop = threading.Event()
 
@@ -58,12 +59,13 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({exc})")
         return EXIT_NO_WORLD
     try:
-        return _loop(session, robot_id, k, wait_world_s, watchdog_s, stop)
+        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop)
     finally:
         session.close()
 
 
-def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, stop: threading.Event) -> int:
+def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,
+          stop: threading.Event) -> int:
     try:
         setup = fetch_setup(session, k["scenario"], robot_id, wait_world_s)
         params = params_from_dict(setup["params"])
@@ -91,13 +93,14 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     memory = initial_memory(robot_id, robot_id == int(setup["leader"]), int(setup["seed"]))
     instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
     sub = session.declare_subscriber(k["sense"].format(id=robot_id), on_frame)
-    world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness)
+    world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
     cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
     bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
                                        congestion_control=zenoh.CongestionControl.BLOCK)
     token = session.liveliness().declare_token(k["alive"].format(id=robot_id))
-    last_frame = time.monotonic()
+    last_frame = None  # the watchdog arms at the first frame: before it the wheels have never turned
     stopped_wheels = False
+    bad_frames = 0
     code = EXIT_OK
     try:
         while not stop.is_set():
@@ -111,7 +114,13 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 code = EXIT_WORLD_GONE
                 break
             if not payload:
-                if time.monotonic() - last_frame > watchdog_s and not stopped_wheels:
+                quiet_s = time.monotonic() - last_frame if last_frame is not None else 0.0
+                if quiet_s > world_timeout_s:
+                    # a SIGKILLed world takes its router with it: no liveliness DELETE can reach us
+                    log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s): wheels stopped, exiting")
+                    code = EXIT_WORLD_GONE
+                    break
+                if quiet_s > watchdog_s and not stopped_wheels:
                     stopped_wheels = True  # no frames: stop the wheels (the world holds v = 0)
                     cmd_pub.put(pack_command(STOP, instance))
                     log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
@@ -119,14 +128,18 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
             try:
                 obs = unpack_observation(payload)
             except WireError as exc:
-                log(robot_id, f"ignored a bad sensor frame: {exc}")
+                bad_frames += 1
+                if bad_frames == 1:
+                    log(robot_id, f"ignored a bad sensor frame: {exc} [further ones are counted, not shown]")
                 continue
             last_frame = time.monotonic()
             stopped_wheels = False
             cmd, bc, memory = decide(obs, memory, params)
-            bc_pub.put(pack_broadcast(obs.tick, bc))
+            bc_pub.put(pack_broadcast(obs.tick, bc, instance))
             cmd_pub.put(pack_command(cmd, instance))
     finally:
+        if bad_frames:
+            log(robot_id, f"ignored {bad_frames} bad sensor frames in all")
         token.undeclare()
         sub.undeclare()
         world_sub.undeclare()
@@ -142,10 +155,13 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     ap.add_argument("--wait-world", type=float, default=10.0, help="seconds to wait for the world (default 10)")
     ap.add_argument("--watchdog", type=float, default=1.0,
                     help="stop the wheels after this many seconds without a sensor frame (default 1)")
+    ap.add_argument("--world-timeout", type=float, default=5.0,
+                    help="exit after this many seconds without a sensor frame once running (default 5)")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("RUST_LOG", "error")
-    return run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world, args.watchdog)
+    return run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world, args.watchdog,
+               args.world_timeout)

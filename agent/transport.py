@@ -21,6 +21,7 @@ def keys(run_id: str) -> dict[str, str]:
         "alive": root + "/alive/{id}",
         "alive_all": root + "/alive/*",
         "world_alive": root + "/alive/world",
+        "logger_alive": root + "/alive/logger",
         "state": root + "/world/state",
         "scenario": root + "/world/scenario",
     }

@@ -134,31 +134,27 @@ def _number(obj: dict, key: str, what: str, *, integer: bool = False, finite: bo
     return val
 
 
-def pack_command(c: Command, instance: int | None = None) -> bytes:
-    obj = {"tick": c.tick, "v_mps": c.v_mps, "omega_radps": c.omega_radps}
-    if instance is not None:
-        obj["instance"] = instance
-    return pack(obj)
+def pack_command(c: Command, instance: int) -> bytes:
+    return pack({"tick": c.tick, "v_mps": c.v_mps, "omega_radps": c.omega_radps, "instance": instance})
 
 
-def unpack_command(payload: bytes) -> tuple[Command, int | None]:
-    """The command and the sender's process instance number (None if absent)."""
+def unpack_command(payload: bytes) -> tuple[Command, int]:
+    """The command and the sender's process instance number (tells two processes with one id apart)."""
     obj = _unpack_map(payload, "cmd")
     cmd = Command(
         tick=_number(obj, "tick", "cmd", integer=True),
         v_mps=_number(obj, "v_mps", "cmd"),
         omega_radps=_number(obj, "omega_radps", "cmd"),
     )
-    inst = obj.get("instance")
-    return cmd, inst if isinstance(inst, int) and not isinstance(inst, bool) else None
+    return cmd, _number(obj, "instance", "cmd", integer=True)
 
 
 def broadcast_to_dict(b: Broadcast) -> dict:
     return {n: getattr(b, n) for n in BROADCAST_FIELDS}
 
 
-def pack_broadcast(tick: int, b: Broadcast) -> bytes:
-    return pack({"tick": tick, **broadcast_to_dict(b)})
+def pack_broadcast(tick: int, b: Broadcast, instance: int) -> bytes:
+    return pack({"tick": tick, "instance": instance, **broadcast_to_dict(b)})
 
 
 def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
@@ -172,9 +168,11 @@ def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
     return Broadcast(**vals)
 
 
-def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast]:
+def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast, int]:
+    """(tick, broadcast, sender's process instance number)."""
     obj = _unpack_map(payload, "bcast")
-    return _number(obj, "tick", "bcast", integer=True), broadcast_from_dict(obj)
+    return (_number(obj, "tick", "bcast", integer=True), broadcast_from_dict(obj),
+            _number(obj, "instance", "bcast", integer=True))
 
 
 def pack_observation(o: Observation) -> bytes:
@@ -207,10 +205,20 @@ def unpack_observation(payload: bytes) -> Observation:
             inbox=inbox,
             rangers_m=np.asarray(obj["rangers_m"], dtype=float),
         )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise WireError(f"sense: malformed frame ({exc})") from None
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        raise WireError(f"sense: malformed frame ({type(exc).__name__})") from None
     if not (len(obs.seen_id) == len(obs.seen_range_m) == len(obs.seen_bearing_rad)):
         raise WireError("sense: seen arrays differ in length")
     if len({len(getattr(inbox, n)) for n in BROADCAST_FIELDS}) != 1:
         raise WireError("sense: inbox arrays differ in length")
+    if any(a.ndim != 1 for a in (obs.seen_id, obs.seen_range_m, obs.rangers_m, *(getattr(inbox, n) for n in
+                                                                                  BROADCAST_FIELDS))):
+        raise WireError("sense: arrays must be flat lists")
+    finite = [obs.seen_range_m, obs.seen_bearing_rad, obs.rangers_m, inbox.heading_rad, inbox.v_mps,
+              inbox.omega_radps]
+    if not (math.isfinite(obs.time_s) and math.isfinite(obs.heading_rad) and all(np.isfinite(a).all() for a in finite)
+            and not np.isinf(inbox.leader_heading_rad).any()):
+        raise WireError("sense: a value is not finite")
+    if len(obs.rangers_m) == 0 or (obs.seen_range_m < 0).any():
+        raise WireError("sense: no rangers, or a negative range")
     return obs

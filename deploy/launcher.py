@@ -123,6 +123,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     code = EXIT_OK
     summary = None
     try:
+        if record:
+            world_args.append("--wait-logger")
         world = swarm.spawn("world", world_args, inherit_stderr=True)
         if record:
             swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,

@@ -36,6 +36,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
         sub = session.declare_subscriber(k["state"], lambda s: queue.append(s.payload.to_bytes()))
         wsub = session.liveliness().declare_subscriber(
             k["world_alive"], lambda s: world_gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
+        token = session.liveliness().declare_token(k["logger_alive"])  # the world may wait for this
         got_static = False
         deadline = time.monotonic() + wait_s
         while not got_static and time.monotonic() < deadline and not stop.is_set():
@@ -63,6 +64,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
             if time.monotonic() - last_flush > FLUSH_EVERY_S:
                 log.rec.flush()
                 last_flush = time.monotonic()
+        token.undeclare()
         sub.undeclare()
         wsub.undeclare()
     finally:

@@ -50,9 +50,7 @@ class Inbox:
             except WireError as exc:
                 self.count(f"malformed_{kind}", f"{key}: {exc}")
 
-    def _claim(self, rid: int, instance: int | None, key: str) -> bool:
-        if instance is None:
-            return True
+    def _claim(self, rid: int, instance: int, key: str) -> bool:
         known = self.instance.setdefault(rid, instance)
         if known != instance:
             self.count("duplicate_id", f"{key}: a second process claims robot {rid}")
@@ -83,7 +81,9 @@ class Inbox:
         self.cmd[rid] = (cmd, arrival)
 
     def _bcast(self, rid: int, payload: bytes, tick: int) -> None:
-        btick, b = unpack_broadcast(payload)
+        btick, b, instance = unpack_broadcast(payload)
+        if not self._claim(rid, instance, f"agent/{rid}/bcast"):
+            return
         if b.sender_id != rid:
             self.count("id_mismatch", f"agent/{rid}/bcast claims sender {b.sender_id}")
             return

@@ -75,6 +75,7 @@ class World:
         self.lively: list = []  # (kind, id) liveliness changes from the Zenoh thread
         self.session = zenoh.open(router_config(listen))
         self.missed_ticks = 0
+        self.logger_up = False
         self.latency_ms: list[float] = []
         self.late_cmds = 0
         self.expected_cmds = 0
@@ -87,7 +88,12 @@ class World:
         return cb
 
     def _on_alive(self, sample):
-        rid = id_from_key(str(sample.key_expr), self.k["root"])
+        key = str(sample.key_expr)
+        if key == self.k["logger_alive"]:
+            self.logger_up = sample.kind == zenoh.SampleKind.PUT
+            self.wake.set()
+            return
+        rid = id_from_key(key, self.k["root"])
         if rid is not None:
             self.lively.append((sample.kind == zenoh.SampleKind.PUT, rid))
             self.wake.set()
@@ -125,13 +131,16 @@ class World:
                 changes.append((up, rid))
         return changes
 
-    def wait_for_robots(self, timeout_s: float) -> list[int]:
-        """Block until every expected robot holds its token; returns the missing ids on timeout."""
+    def wait_for_robots(self, timeout_s: float, logger: bool = False) -> list:
+        """Block until every expected robot (and the logger, if asked) holds its token; returns what is
+        missing on timeout."""
         deadline = time.monotonic() + timeout_s
         last_note = 0.0
         while not self.stop.is_set():
             self._liveliness()
             missing = sorted(set(range(self.n)) - self.tokens)
+            if logger and not self.logger_up:
+                missing.append("logger")
             if not missing:
                 return []
             now = time.monotonic()
@@ -142,7 +151,7 @@ class World:
                 last_note = now
             self.wake.wait(0.1)
             self.wake.clear()
-        return sorted(set(range(self.n)) - self.tokens)
+        return missing
 
     def run(self, duration_s: float | None, progress=None) -> dict:
         s, cfg = self.s, self.cfg
@@ -253,6 +262,7 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
     ap.add_argument("--run-id", default="default")
     ap.add_argument("--wait-robots", type=float, default=60.0, help="seconds to wait for every robot before tick 0")
+    ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
     ap.add_argument("--tick-timeout", type=float, default=2.0,
                     help="lockstep: seconds to wait for a robot's command before holding it still")
     ap.add_argument("--summary-out", help="write the JSON summary to this file")
@@ -291,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
                    enabled=sys.stderr.isatty() and not args.quiet)
     try:
         world.open()
-        missing = world.wait_for_robots(args.wait_robots)
+        missing = world.wait_for_robots(args.wait_robots, logger=args.wait_logger)
         if missing and not world.stop.is_set():
             shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
             print(f"world: error: robots did not come up within {args.wait_robots:g} s: missing ids {shown}",

@@ -1,0 +1,32 @@
+"""Helpers for tests that start real processes."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+
+def pids_with(text: str) -> list[int]:
+    """Live processes whose command line contains text (zombies excluded)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        if text in cmd and ") Z " not in stat:
+            out.append(int(d.name))
+    return out
+
+
+def wait_until(pred, timeout_s: float, step_s: float = 0.1) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step_s)
+    return bool(pred())

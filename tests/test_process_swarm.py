@@ -1,0 +1,180 @@
+"""Every robot its own process over Zenoh: equivalence, clean exits, signals, garbage."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import zenoh
+
+from agent.transport import client_config
+from deploy.launcher import free_port
+from tests.procs import pids_with, wait_until
+from world.engine import run_inproc
+from world.scenario import load_scenario
+
+
+def _run(vform, env, tmp_path, *args, timeout=300):
+    port = free_port()
+    run_id = f"t{port}"
+    cmd = [*vform, "run", *args, "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+           "--runs-dir", str(tmp_path), "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
+    return out, run_id
+
+
+def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
+    out, run_id = _run(vform, env, tmp_path, "obstacles", "--seed", "3", "--duration", "40", "--no-record")
+    assert out.returncode == 0, out.stderr
+    zen = json.loads(out.stdout)
+    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0)
+    assert zen["mode"] == "lockstep"
+    assert zen["final_poses"] == ref["final_poses"]  # exactly, not approximately
+    assert zen["formed_at_s"] == ref["formed_at_s"] and zen["contacts"] == ref["contacts"]
+    assert zen["processes_started"] == 8 and zen["processes_left"] == 0
+    assert zen["bad_messages"] == {} and zen["missed_ticks"] == 0
+    assert not pids_with(run_id)
+
+
+def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):
+    out, run_id = _run(vform, env, tmp_path, "turn", "--seed", "1", "--duration", "3")
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert s["processes_started"] == 31 + 2  # robots, world, logger
+    assert s["processes_left"] == 0 and s["alive"] == 31
+    assert not pids_with(run_id)
+    run_dir = tmp_path / run_id
+    for name in ("summary.json", "run.rrd", "trajectories.png"):
+        assert (run_dir / name).stat().st_size > 0
+
+
+def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
+    port = free_port()
+    run_id = f"int{port}"
+    p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+                          "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env)
+    # wait until the swarm is up and ticking (the world writes trail only at the end, so watch processes)
+    assert wait_until(lambda: len(pids_with(run_id)) >= 33, 60), "swarm did not start"
+    time.sleep(3.0)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    s = json.loads(stdout)
+    assert s["interrupted"] and s["processes_left"] == 0 and s["sim_time_s"] > 0
+    assert wait_until(lambda: not pids_with(run_id), 5)
+
+
+def test_robot_without_world_exits_with_a_clear_message(env):
+    port = free_port()
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-m", "agent", "--id", "0", "--connect", f"tcp/127.0.0.1:{port}",
+                          "--wait-world", "1"], capture_output=True, text=True, env=env, timeout=30)
+    assert out.returncode == 3
+    assert "no world" in out.stderr and f"127.0.0.1:{port}" in out.stderr
+    assert time.monotonic() - t0 < 15
+
+
+def test_port_in_use_is_a_clear_error(vform, env, tmp_path):
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.listen()
+        port = sock.getsockname()[1]
+        out = subprocess.run([*vform, "run", "obstacles", "--listen", f"tcp/127.0.0.1:{port}",
+                              "--runs-dir", str(tmp_path)], capture_output=True, text=True, env=env, timeout=30)
+    assert out.returncode == 2 and "cannot listen" in out.stderr and str(port) in out.stderr
+
+
+def _garbage(rng: random.Random) -> bytes:
+    choices = [
+        lambda: rng.randbytes(rng.randint(0, 40)),
+        lambda: msgpack.packb({"tick": 5, "v_mps": 1.0})[: rng.randint(1, 10)],  # truncated
+        lambda: msgpack.packb([1, 2, 3]),
+        lambda: msgpack.packb({"tick": "x", "v_mps": "fast", "omega_radps": None, "instance": 1}),
+        lambda: msgpack.packb({"tick": 3, "v_mps": float("nan"), "omega_radps": float("inf"), "instance": 7}),
+        lambda: msgpack.packb({"tick": 10**9, "v_mps": 99.0, "omega_radps": -99.0, "instance": 7}),
+        lambda: msgpack.packb({"tick": 0, "sender_id": 999, "heading_rad": 0.0, "role": 9, "instance": 7}),
+        lambda: msgpack.packb({"tick": 1, "seen": [[1], [2.0]], "inbox": {}, "rangers_m": "no"}),
+        lambda: msgpack.packb({"tick": 1, "time_s": 0.1, "heading_rad": float("nan"), "seen": [[], [], []],
+                               "inbox": {}, "rangers_m": []}),
+    ]
+    return rng.choice(choices)()
+
+
+def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
+    """Thousands of malformed messages on every key: the run completes exactly as a clean one,
+    and the garbage is counted per kind."""
+    port = free_port()
+    run_id = f"fz{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    summary_path = tmp_path / "summary.json"
+    procs = [subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--seed", "3", "--duration", "40",
+                               "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path), "--quiet"],
+                              env=env, stderr=subprocess.PIPE, text=True)]
+    procs += [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
+                               env=env, stderr=subprocess.DEVNULL) for i in range(7)]
+    rng = random.Random(1)
+    sent = 0
+    root = f"vform/{run_id}"
+    keys = [f"{root}/agent/{i}/{k}" for i in (*range(7), 999) for k in ("cmd", "bcast", "sense")]
+    keys += [f"{root}/agent/x/cmd", f"{root}/world/state", f"{root}/agent/3"]
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
+            time.sleep(1.0)
+            tok = z.liveliness().declare_token(f"{root}/alive/abc")
+            deadline = time.monotonic() + 120
+            while procs[0].poll() is None and time.monotonic() < deadline:
+                for _ in range(200):
+                    z.put(rng.choice(keys), _garbage(rng))
+                    sent += 1
+                # a second process claiming live robot 2, with well-formed messages
+                z.put(f"{root}/agent/2/cmd", msgpack.packb({"tick": 0, "v_mps": 1.0, "omega_radps": 0.0,
+                                                           "instance": 12345}))
+                sent += 1
+            tok.undeclare()
+        assert procs[0].wait(timeout=60) == 0, procs[0].stderr.read()
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert sent > 2000
+    s = json.loads(summary_path.read_text())
+    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0)
+    assert s["final_poses"] == ref["final_poses"]  # the garbage changed nothing
+    bad = s["bad_messages"]
+    for kind in ("malformed_cmd", "malformed_bcast", "unknown_id", "duplicate_id"):
+        assert bad.get(kind, 0) > 0, bad
+    assert sum(bad.values()) > 1000
+    assert not pids_with(run_id)
+
+
+def test_world_killed_robots_stop_and_exit(env):
+    port = free_port()
+    run_id = f"wd{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    world = subprocess.Popen([sys.executable, "-m", "world", "turn", "--listen", ep, "--run-id", run_id, "--quiet"],
+                             env=env, stderr=subprocess.DEVNULL)
+    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
+                               env=env, stderr=subprocess.PIPE, text=True) for i in range(31)]
+    try:
+        time.sleep(8.0)
+        os.kill(world.pid, signal.SIGKILL)
+        world.wait(timeout=10)
+        t0 = time.monotonic()
+        for r in robots:
+            r.wait(timeout=20)
+        assert time.monotonic() - t0 < 10  # watchdog 1 s, world timeout 5 s
+        assert all(r.returncode == 4 for r in robots), [r.returncode for r in robots]
+        assert "world gone" in robots[0].stderr.read()
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+                p.wait()

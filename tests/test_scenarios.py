@@ -1,0 +1,155 @@
+"""The in-process engine on the paper's scenarios, strict scenario files, and the sim CLI."""
+
+import json
+import math
+import subprocess
+import textwrap
+
+import numpy as np
+import pytest
+
+from agent.geometry import wrap_angle
+from agent.params import safety_coefficient
+from world.engine import run_inproc
+from world.scenario import ScenarioError, builtin_names, load_scenario, parse_scenario
+from world.shapes import Circle, Rect
+
+STRAIGHT = textwrap.dedent("""
+    [scenario]
+    name = "straight"
+    robots = 3
+    time_limit_s = 90.0
+    [leader]
+    x_m = 0.0
+    y_m = 0.0
+    heading_deg = 90.0
+    [spawn]
+    x_m = [-30.0, 30.0]
+    y_m = [-30.0, 0.0]
+    # a few metres off the two slots (behind-left and behind-right of the leader), headings off by 20 deg
+    poses = [[-6.0, -5.5, 110.0], [3.0, -3.0, 70.0]]
+""")
+
+
+def test_straight_line_forms_from_a_hand_placed_start():
+    s = parse_scenario(STRAIGHT, "straight.toml")
+    summary, _ = run_inproc(s, seed=0)
+    assert summary["success"], summary
+    assert summary["formed_at_s"] < 30.0
+    assert summary["left"] == 1 and summary["right"] == 1
+    assert summary["contacts"] == 0
+    # the V is really there: each follower at l_d behind its target at +-130 deg
+    p = {i: (x, y, a) for i, x, y, a in summary["final_poses"]}
+    for i in (1, 2):
+        dx, dy = p[i][0] - p[0][0], p[i][1] - p[0][1]
+        assert math.hypot(dx, dy) == pytest.approx(6.0, abs=0.9)
+        assert abs(abs(math.degrees(wrap_angle(math.atan2(dy, dx) - p[0][2]))) - 130.0) < 15.0
+
+
+def test_obstacles_forms_for_most_seeds_without_contacts():
+    """Measured rate on seeds 0-5 (see README for the 20-seed figure): at least 4 of 6 form,
+    and every run that forms has zero contacts."""
+    s = load_scenario("obstacles")
+    results = [run_inproc(s, seed)[0] for seed in range(6)]
+    ok = [r for r in results if r["success"]]
+    assert len(ok) >= 4, [(r["seed"], r["in_slot"]) for r in results]
+    assert all(r["contacts"] == 0 for r in ok)
+    assert all(r["formed_at_s"] >= r["settled_at_s"] for r in ok)  # re-formed after the obstacles
+
+
+def test_same_seed_same_run_other_seed_other_run():
+    s = load_scenario("obstacles")
+    a, _ = run_inproc(s, 3, duration_s=40.0)
+    b, _ = run_inproc(s, 3, duration_s=40.0)
+    c, _ = run_inproc(s, 4, duration_s=40.0)
+    assert a["final_poses"] == b["final_poses"]
+    assert a["final_poses"] != c["final_poses"]
+
+
+def test_builtin_scenarios_load_and_satisfy_eq18():
+    assert builtin_names() == ["large", "obstacles", "turn"]
+    for name, robots in (("obstacles", 7), ("turn", 31), ("large", 201)):
+        s = load_scenario(name)
+        assert s.robots == robots
+        assert safety_coefficient(s.params) > 1.0
+
+
+def test_obstacle_layout_is_the_designed_one():
+    """DESIGN section 4: at least four obstacles 4-8 m across in y in [-20, 30], gaps >= 2 d_s."""
+    s = load_scenario("obstacles")
+    assert len(s.obstacles) >= 4
+    boxes = []
+    for o in s.obstacles:
+        if isinstance(o, Circle):
+            size = 2 * o.radius_m
+            boxes.append(("c", o))
+            assert -20 <= o.y_m - o.radius_m and o.y_m + o.radius_m <= 30
+        else:
+            size = max(o.x_max_m - o.x_min_m, o.y_max_m - o.y_min_m)
+            boxes.append(("r", o))
+            assert -20 <= o.y_min_m and o.y_max_m <= 30
+        assert 4.0 <= size <= 8.0
+    # gap between two shapes, sampled on their outlines (good to a few cm)
+    def outline(o):
+        if isinstance(o, Circle):
+            t = np.linspace(0, 2 * np.pi, 400)
+            return np.c_[o.x_m + o.radius_m * np.cos(t), o.y_m + o.radius_m * np.sin(t)]
+        assert isinstance(o, Rect)
+        xs = np.linspace(o.x_min_m, o.x_max_m, 100)
+        ys = np.linspace(o.y_min_m, o.y_max_m, 100)
+        return np.r_[np.c_[xs, np.full(100, o.y_min_m)], np.c_[xs, np.full(100, o.y_max_m)],
+                     np.c_[np.full(100, o.x_min_m), ys], np.c_[np.full(100, o.x_max_m), ys]]
+    pts = [outline(o) for _, o in boxes]
+    for i in range(len(pts)):
+        for j in range(i + 1, len(pts)):
+            gap = np.min(np.hypot(pts[i][:, None, 0] - pts[j][None, :, 0], pts[i][:, None, 1] - pts[j][None, :, 1]))
+            assert gap >= 2 * s.params.safe_distance_m - 0.1
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("[scenario]\nname='x'\nrobots=3\nspeed=1\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n",
+     "scenario.speed: unknown key"),
+    ("[scenario]\nname='x'\nrobots=1\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n", "scenario.robots"),
+    ("[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[1,0]\ny_m=[0,1]\n", "spawn.x_m"),
+    ("[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n[controller]\nv_max_mps=3.0\n"
+     "omega_max_radps=0.5\n", "Eq. (18)"),
+    ("[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n[[obstacles]]\nkind='cone'\n",
+     "obstacles[0].kind"),
+    ("[scenario]\nname='x'\nrobots=3\n[leader]\nheading_deg='north'\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n",
+     "leader.heading_deg"),
+    ("[scenario\n", "not valid TOML"),
+])
+def test_bad_scenarios_name_the_file_and_key(text, needle):
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(text, "my.toml")
+    assert str(exc.value).startswith("my.toml") and needle in str(exc.value)
+
+
+def test_unknown_scenario_and_missing_file():
+    with pytest.raises(ScenarioError, match="unknown scenario 'nope'"):
+        load_scenario("nope")
+    with pytest.raises(ScenarioError, match="missing.toml"):
+        load_scenario("missing.toml")
+
+
+def test_sim_cli_json_is_one_object_with_the_summary_keys(vform, env):
+    out = subprocess.run([*vform, "sim", "obstacles", "--seed", "2", "--duration", "5", "--json"],
+                         capture_output=True, text=True, env=env, timeout=120, check=True)
+    obj = json.loads(out.stdout)  # exactly one object: any extra output fails this
+    for key in ("scenario", "seed", "robots", "mode", "success", "formed_at_s", "sim_time_s", "dt_s", "wall_time_s",
+                "robot_steps_per_s", "contacts", "min_separation_m", "left", "right", "alive", "final_poses"):
+        assert key in obj
+    assert obj["mode"] == "inproc" and obj["seed"] == 2 and obj["sim_time_s"] == pytest.approx(5.0)
+    assert len(obj["final_poses"]) == 7 and len(obj["final_poses"][0]) == 4
+
+
+def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):
+    out = subprocess.run([*vform, "sim", "nope"], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "nope" in out.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario]\nname='x'\nrobots=3\nfoo=1\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n")
+    out = subprocess.run([*vform, "sim", str(bad)], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "bad.toml" in out.stderr and "scenario.foo" in out.stderr
+    out = subprocess.run([*vform, "sim", "obstacles", "--radius", "-3"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 2 and "--radius" in out.stderr
