@@ -8,7 +8,7 @@ positions or the world.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,6 +66,10 @@ class Memory:
     avoid_side_ticks: int = 0
 
 
+def _nz(mask: np.ndarray) -> np.ndarray:
+    return mask.nonzero()[0]
+
+
 def initial_memory(robot_id: int, is_leader: bool, seed: int) -> Memory:
     """A robot's memory at power-on; its random generator is seeded by run seed and id."""
     return Memory(
@@ -111,7 +115,7 @@ def join_seen_and_heard(obs: Observation) -> Neighbours:
         ids_sorted = inbox.sender_id[order]
         pos = np.minimum(np.searchsorted(ids_sorted, obs.seen_id), len(ids_sorted) - 1)
         ok = ids_sorted[pos] == obs.seen_id
-        seen = np.flatnonzero(ok)
+        seen = _nz(ok)
         heard = order[pos[ok]]
     return Neighbours(
         id=obs.seen_id[seen],
@@ -138,7 +142,7 @@ def fsm_input(rangers_m: np.ndarray, seen_count: int, safe_distance_m: float) ->
 def relay_leader_heading(mem: Memory, nb: Neighbours, max_age_ticks: int) -> tuple[float, int]:
     """DESIGN 3.4: take the freshest heard leader heading, one tick older; forget it past max age."""
     heading, age = mem.leader_heading_rad, (mem.leader_age_ticks + 1 if mem.leader_age_ticks >= 0 else -1)
-    known = np.flatnonzero((nb.leader_age_ticks >= 0) & np.isfinite(nb.leader_heading_rad))
+    known = _nz((nb.leader_age_ticks >= 0) & np.isfinite(nb.leader_heading_rad))
     if len(known):
         k = known[np.argmin(nb.leader_age_ticks[known])]
         cand = int(nb.leader_age_ticks[k]) + 1
@@ -153,12 +157,12 @@ def choose_role(role: int, own_heading_rad: float, nb: Neighbours) -> int:
     """DESIGN 3.5: from the leader's bearing minus heading error, else copy the nearest; kept once taken."""
     if role != NO_ROLE:
         return role
-    lead = np.flatnonzero(nb.role == LEADER)
+    lead = _nz(nb.role == LEADER)
     if len(lead):
         k = lead[0]
         side = wrap_angle(nb.bearing_rad[k] - (nb.heading_rad[k] - own_heading_rad))
         return LEFT if side < 0 else RIGHT
-    sided = np.flatnonzero((nb.role == LEFT) | (nb.role == RIGHT))
+    sided = _nz((nb.role == LEFT) | (nb.role == RIGHT))
     if len(sided):
         return int(nb.role[sided[np.argmin(nb.range_m[sided])]])
     return NO_ROLE
@@ -178,13 +182,13 @@ def choose_target(
     forward = nb.range_m * np.cos(nb.bearing_rad + own_heading_rad - leader_heading_rad)
     ahead = forward > ahead_margin_m
     if role in (LEFT, RIGHT):
-        same = np.flatnonzero(ahead & (nb.role == role))
+        same = _nz(ahead & (nb.role == role))
         if len(same):
             return int(same[np.argmin(nb.range_m[same])])
-    lead = np.flatnonzero(nb.role == LEADER)
+    lead = _nz(nb.role == LEADER)
     if len(lead):
         return int(lead[0])
-    informed = np.flatnonzero(ahead & (nb.leader_age_ticks >= 0))
+    informed = _nz(ahead & (nb.leader_age_ticks >= 0))
     if len(informed):
         return int(informed[np.argmin(nb.range_m[informed])])
     return None
@@ -215,7 +219,7 @@ def _clip(v: float, omega: float, p: ControllerParams) -> tuple[float, float]:
 
 
 def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps: float,
-           p: ControllerParams) -> tuple[float, float, Memory]:
+           p: ControllerParams) -> tuple[float, float, dict]:
     half = (p.ranger_count - 1) // 2
     side = mem.avoid_side if mem.avoid_side_ticks > 0 and mem.is_leader else 0
     v, omega, k_s = avoidance_command(
@@ -224,14 +228,15 @@ def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps:
     )
     if k_s:
         side = 1 if k_s > 0 else -1
-    return v, omega, replace(mem, avoid_side=side, avoid_side_ticks=round(p.avoid_side_hold_s / p.dt_s))
+    return v, omega, {"avoid_side": side, "avoid_side_ticks": round(p.avoid_side_hold_s / p.dt_s)}
 
 
-def _age_avoid_side(mem: Memory) -> Memory:
-    return replace(mem, avoid_side_ticks=mem.avoid_side_ticks - 1) if mem.avoid_side_ticks > 0 else mem
+def _evolve(mem: Memory, updates: dict) -> Memory:
+    """One new Memory per decision (dataclasses.replace per change was the controller's top cost)."""
+    return Memory(**{**mem.__dict__, **updates})
 
 
-def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, Memory]:
+def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
     lost_s = mem.lost_ticks * p.dt_s
     if math.isfinite(mem.last_leader_heading_rad) and lost_s < p.catchup_give_up_s:
@@ -239,12 +244,13 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         near = math.hypot(mem.swarm_dx_m, mem.swarm_dy_m) < p.rendezvous_radius_m if math.isfinite(
             mem.swarm_dx_m) else False
         if near or lost_s % p.catchup_scan_period_s > p.catchup_scan_period_s - scan_s:
-            return 0.2 * p.leader_speed_mps, p.omega_max_radps, mem  # a full turn shows the blind zone
+            return 0.2 * p.leader_speed_mps, p.omega_max_radps, {}  # a full turn shows the blind zone
         goal = (math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) if math.isfinite(mem.swarm_dx_m)
                 else mem.last_leader_heading_rad)
         v, w = _steer(float(wrap_angle(goal - obs.heading_rad)), p.catchup_speed_factor * p.leader_speed_mps, p)
-        return v, w, mem
-    if mem.search_ticks_left <= 0:
+        return v, w, {}
+    ticks_left = mem.search_ticks_left
+    if ticks_left <= 0:
         u1, rng = _uniform(mem.rng_state)
         u2, rng = _uniform(rng)
         if p.search == "paper":  # Eq. (8) as printed: a random forward and turn speed, held a while
@@ -256,9 +262,9 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
             hold_s = (1.0 + u2) * 2 * math.pi / p.omega_max_radps
         else:  # then dash: Eq. (8)'s turning alone never leaves the spot
             v, w, hold_s = p.v_max_mps, 0.0, p.search_dash_s * (0.5 + u1)
-        mem = replace(mem, rng_state=rng, search_v_mps=v, search_omega_radps=w,
-                      search_ticks_left=max(1, round(hold_s / p.dt_s)))
-    return mem.search_v_mps, mem.search_omega_radps, replace(mem, search_ticks_left=mem.search_ticks_left - 1)
+        ticks_left = max(1, round(hold_s / p.dt_s))
+        return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w, "search_ticks_left": ticks_left - 1}
+    return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": ticks_left - 1}
 
 
 def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int | None, ref: float,
@@ -289,15 +295,17 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
         else:
             route_h = float(wrap_angle(route_h + math.copysign(turn, to_go)))
     err = float(wrap_angle(route_h - obs.heading_rad))
-    mem = _age_avoid_side(mem)
+    upd = {"avoid_side_ticks": mem.avoid_side_ticks - 1} if mem.avoid_side_ticks > 0 else {}
     if fsm_input(obs.rangers_m, 1, p.safe_distance_m) == I2_TOO_CLOSE:
         state = S2_AVOID
-        v, omega, mem = _avoid(obs, mem, err, p.leader_speed_mps, p)
+        v, omega, more = _avoid(obs, mem, err, p.leader_speed_mps, p)
+        upd.update(more)
     else:
         state = S3_FORM
         v, omega = _steer(err, p.leader_speed_mps, p)
     v, omega = _clip(v, omega, p)
-    mem = replace(mem, state=state, odometry_m=odometry, route_heading_rad=route_h, leg_index=leg, last_v_mps=v)
+    mem = _evolve(mem, {**upd, "state": state, "odometry_m": odometry, "route_heading_rad": route_h,
+                        "leg_index": leg, "last_v_mps": v})
     bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET)
     return Command(obs.tick, v, omega), bc, mem
 
@@ -323,27 +331,28 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         if role != NO_ROLE:
             desired_phi = p.desired_bearing_rad(role)
     elif len(nb.id):
-        front = np.flatnonzero(np.abs(nb.bearing_rad) < 0.5 * math.pi)
+        front = _nz(np.abs(nb.bearing_rad) < 0.5 * math.pi)
         pool = front if len(front) else np.arange(len(nb.id))
         target = int(pool[np.argmin(nb.range_m[pool])])
 
     inp = fsm_input(obs.rangers_m, len(obs.seen_id), p.safe_distance_m)
     sdx, sdy = _swarm_estimate(obs, mem, nb, target, ref, p)
-    mem = replace(
-        _age_avoid_side(mem),
-        swarm_dx_m=sdx,
-        swarm_dy_m=sdy,
-        role=role,
-        leader_heading_rad=lh,
-        leader_age_ticks=lage,
-        last_leader_heading_rad=lh if informed else mem.last_leader_heading_rad,
-        lost_ticks=mem.lost_ticks + 1 if inp == I1_NOBODY else 0,
-        target_id=int(nb.id[target]) if target is not None else NO_TARGET,
-    )
+    mem = _evolve(mem, {
+        "avoid_side_ticks": max(0, mem.avoid_side_ticks - 1),
+        "swarm_dx_m": sdx,
+        "swarm_dy_m": sdy,
+        "role": role,
+        "leader_heading_rad": lh,
+        "leader_age_ticks": lage,
+        "last_leader_heading_rad": lh if informed else mem.last_leader_heading_rad,
+        "lost_ticks": mem.lost_ticks + 1 if inp == I1_NOBODY else 0,
+        "target_id": int(nb.id[target]) if target is not None else NO_TARGET,
+    })
+    upd = {}
 
     if inp == I1_NOBODY:
         state = S1_SEARCH
-        v, omega, mem = _search(obs, mem, p)
+        v, omega, upd = _search(obs, mem, p)
     elif inp == I2_TOO_CLOSE:
         state = S2_AVOID
         if target is not None:
@@ -352,12 +361,12 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             desired = float(wrap_angle(math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) - obs.heading_rad))
         else:
             desired = float(wrap_angle(ref - obs.heading_rad)) if math.isfinite(ref) else 0.0
-        v, omega, mem = _avoid(obs, mem, desired, p.v_max_mps, p)
+        v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM
         if target is None and not informed and math.isfinite(ref):
             state = S1_SEARCH  # stale and nobody ahead: the swarm is elsewhere, catch up
-            v, omega, mem = _search(obs, mem, p)
+            v, omega, upd = _search(obs, mem, p)
         elif target is not None:
             rel = relative_to_target(
                 float(nb.range_m[target]), float(nb.bearing_rad[target]),
@@ -371,6 +380,6 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             v, omega = _steer(float(wrap_angle(lh - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
 
     v, omega = _clip(v, omega, p)
-    mem = replace(mem, state=state, last_v_mps=v)
+    mem = _evolve(mem, {**upd, "state": state, "last_v_mps": v})
     bc = Broadcast(mem.robot_id, obs.heading_rad, role, lh, lage, v, omega, state, mem.target_id)
     return Command(obs.tick, v, omega), bc, mem
