@@ -181,11 +181,14 @@ def choose_target(
         return None
     forward = nb.range_m * np.cos(nb.bearing_rad + own_heading_rad - leader_heading_rad)
     ahead = forward > ahead_margin_m
+    lead = _nz(nb.role == LEADER)
+    if len(lead):
+        # the arms trail the apex: a member in front of the leader is nobody's target
+        ahead &= forward < forward[lead[0]] - ahead_margin_m
     if role in (LEFT, RIGHT):
         same = _nz(ahead & (nb.role == role))
         if len(same):
             return int(same[np.argmin(nb.range_m[same])])
-    lead = _nz(nb.role == LEADER)
     if len(lead):
         return int(lead[0])
     informed = _nz(ahead & (nb.leader_age_ticks >= 0))
@@ -200,12 +203,13 @@ def side_of_target(nb: Neighbours, k: int, own_heading_rad: float, leader_headin
     return LEFT if lateral < 0 else RIGHT  # target to my right -> I am on the left
 
 
-def _slot_bearing(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float, l_d: float) -> float:
-    """Bearing (own frame) of the follower's slot: target position plus l_d at phi_d in its frame."""
+def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float,
+                   l_d: float) -> tuple[float, float]:
+    """The follower's slot in its own frame: target position plus l_d at phi_d in the target's frame."""
     tx, ty = nb.range_m[k] * math.cos(nb.bearing_rad[k]), nb.range_m[k] * math.sin(nb.bearing_rad[k])
     sx, sy = rotate(l_d * math.cos(desired_phi_rad), l_d * math.sin(desired_phi_rad),
                     float(nb.heading_rad[k]) - own_heading_rad)
-    return math.atan2(ty + sy, tx + sx)
+    return float(tx + sx), float(ty + sy)
 
 
 def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> tuple[float, float]:
@@ -269,10 +273,10 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
 
 def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int | None, ref: float,
                     p: ControllerParams) -> tuple[float, float]:
-    """Where the swarm is, relative to me in the compass frame: my target when I see one,
+    """Where the swarm is, relative to me in the compass frame: my target when it is informed,
     else the last estimate moved on by the leader's motion minus my own (odometry)."""
-    if target is not None:
-        a = float(nb.bearing_rad[target]) + obs.heading_rad
+    if target is not None and (nb.leader_age_ticks[target] >= 0 or nb.role[target] == LEADER):
+        a = float(nb.bearing_rad[target]) + obs.heading_rad  # an informed target: the swarm is there
         return float(nb.range_m[target]) * math.cos(a), float(nb.range_m[target]) * math.sin(a)
     if not (math.isfinite(mem.swarm_dx_m) and math.isfinite(ref)):
         return NAN, NAN
@@ -280,6 +284,13 @@ def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int |
     own = mem.last_v_mps * p.dt_s
     return (mem.swarm_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
             mem.swarm_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
+
+
+def _swarm_ahead(mem: Memory, ref: float, p: ControllerParams) -> bool:
+    """Does the dead-reckoned swarm lie ahead (along the leader heading) by more than the rendezvous radius?"""
+    if not math.isfinite(mem.swarm_dx_m):
+        return False
+    return mem.swarm_dx_m * math.cos(ref) + mem.swarm_dy_m * math.sin(ref) > p.rendezvous_radius_m
 
 
 def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
@@ -356,7 +367,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     elif inp == I2_TOO_CLOSE:
         state = S2_AVOID
         if target is not None:
-            desired = _slot_bearing(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m)
+            sx, sy = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m)
+            desired = math.atan2(sy, sx)
         elif math.isfinite(mem.swarm_dx_m):  # catching up along a wall: still head for the swarm
             desired = float(wrap_angle(math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) - obs.heading_rad))
         else:
@@ -364,20 +376,34 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM
-        if target is None and not informed and math.isfinite(ref):
-            state = S1_SEARCH  # stale and nobody ahead: the swarm is elsewhere, catch up
-            v, omega, upd = _search(obs, mem, p)
+        slot = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m) if target is not None \
+            else None
+        if slot is not None and math.hypot(*slot) > p.capture_range_m:
+            # far from the slot: Eq. (11) is a local law; with large errors its omega saturates and the
+            # robot orbits on the spot. Head for the slot point instead, faster the further it is.
+            bearing = math.atan2(slot[1], slot[0])
+            speed = min(p.v_max_mps, float(nb.v_mps[target]) + p.k_l_per_s * math.hypot(*slot))
+            v, omega = speed * max(0.0, math.cos(bearing)), p.heading_gain_per_s * 2.0 * bearing
         elif target is not None:
             rel = relative_to_target(
                 float(nb.range_m[target]), float(nb.bearing_rad[target]),
                 float(wrap_angle(nb.heading_rad[target] - obs.heading_rad)), p.offset_d_m,
             )
             v, omega = l_phi_command(
-                rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]), float(nb.omega_radps[target]),
+                rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]),
+                float(nb.omega_radps[target]) * p.omega_feedforward,
                 p.k_l_per_s, p.k_phi_per_s, p.offset_d_m, p.law,
             )
-        else:  # informed, but everyone visible is behind: drift on so the swarm catches up
-            v, omega = _steer(float(wrap_angle(lh - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
+        elif math.isfinite(ref) and (informed or not _swarm_ahead(mem, ref, p)):
+            # nobody visible ahead: this robot leads its group and the leader is behind it (in its
+            # blind zone); drift on slowly so the leader catches up. Racing ahead would drag the
+            # whole group further from the leader.
+            v, omega = _steer(float(wrap_angle(ref - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
+        elif math.isfinite(ref):  # stale, and the swarm was last seen ahead: catch up with it
+            state = S1_SEARCH
+            v, omega, upd = _search(obs, mem, p)
+        else:  # never informed: nobody to follow yet
+            v, omega, upd = _search(obs, mem, p)
 
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {**upd, "state": state, "last_v_mps": v})

@@ -31,6 +31,8 @@ class ControllerParams:
     k_l_per_s: float = 1.0  # Eq. (10) gain on distance
     k_phi_per_s: float = 0.5  # Eq. (10) gain on bearing
     offset_d_m: float = 0.3  # control-point offset d of Eq. (9)-(11)
+    capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
+    omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
     law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed
     ranger_count: int = 9  # 2a + 1 sectors
     ranger_width_rad: float = math.radians(30.0)
