@@ -56,15 +56,19 @@ def avoidance_command(
     """Eqs. (17)-(20): (v, omega, k_s).
 
     The paper's v = rho_min cos(k_s beta) is a distance, not a speed: scale the speed cap
-    by the clearance in the chosen sector over d_s, times cos(k_s beta), never negative
-    (a sector behind the shoulder turns the robot in place). omega turns toward the
+    by the clearance in the chosen sector over d_s, by the nearest reading over d_s / 2,
+    and by cos(k_s beta), never negative (a sector behind the shoulder turns the robot in
+    place). omega turns toward the
     chosen sector, limited by omega_max (left positive).
     """
     rho = smoothed_density(rangers_m, safe_distance_m, window)
     k_s = choose_sector(rho, target_sector, side)
     a = (len(rangers_m) - 1) // 2
     clearance = min(1.0, float(rangers_m[k_s + a]) / safe_distance_m)
-    v = v_cap_mps * clearance * max(0.0, float(np.cos(k_s * step_rad)))
+    # and slow down with whatever is nearest, wherever it is: a free sector beside a robot that is
+    # closing in is not free for long (two robots side by side otherwise drive into each other)
+    crowding = min(1.0, float(np.min(rangers_m)) / (0.5 * safe_distance_m))
+    v = v_cap_mps * clearance * crowding * max(0.0, float(np.cos(k_s * step_rad)))
     omega = float(np.clip(k_s * step_rad, -omega_max_radps, omega_max_radps))
     return v, omega, k_s
 

@@ -49,6 +49,7 @@ class Memory:
     leader_age_ticks: int = -1  # its age; -1 when unknown
     last_leader_heading_rad: float = NAN  # kept after the relay expires, for catch-up
     lost_ticks: int = 0  # consecutive ticks with nobody visible
+    stale_ticks: int = 0  # ticks since the relayed leader heading was last fresh
     rng_state: int = 0
     search_v_mps: float = 0.0
     search_omega_radps: float = 0.0
@@ -103,6 +104,7 @@ class Neighbours:
     leader_age_ticks: np.ndarray
     v_mps: np.ndarray
     omega_radps: np.ndarray
+    state: np.ndarray
 
 
 def join_seen_and_heard(obs: Observation) -> Neighbours:
@@ -127,6 +129,7 @@ def join_seen_and_heard(obs: Observation) -> Neighbours:
         leader_age_ticks=inbox.leader_age_ticks[heard],
         v_mps=inbox.v_mps[heard],
         omega_radps=inbox.omega_radps[heard],
+        state=inbox.state[heard],
     )
 
 
@@ -203,12 +206,27 @@ def side_of_target(nb: Neighbours, k: int, own_heading_rad: float, leader_headin
     return LEFT if lateral < 0 else RIGHT  # target to my right -> I am on the left
 
 
+def _slot_frame(nb: Neighbours, k: int, ref: float, p: ControllerParams) -> tuple[float, float]:
+    """(heading, turn rate) of the frame a follower's slot is placed in.
+
+    The leader-aligned frame (Eq. 9's "heading error with the leader") keeps one wobbling
+    target from swinging every slot behind it, which made long chains unstable; but a
+    target that is avoiding (going round an obstacle, its broadcast says S2) is followed in its
+    own frame, since Eq. (11) assumes the target moves along the frame's axis.
+    """
+    own_h = float(nb.heading_rad[k])
+    if p.slot_frame == "leader" and math.isfinite(ref) and nb.state[k] != S2_AVOID:
+        return ref, 0.0
+    return own_h, float(nb.omega_radps[k]) * p.omega_feedforward
+
+
 def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float,
-                   l_d: float) -> tuple[float, float]:
-    """The follower's slot in its own frame: target position plus l_d at phi_d in the target's frame."""
+                   l_d: float, frame_heading_rad: float) -> tuple[float, float]:
+    """The follower's slot in its own frame: target position plus l_d at phi_d in a frame at the
+    target with the given compass heading."""
     tx, ty = nb.range_m[k] * math.cos(nb.bearing_rad[k]), nb.range_m[k] * math.sin(nb.bearing_rad[k])
     sx, sy = rotate(l_d * math.cos(desired_phi_rad), l_d * math.sin(desired_phi_rad),
-                    float(nb.heading_rad[k]) - own_heading_rad)
+                    frame_heading_rad - own_heading_rad)
     return float(tx + sx), float(ty + sy)
 
 
@@ -243,7 +261,7 @@ def _evolve(mem: Memory, updates: dict) -> Memory:
 def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
     lost_s = mem.lost_ticks * p.dt_s
-    if math.isfinite(mem.last_leader_heading_rad) and lost_s < p.catchup_give_up_s:
+    if math.isfinite(mem.last_leader_heading_rad) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
         scan_s = 2 * math.pi / p.omega_max_radps
         near = math.hypot(mem.swarm_dx_m, mem.swarm_dy_m) < p.rendezvous_radius_m if math.isfinite(
             mem.swarm_dx_m) else False
@@ -280,7 +298,8 @@ def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int |
         return float(nb.range_m[target]) * math.cos(a), float(nb.range_m[target]) * math.sin(a)
     if not (math.isfinite(mem.swarm_dx_m) and math.isfinite(ref)):
         return NAN, NAN
-    step = p.leader_speed_mps * p.dt_s
+    # the swarm is assumed to go on straight only for a while: it may have turned since
+    step = p.leader_speed_mps * p.dt_s if mem.stale_ticks * p.dt_s < p.catchup_predict_s else 0.0
     own = mem.last_v_mps * p.dt_s
     return (mem.swarm_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
             mem.swarm_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
@@ -329,6 +348,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks)
     informed = lage >= 0
     role = choose_role(mem.role, obs.heading_rad, nb)
+    stale_ticks = 0 if informed else mem.stale_ticks + 1
 
     # the frame that defines "ahead": the relayed leader heading, else the last one known
     # (stale, but common to the group, so no cycle of followers can form)
@@ -357,6 +377,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         "leader_age_ticks": lage,
         "last_leader_heading_rad": lh if informed else mem.last_leader_heading_rad,
         "lost_ticks": mem.lost_ticks + 1 if inp == I1_NOBODY else 0,
+        "stale_ticks": stale_ticks,
         "target_id": int(nb.id[target]) if target is not None else NO_TARGET,
     })
     upd = {}
@@ -367,7 +388,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     elif inp == I2_TOO_CLOSE:
         state = S2_AVOID
         if target is not None:
-            sx, sy = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m)
+            frame_h = _slot_frame(nb, target, ref, p)[0]
+            sx, sy = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m, frame_h)
             desired = math.atan2(sy, sx)
         elif math.isfinite(mem.swarm_dx_m):  # catching up along a wall: still head for the swarm
             desired = float(wrap_angle(math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) - obs.heading_rad))
@@ -376,8 +398,11 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM
-        slot = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m) if target is not None \
-            else None
+        # the frame the slot is defined in: the leader's heading (Eq. 9's "heading error with the leader"),
+        # so one wobbling target does not swing every slot behind it; the target's own as the option
+        frame_h, frame_w = _slot_frame(nb, target, ref, p) if target is not None else (NAN, 0.0)
+        slot = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m, frame_h) \
+            if target is not None else None
         if slot is not None and math.hypot(*slot) > p.capture_range_m:
             # far from the slot: Eq. (11) is a local law; with large errors its omega saturates and the
             # robot orbits on the spot. Head for the slot point instead, faster the further it is.
@@ -387,14 +412,14 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         elif target is not None:
             rel = relative_to_target(
                 float(nb.range_m[target]), float(nb.bearing_rad[target]),
-                float(wrap_angle(nb.heading_rad[target] - obs.heading_rad)), p.offset_d_m,
+                float(wrap_angle(frame_h - obs.heading_rad)), p.offset_d_m,
             )
             v, omega = l_phi_command(
-                rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]),
-                float(nb.omega_radps[target]) * p.omega_feedforward,
+                rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]), frame_w,
                 p.k_l_per_s, p.k_phi_per_s, p.offset_d_m, p.law,
             )
-        elif math.isfinite(ref) and (informed or not _swarm_ahead(mem, ref, p)):
+        elif math.isfinite(ref) and (informed or stale_ticks * p.dt_s >= p.catchup_give_up_s
+                                     or not _swarm_ahead(mem, ref, p)):
             # nobody visible ahead: this robot leads its group and the leader is behind it (in its
             # blind zone); drift on slowly so the leader catches up. Racing ahead would drag the
             # whole group further from the leader.

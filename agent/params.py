@@ -31,6 +31,7 @@ class ControllerParams:
     k_l_per_s: float = 1.0  # Eq. (10) gain on distance
     k_phi_per_s: float = 0.5  # Eq. (10) gain on bearing
     offset_d_m: float = 0.3  # control-point offset d of Eq. (9)-(11)
+    slot_frame: str = "leader"  # slot placed in the leader-aligned frame ("leader") or the target's ("target")
     capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
     law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed
@@ -45,7 +46,8 @@ class ControllerParams:
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
     catchup_speed_factor: float = 1.3  # S1 catch-up: this times the leader speed
-    catchup_give_up_s: float = 90.0
+    catchup_give_up_s: float = 60.0  # stale this long: stop catching up (search if alone, else wait)
+    catchup_predict_s: float = 20.0  # the dead-reckoned swarm moves on along the leader heading this long
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
@@ -91,6 +93,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append("fov must lie in (0, 360] degrees")
     if p.search not in SEARCHES:
         problems.append(f"search must be one of {SEARCHES} (got {p.search!r})")
+    if p.slot_frame not in ("leader", "target"):
+        problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
     if p.law not in LAWS:
         problems.append(f"law must be one of {LAWS} (got {p.law!r})")
     if p.ranger_count < 3 or p.ranger_count % 2 == 0:
