@@ -83,6 +83,36 @@ def cmd_agent(args) -> int:
     return agent_main(args.rest)
 
 
+def cmd_stats(args) -> int:
+    from pathlib import Path
+
+    from deploy.stats import PAPER_RUNS, VARIANTS, markdown, run_all, table
+
+    for v in args.variant:
+        if v not in VARIANTS:
+            raise ScenarioError(f"--variant {v!r}: known variants are {', '.join(VARIANTS)}")
+    if args.paper:
+        specs = [(s, r, n) for s, r, n in PAPER_RUNS]
+    else:
+        if not args.scenario:
+            raise ScenarioError("give one or more scenarios, or --paper")
+        radii = args.radius or [None]
+        specs = [(s, r, args.seeds) for s in args.scenario for r in radii]
+    for s, r, _ in specs:  # fail early on a bad name or radius
+        sc = load_scenario(s)
+        if r is not None:
+            sc.with_radius(r)
+    jobs = [(s, r, v, seed) for s, r, n in specs for v in args.variant
+            for seed in range(args.seed_start, args.seed_start + n)]
+    done = run_all(jobs, Path(args.results), args.workers, progress=True)
+    rows = table(jobs, done)
+    md = markdown(rows)
+    if args.markdown:
+        Path(args.markdown).write_text(md + "\n")
+    print(json.dumps(rows) if args.json else md)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
@@ -117,6 +147,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.set_defaults(func=cmd_run)
 
+    p = sub.add_parser("stats", help="many seeds in parallel, resumable, tabulated beside the paper's Table 1")
+    p.add_argument("scenario", nargs="*", help="scenarios to run (or use --paper)")
+    p.add_argument("--paper", action="store_true", help="the paper's Table 1 layout with its run counts")
+    p.add_argument("--seeds", type=int, default=10, help="runs per scenario and radius (default 10)")
+    p.add_argument("--seed-start", type=int, default=0)
+    p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
+    p.add_argument("--variant", action="append", help="algorithm variant: default, paper (repeatable)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
+    p.add_argument("--markdown", metavar="FILE.md", help="also write the table as Markdown")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(func=cmd_stats)
+
     for name, text in (("world", "the world process alone (for multi-host runs); see 'vform world -- --help'"),
                        ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'")):
         p = sub.add_parser(name, help=text, add_help=False)
@@ -127,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "variant", "x") is None:
+        args.variant = ["default"]
     try:
         return args.func(args)
     except ScenarioError as exc:

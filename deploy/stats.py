@@ -1,0 +1,147 @@
+"""vform stats: many seeds of one or more scenarios in worker processes, resumable, tabulated
+beside the paper's Table 1 with 95 % intervals."""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+
+# Paper, Table 1 (and Section 4 for the single runs): (robots, R) -> (success %, mean s, runs)
+PAPER = {
+    ("obstacles", 30.0): (100, 130.4, 20),
+    ("turn", 30.0): (100, None, 20),  # the table's 31-robot row gives 100 %; its run count is not legible
+    ("large", 30.0): (0, None, 10),
+    ("large", 50.0): (10, 1801.3, 10),
+    ("large", 70.0): (50, 1405.8, 10),
+    ("large", 100.0): (100, 1283.6, 10),
+}
+PAPER_RUNS = [("obstacles", None, 20), ("turn", None, 20), ("large", 30.0, 10), ("large", 50.0, 10),
+              ("large", 70.0, 10), ("large", 100.0, 10)]
+
+# Named variants of the algorithm: parameter overrides on top of each scenario's own.
+VARIANTS = {
+    "default": {},
+    # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame
+    "paper": {"law": "paper", "search": "paper", "slot_frame": "target"},
+}
+
+
+def job_key(scenario: str, radius: float | None, variant: str, seed: int) -> str:
+    return f"{scenario}|{radius if radius is not None else '-'}|{variant}|{seed}"
+
+
+def run_job(scenario: str, radius: float | None, variant: str, seed: int) -> dict:
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    s = load_scenario(scenario)
+    if radius is not None:
+        s = s.with_radius(radius)
+    s = replace(s, params=replace(s.params, **VARIANTS[variant]))
+    summary, _ = run_inproc(s, seed)
+    keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
+            "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot")
+    out = {k: summary[k] for k in keep}
+    out.update(variant=variant, key=job_key(scenario, radius, variant, seed))
+    return out
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval for k successes in n runs."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def load_results(path: Path) -> dict[str, dict]:
+    done = {}
+    if path.exists():
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                r = json.loads(line)
+                done[r["key"]] = r
+            except (json.JSONDecodeError, KeyError):
+                print(f"vform stats: {path}:{n}: skipped an unreadable line", file=sys.stderr)
+    return done
+
+
+def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool = True) -> dict[str, dict]:
+    done = load_results(results_path)
+    todo = [j for j in jobs if job_key(*j) not in done]
+    if progress:
+        print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}, "
+              f"{len(todo)} to do on {workers} workers", file=sys.stderr)
+    t0 = time.perf_counter()
+    results_path.parent.mkdir(parents=True, exist_ok=True)
+    with results_path.open("a") as out, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(run_job, *j): j for j in todo}
+        try:
+            for i, fut in enumerate(as_completed(futures), 1):
+                r = fut.result()
+                out.write(json.dumps(r) + "\n")
+                out.flush()  # a finished run is never redone, whatever happens next
+                done[r["key"]] = r
+                if progress:
+                    el = time.perf_counter() - t0
+                    eta = el / i * (len(todo) - i)
+                    sys.stderr.write(f"\r  {i}/{len(todo)} done, {el:6.0f} s elapsed, ~{eta:6.0f} s left   ")
+                    sys.stderr.flush()
+        except KeyboardInterrupt:
+            for f in futures:
+                f.cancel()
+            raise
+    if progress and todo:
+        sys.stderr.write("\n")
+    return done
+
+
+def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
+    groups: dict[tuple, list[dict]] = {}
+    for j in jobs:
+        r = done.get(job_key(*j))
+        if r is not None:
+            groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"]), []).append(r)
+    rows = []
+    for (scen, radius, variant, robots), rs in groups.items():
+        ok = [r for r in rs if r["success"]]
+        times = [r["formed_at_s"] for r in ok]
+        lo, hi = wilson(len(ok), len(rs))
+        paper = PAPER.get((scen, radius))
+        rows.append({
+            "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "runs": len(rs),
+            "successes": len(ok), "success_rate": len(ok) / len(rs), "ci95": [round(lo, 3), round(hi, 3)],
+            "mean_formed_s": round(statistics.mean(times), 1) if times else None,
+            "median_formed_s": round(statistics.median(times), 1) if times else None,
+            "mean_contacts": round(statistics.mean(r["contacts"] for r in rs), 2),
+            "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
+            "paper_runs": paper[2] if paper else None,
+        })
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| scenario | robots | R (m) | variant | runs | success (95 % CI) | mean / median formed (s) "
+            "| contacts / run | paper: success, mean (runs) |\n|---|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        t = "-" if r["mean_formed_s"] is None else f"{r['mean_formed_s']:.1f} / {r['median_formed_s']:.1f}"
+        paper = "-" if r["paper_success_pct"] is None else (
+            f"{r['paper_success_pct']} %, {r['paper_mean_s'] if r['paper_mean_s'] else '/'} ({r['paper_runs']})")
+        lines.append(f"| {r['scenario']} | {r['robots']} | {r['radius_m']:g} | {r['variant']} | {r['runs']} | "
+                     f"{r['successes']}/{r['runs']} = {100 * r['success_rate']:.0f} % "
+                     f"({100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %) | {t} | {r['mean_contacts']:.2f} | "
+                     f"{paper} |")
+    return "\n".join(lines)
