@@ -113,6 +113,41 @@ def cmd_stats(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from deploy.bench import bench_transport, format_bench
+
+    b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds,
+                        log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps(b) if args.json else format_bench(b))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from viz.report import ReportError, report
+
+    try:
+        r = report(args.file)
+    except ReportError as exc:
+        print(f"vform: error: {exc}", file=sys.stderr)
+        return 2
+    if r["cut_short"]:
+        print(f"vform: warning: {args.file} was cut short; read up to tick {r['ticks'] - 1} "
+              f"({r['sim_time_s']:.1f} s)", file=sys.stderr)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        for k, v in r.items():
+            if k != "notes":
+                print(f"{k:<18} {v}")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from viz.view import view
+
+    return view(args.file, args.port, args.web_port, force_web=args.web)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
@@ -159,6 +194,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markdown", metavar="FILE.md", help="also write the table as Markdown")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_stats)
+
+    p = sub.add_parser("bench", help="benchmarks that print ratios side by side in one run")
+    p.add_argument("what", choices=["transport"], help="transport: in-process vs processes over Zenoh")
+    p.add_argument("--turn-seconds", type=float, default=60.0, help="simulated seconds of turn (default 60)")
+    p.add_argument("--large-seconds", type=float, default=10.0, help="simulated seconds of large lockstep")
+    p.add_argument("--realtime-seconds", type=float, default=20.0, help="seconds of large in realtime mode")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("report", help="read a .rrd recording back and recompute the run's summary")
+    p.add_argument("file", metavar="FILE.rrd")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("view", help="open a recording: native viewer with a display, else the web viewer")
+    p.add_argument("file", metavar="FILE.rrd")
+    p.add_argument("--port", type=int, default=9876, help="gRPC port of the served recording (default 9876)")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
+    p.set_defaults(func=cmd_view)
 
     for name, text in (("world", "the world process alone (for multi-host runs); see 'vform world -- --help'"),
                        ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'")):

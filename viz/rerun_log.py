@@ -8,6 +8,7 @@ Timelines: tick (sequence) and sim_time (duration).
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -43,9 +44,8 @@ class RunLog:
             rec.log("world/obstacles/circles", rr.Points2D([[o["x_m"], o["y_m"]] for o in circles],
                                                            radii=[o["radius_m"] for o in circles],
                                                            colors=(120, 120, 120)), static=True)
-        rec.log("world/scenario", rr.TextDocument(
-            f"scenario {info.get('scenario')} seed {info.get('seed')} robots {info.get('robots')} "
-            f"R {self.radius_m:g} m"), static=True)
+        # the whole scenario reply, so that a report can recompute the summary from the file alone
+        rec.log("world/scenario", rr.TextDocument(json.dumps(info), media_type="text/plain"), static=True)
 
     def tick(self, msg: dict) -> None:
         rec = self.rec

@@ -39,6 +39,8 @@ def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
         "sensing_radius_m": s.sensing_radius_m, "body_radius_m": s.body_radius_m,
         "arena": {"x_m": s.arena_x_m, "y_m": s.arena_y_m} if s.arena_x_m else None,
         "obstacles": obstacles, "params": params_to_dict(s.params),
+        "time_limit_s": s.time_limit_s, "settle_after_leader_m": s.settle_after_leader_m,
+        "formed_hold_s": s.formed_hold_s,
     }).encode()
 
 
@@ -301,7 +303,9 @@ def main(argv: list[str] | None = None) -> int:
                    enabled=sys.stderr.isatty() and not args.quiet)
     try:
         world.open()
+        t_open = time.monotonic()
         missing = world.wait_for_robots(args.wait_robots, logger=args.wait_logger)
+        robots_up_s = time.monotonic() - t_open
         if missing and not world.stop.is_set():
             shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
             print(f"world: error: robots did not come up within {args.wait_robots:g} s: missing ids {shown}",
@@ -311,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_INTERRUPTED
         summary = world.run(args.duration, lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/"
                                                                              f"{m.last.followers}"))
+        summary["robots_up_s"] = round(robots_up_s, 3)
     finally:
         bar.close()
         world.close()

@@ -1,0 +1,98 @@
+"""vform bench transport: in-process vs real processes over Zenoh, measured in one run."""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from deploy.launcher import free_port, launch
+from world.engine import run_inproc
+from world.scenario import load_scenario
+
+
+def pss_mib(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started=None) -> dict:
+    port = free_port()
+    code, summary = launch(scenario, load_scenario(scenario).robots, 0, mode, f"tcp/127.0.0.1:{port}",
+                           f"bench-{mode}-{scenario}-{port}", None, duration, record=False, runs_dir=runs_dir,
+                           plot=False, on_started=on_started)
+    if summary is None:
+        raise RuntimeError(f"bench run of {scenario} ({mode}) produced no summary (exit code {code})")
+    return summary
+
+
+def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print) -> dict:
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        log(f"[1/4] turn, {turn_s:g} s simulated, in-process ...")
+        t0 = time.perf_counter()
+        ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=turn_s)
+        inproc_wall = time.perf_counter() - t0
+        log(f"[2/4] turn, {turn_s:g} s simulated, 31 robot processes over Zenoh, lockstep ...")
+        zen = _launch("turn", "lockstep", turn_s, tmp)
+        out["turn_inproc_wall_s"] = round(inproc_wall, 2)
+        out["turn_zenoh_wall_s"] = round(zen["wall_time_s"], 2)
+        out["turn_zenoh_over_inproc"] = round(zen["wall_time_s"] / inproc_wall, 2)
+        out["turn_identical_final_poses"] = zen["final_poses"] == ref["final_poses"]
+
+        log(f"[3/4] large, {large_s:g} s simulated, 201 robot processes, lockstep ...")
+        lock = _launch("large", "lockstep", large_s, tmp)
+        out["large_lockstep_realtime_factor"] = round(lock["sim_time_s"] / lock["wall_time_s"], 2)
+        out["large_robots_up_s"] = lock.get("robots_up_s")
+
+        log(f"[4/4] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz, sampling PSS ...")
+        samples: list[float] = []
+
+        def sample(swarm):
+            def run():
+                time.sleep(realtime_s / 2 + 5)  # well into the run
+                for name, p in swarm.procs.items():
+                    if name.startswith("robot") and p.poll() is None:
+                        v = pss_mib(p.pid)
+                        if v is not None:
+                            samples.append(v)
+            threading.Thread(target=run, daemon=True).start()
+
+        rt = _launch("large", "realtime", realtime_s, tmp, on_started=sample)
+        out["realtime_late_command_fraction"] = rt["late_command_fraction"]
+        out["realtime_latency_p50_ms"] = rt["latency_p50_ms"]
+        out["realtime_latency_p99_ms"] = rt["latency_p99_ms"]
+        out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
+        out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
+        out["robot_pss_samples"] = len(samples)
+        out["processes_left"] = zen["processes_left"] + lock["processes_left"] + rt["processes_left"]
+    return out
+
+
+def format_bench(b: dict) -> str:
+    rows = [
+        ("turn (31 robots): Zenoh lockstep / in-process wall time", f"{b['turn_zenoh_over_inproc']:.2f}x",
+         f"{b['turn_zenoh_wall_s']:.1f} s vs {b['turn_inproc_wall_s']:.1f} s; identical poses: "
+         f"{b['turn_identical_final_poses']}", "<= 3x"),
+        ("large (201 processes) lockstep real-time factor", f"{b['large_lockstep_realtime_factor']:.2f}x",
+         "simulated / wall seconds", ">= 5x"),
+        ("realtime 10 Hz, 201 processes: commands that miss their tick",
+         f"{100 * b['realtime_late_command_fraction']:.2f} %", "", "<= 1 %"),
+        ("realtime 10 Hz: sense-to-command latency p50 / p99",
+         f"{b['realtime_latency_p50_ms']:.1f} / {b['realtime_latency_p99_ms']:.1f} ms", "", "p99 <= 20 ms"),
+        ("robot process memory (PSS), median / max", f"{b['robot_pss_mib_median']} / {b['robot_pss_mib_max']} MiB",
+         f"{b['robot_pss_samples']} processes sampled", "<= 25 MiB"),
+        ("launch to all 201 robots alive", f"{b['large_robots_up_s']:.1f} s", "", "<= 30 s"),
+        ("processes left after the runs", str(b["processes_left"]), "", "0"),
+    ]
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{'measure':<{w}}  {'value':>18}  {'target':>12}  notes"]
+    lines += [f"{a:<{w}}  {v:>18}  {t:>12}  {n}" for a, v, n, t in rows]
+    return "\n".join(lines)

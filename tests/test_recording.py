@@ -1,0 +1,133 @@
+"""Recordings: written, read back with Rerun's own reader, recomputed, cut short."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from deploy.launcher import free_port
+from tests.procs import pids_with, wait_until
+from tests.test_scenarios import STRAIGHT
+from viz.report import read_recording, report
+
+
+def _entities(chunks):
+    out = {}
+    for c in chunks:
+        out.setdefault(str(c.entity_path), []).append(c)
+    return out
+
+
+def test_inprocess_recording_read_back_entity_by_entity(vform, env, tmp_path):
+    rrd = tmp_path / "sim.rrd"
+    subprocess.run([*vform, "sim", "obstacles", "--seed", "1", "--duration", "20", "--record", str(rrd)],
+                   check=True, capture_output=True, env=env, timeout=180)
+    chunks, cut_short, _ = read_recording(str(rrd))
+    assert not cut_short
+    ents = _entities(chunks)
+    for name in ("/world/robots", "/world/headings", "/world/links", "/world/trails", "/world/fov",
+                 "/metrics/in_slot", "/metrics/contacts", "/metrics/alive", "/metrics/formed",
+                 "/metrics/e_l_over_l_d", "/metrics/fsm/form", "/world/obstacles/rects", "/world/obstacles/circles",
+                 "/world/scenario"):
+        assert name in ents, name
+    assert all(c.is_static for c in ents["/world/obstacles/rects"])
+    rows, points = 0, set()
+    for c in ents["/world/robots"]:
+        rb = c.to_record_batch()
+        assert {"tick", "sim_time"} <= set(rb.schema.names)  # both timelines
+        rows += rb.num_rows
+        points |= {len(p) for p in rb.column("Points2D:positions").to_pylist()}
+    assert rows == 201  # ticks 0..200 of a 20 s run at T = 0.1 s
+    assert points == {7}  # one batched Points2D of all robots per tick
+    circles = ents["/world/obstacles/circles"][0].to_record_batch().column("Points2D:positions").to_pylist()[0]
+    rects = ents["/world/obstacles/rects"][0].to_record_batch()
+    assert len(circles) == 3 and len(rects.column("Boxes2D:half_sizes").to_pylist()[0]) == 3 + 4  # + 4 walls
+
+
+def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port = free_port()
+    out = subprocess.run([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "rep",
+                          "--runs-dir", str(tmp_path), "--json"], capture_output=True, text=True, env=env,
+                         timeout=180)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert summary["success"]
+    r = report(str(tmp_path / "rep" / "run.rrd"))
+    for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s"):
+        assert r[key] == summary[key], key
+    assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
+
+
+def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):
+    port = free_port()
+    run_id = f"cut{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    rrd = tmp_path / "cut.rrd"
+    world = subprocess.Popen([sys.executable, "-m", "world", "turn", "--listen", ep, "--run-id", run_id,
+                              "--wait-logger", "--quiet"], env=env, stderr=subprocess.DEVNULL)
+    logger = subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", run_id, "--save", str(rrd)],
+                              env=env, stderr=subprocess.DEVNULL)
+    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
+                               env=env, stderr=subprocess.DEVNULL) for i in range(31)]
+    try:
+        assert wait_until(lambda: rrd.exists() and rrd.stat().st_size > 200_000, 90), "recording did not grow"
+        logger.send_signal(signal.SIGKILL)
+        logger.wait(timeout=10)
+    finally:
+        for p in (world, *robots):
+            p.terminate()
+        for p in (world, *robots, logger):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    r = report(str(rrd))
+    assert r["cut_short"] and r["ticks"] > 10
+    out = subprocess.run([*vform, "report", str(rrd)], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0 and "cut short" in out.stderr
+    assert not pids_with(run_id)
+
+
+def test_report_on_garbage_is_a_clear_error(vform, env, tmp_path):
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(b"not a recording at all")
+    out = subprocess.run([*vform, "report", str(bad)], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "bad.rrd" in out.stderr
+
+
+@pytest.mark.parametrize("missing", ["nope.rrd"])
+def test_view_missing_file(vform, env, missing):
+    out = subprocess.run([*vform, "view", missing], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2 and missing in out.stderr
+
+
+def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
+    rrd = tmp_path / "v.rrd"
+    subprocess.run([*vform, "sim", "obstacles", "--duration", "2", "--record", str(rrd)], check=True, env=env,
+                   capture_output=True, timeout=120)
+    import urllib.request
+
+    port, web = free_port(), free_port()
+    p = subprocess.Popen([*vform, "view", str(rrd), "--web", "--port", str(port), "--web-port", str(web)],
+                         stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        line = ""
+        deadline = time.monotonic() + 30
+        while "open http" not in line and time.monotonic() < deadline:
+            line = p.stdout.readline()
+        assert f"127.0.0.1:{web}" in line
+
+        def up():
+            try:
+                return urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2).status == 200
+            except OSError:
+                return False
+        assert wait_until(up, 30)
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=20)

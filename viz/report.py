@@ -1,0 +1,117 @@
+"""vform report: read a recording back with Rerun's own reader and recompute the run's summary."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pyarrow as pa
+
+from world.metrics import FormationTracker
+
+
+class ReportError(ValueError):
+    pass
+
+
+def _scalar_series(chunks, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tick, sim_time_s, value) of a Scalars entity, sorted by tick."""
+    ticks, times, vals = [], [], []
+    for c in chunks:
+        if str(c.entity_path) != entity or c.is_static:
+            continue
+        rb = c.to_record_batch()
+        col = next(n for n in rb.schema.names if n.endswith("Scalars:scalars"))
+        ticks.append(rb.column("tick").to_numpy())
+        times.append(rb.column("sim_time").cast(pa.int64()).to_numpy() / 1e9)
+        vals.append(np.array([v[0] for v in rb.column(col).to_pylist()], float))
+    if not ticks:
+        return np.zeros(0, int), np.zeros(0), np.zeros(0)
+    t = np.concatenate(ticks)
+    order = np.argsort(t, kind="stable")
+    return t[order], np.concatenate(times)[order], np.concatenate(vals)[order]
+
+
+def _leader_track(chunks) -> tuple[np.ndarray, np.ndarray]:
+    ticks, xy = [], []
+    for c in chunks:
+        if str(c.entity_path) != "/world/robots":
+            continue
+        rb = c.to_record_batch()
+        pos = rb.column("Points2D:positions").to_pylist()
+        ticks.append(rb.column("tick").to_numpy())
+        xy.append(np.array([p[0] for p in pos], float))
+    if not ticks:
+        return np.zeros(0, int), np.zeros((0, 2))
+    t = np.concatenate(ticks)
+    order = np.argsort(t, kind="stable")
+    return t[order], np.concatenate(xy)[order]
+
+
+def read_recording(path: str) -> tuple[list, bool, list[str]]:
+    """All chunks of a recording; cut_short is True when the file has no proper end."""
+    from rerun.chunk import RrdReader
+
+    try:
+        reader = RrdReader(path)
+    except Exception as exc:  # rerun raises its own types
+        raise ReportError(f"{path}: not a readable Rerun recording ({exc})") from None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            chunks = list(reader.stream().to_chunks())
+        except Exception as exc:
+            raise ReportError(f"{path}: cannot read the recording ({exc})") from None
+    notes = [str(w.message) for w in caught]
+    cut_short = False
+    try:
+        RrdReader(path).store()
+    except Exception as exc:  # a file whose writer was killed has no footer: stream reads it, store refuses
+        cut_short = True
+        notes.append(f"no proper end ({exc})")
+    return chunks, cut_short, notes
+
+
+def report(path: str) -> dict:
+    chunks, cut_short, notes = read_recording(path)
+    info = None
+    for c in chunks:
+        if str(c.entity_path) == "/world/scenario":
+            rb = c.to_record_batch()
+            col = next(n for n in rb.schema.names if n.endswith("TextDocument:text"))
+            cell = rb.column(col).to_pylist()[0]
+            info = json.loads(cell[0] if isinstance(cell, list) else cell)
+    if info is None:
+        raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
+    ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
+    if len(ticks) == 0:
+        raise ReportError(f"{path}: no ticks recorded")
+    _, _, contacts = _scalar_series(chunks, "/metrics/contacts")
+    _, _, alive = _scalar_series(chunks, "/metrics/alive")
+    lt, lxy = _leader_track(chunks)
+    travel = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(lxy, axis=0).T))]) if len(lxy) else np.zeros(0)
+    travel_at = dict(zip(lt.tolist(), travel.tolist(), strict=True))
+    tracker = FormationTracker(float(info["formed_hold_s"]))
+    formed_at = None
+    for k, t, ok in zip(ticks.tolist(), times.tolist(), formed.tolist(), strict=True):
+        settled = travel_at.get(k, 0.0) >= float(info["settle_after_leader_m"])
+        final = tracker.update(t, ok > 0.5, settled)
+        if final is not None:
+            formed_at = final
+            break
+    return {
+        "file": path,
+        "scenario": info["scenario"],
+        "seed": info["seed"],
+        "robots": info["robots"],
+        "ticks": int(ticks[-1]) + 1,
+        "sim_time_s": round(float(times[-1]), 6),
+        "success": formed_at is not None,
+        "formed_at_s": formed_at,
+        "first_formed_at_s": tracker.first_formed_s,
+        "contacts": int(contacts[-1]) if len(contacts) else 0,
+        "alive": int(alive[-1]) if len(alive) else None,
+        "cut_short": cut_short,
+        "notes": notes,
+    }

@@ -1,0 +1,43 @@
+"""vform view: the native Rerun viewer where there is a display, else the web viewer on 127.0.0.1."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def rerun_exe() -> str:
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else (shutil.which("rerun") or "rerun")
+
+
+def view(path: str, port: int, web_port: int, force_web: bool = False, wait: bool = True) -> int:
+    if not Path(path).exists():
+        print(f"vform: error: {path}: no such recording", file=sys.stderr)
+        return 2
+    exe = rerun_exe()
+    env = dict(os.environ)
+    subprocess.run([exe, "analytics", "disable"], capture_output=True, env=env, timeout=60)
+    if os.environ.get("DISPLAY") and not force_web:
+        return subprocess.call([exe, path], env=env)
+    cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(web_port), path]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    url = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{port}/proxy"
+    print(f"serving {path}\nopen {url}\n(Ctrl-C to stop)", flush=True)
+    try:
+        while wait and proc.poll() is None:
+            time.sleep(0.2)
+        if proc.poll() not in (None, 0):
+            print(f"vform: the viewer failed: {proc.stderr.read()[-500:]}", file=sys.stderr)
+            return 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if wait and proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=10)
+    return 0
