@@ -56,12 +56,16 @@ def cmd_sim(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from deploy.launcher import launch
+    from deploy.launcher import launch, parse_faults
     from deploy.summary import format_summary
 
     s = _scenario(args)
+    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn)
+    for f in faults:
+        if f.robot >= s.robots:
+            raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
-                           args.duration, record=not args.no_record, runs_dir=args.runs_dir)
+                           args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults)
     if summary is None:
         print("vform: the run produced no summary", file=sys.stderr)
         return code or 3
@@ -179,6 +183,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
+    p.add_argument("--kill", action="append", default=[], metavar="ID@T", help="SIGKILL robot ID at sim time T")
+    p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
+                   help="SIGKILL K random followers at sim time T (seeded by --seed)")
+    p.add_argument("--kill-leader", type=float, metavar="T", help="SIGKILL the leader at sim time T")
+    p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
+    p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
+                   help="start robot ID again at sim time T (killing it first if it runs)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.set_defaults(func=cmd_run)
 

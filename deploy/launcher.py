@@ -5,11 +5,13 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from agent.transport import DEFAULT_ENDPOINT
@@ -95,9 +97,72 @@ class Swarm:
         self.log.close()
 
 
+@dataclass(frozen=True)
+class Fault:
+    kind: str  # kill, stop, respawn, kill_random
+    time_s: float  # simulated time
+    robot: int = -1  # -1: chosen at random (kill_random)
+    count: int = 1
+
+
+def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=()) -> list[Fault]:
+    """--kill ID@T, --kill-random K@T, --kill-leader T, --stop ID@T, --respawn ID@T."""
+    def split(spec: str, opt: str) -> tuple[int, float]:
+        a, sep, b = spec.partition("@")
+        try:
+            if not sep:
+                raise ValueError
+            n, t = int(a), float(b)
+            if n < 0 or t < 0:
+                raise ValueError
+            return n, t
+        except ValueError:
+            raise ScenarioError(f"{opt} {spec!r}: expected N@SECONDS, e.g. 3@120") from None
+
+    faults = [Fault("kill", t, n) for n, t in (split(s, "--kill") for s in kill)]
+    faults += [Fault("stop", t, n) for n, t in (split(s, "--stop") for s in stop)]
+    faults += [Fault("respawn", t, n) for n, t in (split(s, "--respawn") for s in respawn)]
+    faults += [Fault("kill_random", t, -1, k) for k, t in (split(s, "--kill-random") for s in kill_random)]
+    if kill_leader is not None:
+        faults.append(Fault("kill", float(kill_leader), 0))
+    return sorted(faults, key=lambda f: f.time_s)
+
+
+def _sim_time(status: Path) -> float:
+    try:
+        return float(json.loads(status.read_text())["time_s"])
+    except (OSError, ValueError, KeyError):
+        return -1.0
+
+
+def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, fired: list) -> None:
+    if f.kind == "kill_random":
+        live = [i for i in range(1, robots) if (p := swarm.procs.get(f"robot-{i}")) and p.poll() is None]
+        for i in sorted(rng.sample(live, min(f.count, len(live)))):
+            _fire(Fault("kill", f.time_s, i), swarm, robots, rng, robot_args, fired)
+        return
+    name = f"robot-{f.robot}"
+    p = swarm.procs.get(name)
+    if f.kind == "respawn":
+        if p is not None:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+            swarm.procs[f"{name}-until-{f.time_s:g}s"] = p  # still reaped and reported
+        swarm.spawn(name, robot_args(f.robot))
+    elif p is None or p.poll() is not None:
+        print(f"vform: fault {f.kind} {f.robot}@{f.time_s:g}: robot {f.robot} is not running", file=sys.stderr)
+        return
+    else:
+        os.kill(p.pid, signal.SIGKILL if f.kind == "kill" else signal.SIGSTOP)
+    fired.append({"kind": f.kind, "robot": f.robot, "time_s": f.time_s})
+    print(f"vform: t={f.time_s:g} s: {f.kind} robot {f.robot}", file=sys.stderr, flush=True)
+
+
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
-           extra_world_args: list[str] | None = None, on_started=None) -> tuple[int, dict | None]:
+           extra_world_args: list[str] | None = None, on_started=None,
+           faults: list[Fault] = ()) -> tuple[int, dict | None]:
     check_port_free(listen)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
@@ -120,6 +185,16 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world_args += ["--radius", str(radius)]
     if duration is not None:
         world_args += ["--duration", str(duration)]
+    status = run_dir / "status.json"
+    if faults:
+        world_args += ["--run-past-formation", "--status-out", str(status)]
+
+    def robot_args(i: int) -> list[str]:
+        return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id]
+
+    pending = list(faults)
+    fired: list = []
+    rng = random.Random(seed)
     code = EXIT_OK
     summary = None
     try:
@@ -133,11 +208,15 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         for i in range(robots):
             if interrupted or world.poll() is not None:
                 break
-            swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id])
+            swarm.spawn(f"robot-{i}", robot_args(i))
         if on_started is not None:
             on_started(swarm)
         while world.poll() is None:
-            time.sleep(0.05)
+            time.sleep(0.02)
+            if pending and not interrupted:
+                now = _sim_time(status)
+                while pending and now >= pending[0].time_s:
+                    _fire(pending.pop(0), swarm, robots, rng, robot_args, fired)
         rc = world.returncode
         if interrupted or rc == 130:
             code = EXIT_INTERRUPTED
@@ -154,7 +233,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     ws = run_dir / "world-summary.json"
     if ws.exists():
         summary = json.loads(ws.read_text())
-        summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir),
+        summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
                        robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
                                          and p.returncode not in (0, 4, -15)})
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -28,6 +28,8 @@ class RunMonitor:
     events: list = field(default_factory=list)  # (time_s, kind, text)
     trail: list = field(default_factory=list)  # poses every history_every_ticks
     series: list = field(default_factory=list)  # (time_s, max|e_l|/l_d, max|e_phi| rad, in_slot, alive)
+    disturbances: list = field(default_factory=list)  # kills and the like, with time to re-form
+    run_past_formation: bool = False  # keep going after the final formation (fault experiments)
     _prev_leader_xy: np.ndarray | None = None
     _prev_ok: bool = False
 
@@ -62,9 +64,18 @@ class RunMonitor:
                        f"(held {s.formed_hold_s:g} s)")
         if self.tracker.run_start_s is None:
             self._prev_ok = False
+        if self.tracker.run_start_s is not None:
+            for d in self.disturbances:
+                # re-formed after a disturbance: formed, and held for the hold time after it (a V that
+                # holds through a kill re-forms at once)
+                start = max(self.tracker.run_start_s, d["time_s"])
+                if d["reformed_at_s"] is None and state.time_s - start >= s.formed_hold_s - 1e-9:
+                    d["reformed_at_s"] = round(start, 3)
+                    d["time_to_reform_s"] = round(start - d["time_s"], 3)
         if final is not None and self.formed_at_s is None:
             self.formed_at_s = final
-            return True
+            if not self.run_past_formation:
+                return True
         return state.time_s >= s.time_limit_s
 
     def final_table(self, table: BroadcastTable) -> None:
@@ -73,6 +84,9 @@ class RunMonitor:
 
     def event(self, time_s: float, kind: str, text: str) -> None:
         self.events.append((round(time_s, 3), kind, text))
+        if kind in ("died", "rejoined"):
+            self.disturbances.append({"kind": kind, "time_s": round(time_s, 3), "text": text, "reformed_at_s": None,
+                                      "time_to_reform_s": None})
 
     def summary(self, state: WorldState, table: BroadcastTable, mode: str, wall_time_s: float,
                 robot_steps: int) -> dict:
@@ -102,5 +116,6 @@ class RunMonitor:
             "in_slot": self.last.in_slot if self.last else 0,
             "leader_travel_m": round(self.leader_travel_m, 2),
             "events": [list(e) for e in self.events],
+            "disturbances": self.disturbances,
             "final_poses": [[i, float(p[0]), float(p[1]), float(p[2])] for i, p in enumerate(state.pose)],
         }

@@ -61,6 +61,13 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
     }
 
 
+def _write_status(path: Path, state, monitor: RunMonitor) -> None:
+    """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it)."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum())}))
+    tmp.replace(path)
+
+
 class World:
     def __init__(self, s: Scenario, seed: int, run_id: str, listen: list[str], mode: str,
                  tick_timeout_s: float, quiet: bool):
@@ -78,6 +85,8 @@ class World:
         self.session = zenoh.open(router_config(listen))
         self.missed_ticks = 0
         self.logger_up = False
+        self.status_path: Path | None = None
+        self.run_past_formation = False
         self.latency_ms: list[float] = []
         self.late_cmds = 0
         self.expected_cmds = 0
@@ -159,7 +168,7 @@ class World:
         s, cfg = self.s, self.cfg
         state = initial_state(s, self.seed)
         table = BroadcastTable(self.n)
-        monitor = RunMonitor(s, self.seed)
+        monitor = RunMonitor(s, self.seed, run_past_formation=self.run_past_formation)
         v, w = np.zeros(self.n), np.zeros(self.n)
         steps, t0 = 0, time.perf_counter()
         next_tick = time.perf_counter()
@@ -200,6 +209,8 @@ class World:
             self.state_pub.put(pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events])))
             if progress is not None and state.tick % 10 == 0:
                 progress(monitor, state)
+            if self.status_path is not None:
+                _write_status(self.status_path, state, monitor)
             if done or (duration_s is not None and state.time_s >= duration_s - 1e-9):
                 break
             state = advance(state, v, w, cfg)
@@ -268,6 +279,9 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--tick-timeout", type=float, default=2.0,
                     help="lockstep: seconds to wait for a robot's command before holding it still")
     ap.add_argument("--summary-out", help="write the JSON summary to this file")
+    ap.add_argument("--run-past-formation", action="store_true",
+                    help="do not stop at the final formation (for fault experiments): run to the limit or duration")
+    ap.add_argument("--status-out", help="rewrite this file with the current tick and sim time every tick")
     ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     ap.add_argument("--quiet", action="store_true")
@@ -301,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
 
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet)
+    world.status_path = Path(args.status_out) if args.status_out else None
+    world.run_past_formation = args.run_past_formation
     try:
         world.open()
         t_open = time.monotonic()

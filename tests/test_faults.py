@@ -1,0 +1,74 @@
+"""Fault injection with real signals to real robot processes."""
+
+import json
+import subprocess
+import textwrap
+
+from deploy.launcher import free_port, parse_faults
+from tests.procs import pids_with
+
+FIVE = textwrap.dedent("""
+    [scenario]
+    name = "five"
+    robots = 5
+    time_limit_s = 200.0
+    [leader]
+    x_m = 0.0
+    y_m = 0.0
+    heading_deg = 90.0
+    [spawn]
+    x_m = [-30.0, 30.0]
+    y_m = [-30.0, 0.0]
+    poses = [[-5.0, -4.0, 95.0], [5.0, -4.0, 85.0], [-10.0, -8.0, 90.0], [10.0, -8.0, 90.0]]
+""")
+
+
+def _run(vform, env, tmp_path, scenario, *args, timeout=240):
+    port = free_port()
+    run_id = f"f{port}"
+    out = subprocess.run([*vform, "run", scenario, "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+                          "--runs-dir", str(tmp_path), "--no-record", "--json", *args],
+                         capture_output=True, text=True, env=env, timeout=timeout)
+    assert out.returncode == 0, out.stderr
+    assert not pids_with(run_id)
+    return json.loads(out.stdout)
+
+
+def test_killed_robots_are_noticed_and_the_rest_re_form(vform, env, tmp_path):
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    s = _run(vform, env, tmp_path, str(scen), "--kill", "3@40", "--duration", "120")
+    assert s["faults"] == [{"kind": "kill", "robot": 3, "time_s": 40.0}]
+    died = [d for d in s["disturbances"] if d["kind"] == "died"]
+    assert len(died) == 1 and 40.0 <= died[0]["time_s"] <= 41.0
+    assert s["alive"] == 4 and s["processes_left"] == 0
+    assert died[0]["reformed_at_s"] is not None  # the survivors hold a V again
+    assert s["robot_exit_codes"] == {"robot-3": -9}
+
+
+def test_kill_random_and_respawn(vform, env, tmp_path):
+    s = _run(vform, env, tmp_path, "turn", "--kill-random", "3@5", "--respawn", "4@10", "--duration", "20")
+    killed = [f["robot"] for f in s["faults"] if f["kind"] == "kill"]
+    assert len(killed) == 3 and 0 not in killed
+    kinds = [d["kind"] for d in s["disturbances"]]
+    assert kinds.count("died") >= 3
+    expect_alive = 31 - 3 + (1 if 4 in killed else 0)
+    assert s["alive"] == expect_alive
+
+
+def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
+    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10")
+    died = [d for d in s["disturbances"] if d["kind"] == "died"]
+    assert len(died) == 1 and "robot 2" in died[0]["text"]
+    assert 3.0 <= died[0]["time_s"] <= 5.5  # realtime: sim time is wall time; lease 1 s
+    assert s["alive"] == 6 and s["sim_time_s"] >= 9.9
+
+
+def test_fault_specs_are_checked(vform, env, tmp_path):
+    assert [f.kind for f in parse_faults(kill=["2@5"], kill_leader=7, stop=["1@1"])] == ["stop", "kill", "kill"]
+    out = subprocess.run([*vform, "run", "obstacles", "--kill", "3at5"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 2 and "--kill '3at5'" in out.stderr
+    out = subprocess.run([*vform, "run", "obstacles", "--kill", "9@5"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 2 and "robots 0..6" in out.stderr
