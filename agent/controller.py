@@ -63,6 +63,10 @@ class Memory:
     # moved on at leader speed along the leader heading while out of sight (no GPS needed)
     swarm_dx_m: float = NAN
     swarm_dy_m: float = NAN
+    # leader succession (not in the paper): an heir is a follower whose target was the leader
+    heir: bool = False
+    leader_silent_ticks: int = 0  # ticks since a leader's broadcast was last heard
+    side_role: int = NO_ROLE  # a claimed leader's old part, to return to if it steps down
     avoid_side: int = 0  # +1 / -1: the side S2 goes round on; kept a while after leaving S2
     avoid_side_ticks: int = 0
 
@@ -342,9 +346,14 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
 
 def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """Algorithm 1: one control step of one robot."""
-    if mem.is_leader:
-        return _lead(obs, mem, p)
     nb = join_seen_and_heard(obs)
+    if mem.is_leader:
+        if mem.side_role != NO_ROLE and np.any((nb.role == LEADER) & (nb.id < mem.robot_id)):
+            # two heirs claimed: the one that sees a leader with a lower id steps down
+            mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False,
+                                "leader_silent_ticks": 0, "route_heading_rad": NAN})
+        else:
+            return _lead(obs, mem, p)
     lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks)
     informed = lage >= 0
     role = choose_role(mem.role, obs.heading_rad, nb)
@@ -366,6 +375,15 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         pool = front if len(front) else np.arange(len(nb.id))
         target = int(pool[np.argmin(nb.range_m[pool])])
 
+    # leader succession: the heir that has not heard the leader for succession_s takes over its route
+    silent = 0 if np.any(nb.role == LEADER) else mem.leader_silent_ticks + 1
+    heir = bool(nb.role[target] == LEADER) if target is not None else mem.heir
+    if heir and role in (LEFT, RIGHT) and silent * p.dt_s >= p.succession_s and math.isfinite(ref):
+        mem = _evolve(mem, {"is_leader": True, "side_role": role, "role": LEADER, "heir": False,
+                            "route_heading_rad": ref, "leg_index": len(p.route), "odometry_m": 0.0,
+                            "leader_silent_ticks": 0, "target_id": NO_TARGET})
+        return _lead(obs, mem, p)
+
     inp = fsm_input(obs.rangers_m, len(obs.seen_id), p.safe_distance_m)
     sdx, sdy = _swarm_estimate(obs, mem, nb, target, ref, p)
     mem = _evolve(mem, {
@@ -378,6 +396,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         "last_leader_heading_rad": lh if informed else mem.last_leader_heading_rad,
         "lost_ticks": mem.lost_ticks + 1 if inp == I1_NOBODY else 0,
         "stale_ticks": stale_ticks,
+        "heir": heir,
+        "leader_silent_ticks": silent,
         "target_id": int(nb.id[target]) if target is not None else NO_TARGET,
     })
     upd = {}

@@ -45,12 +45,13 @@ class ControllerParams:
     search_dash_s: float = 10.0  # mean length of a dash
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
-    catchup_speed_factor: float = 1.3  # S1 catch-up: this times the leader speed
-    catchup_give_up_s: float = 60.0  # stale this long: stop catching up (search if alone, else wait)
-    catchup_predict_s: float = 20.0  # the dead-reckoned swarm moves on along the leader heading this long
+    catchup_speed_factor: float = 1.6  # S1 catch-up: this times the leader speed
+    catchup_give_up_s: float = 90.0  # stale this long: stop catching up (search if alone, else wait)
+    catchup_predict_s: float = 60.0  # the dead-reckoned swarm moves on along the leader heading this long
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
+    succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
     ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
     heading_gain_per_s: float = 1.0  # leader / catch-up steering gain
     route_heading_rad: float = math.pi / 2  # leader's initial route heading

@@ -72,3 +72,16 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
     out = subprocess.run([*vform, "run", "obstacles", "--kill", "9@5"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "robots 0..6" in out.stderr
+
+
+def test_leader_killed_exactly_one_successor_and_the_v_re_forms(vform, env, tmp_path):
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    s = _run(vform, env, tmp_path, str(scen), "--kill-leader", "40", "--duration", "150")
+    assert s["faults"] == [{"kind": "kill", "robot": 0, "time_s": 40.0}]
+    assert s["leaders"] == 1 and s["leader"] != 0  # exactly one new leader, not the dead one
+    changes = [d for d in s["disturbances"] if d["kind"] == "leader"]
+    assert len(changes) == 1 and 40.0 < changes[0]["time_s"] < 50.0
+    died = [d for d in s["disturbances"] if d["kind"] == "died"][0]
+    assert died["reformed_at_s"] is not None and died["time_to_reform_s"] < 60.0
+    assert s["in_slot"] == 3

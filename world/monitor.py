@@ -10,10 +10,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.wire import LEFT, RIGHT
+from agent.wire import LEADER, LEFT, RIGHT
 from world.metrics import FormationSample, FormationTracker, sample
 from world.scenario import Scenario
 from world.step import BroadcastTable, WorldState
+
+
+def current_leader(state: WorldState, table: BroadcastTable) -> int:
+    """The live robot that says it leads, lowest id first (after a succession there may briefly be two);
+    the scenario's leader until anyone has spoken."""
+    says = np.flatnonzero(state.alive & table.has & (table.batch.role == LEADER))
+    return int(says[0]) if len(says) else state.leader
 
 
 @dataclass
@@ -31,6 +38,7 @@ class RunMonitor:
     disturbances: list = field(default_factory=list)  # kills and the like, with time to re-form
     run_past_formation: bool = False  # keep going after the final formation (fault experiments)
     _prev_leader_xy: np.ndarray | None = None
+    _leader: int | None = None
     _prev_ok: bool = False
 
     def __post_init__(self):
@@ -39,7 +47,11 @@ class RunMonitor:
     def observe(self, state: WorldState, table: BroadcastTable) -> bool:
         """Feed the state at tick k with the broadcasts decided at k; True once the run is done."""
         s = self.scenario
-        lead = state.leader
+        lead = current_leader(state, table)
+        if lead != self._leader:
+            if self._leader is not None:
+                self.event(state.time_s, "leader", f"robot {lead} leads now (was {self._leader})")
+            self._leader, self._prev_leader_xy = lead, None
         xy = state.pose[lead, :2]
         if self._prev_leader_xy is not None:
             self.leader_travel_m += float(np.hypot(*(xy - self._prev_leader_xy)))
@@ -84,7 +96,7 @@ class RunMonitor:
 
     def event(self, time_s: float, kind: str, text: str) -> None:
         self.events.append((round(time_s, 3), kind, text))
-        if kind in ("died", "rejoined"):
+        if kind in ("died", "rejoined", "leader"):
             self.disturbances.append({"kind": kind, "time_s": round(time_s, 3), "text": text, "reformed_at_s": None,
                                       "time_to_reform_s": None})
 
@@ -113,6 +125,8 @@ class RunMonitor:
             "left": int(np.sum(roles == LEFT)),
             "right": int(np.sum(roles == RIGHT)),
             "alive": int(state.alive.sum()),
+            "leader": current_leader(state, table),
+            "leaders": int(np.sum(state.alive & table.has & (table.batch.role == LEADER))),
             "in_slot": self.last.in_slot if self.last else 0,
             "leader_travel_m": round(self.leader_travel_m, 2),
             "events": [list(e) for e in self.events],

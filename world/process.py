@@ -17,7 +17,7 @@ from agent.params import params_to_dict
 from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
 from agent.wire import pack, pack_observation
 from world.inbox import Inbox
-from world.monitor import RunMonitor
+from world.monitor import RunMonitor, current_leader
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, initial_state, sense
@@ -54,7 +54,7 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
         "state": np.where(table.has, table.batch.state, 0).tolist(),
         "role": np.where(table.has, table.batch.role, 0).tolist(),
         "target": np.where(table.has, table.batch.target_id, -1).tolist(),
-        "contacts": state.contacts, "leader": state.leader,
+        "contacts": state.contacts, "leader": current_leader(state, table),
         "in_slot": smp.in_slot, "followers": smp.followers,
         "max_abs_el_frac": smp.max_abs_el_frac, "max_abs_ephi_rad": smp.max_abs_ephi_rad,
         "formed": smp.ok, "events": new_events,
