@@ -20,6 +20,27 @@ TRAIL_POINTS = 600  # last 600 s of trail
 FOV_ARC_POINTS = 12
 
 
+def blueprint():
+    """The swarm large on the left; formation errors, counts and events on the right."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="/", name="swarm (north up)", contents=["/world/**", "- /world/scenario"]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/metrics", name="e_l / l_d", contents="/metrics/e_l_over_l_d"),
+                rrb.TimeSeriesView(origin="/metrics", name="e_phi (deg)", contents="/metrics/e_phi_deg"),
+                rrb.TimeSeriesView(origin="/metrics", name="in slot, alive, contacts",
+                                   contents=["/metrics/in_slot", "/metrics/alive", "/metrics/contacts"]),
+                rrb.TimeSeriesView(origin="/metrics/fsm", name="FSM states"),
+                rrb.TextLogView(origin="/events", name="events"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
 class RunLog:
     def __init__(self, app_id: str, recording_id: str, path: str):
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
@@ -29,8 +50,11 @@ class RunLog:
         self.radius_m = 30.0
 
     def static(self, info: dict) -> None:
-        """Arena and obstacles from the world/scenario reply."""
+        """Arena and obstacles from the world/scenario reply, and the viewer layout."""
         rec = self.rec
+        rec.send_blueprint(blueprint())
+        # 2D views draw y downward; flip once so north is up (the data stay in world coordinates)
+        rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         p = info.get("params", {})
         self.fov_rad = float(p.get("fov_rad", self.fov_rad))
         self.radius_m = float(info.get("sensing_radius_m", self.radius_m))
