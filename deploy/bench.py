@@ -96,3 +96,47 @@ def format_bench(b: dict) -> str:
     lines = [f"{'measure':<{w}}  {'value':>18}  {'target':>12}  notes"]
     lines += [f"{a:<{w}}  {v:>18}  {t:>12}  {n}" for a, v, n, t in rows]
     return "\n".join(lines)
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process so far."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        import os
+
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def bench_logger(seconds: float = 30.0, log=print) -> dict:
+    """The Rerun logger during a 201-robot realtime run: CPU share, memory, recording size."""
+    with tempfile.TemporaryDirectory() as tmp:
+        port = free_port()
+        probe: dict = {}
+
+        def sample(swarm):
+            def run():
+                p = swarm.procs["logger"]
+                time.sleep(3.0)
+                c0, t0 = _cpu_s(p.pid), time.monotonic()
+                time.sleep(seconds / 2)
+                c1, t1 = _cpu_s(p.pid), time.monotonic()
+                if c0 is not None and c1 is not None:
+                    probe["cpu_share_of_one_core"] = round((c1 - c0) / (t1 - t0), 3)
+                probe["pss_mib"] = pss_mib(p.pid)
+            threading.Thread(target=run, daemon=True).start()
+
+        log(f"large, {seconds:g} s realtime at 10 Hz, 201 robot processes, with the logger ...")
+        code, s = launch("large", 201, 0, "realtime", f"tcp/127.0.0.1:{port}", f"bench-logger-{port}", None,
+                         seconds, record=True, runs_dir=tmp, plot=False, on_started=sample)
+        if s is None:
+            raise RuntimeError(f"bench logger run produced no summary (exit code {code})")
+        size = (Path(tmp) / f"bench-logger-{port}" / "run.rrd").stat().st_size
+        return {
+            "logger_cpu_share_of_one_core": probe.get("cpu_share_of_one_core"),
+            "logger_pss_mib": round(probe["pss_mib"], 1) if probe.get("pss_mib") else None,
+            "rrd_mib_per_sim_minute": round(size / 2**20 / (s["sim_time_s"] / 60.0), 2),
+            "rrd_mib": round(size / 2**20, 2), "sim_time_s": s["sim_time_s"],
+            "late_command_fraction": s["late_command_fraction"], "processes_left": s["processes_left"],
+        }

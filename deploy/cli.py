@@ -118,10 +118,16 @@ def cmd_stats(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from deploy.bench import bench_transport, format_bench
+    from deploy.bench import bench_logger, bench_transport, format_bench
 
-    b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds,
-                        log=lambda m: print(m, file=sys.stderr, flush=True))
+    def log(m):
+        print(m, file=sys.stderr, flush=True)
+
+    if args.what == "logger":
+        b = bench_logger(args.realtime_seconds, log=log)
+        print(json.dumps(b) if args.json else "\n".join(f"{k:<30} {v}" for k, v in b.items()))
+        return 0
+    b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log)
     print(json.dumps(b) if args.json else format_bench(b))
     return 0
 
@@ -207,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_stats)
 
     p = sub.add_parser("bench", help="benchmarks that print ratios side by side in one run")
-    p.add_argument("what", choices=["transport"], help="transport: in-process vs processes over Zenoh")
+    p.add_argument("what", choices=["transport", "logger"],
+                   help="transport: in-process vs processes over Zenoh; logger: the recorder's cost at 201 robots")
     p.add_argument("--turn-seconds", type=float, default=60.0, help="simulated seconds of turn (default 60)")
     p.add_argument("--large-seconds", type=float, default=10.0, help="simulated seconds of large lockstep")
     p.add_argument("--realtime-seconds", type=float, default=20.0, help="seconds of large in realtime mode")
