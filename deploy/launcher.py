@@ -14,7 +14,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agent.transport import DEFAULT_ENDPOINT
 from world.scenario import ScenarioError
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
@@ -252,7 +251,3 @@ def _plot(run_dir: Path, scenario: str, radius: float | None) -> None:
     d = np.load(run_dir / "trail.npz")
     plot_trajectories(d["trail"], s, str(run_dir / "trajectories.png"), roles=d["roles"], targets=d["targets"],
                       alive=d["alive"])
-
-
-def default_listen() -> str:
-    return DEFAULT_ENDPOINT

@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,7 @@ class World:
         self.wake = threading.Event()
         self.inbox = Inbox(self.n, self.k["root"], s.params.v_max_mps, s.params.omega_max_radps, quiet)
         self.tokens: set[int] = set()
-        self.lively: list = []  # (kind, id) liveliness changes from the Zenoh thread
+        self.lively: deque = deque()  # (up, id) liveliness changes from the Zenoh thread
         self.session = zenoh.open(router_config(listen))
         self.missed_ticks = 0
         self.logger_up = False
@@ -136,7 +137,7 @@ class World:
     def _liveliness(self) -> list[tuple[bool, int]]:
         changes = []
         while self.lively:
-            up, rid = self.lively.pop(0)
+            up, rid = self.lively.popleft()
             if 0 <= rid < self.n:
                 (self.tokens.add if up else self.tokens.discard)(rid)
                 changes.append((up, rid))
@@ -226,15 +227,12 @@ class World:
             summary["latency_p99_ms"] = round(float(np.nanpercentile(lat, 99)), 3)
         return summary
 
-    def _drain(self, tick: int) -> None:
-        self.inbox.drain(tick)
-
     def _collect_lockstep(self, tick: int, live: np.ndarray) -> None:
         """Wait for every live robot's tick-k command and broadcast (a robot that misses the timeout holds v = 0)."""
         deadline = time.perf_counter() + self.tick_timeout_s
         while not self.stop.is_set():
-            self._drain(tick)
-            for up, rid in self._liveliness_peek():
+            self.inbox.drain(tick)
+            for up, rid in list(self.lively):  # a robot dying mid-tick is not waited for
                 if not up:
                     live[rid] = False
             if self.inbox.answered(tick, live)[live].all():
@@ -245,9 +243,6 @@ class World:
             self.wake.wait(0.05)
             self.wake.clear()
 
-    def _liveliness_peek(self) -> list[tuple[bool, int]]:
-        return list(self.lively)
-
     def _collect_realtime(self, tick: int, live: np.ndarray, deadline: float, sent: float) -> None:
         """Wall-clock tick: take what has arrived by the deadline (zero-order hold of the latest command)."""
         while not self.stop.is_set():
@@ -256,7 +251,7 @@ class World:
                 break
             self.wake.wait(min(remaining, 0.01))
             self.wake.clear()
-        self._drain(tick)
+        self.inbox.drain(tick)
         answered = self.inbox.answered(tick, live)
         self.expected_cmds += int(live.sum())
         self.late_cmds += int((~answered)[live].sum())

@@ -92,6 +92,13 @@ class _Reader:
                 self.fail(f"{key}.{k}", "missing")
         return data
 
+    def tables(self, data: dict, key: str, where: str) -> list:
+        """An optional array of tables ([[where]])."""
+        items = data.get(key, [])
+        if not isinstance(items, list):
+            self.fail(where, f"must be an array of tables ([[{where}]])")
+        return items
+
     def num(self, data: dict, key: str, where: str, default=None, *, positive=False, integer=False):
         if key not in data:
             if default is None:
@@ -141,10 +148,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
         r.fail("scenario.dead_body", f"must be one of {DEAD_BODY}, got {dead!r}")
 
     route = []
-    legs = ld.get("route", [])
-    if not isinstance(legs, list):
-        r.fail("leader.route", "must be an array of tables ([[leader.route]])")
-    for i, leg in enumerate(legs):
+    for i, leg in enumerate(r.tables(ld, "route", "leader.route")):
         where = f"leader.route[{i}]"
         r.table(leg, where, _LEG_KEYS, _LEG_KEYS)
         route.append(RouteLeg(
@@ -182,10 +186,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
         r.fail("controller", "; ".join(problems))
 
     obstacles = []
-    obs_list = data.get("obstacles", [])
-    if not isinstance(obs_list, list):
-        r.fail("obstacles", "must be an array of tables ([[obstacles]])")
-    for i, o in enumerate(obs_list):
+    for i, o in enumerate(r.tables(data, "obstacles", "obstacles")):
         where = f"obstacles[{i}]"
         kind = o.get("kind") if isinstance(o, dict) else None
         if kind == "circle":

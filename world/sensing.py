@@ -104,7 +104,3 @@ def rangers(
         out = np.minimum(out, reading.min(axis=1))
     return np.minimum(out, max_range_m)
 
-
-def noisy(values: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    return values + rng.normal(0.0, sigma, size=values.shape) if sigma > 0 else values
-
