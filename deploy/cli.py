@@ -13,7 +13,13 @@ def _scenario(args) -> object:
     s = load_scenario(args.scenario)
     if getattr(args, "radius", None) is not None:
         s = s.with_radius(args.radius)
+    if getattr(args, "channel", None):
+        s = s.with_channel(args.channel)
     return s
+
+
+CHANNEL_HELP = ("channel fault KEY=VALUE (repeatable): broadcast_loss (fraction), broadcast_delay_ticks, "
+                "range_noise_frac, bearing_noise_deg, heading_noise_deg, ranger_noise_m")
 
 
 def cmd_scenarios(args) -> int:
@@ -65,7 +71,8 @@ def cmd_run(args) -> int:
         if f.robot >= s.robots:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
-                           args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults)
+                           args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
+                           extra_world_args=[a for c in args.channel for a in ("--channel", c)])
     if summary is None:
         print("vform: the run produced no summary", file=sys.stderr)
         return code or 3
@@ -172,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
     p.set_defaults(func=cmd_sim)
@@ -189,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
+    p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--kill", action="append", default=[], metavar="ID@T", help="SIGKILL robot ID at sim time T")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="SIGKILL K random followers at sim time T (seeded by --seed)")

@@ -10,7 +10,7 @@ import numpy as np
 from agent.controller import decide, initial_memory
 from world.monitor import RunMonitor
 from world.scenario import Scenario
-from world.step import BroadcastTable, WorldConfig, advance, initial_state, sense
+from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
 
 
 def run_inproc(
@@ -27,18 +27,20 @@ def run_inproc(
     table = BroadcastTable(cfg.n)
     memory = {i: initial_memory(i, i == state.leader, seed) for i in range(cfg.n)}
     monitor = RunMonitor(scenario, seed)
+    channel_rng = channel_generator(seed)
     v = np.zeros(cfg.n)
     w = np.zeros(cfg.n)
     steps = 0
     t0 = time.perf_counter()
     while True:
-        frames = sense(state, table, cfg)
+        frames = sense(state, table, cfg, channel_rng)
         v[:] = 0.0
         w[:] = 0.0
         for i, obs in frames.items():
             cmd, bc, memory[i] = decide(obs, memory[i], p)
             v[i], w[i] = cmd.v_mps, cmd.omega_radps
             table.put(bc)
+        table.keep(cfg.channel.broadcast_delay_ticks)
         steps += len(frames)
         done = monitor.observe(state, table)
         if on_tick is not None:

@@ -21,7 +21,7 @@ from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
-from world.step import BroadcastTable, WorldConfig, advance, initial_state, sense
+from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_ROBOTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 MODES = ("lockstep", "realtime")
@@ -170,6 +170,7 @@ class World:
         state = initial_state(s, self.seed)
         table = BroadcastTable(self.n)
         monitor = RunMonitor(s, self.seed, run_past_formation=self.run_past_formation)
+        channel_rng = channel_generator(self.seed)
         v, w = np.zeros(self.n), np.zeros(self.n)
         steps, t0 = 0, time.perf_counter()
         next_tick = time.perf_counter()
@@ -184,7 +185,7 @@ class World:
                 elif up and not state.alive[rid]:
                     state.alive[rid] = True
                     monitor.event(state.time_s, "rejoined", f"robot {rid} rejoined")
-            frames = sense(state, table, cfg)
+            frames = sense(state, table, cfg, channel_rng)
             sent = time.perf_counter()
             for i, obs in frames.items():
                 self.sense_pub[i].put(pack_observation(obs))
@@ -203,6 +204,7 @@ class World:
                 b = self.inbox.bcast.get(int(i))
                 if b is not None:
                     table.put(b[1])
+            table.keep(cfg.channel.broadcast_delay_ticks)
             steps += len(frames)
             done = monitor.observe(state, table)
             new_events = monitor.events[seen_events:]
@@ -266,6 +268,8 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--radius", type=float, help="override the sensing radius R in metres")
     ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
+                    help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
     ap.add_argument("--mode", choices=MODES, default="lockstep")
     ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
     ap.add_argument("--run-id", default="default")
@@ -289,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
         s = load_scenario(args.scenario)
         if args.radius is not None:
             s = s.with_radius(args.radius)
+        if args.channel:
+            s = s.with_channel(args.channel)
     except ScenarioError as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

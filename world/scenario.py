@@ -20,6 +20,25 @@ from world.shapes import Circle, Rect, walls_around
 DEAD_BODY = ("obstacle", "removed")
 
 
+@dataclass(frozen=True)
+class ChannelFaults:
+    """What the physical channel does to sensing and broadcasts; all seeded, all off by default."""
+
+    broadcast_loss: float = 0.0  # fraction of relayed broadcasts dropped, per receiver and sender
+    broadcast_delay_ticks: int = 0  # relayed broadcasts arrive this many ticks late
+    range_noise_frac: float = 0.0  # Gaussian, relative to the range
+    bearing_noise_deg: float = 0.0
+    heading_noise_deg: float = 0.0  # compass
+    ranger_noise_m: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return any(getattr(self, f.name) for f in fields(self))
+
+
+CHANNEL_KEYS = {f.name for f in fields(ChannelFaults)}
+
+
 class ScenarioError(ValueError):
     """A scenario that cannot be run; the text names the file and key."""
 
@@ -47,6 +66,7 @@ class Scenario:
     formed_hold_s: float = 10.0
     params: ControllerParams = field(default_factory=ControllerParams)
     spawn_poses: tuple = ()  # hand-placed followers (x_m, y_m, heading_rad); the rest are random
+    channel: ChannelFaults = field(default_factory=ChannelFaults)
 
     @property
     def all_obstacles(self) -> tuple:
@@ -58,8 +78,22 @@ class Scenario:
             raise ScenarioError(f"{self.source}: --radius must be > 0 (got {radius_m})")
         return replace(self, sensing_radius_m=float(radius_m))
 
+    def with_channel(self, settings: list[str]) -> Scenario:
+        """Apply --channel KEY=VALUE overrides (checked like the file's [channel] section)."""
+        data = {}
+        for item in settings:
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise ScenarioError(f"--channel {item!r}: expected KEY=VALUE")
+            try:
+                data[key] = int(value) if key == "broadcast_delay_ticks" else float(value)
+            except ValueError:
+                raise ScenarioError(f"--channel {item!r}: {value!r} is not a number") from None
+        merged = {f.name: getattr(self.channel, f.name) for f in fields(ChannelFaults)} | data
+        return replace(self, channel=_channel(_Reader("--channel"), merged))
 
-_SECTIONS = {"scenario", "leader", "spawn", "arena", "obstacles", "controller"}
+
+_SECTIONS = {"scenario", "leader", "spawn", "arena", "obstacles", "controller", "channel"}
 _SCENARIO_KEYS = {"name", "description", "robots", "sensing_radius_m", "time_limit_s", "settle_after_leader_m",
                   "body_radius_m", "dead_body", "formed_hold_s"}
 _LEADER_KEYS = {"x_m", "y_m", "heading_deg", "speed_mps", "route"}
@@ -123,6 +157,18 @@ class _Reader:
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v) or not v[0] < v[1]):
             self.fail(f"{where}.{key}", f"must be [low, high] with low < high, got {v!r}")
         return float(v[0]), float(v[1])
+
+
+def _channel(r: _Reader, data: dict) -> ChannelFaults:
+    r.table(data, "channel", CHANNEL_KEYS)
+    vals = {}
+    for k in CHANNEL_KEYS:
+        default = getattr(ChannelFaults(), k)
+        v = r.num(data, k, "channel", default, integer=k == "broadcast_delay_ticks")
+        if v < 0 or (k == "broadcast_loss" and v > 1):
+            r.fail(f"channel.{k}", f"must be {'in [0, 1]' if k == 'broadcast_loss' else '>= 0'}, got {v!r}")
+        vals[k] = v
+    return ChannelFaults(**vals)
 
 
 def parse_scenario(text: str, source: str) -> Scenario:
@@ -222,6 +268,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
         formed_hold_s=float(r.num(sc, "formed_hold_s", "scenario", 10.0, positive=True)),
         params=params,
         spawn_poses=tuple(poses),
+        channel=_channel(r, data.get("channel", {})),
     )
     return scen
 

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from agent.geometry import wrap_angle
 from agent.params import ControllerParams
 from agent.wire import BROADCAST_FIELDS, Broadcast, BroadcastBatch, Observation
 from world.physics import move
-from world.scenario import Scenario, initial_poses
+from world.scenario import ChannelFaults, Scenario, initial_poses
 from world.sensing import rangers, relative_geometry, visibility
 from world.shapes import ObstacleArrays
 
@@ -29,6 +31,7 @@ class WorldConfig:
     ranger_max_m: float
     dead_body_is_obstacle: bool
     params: ControllerParams
+    channel: ChannelFaults = ChannelFaults()
 
     @staticmethod
     def from_scenario(s: Scenario) -> WorldConfig:
@@ -38,6 +41,7 @@ class WorldConfig:
             body_radius_m=s.body_radius_m, obstacles=ObstacleArrays.build(s.all_obstacles),
             ranger_centers_rad=np.array(p.ranger_centers_rad), ranger_width_rad=p.ranger_width_rad,
             ranger_max_m=p.ranger_max_m, dead_body_is_obstacle=s.dead_body == "obstacle", params=p,
+            channel=s.channel,
         )
 
 
@@ -51,6 +55,11 @@ class WorldState:
     contacts: int  # contact episodes so far
     min_separation_m: float  # smallest centre-to-centre distance between live robots so far
     leader: int = 0
+
+
+def channel_generator(seed: int) -> np.random.Generator:
+    """The channel's own random stream (losses, noise): the same in-process and in the world process."""
+    return np.random.default_rng([seed, 0xC4A77E1])
 
 
 def initial_state(s: Scenario, seed: int) -> WorldState:
@@ -78,6 +87,21 @@ class BroadcastTable:
         self.batch.target_id[:] = -1
         self.batch.leader_age_ticks[:] = -1
         self.has = np.zeros(n, bool)
+        self._history: deque = deque()
+
+    def relayed(self, delay_ticks: int) -> tuple[BroadcastBatch, np.ndarray]:
+        """The broadcasts as the channel delivers them: delay_ticks old (keep() stores one per tick)."""
+        if delay_ticks <= 0 or not self._history:
+            return self.batch, self.has
+        return self._history[0]
+
+    def keep(self, delay_ticks: int) -> None:
+        """Store this tick's broadcasts for a delayed relay."""
+        if delay_ticks > 0:
+            self._history.append((BroadcastBatch(**{n: getattr(self.batch, n).copy() for n in BROADCAST_FIELDS}),
+                                  self.has.copy()))
+            while len(self._history) > delay_ticks + 1:  # D ticks later than the undelayed relay
+                self._history.popleft()
 
     def put(self, b: Broadcast) -> None:
         i = b.sender_id
@@ -90,8 +114,8 @@ class BroadcastTable:
 
 
 def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
-          relay_mask: np.ndarray | None = None) -> dict[int, Observation]:
-    """Each live robot's sensor frame. relay_mask (N, N), if given, drops individual relays."""
+          rng: np.random.Generator | None = None) -> dict[int, Observation]:
+    """Each live robot's sensor frame; rng draws the channel's losses and noise (cfg.channel)."""
     pose, alive = state.pose, state.alive
     dist, bearing = relative_geometry(pose)
     vis = visibility(dist, bearing, cfg.sensing_radius_m, cfg.fov_rad, alive)
@@ -101,20 +125,33 @@ def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
     self_row = np.searchsorted(body_idx, live)
     rng_m = rangers(pose[live], pose[body_idx, :2], np.full(len(body_idx), cfg.body_radius_m), cfg.obstacles,
                     cfg.ranger_centers_rad, cfg.ranger_width_rad, cfg.ranger_max_m, self_row)
-    heard = vis & table.has[None, :]
-    if relay_mask is not None:
-        heard &= relay_mask
+    ch = cfg.channel
+    batch, has = table.relayed(ch.broadcast_delay_ticks)
+    heard = vis & has[None, :]
+    sensed_dist, sensed_bearing, heading = dist, bearing, pose[:, 2]
+    if ch.active and rng is not None:
+        n = len(pose)
+        if ch.broadcast_loss:
+            heard &= rng.random((n, n)) >= ch.broadcast_loss
+        if ch.range_noise_frac:
+            sensed_dist = dist * (1.0 + rng.normal(0.0, ch.range_noise_frac, (n, n)))
+        if ch.bearing_noise_deg:
+            sensed_bearing = wrap_angle(bearing + rng.normal(0.0, np.radians(ch.bearing_noise_deg), (n, n)))
+        if ch.heading_noise_deg:
+            heading = wrap_angle(heading + rng.normal(0.0, np.radians(ch.heading_noise_deg), n))
+        if ch.ranger_noise_m:
+            rng_m = np.clip(rng_m + rng.normal(0.0, ch.ranger_noise_m, rng_m.shape), 0.0, cfg.ranger_max_m)
     out = {}
     for row, i in enumerate(live):
         seen = np.flatnonzero(vis[i])
         out[int(i)] = Observation(
             tick=state.tick,
             time_s=state.time_s,
-            heading_rad=float(pose[i, 2]),
+            heading_rad=float(heading[i]),
             seen_id=seen,
-            seen_range_m=dist[i, seen],
-            seen_bearing_rad=bearing[i, seen],
-            inbox=table.batch.take(np.flatnonzero(heard[i])),
+            seen_range_m=np.maximum(sensed_dist[i, seen], 0.0),
+            seen_bearing_rad=sensed_bearing[i, seen],
+            inbox=batch.take(np.flatnonzero(heard[i])),
             rangers_m=rng_m[row],
         )
     return out
