@@ -175,15 +175,26 @@ def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast, int]:
             _number(obj, "instance", "bcast", integer=True))
 
 
+def _arr(a: np.ndarray, integer: bool) -> bytes:
+    return np.ascontiguousarray(a, dtype="<i8" if integer else "<f8").tobytes()
+
+
+def _unarr(b, integer: bool) -> np.ndarray:
+    if not isinstance(b, bytes) or len(b) % 8:
+        raise ValueError("array field must be bytes of 8-byte values")
+    return np.frombuffer(b, dtype="<i8" if integer else "<f8").astype(np.int64 if integer else float)
+
+
 def pack_observation(o: Observation) -> bytes:
+    """Arrays travel as raw little-endian bytes: exact, and no Python object per value."""
     return pack(
         {
             "tick": o.tick,
             "time_s": o.time_s,
             "heading_rad": o.heading_rad,
-            "seen": [o.seen_id.tolist(), o.seen_range_m.tolist(), o.seen_bearing_rad.tolist()],
-            "inbox": {n: getattr(o.inbox, n).tolist() for n in BROADCAST_FIELDS},
-            "rangers_m": o.rangers_m.tolist(),
+            "seen": [_arr(o.seen_id, True), _arr(o.seen_range_m, False), _arr(o.seen_bearing_rad, False)],
+            "inbox": {n: _arr(getattr(o.inbox, n), n in _INT_FIELDS) for n in BROADCAST_FIELDS},
+            "rangers_m": _arr(o.rangers_m, False),
         }
     )
 
@@ -192,18 +203,16 @@ def unpack_observation(payload: bytes) -> Observation:
     obj = _unpack_map(payload, "sense")
     try:
         ids, ranges, bearings = obj["seen"]
-        inbox = BroadcastBatch(
-            **{n: np.asarray(obj["inbox"][n], dtype=np.int64 if n in _INT_FIELDS else float) for n in BROADCAST_FIELDS}
-        )
+        inbox = BroadcastBatch(**{n: _unarr(obj["inbox"][n], n in _INT_FIELDS) for n in BROADCAST_FIELDS})
         obs = Observation(
             tick=int(obj["tick"]),
             time_s=float(obj["time_s"]),
             heading_rad=float(obj["heading_rad"]),
-            seen_id=np.asarray(ids, dtype=np.int64),
-            seen_range_m=np.asarray(ranges, dtype=float),
-            seen_bearing_rad=np.asarray(bearings, dtype=float),
+            seen_id=_unarr(ids, True),
+            seen_range_m=_unarr(ranges, False),
+            seen_bearing_rad=_unarr(bearings, False),
             inbox=inbox,
-            rangers_m=np.asarray(obj["rangers_m"], dtype=float),
+            rangers_m=_unarr(obj["rangers_m"], False),
         )
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise WireError(f"sense: malformed frame ({type(exc).__name__})") from None

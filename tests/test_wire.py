@@ -1,0 +1,75 @@
+"""Wire types: exact round trips, and garbage rejected with the field named."""
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from agent.wire import (
+    Broadcast,
+    BroadcastBatch,
+    Command,
+    Observation,
+    WireError,
+    pack_broadcast,
+    pack_command,
+    pack_observation,
+    unpack_broadcast,
+    unpack_command,
+    unpack_observation,
+)
+
+
+def _obs():
+    b = [Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0), Broadcast(7, -2.0, 2, math.nan, -1, 0.5, 0.0, 1, -1)]
+    return Observation(12, 1.2, 0.3, np.array([3, 7]), np.array([5.5, 12.25]), np.array([0.1, -3.0]),
+                       BroadcastBatch.from_broadcasts(b), np.linspace(1, 10, 9))
+
+
+def test_observation_round_trip_is_exact():
+    o = _obs()
+    back = unpack_observation(pack_observation(o))
+    assert back.tick == 12 and back.heading_rad == 0.3
+    for a, b in ((o.seen_id, back.seen_id), (o.seen_range_m, back.seen_range_m), (o.rangers_m, back.rangers_m),
+                 (o.inbox.heading_rad, back.inbox.heading_rad), (o.inbox.role, back.inbox.role)):
+        assert np.array_equal(a, b) and a.dtype.kind == b.dtype.kind
+    assert math.isnan(back.inbox.leader_heading_rad[1])  # unknown leader heading travels as NaN
+
+
+def test_command_and_broadcast_round_trip():
+    cmd, inst = unpack_command(pack_command(Command(5, 1.25, -0.5), 99))
+    assert cmd == Command(5, 1.25, -0.5) and inst == 99
+    b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0)
+    tick, back, inst = unpack_broadcast(pack_broadcast(7, b, 42))
+    assert (tick, back, inst) == (7, b, 42)
+
+
+@pytest.mark.parametrize("payload,needle", [
+    (b"\xc1\xff", "not msgpack"),
+    (msgpack.packb([1, 2]), "expected a map"),
+    (msgpack.packb({"tick": 1, "v_mps": 1.0, "omega_radps": 0.0}), "'instance'"),
+    (msgpack.packb({"tick": 1, "v_mps": float("nan"), "omega_radps": 0.0, "instance": 1}), "'v_mps' is not finite"),
+    (msgpack.packb({"tick": "1", "v_mps": 1.0, "omega_radps": 0.0, "instance": 1}), "'tick' must be a number"),
+    (msgpack.packb({"tick": True, "v_mps": 1.0, "omega_radps": 0.0, "instance": 1}), "'tick' must be a number"),
+])
+def test_bad_commands_name_the_problem(payload, needle):
+    with pytest.raises(WireError, match=needle):
+        unpack_command(payload)
+
+
+def test_bad_sense_frames_are_rejected():
+    good = msgpack.unpackb(pack_observation(_obs()), raw=False)
+    for mutate in (
+        lambda d: d["seen"].pop(),
+        lambda d: d.__setitem__("rangers_m", b"\x00" * 7),
+        lambda d: d["inbox"].__setitem__("v_mps", b"\x00" * 8),  # inbox arrays differ in length
+        lambda d: d.__setitem__("heading_rad", float("inf")),
+        lambda d: d.__setitem__("rangers_m", np.array([math.nan] * 9).tobytes()),
+        lambda d: d.__setitem__("rangers_m", b""),
+    ):
+        d = msgpack.unpackb(pack_observation(_obs()), raw=False)
+        mutate(d)
+        with pytest.raises(WireError):
+            unpack_observation(msgpack.packb(d, use_bin_type=True))
+    assert unpack_observation(msgpack.packb(good, use_bin_type=True)).tick == 12
