@@ -62,8 +62,9 @@ def cmd_sim(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from deploy.launcher import launch, parse_faults
+    from deploy.launcher import launch
     from deploy.summary import format_summary
+    from world.faults import parse_faults
 
     s = _scenario(args)
     faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn)
@@ -97,7 +98,8 @@ def cmd_agent(args) -> int:
 def cmd_stats(args) -> int:
     from pathlib import Path
 
-    from deploy.stats import PAPER_RUNS, VARIANTS, markdown, run_all, table
+    from deploy.stats import PAPER_RUNS, VARIANTS, Condition, markdown, run_all, table
+    from world.faults import parse_faults
 
     for v in args.variant:
         if v not in VARIANTS:
@@ -113,7 +115,11 @@ def cmd_stats(args) -> int:
         sc = load_scenario(s)
         if r is not None:
             sc.with_radius(r)
-    jobs = [(s, r, v, seed) for s, r, n in specs for v in args.variant
+    cond = Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel))
+    parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader)  # fail early on a bad spec
+    if cond.channel:
+        load_scenario(specs[0][0]).with_channel(list(cond.channel))
+    jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in args.variant
             for seed in range(args.seed_start, args.seed_start + n)]
     done = run_all(jobs, Path(args.results), args.workers, progress=True)
     rows = table(jobs, done)
@@ -216,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
     p.add_argument("--variant", action="append", help="algorithm variant: default, paper (repeatable)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
+                   help="kill K random followers at T (seconds, or 'formed': at the first formation)")
+    p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")
+    p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
     p.add_argument("--markdown", metavar="FILE.md", help="also write the table as Markdown")
     p.add_argument("--json", action="store_true", help="print the table as JSON")

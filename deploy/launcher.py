@@ -11,9 +11,9 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
+from world.faults import Fault
 from world.scenario import ScenarioError
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
@@ -96,42 +96,12 @@ class Swarm:
         self.log.close()
 
 
-@dataclass(frozen=True)
-class Fault:
-    kind: str  # kill, stop, respawn, kill_random
-    time_s: float  # simulated time
-    robot: int = -1  # -1: chosen at random (kill_random)
-    count: int = 1
-
-
-def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=()) -> list[Fault]:
-    """--kill ID@T, --kill-random K@T, --kill-leader T, --stop ID@T, --respawn ID@T."""
-    def split(spec: str, opt: str) -> tuple[int, float]:
-        a, sep, b = spec.partition("@")
-        try:
-            if not sep:
-                raise ValueError
-            n, t = int(a), float(b)
-            if n < 0 or t < 0:
-                raise ValueError
-            return n, t
-        except ValueError:
-            raise ScenarioError(f"{opt} {spec!r}: expected N@SECONDS, e.g. 3@120") from None
-
-    faults = [Fault("kill", t, n) for n, t in (split(s, "--kill") for s in kill)]
-    faults += [Fault("stop", t, n) for n, t in (split(s, "--stop") for s in stop)]
-    faults += [Fault("respawn", t, n) for n, t in (split(s, "--respawn") for s in respawn)]
-    faults += [Fault("kill_random", t, -1, k) for k, t in (split(s, "--kill-random") for s in kill_random)]
-    if kill_leader is not None:
-        faults.append(Fault("kill", float(kill_leader), 0))
-    return sorted(faults, key=lambda f: f.time_s)
-
-
-def _sim_time(status: Path) -> float:
+def _sim_status(status: Path) -> tuple[float, bool]:
     try:
-        return float(json.loads(status.read_text())["time_s"])
+        d = json.loads(status.read_text())
+        return float(d["time_s"]), bool(d.get("formed"))
     except (OSError, ValueError, KeyError):
-        return -1.0
+        return -1.0, False
 
 
 def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, fired: list) -> None:
@@ -213,8 +183,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         while world.poll() is None:
             time.sleep(0.02)
             if pending and not interrupted:
-                now = _sim_time(status)
-                while pending and now >= pending[0].time_s:
+                now, formed = _sim_status(status)
+                while pending and pending[0].due(now, formed):
                     _fire(pending.pop(0), swarm, robots, rng, robot_args, fired)
         rc = world.returncode
         if interrupted or rc == 130:

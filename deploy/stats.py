@@ -9,7 +9,7 @@ import statistics
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -33,23 +33,46 @@ VARIANTS = {
 }
 
 
-def job_key(scenario: str, radius: float | None, variant: str, seed: int) -> str:
-    return f"{scenario}|{radius if radius is not None else '-'}|{variant}|{seed}"
+@dataclass(frozen=True)
+class Condition:
+    """Faults applied to every run of a sweep (empty: none)."""
+
+    kill_random: tuple[str, ...] = ()
+    kill_leader: str | None = None
+    channel: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        parts = [f"kill-random {k}" for k in self.kill_random]
+        parts += [f"kill-leader @{self.kill_leader}"] if self.kill_leader is not None else []
+        parts += list(self.channel)
+        return ", ".join(parts) or "none"
 
 
-def run_job(scenario: str, radius: float | None, variant: str, seed: int) -> dict:
+def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> str:
+    return f"{scenario}|{radius if radius is not None else '-'}|{variant}|{cond.label}|{seed}"
+
+
+def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> dict:
     from world.engine import run_inproc
+    from world.faults import parse_faults
     from world.scenario import load_scenario
 
     s = load_scenario(scenario)
     if radius is not None:
         s = s.with_radius(radius)
+    if cond.channel:
+        s = s.with_channel(list(cond.channel))
     s = replace(s, params=replace(s.params, **VARIANTS[variant]))
-    summary, _ = run_inproc(s, seed)
+    faults = tuple(parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader))
+    summary, _ = run_inproc(s, seed, faults=faults)
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
             "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot")
     out = {k: summary[k] for k in keep}
-    out.update(variant=variant, key=job_key(scenario, radius, variant, seed))
+    reform = [d["time_to_reform_s"] for d in summary.get("disturbances", []) if d["kind"] == "died"]
+    out.update(variant=variant, condition=cond.label, key=job_key(scenario, radius, variant, seed, cond),
+               reformed=bool(reform) and all(t is not None for t in reform),
+               time_to_reform_s=max(reform) if reform and all(t is not None for t in reform) else None)
     return out
 
 
@@ -113,15 +136,21 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
     for j in jobs:
         r = done.get(job_key(*j))
         if r is not None:
-            groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"]), []).append(r)
+            groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"],
+                               r.get("condition", "none")), []).append(r)
     rows = []
-    for (scen, radius, variant, robots), rs in groups.items():
-        ok = [r for r in rs if r["success"]]
+    for (scen, radius, variant, robots, cond), rs in groups.items():
+        faulted = cond != "none" and any("kill" in c for c in cond.split(", "))
+        # with kills, success means: re-formed after every kill (the formed window after it held)
+        ok = [r for r in rs if (r.get("reformed") if faulted else r["success"])]
+        reform = [r["time_to_reform_s"] for r in rs if r.get("reformed")]
         times = [r["formed_at_s"] for r in ok]
         lo, hi = wilson(len(ok), len(rs))
         paper = PAPER.get((scen, radius))
         rows.append({
-            "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "runs": len(rs),
+            "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond,
+            "runs": len(rs),
+            "mean_time_to_reform_s": round(statistics.mean(reform), 1) if reform else None,
             "successes": len(ok), "success_rate": len(ok) / len(rs), "ci95": [round(lo, 3), round(hi, 3)],
             "mean_formed_s": round(statistics.mean(times), 1) if times else None,
             "median_formed_s": round(statistics.median(times), 1) if times else None,
@@ -133,15 +162,18 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("| scenario | robots | R (m) | variant | runs | success (95 % CI) | mean / median formed (s) "
-            "| contacts / run | paper: success, mean (runs) |\n|---|---|---|---|---|---|---|---|---|")
+    head = ("| scenario | robots | R (m) | variant | faults | runs | success (95 % CI) | mean / median formed (s) "
+            "| re-form after a kill (s) | contacts / run | paper: success, mean (runs) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         t = "-" if r["mean_formed_s"] is None else f"{r['mean_formed_s']:.1f} / {r['median_formed_s']:.1f}"
         paper = "-" if r["paper_success_pct"] is None else (
             f"{r['paper_success_pct']} %, {r['paper_mean_s'] if r['paper_mean_s'] else '/'} ({r['paper_runs']})")
-        lines.append(f"| {r['scenario']} | {r['robots']} | {r['radius_m']:g} | {r['variant']} | {r['runs']} | "
+        rf = "-" if r["mean_time_to_reform_s"] is None else f"{r['mean_time_to_reform_s']:.1f}"
+        lines.append(f"| {r['scenario']} | {r['robots']} | {r['radius_m']:g} | {r['variant']} | {r['condition']} | "
+                     f"{r['runs']} | "
                      f"{r['successes']}/{r['runs']} = {100 * r['success_rate']:.0f} % "
-                     f"({100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %) | {t} | {r['mean_contacts']:.2f} | "
+                     f"({100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %) | {t} | {rf} | {r['mean_contacts']:.2f} | "
                      f"{paper} |")
     return "\n".join(lines)

@@ -4,8 +4,9 @@ import json
 import subprocess
 import textwrap
 
-from deploy.launcher import free_port, parse_faults
+from deploy.launcher import free_port
 from tests.procs import pids_with
+from world.faults import parse_faults
 
 FIVE = textwrap.dedent("""
     [scenario]
@@ -85,3 +86,17 @@ def test_leader_killed_exactly_one_successor_and_the_v_re_forms(vform, env, tmp_
     died = [d for d in s["disturbances"] if d["kind"] == "died"][0]
     assert died["reformed_at_s"] is not None and died["time_to_reform_s"] < 60.0
     assert s["in_slot"] == 3
+
+
+def test_inprocess_faults_match_the_process_runs_behaviour():
+    """The engine applies the same fault specs (used by vform stats for the fault tables)."""
+    from world.engine import run_inproc
+    from world.scenario import parse_scenario
+
+    s = parse_scenario(FIVE, "five.toml")
+    r, _ = run_inproc(s, 0, duration_s=150, faults=tuple(parse_faults(kill_leader=40)))
+    assert r["leaders"] == 1 and r["leader"] == 1 and r["in_slot"] == 3
+    died = r["disturbances"][0]
+    assert died["kind"] == "died" and died["time_to_reform_s"] is not None
+    r, _ = run_inproc(s, 0, duration_s=60, faults=tuple(parse_faults(kill_random=["2@formed"])))
+    assert len(r["faults"]) == 2 and r["alive"] == 3 and 0 not in [f["robot"] for f in r["faults"]]

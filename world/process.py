@@ -65,7 +65,8 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
 def _write_status(path: Path, state, monitor: RunMonitor) -> None:
     """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it)."""
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum())}))
+    tmp.write_text(json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum()),
+                               "formed": monitor.tracker.first_formed_s is not None}))
     tmp.replace(path)
 
 

@@ -1,0 +1,46 @@
+"""Fault specifications shared by the launcher (real signals) and the in-process engine."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from world.scenario import ScenarioError
+
+AT_FORMATION = math.inf  # "@formed": fires at the first formation instead of a time
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str  # kill, stop, respawn, kill_random
+    time_s: float  # simulated time, or AT_FORMATION
+    robot: int = -1  # -1: chosen at random (kill_random)
+    count: int = 1
+
+    def due(self, time_s: float, formed: bool) -> bool:
+        return formed if self.time_s == AT_FORMATION else time_s >= self.time_s
+
+
+def _split(spec: str, opt: str) -> tuple[int, float]:
+    a, sep, b = spec.partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        n = int(a)
+        t = AT_FORMATION if b == "formed" else float(b)
+        if n < 0 or t < 0:
+            raise ValueError
+        return n, t
+    except ValueError:
+        raise ScenarioError(f"{opt} {spec!r}: expected N@SECONDS or N@formed, e.g. 3@120") from None
+
+
+def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=()) -> list[Fault]:
+    """--kill ID@T, --kill-random K@T, --kill-leader T, --stop ID@T, --respawn ID@T (T may be 'formed')."""
+    faults = [Fault("kill", t, n) for n, t in (_split(s, "--kill") for s in kill)]
+    faults += [Fault("stop", t, n) for n, t in (_split(s, "--stop") for s in stop)]
+    faults += [Fault("respawn", t, n) for n, t in (_split(s, "--respawn") for s in respawn)]
+    faults += [Fault("kill_random", t, -1, k) for k, t in (_split(s, "--kill-random") for s in kill_random)]
+    if kill_leader is not None:
+        faults.append(Fault("kill", _split(f"0@{kill_leader}", "--kill-leader")[1], 0))
+    return sorted(faults, key=lambda f: f.time_s)
