@@ -83,16 +83,26 @@ def cmd_run(args) -> int:
     return code
 
 
+def _rest(args) -> list[str]:
+    return args.rest[1:] if args.rest[:1] == ["--"] else args.rest
+
+
 def cmd_world(args) -> int:
     from world.process import main as world_main
 
-    return world_main(args.rest)
+    return world_main(_rest(args))
 
 
 def cmd_agent(args) -> int:
     from agent.process import main as agent_main
 
-    return agent_main(args.rest)
+    return agent_main(_rest(args))
+
+
+def cmd_viz(args) -> int:
+    from viz.logger import main as viz_main
+
+    return viz_main(_rest(args))
 
 
 def cmd_stats(args) -> int:
@@ -252,15 +262,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)
 
-    for name, text in (("world", "the world process alone (for multi-host runs); see 'vform world -- --help'"),
-                       ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'")):
+    for name, text, func in (
+            ("world", "the world process alone (for multi-host runs); see 'vform world -- --help'", cmd_world),
+            ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'", cmd_agent),
+            ("viz", "the Rerun logger alone: record a running swarm; see 'vform viz -- --help'", cmd_viz)):
         p = sub.add_parser(name, help=text, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(func=cmd_world if name == "world" else cmd_agent)
+        p.set_defaults(func=func)
     return ap
 
 
+PASS_THROUGH = {"world": cmd_world, "agent": cmd_agent, "viz": cmd_viz}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'
+        return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
     args = build_parser().parse_args(argv)
     if getattr(args, "variant", "x") is None:
         args.variant = ["default"]
