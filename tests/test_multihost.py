@@ -1,0 +1,73 @@
+"""Two hosts: the world in one network namespace, robots in another, over a veth pair.
+
+The namespaces and their addresses are this test's own (created and removed here); it
+needs root and iproute2, and is skipped without them.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import uuid
+
+import pytest
+
+from tests.procs import pids_with
+
+pytestmark = pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("ip"), reason="needs root and iproute2")
+
+
+def sh(*cmd):
+    subprocess.run(cmd, check=True, capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def two_hosts():
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"vfa{tag}", f"vfb{tag}"
+    try:
+        sh("ip", "netns", "add", a)
+        sh("ip", "netns", "add", b)
+        sh("ip", "link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
+        sh("ip", "link", "set", f"va{tag}", "netns", a)
+        sh("ip", "link", "set", f"vb{tag}", "netns", b)
+        sh("ip", "-n", a, "addr", "add", "10.201.0.1/24", "dev", f"va{tag}")
+        sh("ip", "-n", b, "addr", "add", "10.201.0.2/24", "dev", f"vb{tag}")
+        for ns, dev in ((a, f"va{tag}"), (b, f"vb{tag}")):
+            sh("ip", "-n", ns, "link", "set", dev, "up")
+            sh("ip", "-n", ns, "link", "set", "lo", "up")
+    except subprocess.CalledProcessError as exc:
+        for ns in (a, b):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        pytest.skip(f"cannot create network namespaces here: {exc.stderr.decode().strip()}")
+    yield a, b
+    for ns in (a, b):
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts):
+    a, b = two_hosts
+    run_id = f"mh{uuid.uuid4().hex[:6]}"
+    summary = tmp_path / "summary.json"
+    world = subprocess.Popen(["ip", "netns", "exec", a, sys.executable, "-m", "world", "obstacles", "--seed", "2",
+                              "--duration", "20", "--listen", "tcp/10.201.0.1:7447", "--run-id", run_id,
+                              "--summary-out", str(summary), "--quiet"], env=env, stderr=subprocess.PIPE, text=True)
+    robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "agent", "--id", str(i),
+                                "--connect", "tcp/10.201.0.1:7447", "--run-id", run_id], env=env,
+                               stderr=subprocess.DEVNULL) for i in range(7)]
+    try:
+        assert world.wait(timeout=120) == 0, world.stderr.read()
+        for r in robots:
+            r.wait(timeout=30)
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    ref, _ = run_inproc(load_scenario("obstacles"), 2, duration_s=20.0)
+    assert json.loads(summary.read_text())["final_poses"] == ref["final_poses"]
+    assert not pids_with(run_id)
