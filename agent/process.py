@@ -101,11 +101,19 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     last_frame = None  # the watchdog arms at the first frame: before it the wheels have never turned
     stopped_wheels = False
     bad_frames = 0
+    skipped_frames = 0
     code = EXIT_OK
     try:
         while not stop.is_set():
             try:
                 payload = frames.get(timeout=0.1)
+                while payload is not None:  # act on the newest frame: a late robot must not fall further behind
+                    try:
+                        newer = frames.get_nowait()
+                    except queue.Empty:
+                        break
+                    skipped_frames += 1
+                    payload = newer
             except queue.Empty:
                 payload = b""
             if payload is None or world_gone.is_set():
@@ -140,6 +148,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     finally:
         if bad_frames:
             log(robot_id, f"ignored {bad_frames} bad sensor frames in all")
+        if skipped_frames:
+            log(robot_id, f"skipped {skipped_frames} stale sensor frames (it fell behind)")
         token.undeclare()
         sub.undeclare()
         world_sub.undeclare()

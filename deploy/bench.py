@@ -56,13 +56,14 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
         samples: list[float] = []
 
         def sample(swarm):
-            def run():
-                time.sleep(realtime_s / 2 + 5)  # well into the run
-                for name, p in swarm.procs.items():
-                    if name.startswith("robot") and p.poll() is None:
-                        v = pss_mib(p.pid)
-                        if v is not None:
-                            samples.append(v)
+            def run():  # every 2 s while the run goes on; keep the round with the most robots alive
+                while swarm.procs["world"].poll() is None:
+                    time.sleep(2.0)
+                    got = [pss_mib(p.pid) for n, p in list(swarm.procs.items())
+                           if n.startswith("robot") and p.poll() is None]
+                    got = [v for v in got if v is not None]
+                    if len(got) >= len(samples):
+                        samples[:] = got
             threading.Thread(target=run, daemon=True).start()
 
         rt = _launch("large", "realtime", realtime_s, tmp, on_started=sample)
