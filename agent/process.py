@@ -102,26 +102,22 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     stopped_wheels = False
     bad_frames = 0
     skipped_frames = 0
+    last_tick = -1
     code = EXIT_OK
     try:
         while not stop.is_set():
-            try:
-                payload = frames.get(timeout=0.1)
-                while payload is not None:  # act on the newest frame: a late robot must not fall further behind
-                    try:
-                        newer = frames.get_nowait()
-                    except queue.Empty:
-                        break
-                    skipped_frames += 1
-                    payload = newer
-            except queue.Empty:
-                payload = b""
-            if payload is None or world_gone.is_set():
+            batch = _drain(frames, timeout_s=0.1)
+            if None in batch or world_gone.is_set():
                 cmd_pub.put(pack_command(STOP, instance))
                 log(robot_id, "world gone: wheels stopped, exiting")
                 code = EXIT_WORLD_GONE
                 break
-            if not payload:
+            obs, bad, error = _newest_valid(batch, last_tick)
+            skipped_frames += max(0, len(batch) - 1 - bad)
+            if bad and not bad_frames:
+                log(robot_id, f"ignored a bad sensor frame: {error} [further ones are counted, not shown]")
+            bad_frames += bad
+            if obs is None:
                 quiet_s = time.monotonic() - last_frame if last_frame is not None else 0.0
                 if quiet_s > world_timeout_s:
                     # a SIGKILLed world takes its router with it: no liveliness DELETE can reach us
@@ -133,13 +129,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                     cmd_pub.put(pack_command(STOP, instance))
                     log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
                 continue
-            try:
-                obs = unpack_observation(payload)
-            except WireError as exc:
-                bad_frames += 1
-                if bad_frames == 1:
-                    log(robot_id, f"ignored a bad sensor frame: {exc} [further ones are counted, not shown]")
-                continue
+            last_tick = obs.tick
             last_frame = time.monotonic()
             stopped_wheels = False
             cmd, bc, memory = decide(obs, memory, params)
@@ -154,6 +144,36 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         sub.undeclare()
         world_sub.undeclare()
     return code
+
+
+def _drain(frames: queue.Queue, timeout_s: float) -> list:
+    """Everything waiting (None marks the world's end), blocking up to timeout_s for the first."""
+    try:
+        batch = [frames.get(timeout=timeout_s)]
+    except queue.Empty:
+        return []
+    while True:
+        try:
+            batch.append(frames.get_nowait())
+        except queue.Empty:
+            return batch
+
+
+def _newest_valid(batch: list[bytes], last_tick: int):
+    """(newest valid frame newer than last_tick or None, bad frames looked at, the first one's error).
+
+    A late robot acts on the newest frame so it does not fall further behind; garbage that
+    arrives after a good frame must not hide it."""
+    bad, error = 0, ""
+    for raw in reversed(batch):
+        try:
+            obs = unpack_observation(raw)
+        except WireError as exc:
+            bad, error = bad + 1, error or str(exc)
+            continue
+        if obs.tick > last_tick:
+            return obs, bad, error
+    return None, bad, error
 
 
 def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
