@@ -39,7 +39,7 @@ class RunMonitor:
     run_past_formation: bool = False  # keep going after the final formation (fault experiments)
     _prev_leader_xy: np.ndarray | None = None
     _leader: int | None = None
-    _prev_ok: bool = False
+    _formed_announced: bool = False
 
     def __post_init__(self):
         self.tracker = FormationTracker(self.scenario.formed_hold_s)
@@ -70,12 +70,12 @@ class RunMonitor:
         if settled and self.tracker.settle_time_s is None and s.settle_after_leader_m > 0:
             self.event(state.time_s, "settled", f"disturbances over (leader travelled {self.leader_travel_m:.0f} m)")
         final = self.tracker.update(state.time_s, smp.ok, settled)
-        if len(self.tracker.windows) and self.tracker.windows[-1] == self.tracker.run_start_s and not self._prev_ok:
-            self._prev_ok = True
+        if len(self.tracker.windows) and self.tracker.windows[-1] == self.tracker.run_start_s and not self._formed_announced:
+            self._formed_announced = True
             self.event(self.tracker.run_start_s, "formed", f"formed at {self.tracker.run_start_s:.1f} s "
                        f"(held {s.formed_hold_s:g} s)")
         if self.tracker.run_start_s is None:
-            self._prev_ok = False
+            self._formed_announced = False
         if self.tracker.run_start_s is not None:
             for d in self.disturbances:
                 # re-formed after a disturbance: formed, and held for the hold time after it (a V that
