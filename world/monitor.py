@@ -70,7 +70,8 @@ class RunMonitor:
         if settled and self.tracker.settle_time_s is None and s.settle_after_leader_m > 0:
             self.event(state.time_s, "settled", f"disturbances over (leader travelled {self.leader_travel_m:.0f} m)")
         final = self.tracker.update(state.time_s, smp.ok, settled)
-        if len(self.tracker.windows) and self.tracker.windows[-1] == self.tracker.run_start_s and not self._formed_announced:
+        t = self.tracker
+        if t.windows and t.windows[-1] == t.run_start_s and not self._formed_announced:
             self._formed_announced = True
             self.event(self.tracker.run_start_s, "formed", f"formed at {self.tracker.run_start_s:.1f} s "
                        f"(held {s.formed_hold_s:g} s)")
