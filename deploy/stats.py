@@ -144,7 +144,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         # with kills, success means: re-formed after every kill (the formed window after it held)
         ok = [r for r in rs if (r.get("reformed") if faulted else r["success"])]
         reform = [r["time_to_reform_s"] for r in rs if r.get("reformed")]
-        times = [r["formed_at_s"] for r in ok]
+        times = [r["formed_at_s"] for r in ok if r["formed_at_s"] is not None]
         lo, hi = wilson(len(ok), len(rs))
         paper = PAPER.get((scen, radius))
         rows.append({
