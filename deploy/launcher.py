@@ -89,9 +89,6 @@ class Swarm:
             except subprocess.TimeoutExpired:
                 pass
 
-    def left(self) -> int:
-        return len(self.alive())
-
     def close(self) -> None:
         self.log.close()
 
@@ -195,7 +192,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                   file=sys.stderr)
     finally:
         swarm.stop_all()
-        left = swarm.left()
+        left = len(swarm.alive())
         swarm.close()
         for s, h in old.items():
             signal.signal(s, h)

@@ -81,8 +81,8 @@ class BroadcastTable:
     """The latest broadcast of every robot, as arrays indexed by robot id."""
 
     def __init__(self, n: int):
-        self.batch = BroadcastBatch(**{name: np.zeros(n, getattr(BroadcastBatch.empty(), name).dtype)
-                                       for name in BROADCAST_FIELDS})
+        empty = BroadcastBatch.empty()
+        self.batch = BroadcastBatch(**{name: np.zeros(n, getattr(empty, name).dtype) for name in BROADCAST_FIELDS})
         self.batch.sender_id[:] = np.arange(n)
         self.batch.target_id[:] = -1
         self.batch.leader_age_ticks[:] = -1
