@@ -52,6 +52,7 @@ def avoidance_command(
     v_cap_mps: float,
     omega_max_radps: float,
     side: int = 0,
+    touch_m: float = 0.0,
 ) -> tuple[float, float, int]:
     """Eqs. (17)-(20): (v, omega, k_s).
 
@@ -59,7 +60,8 @@ def avoidance_command(
     by the clearance in the chosen sector over d_s, by the nearest reading over d_s / 2,
     and by cos(k_s beta), never negative (a sector behind the shoulder turns the robot in
     place). omega turns toward the
-    chosen sector, limited by omega_max (left positive).
+    chosen sector, limited by omega_max (left positive). Within touch_m of something in
+    front it turns in place away from it.
     """
     rho = smoothed_density(rangers_m, safe_distance_m, window)
     k_s = choose_sector(rho, target_sector, side)
@@ -70,6 +72,12 @@ def avoidance_command(
     crowding = min(1.0, float(np.min(rangers_m)) / (0.5 * safe_distance_m))
     v = v_cap_mps * clearance * crowding * max(0.0, float(np.cos(k_s * step_rad)))
     omega = float(np.clip(k_s * step_rad, -omega_max_radps, omega_max_radps))
+    k_near = int(np.argmin(rangers_m)) - a
+    if rangers_m[k_near + a] < touch_m and abs(k_near * step_rad) < 0.5 * np.pi:
+        # touching something in front: any move forward closes on it and is refused, so two robots
+        # nose to nose would stall for ever; turn in place away from it until it is behind the shoulder
+        away = -1.0 if k_near > 0 else 1.0 if k_near < 0 else (1.0 if k_s >= 0 else -1.0)
+        return 0.0, away * omega_max_radps, k_s
     return v, omega, k_s
 
 

@@ -69,6 +69,7 @@ class Memory:
     side_role: int = NO_ROLE  # a claimed leader's old part, to return to if it steps down
     avoid_side: int = 0  # +1 / -1: the side S2 goes round on; kept a while after leaving S2
     avoid_side_ticks: int = 0
+    rendezvous_ticks: int = 0  # ticks spent scanning at the dead-reckoned swarm position
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -109,6 +110,7 @@ class Neighbours:
     v_mps: np.ndarray
     omega_radps: np.ndarray
     state: np.ndarray
+    target_id: np.ndarray
 
 
 def join_seen_and_heard(obs: Observation) -> Neighbours:
@@ -134,6 +136,7 @@ def join_seen_and_heard(obs: Observation) -> Neighbours:
         v_mps=inbox.v_mps[heard],
         omega_radps=inbox.omega_radps[heard],
         state=inbox.state[heard],
+        target_id=inbox.target_id[heard],
     )
 
 
@@ -182,7 +185,8 @@ def choose_target(
 
     Nearest same-role member ahead (in the leader-aligned frame), else the leader if
     visible, else the nearest informed member ahead. Targets always lie ahead, so no
-    cycle of robots following each other can form.
+    cycle of robots following each other can form. Among same-role members ahead, one that
+    another of them already follows is passed over: a newcomer goes to the arm's tail.
     """
     if len(nb.id) == 0:
         return None
@@ -194,6 +198,11 @@ def choose_target(
         ahead &= forward < forward[lead[0]] - ahead_margin_m
     if role in (LEFT, RIGHT):
         same = _nz(ahead & (nb.role == role))
+        # the arm's tail among them: a member already followed by another one ahead of me is not
+        # mine to follow (two followers of one target fight over one slot)
+        taken = np.isin(nb.id[same], nb.target_id[same])
+        if len(same) and not taken.all():
+            same = same[~taken]
         if len(same):
             return int(same[np.argmin(nb.range_m[same])])
     if len(lead):
@@ -250,7 +259,7 @@ def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps:
     side = mem.avoid_side if mem.avoid_side_ticks > 0 and mem.is_leader else 0
     v, omega, k_s = avoidance_command(
         obs.rangers_m, sector_of(desired_bearing_rad, p.ranger_step_rad, half), p.safe_distance_m,
-        p.vfh_window, p.ranger_step_rad, v_cap_mps, p.omega_max_radps, side,
+        p.vfh_window, p.ranger_step_rad, v_cap_mps, p.omega_max_radps, side, p.touch_distance_m,
     )
     if k_s:
         side = 1 if k_s > 0 else -1
@@ -262,19 +271,40 @@ def _evolve(mem: Memory, updates: dict) -> Memory:
     return Memory(**{**mem.__dict__, **updates})
 
 
+def _rendezvous(mem: Memory, p: ControllerParams) -> tuple[float, float]:
+    """Catch-up (compass heading, speed): move with the swarm (leader speed along the leader heading)
+    plus a pull toward where it is dead-reckoned to be. A swarm behind is waited for at a slow
+    forward speed rather than met head-on: turned round, the robot would see it as "behind" and
+    have nobody to follow."""
+    ref = mem.last_leader_heading_rad
+    if not math.isfinite(mem.swarm_dx_m):
+        return ref, p.catchup_speed_factor * p.leader_speed_mps
+    c, s = math.cos(ref), math.sin(ref)
+    fwd = mem.swarm_dx_m * c + mem.swarm_dy_m * s
+    lat = -mem.swarm_dx_m * s + mem.swarm_dy_m * c
+    v_fwd = max(p.wait_speed_factor * p.leader_speed_mps, p.leader_speed_mps + p.catchup_gain_per_s * fwd)
+    v_lat = p.catchup_gain_per_s * lat
+    speed = min(math.hypot(v_fwd, v_lat), p.catchup_speed_factor * p.leader_speed_mps)
+    return ref + math.atan2(v_lat, v_fwd), speed
+
+
 def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
-    lost_s = mem.lost_ticks * p.dt_s
     if math.isfinite(mem.last_leader_heading_rad) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
-        scan_s = 2 * math.pi / p.omega_max_radps
-        near = math.hypot(mem.swarm_dx_m, mem.swarm_dy_m) < p.rendezvous_radius_m if math.isfinite(
-            mem.swarm_dx_m) else False
-        if near or lost_s % p.catchup_scan_period_s > p.catchup_scan_period_s - scan_s:
-            return 0.2 * p.leader_speed_mps, p.omega_max_radps, {}  # a full turn shows the blind zone
-        goal = (math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) if math.isfinite(mem.swarm_dx_m)
-                else mem.last_leader_heading_rad)
-        v, w = _steer(float(wrap_angle(goal - obs.heading_rad)), p.catchup_speed_factor * p.leader_speed_mps, p)
-        return v, w, {}
+        scan_ticks = round(2 * math.pi / p.omega_max_radps / p.dt_s)  # a full turn shows the blind zone
+        if math.isfinite(mem.swarm_dx_m) and math.hypot(mem.swarm_dx_m, mem.swarm_dy_m) < p.rendezvous_radius_m:
+            if mem.rendezvous_ticks + 1 >= scan_ticks:
+                # turned full circle where the swarm should be and nobody informed is there:
+                # the estimate was wrong, and a swarm out of sight all round has gone on ahead
+                return 0.2 * p.leader_speed_mps, p.omega_max_radps, {
+                    "swarm_dx_m": NAN, "swarm_dy_m": NAN, "rendezvous_ticks": 0}
+            return 0.2 * p.leader_speed_mps, p.omega_max_radps, {"rendezvous_ticks": mem.rendezvous_ticks + 1}
+        period = round(p.catchup_scan_period_s / p.dt_s)
+        if mem.stale_ticks % period >= period - scan_ticks:
+            return 0.2 * p.leader_speed_mps, p.omega_max_radps, {}
+        goal, speed = _rendezvous(mem, p)
+        v, w = _steer(float(wrap_angle(goal - obs.heading_rad)), speed, p)
+        return v, w, {"rendezvous_ticks": 0}
     ticks_left = mem.search_ticks_left
     if ticks_left <= 0:
         u1, rng = _uniform(mem.rng_state)
@@ -295,11 +325,20 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
 
 def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int | None, ref: float,
                     p: ControllerParams) -> tuple[float, float]:
-    """Where the swarm is, relative to me in the compass frame: my target when it is informed,
-    else the last estimate moved on by the leader's motion minus my own (odometry)."""
+    """Where the swarm is, relative to me in the compass frame: my target when it is informed, else
+    the nearest informed member in sight, else the last estimate moved on by the leader's motion
+    minus my own (odometry). Any informed member will do: a robot that leads a group ahead of the
+    leader must know the swarm is behind it when the group drops into its blind zone."""
+    informed = _nz((nb.leader_age_ticks >= 0) | (nb.role == LEADER))
     if target is not None and (nb.leader_age_ticks[target] >= 0 or nb.role[target] == LEADER):
-        a = float(nb.bearing_rad[target]) + obs.heading_rad  # an informed target: the swarm is there
-        return float(nb.range_m[target]) * math.cos(a), float(nb.range_m[target]) * math.sin(a)
+        k = target
+    elif len(informed):
+        k = int(informed[np.argmin(nb.range_m[informed])])
+    else:
+        k = None
+    if k is not None:
+        a = float(nb.bearing_rad[k]) + obs.heading_rad
+        return float(nb.range_m[k]) * math.cos(a), float(nb.range_m[k]) * math.sin(a)
     if not (math.isfinite(mem.swarm_dx_m) and math.isfinite(ref)):
         return NAN, NAN
     # the swarm is assumed to go on straight only for a while: it may have turned since
@@ -307,13 +346,6 @@ def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int |
     own = mem.last_v_mps * p.dt_s
     return (mem.swarm_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
             mem.swarm_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
-
-
-def _swarm_ahead(mem: Memory, ref: float, p: ControllerParams) -> bool:
-    """Does the dead-reckoned swarm lie ahead (along the leader heading) by more than the rendezvous radius?"""
-    if not math.isfinite(mem.swarm_dx_m):
-        return False
-    return mem.swarm_dx_m * math.cos(ref) + mem.swarm_dy_m * math.sin(ref) > p.rendezvous_radius_m
 
 
 def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
@@ -370,10 +402,14 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             role = side_of_target(nb, target, obs.heading_rad, ref)
         if role != NO_ROLE:
             desired_phi = p.desired_bearing_rad(role)
-    elif len(nb.id):
-        front = _nz(np.abs(nb.bearing_rad) < 0.5 * math.pi)
-        pool = front if len(front) else np.arange(len(nb.id))
-        target = int(pool[np.argmin(nb.range_m[pool])])
+    else:
+        # never informed: fall in behind a member that was (it has a part in the V), front first.
+        # Members as lost as this robot are no guide: three of them following each other circle for ever.
+        sided = (nb.role == LEFT) | (nb.role == RIGHT)
+        front = _nz(sided & (np.abs(nb.bearing_rad) < 0.5 * math.pi))
+        pool = front if len(front) else _nz(sided)
+        if len(pool):
+            target = int(pool[np.argmin(nb.range_m[pool])])
 
     # leader succession: the heir that has not heard the leader for succession_s takes over its route
     silent = 0 if np.any(nb.role == LEADER) else mem.leader_silent_ticks + 1
@@ -438,19 +474,20 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
                 rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]), frame_w,
                 p.k_l_per_s, p.k_phi_per_s, p.offset_d_m, p.law,
             )
-        elif math.isfinite(ref) and (informed or stale_ticks * p.dt_s >= p.catchup_give_up_s
-                                     or not _swarm_ahead(mem, ref, p)):
+        elif math.isfinite(ref) and (informed or stale_ticks * p.dt_s >= p.catchup_give_up_s):
             # nobody visible ahead: this robot leads its group and the leader is behind it (in its
             # blind zone); drift on slowly so the leader catches up. Racing ahead would drag the
             # whole group further from the leader.
             v, omega = _steer(float(wrap_angle(ref - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
-        elif math.isfinite(ref):  # stale, and the swarm was last seen ahead: catch up with it
+        elif math.isfinite(ref):
+            # the head of a group cut off from the relay: find the swarm as a lone robot would
+            # (a group that only waits falls ever further behind a leader moving on)
             state = S1_SEARCH
             v, omega, upd = _search(obs, mem, p)
         else:  # never informed: nobody to follow yet
             v, omega, upd = _search(obs, mem, p)
 
     v, omega = _clip(v, omega, p)
-    mem = _evolve(mem, {**upd, "state": state, "last_v_mps": v})
+    mem = _evolve(mem, {"rendezvous_ticks": 0, **upd, "state": state, "last_v_mps": v})
     bc = Broadcast(mem.robot_id, obs.heading_rad, role, lh, lage, v, omega, state, mem.target_id)
     return Command(obs.tick, v, omega), bc, mem

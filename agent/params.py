@@ -39,6 +39,7 @@ class ControllerParams:
     ranger_width_rad: float = math.radians(30.0)
     ranger_max_m: float = 10.0
     vfh_window: int = 1  # l of Eq. (14)
+    touch_distance_m: float = 1.0  # S2: a ranger reading below this in front turns the robot in place
     avoid_side_hold_s: float = 3.0  # keep going round on the same side this long after S2
     leader_heading_max_age_ticks: int = 50
     search: str = "scan_dash"  # S1: "scan_dash" (full turn, then a straight dash) or "paper" (Eq. 8 as printed)
@@ -48,6 +49,7 @@ class ControllerParams:
     catchup_speed_factor: float = 1.6  # S1 catch-up: this times the leader speed
     catchup_give_up_s: float = 90.0  # stale this long: stop catching up (search if alone, else wait)
     catchup_predict_s: float = 60.0  # the dead-reckoned swarm moves on along the leader heading this long
+    catchup_gain_per_s: float = 0.1  # S1 catch-up: pull toward the dead-reckoned swarm, per metre away
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
