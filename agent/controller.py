@@ -59,17 +59,18 @@ class Memory:
     leg_index: int = 0
     target_id: int = NO_TARGET
     last_v_mps: float = 0.0
-    # dead-reckoned vector (compass frame) from this robot to where the swarm was last seen,
-    # moved on at leader speed along the leader heading while out of sight (no GPS needed)
-    swarm_dx_m: float = NAN
-    swarm_dy_m: float = NAN
+    # vector (compass frame) from this robot to the leader: chained through the members in sight
+    # (their range, bearing and broadcast vector), dead-reckoned while nobody informed is in sight
+    # (the leader moving at its speed along its heading, this robot by its own odometry). No GPS.
+    leader_dx_m: float = NAN
+    leader_dy_m: float = NAN
     # leader succession (not in the paper): an heir is a follower whose target was the leader
     heir: bool = False
     leader_silent_ticks: int = 0  # ticks since a leader's broadcast was last heard
     side_role: int = NO_ROLE  # a claimed leader's old part, to return to if it steps down
     avoid_side: int = 0  # +1 / -1: the side S2 goes round on; kept a while after leaving S2
     avoid_side_ticks: int = 0
-    rendezvous_ticks: int = 0  # ticks spent scanning at the dead-reckoned swarm position
+    rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -111,6 +112,8 @@ class Neighbours:
     omega_radps: np.ndarray
     state: np.ndarray
     target_id: np.ndarray
+    leader_dx_m: np.ndarray
+    leader_dy_m: np.ndarray
 
 
 def join_seen_and_heard(obs: Observation) -> Neighbours:
@@ -137,6 +140,8 @@ def join_seen_and_heard(obs: Observation) -> Neighbours:
         omega_radps=inbox.omega_radps[heard],
         state=inbox.state[heard],
         target_id=inbox.target_id[heard],
+        leader_dx_m=inbox.leader_dx_m[heard],
+        leader_dy_m=inbox.leader_dy_m[heard],
     )
 
 
@@ -271,19 +276,20 @@ def _evolve(mem: Memory, updates: dict) -> Memory:
     return Memory(**{**mem.__dict__, **updates})
 
 
-def _rendezvous(mem: Memory, p: ControllerParams) -> tuple[float, float]:
-    """Catch-up (compass heading, speed): move with the swarm (leader speed along the leader heading)
-    plus a pull toward where it is dead-reckoned to be. A swarm behind is waited for at a slow
-    forward speed rather than met head-on: turned round, the robot would see it as "behind" and
-    have nobody to follow."""
+def _rendezvous(mem: Memory, role: int, p: ControllerParams) -> tuple[float, float]:
+    """(compass heading, speed) toward this robot's side of the leader with no target in sight:
+    move with the leader (its speed along its heading) plus a pull toward the point l_d behind
+    it on this robot's side. A point behind is waited for at a slow forward speed rather than met
+    head-on: turned round, the robot would see the swarm as "behind" and have nobody to follow."""
     ref = mem.last_leader_heading_rad
-    if not math.isfinite(mem.swarm_dx_m):
+    if not math.isfinite(mem.leader_dx_m):
         return ref, p.catchup_speed_factor * p.leader_speed_mps
+    phi = p.desired_bearing_rad(role) if role in (LEFT, RIGHT) else math.pi
+    gx = mem.leader_dx_m + p.desired_distance_m * math.cos(ref + phi)
+    gy = mem.leader_dy_m + p.desired_distance_m * math.sin(ref + phi)
     c, s = math.cos(ref), math.sin(ref)
-    fwd = mem.swarm_dx_m * c + mem.swarm_dy_m * s
-    lat = -mem.swarm_dx_m * s + mem.swarm_dy_m * c
-    v_fwd = max(p.wait_speed_factor * p.leader_speed_mps, p.leader_speed_mps + p.catchup_gain_per_s * fwd)
-    v_lat = p.catchup_gain_per_s * lat
+    v_fwd = max(p.wait_speed_factor * p.leader_speed_mps, p.leader_speed_mps + p.catchup_gain_per_s * (gx * c + gy * s))
+    v_lat = p.catchup_gain_per_s * (-gx * s + gy * c)
     speed = min(math.hypot(v_fwd, v_lat), p.catchup_speed_factor * p.leader_speed_mps)
     return ref + math.atan2(v_lat, v_fwd), speed
 
@@ -292,17 +298,17 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
     if math.isfinite(mem.last_leader_heading_rad) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
         scan_ticks = round(2 * math.pi / p.omega_max_radps / p.dt_s)  # a full turn shows the blind zone
-        if math.isfinite(mem.swarm_dx_m) and math.hypot(mem.swarm_dx_m, mem.swarm_dy_m) < p.rendezvous_radius_m:
+        if math.isfinite(mem.leader_dx_m) and math.hypot(mem.leader_dx_m, mem.leader_dy_m) < p.rendezvous_radius_m:
             if mem.rendezvous_ticks + 1 >= scan_ticks:
-                # turned full circle where the swarm should be and nobody informed is there:
-                # the estimate was wrong, and a swarm out of sight all round has gone on ahead
+                # turned full circle where the leader should be and nobody is there: the estimate
+                # was wrong; catch up along the leader heading
                 return 0.2 * p.leader_speed_mps, p.omega_max_radps, {
-                    "swarm_dx_m": NAN, "swarm_dy_m": NAN, "rendezvous_ticks": 0}
+                    "leader_dx_m": NAN, "leader_dy_m": NAN, "rendezvous_ticks": 0}
             return 0.2 * p.leader_speed_mps, p.omega_max_radps, {"rendezvous_ticks": mem.rendezvous_ticks + 1}
         period = round(p.catchup_scan_period_s / p.dt_s)
         if mem.stale_ticks % period >= period - scan_ticks:
             return 0.2 * p.leader_speed_mps, p.omega_max_radps, {}
-        goal, speed = _rendezvous(mem, p)
+        goal, speed = _rendezvous(mem, mem.role, p)
         v, w = _steer(float(wrap_angle(goal - obs.heading_rad)), speed, p)
         return v, w, {"rendezvous_ticks": 0}
     ticks_left = mem.search_ticks_left
@@ -323,29 +329,28 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
     return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": ticks_left - 1}
 
 
-def _swarm_estimate(obs: Observation, mem: Memory, nb: Neighbours, target: int | None, ref: float,
-                    p: ControllerParams) -> tuple[float, float]:
-    """Where the swarm is, relative to me in the compass frame: my target when it is informed, else
-    the nearest informed member in sight, else the last estimate moved on by the leader's motion
-    minus my own (odometry). Any informed member will do: a robot that leads a group ahead of the
-    leader must know the swarm is behind it when the group drops into its blind zone."""
-    informed = _nz((nb.leader_age_ticks >= 0) | (nb.role == LEADER))
-    if target is not None and (nb.leader_age_ticks[target] >= 0 or nb.role[target] == LEADER):
-        k = target
-    elif len(informed):
-        k = int(informed[np.argmin(nb.range_m[informed])])
+def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
+                     p: ControllerParams) -> tuple[float, float]:
+    """The vector from me to the leader, compass frame: through the informed member in sight that
+    is fewest relay hops from the leader (its range and bearing plus its own vector: the leader
+    itself says 0), else my last estimate dead-reckoned, else any member's vector."""
+    known = np.isfinite(nb.leader_dx_m)
+    fresh = _nz(known & (nb.leader_age_ticks >= 0))
+    if len(fresh):
+        k = int(fresh[np.argmin(nb.leader_age_ticks[fresh])])
+    elif math.isfinite(mem.leader_dx_m) and math.isfinite(ref):
+        # the leader is assumed to go on straight only for a while: it may have turned since
+        step = p.leader_speed_mps * p.dt_s if mem.stale_ticks * p.dt_s < p.catchup_predict_s else 0.0
+        own = mem.last_v_mps * p.dt_s
+        return (mem.leader_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
+                mem.leader_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
+    elif known.any():
+        k = int(_nz(known)[np.argmin(nb.range_m[known])])
     else:
-        k = None
-    if k is not None:
-        a = float(nb.bearing_rad[k]) + obs.heading_rad
-        return float(nb.range_m[k]) * math.cos(a), float(nb.range_m[k]) * math.sin(a)
-    if not (math.isfinite(mem.swarm_dx_m) and math.isfinite(ref)):
         return NAN, NAN
-    # the swarm is assumed to go on straight only for a while: it may have turned since
-    step = p.leader_speed_mps * p.dt_s if mem.stale_ticks * p.dt_s < p.catchup_predict_s else 0.0
-    own = mem.last_v_mps * p.dt_s
-    return (mem.swarm_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
-            mem.swarm_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
+    a = float(nb.bearing_rad[k]) + obs.heading_rad
+    return (float(nb.range_m[k]) * math.cos(a) + float(nb.leader_dx_m[k]),
+            float(nb.range_m[k]) * math.sin(a) + float(nb.leader_dy_m[k]))
 
 
 def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
@@ -372,7 +377,7 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {**upd, "state": state, "odometry_m": odometry, "route_heading_rad": route_h,
                         "leg_index": leg, "last_v_mps": v})
-    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET)
+    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET, 0.0, 0.0)
     return Command(obs.tick, v, omega), bc, mem
 
 
@@ -411,21 +416,24 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         if len(pool):
             target = int(pool[np.argmin(nb.range_m[pool])])
 
-    # leader succession: the heir that has not heard the leader for succession_s takes over its route
+    # leader succession: the heir that has not heard the leader for succession_s takes over its route,
+    # once the relayed leader heading has expired too: a leader merely out of the heir's sight (say
+    # behind an obstacle) is still heard of through the others, and a dead one's heading ages out
     silent = 0 if np.any(nb.role == LEADER) else mem.leader_silent_ticks + 1
     heir = bool(nb.role[target] == LEADER) if target is not None else mem.heir
-    if heir and role in (LEFT, RIGHT) and silent * p.dt_s >= p.succession_s and math.isfinite(ref):
+    if (heir and not informed and role in (LEFT, RIGHT) and silent * p.dt_s >= p.succession_s
+            and math.isfinite(ref)):
         mem = _evolve(mem, {"is_leader": True, "side_role": role, "role": LEADER, "heir": False,
                             "route_heading_rad": ref, "leg_index": len(p.route), "odometry_m": 0.0,
                             "leader_silent_ticks": 0, "target_id": NO_TARGET})
         return _lead(obs, mem, p)
 
     inp = fsm_input(obs.rangers_m, len(obs.seen_id), p.safe_distance_m)
-    sdx, sdy = _swarm_estimate(obs, mem, nb, target, ref, p)
+    ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
     mem = _evolve(mem, {
         "avoid_side_ticks": max(0, mem.avoid_side_ticks - 1),
-        "swarm_dx_m": sdx,
-        "swarm_dy_m": sdy,
+        "leader_dx_m": ldx,
+        "leader_dy_m": ldy,
         "role": role,
         "leader_heading_rad": lh,
         "leader_age_ticks": lage,
@@ -447,8 +455,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             frame_h = _slot_frame(nb, target, ref, p)[0]
             sx, sy = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m, frame_h)
             desired = math.atan2(sy, sx)
-        elif math.isfinite(mem.swarm_dx_m):  # catching up along a wall: still head for the swarm
-            desired = float(wrap_angle(math.atan2(mem.swarm_dy_m, mem.swarm_dx_m) - obs.heading_rad))
+        elif math.isfinite(ref):  # catching up along a wall: still head for the leader's side
+            desired = float(wrap_angle(_rendezvous(mem, role, p)[0] - obs.heading_rad))
         else:
             desired = float(wrap_angle(ref - obs.heading_rad)) if math.isfinite(ref) else 0.0
         v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
@@ -485,9 +493,11 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             state = S1_SEARCH
             v, omega, upd = _search(obs, mem, p)
         else:  # never informed: nobody to follow yet
+            state = S1_SEARCH
             v, omega, upd = _search(obs, mem, p)
 
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {"rendezvous_ticks": 0, **upd, "state": state, "last_v_mps": v})
-    bc = Broadcast(mem.robot_id, obs.heading_rad, role, lh, lage, v, omega, state, mem.target_id)
+    bc = Broadcast(mem.robot_id, obs.heading_rad, role, lh, lage, v, omega, state, mem.target_id,
+                   mem.leader_dx_m, mem.leader_dy_m)
     return Command(obs.tick, v, omega), bc, mem

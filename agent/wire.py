@@ -45,10 +45,15 @@ class Broadcast:
     omega_radps: float
     state: int
     target_id: int
+    # the sender's estimate of the vector from itself to the leader, compass frame (east, north);
+    # nan when unknown. Chained from range, bearing and compass alone: no GPS.
+    leader_dx_m: float = math.nan
+    leader_dy_m: float = math.nan
 
 
 BROADCAST_FIELDS = tuple(f.name for f in fields(Broadcast))
 _INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id")
+_NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m")  # nan = unknown; never infinite
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,8 @@ class BroadcastBatch:
     omega_radps: np.ndarray
     state: np.ndarray
     target_id: np.ndarray
+    leader_dx_m: np.ndarray
+    leader_dy_m: np.ndarray
 
     @staticmethod
     def empty() -> BroadcastBatch:
@@ -160,11 +167,12 @@ def pack_broadcast(tick: int, b: Broadcast, instance: int) -> bytes:
 def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
     vals = {}
     for n in BROADCAST_FIELDS:
-        vals[n] = _number(obj, n, what, integer=n in _INT_FIELDS, finite=n != "leader_heading_rad")
+        vals[n] = _number(obj, n, what, integer=n in _INT_FIELDS, finite=n not in _NAN_FIELDS)
     if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES:
         raise WireError(f"{what}: role or state out of range")
-    if math.isinf(vals["leader_heading_rad"]):
-        raise WireError(f"{what}: field 'leader_heading_rad' is infinite")
+    for n in _NAN_FIELDS:
+        if math.isinf(vals[n]):
+            raise WireError(f"{what}: field {n!r} is infinite")
     return Broadcast(**vals)
 
 
@@ -226,7 +234,7 @@ def unpack_observation(payload: bytes) -> Observation:
     finite = [obs.seen_range_m, obs.seen_bearing_rad, obs.rangers_m, inbox.heading_rad, inbox.v_mps,
               inbox.omega_radps]
     if not (math.isfinite(obs.time_s) and math.isfinite(obs.heading_rad) and all(np.isfinite(a).all() for a in finite)
-            and not np.isinf(inbox.leader_heading_rad).any()):
+            and not any(np.isinf(getattr(inbox, n)).any() for n in _NAN_FIELDS)):
         raise WireError("sense: a value is not finite")
     if len(obs.rangers_m) == 0 or (obs.seen_range_m < 0).any():
         raise WireError("sense: no rangers, or a negative range")

@@ -1,0 +1,109 @@
+"""The pure controller's rules beyond the paper's equations, each on a hand-built sensor frame."""
+
+import math
+
+import numpy as np
+
+from agent.avoidance import avoidance_command
+from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard
+from agent.params import ControllerParams
+from agent.wire import LEADER, LEFT, NO_ROLE, NO_TARGET, S1_SEARCH, Broadcast, BroadcastBatch, Observation
+
+P = ControllerParams()
+NORTH = math.pi / 2
+
+
+def frame(heading_rad: float, members: list[tuple[int, float, float]], broadcasts: list[Broadcast],
+          rangers_m=None, tick: int = 0) -> Observation:
+    """A sensor frame: members as (id, range_m, bearing_rad), their broadcasts, nine rangers (clear by default)."""
+    ids = np.array([m[0] for m in members], dtype=np.int64)
+    return Observation(
+        tick=tick, time_s=tick * P.dt_s, heading_rad=heading_rad,
+        seen_id=ids,
+        seen_range_m=np.array([m[1] for m in members], float),
+        seen_bearing_rad=np.array([m[2] for m in members], float),
+        inbox=BroadcastBatch.from_broadcasts(broadcasts),
+        rangers_m=np.full(P.ranger_count, P.ranger_max_m) if rangers_m is None else np.asarray(rangers_m, float),
+    )
+
+
+def member(i, role=LEFT, age=2, target=NO_TARGET, heading=NORTH, leader_dx=math.nan, leader_dy=math.nan):
+    return Broadcast(i, heading, role, NORTH if age >= 0 else math.nan, age, 1.0, 0.0, 3, target,
+                     leader_dx, leader_dy)
+
+
+def test_touching_in_front_turns_in_place_away():
+    """A body 0.3 m off the right-front sector: any move forward is refused, so stand and turn left."""
+    rangers = np.full(9, 10.0)
+    rangers[3] = 0.3  # sector -1: 27.5 deg to the right
+    v, w, _ = avoidance_command(rangers, 0, 5.0, 1, P.ranger_step_rad, 2.0, 1.0, touch_m=1.0)
+    assert (v, w) == (0.0, 1.0)
+    rangers[3], rangers[6] = 10.0, 0.3  # sector +2, to the left: turn right
+    v, w, _ = avoidance_command(rangers, 0, 5.0, 1, P.ranger_step_rad, 2.0, 1.0, touch_m=1.0)
+    assert (v, w) == (0.0, -1.0)
+    rangers[6], rangers[0] = 10.0, 0.3  # behind the right shoulder (-110 deg): moving on opens the gap
+    v, w, _ = avoidance_command(rangers, 0, 5.0, 1, P.ranger_step_rad, 2.0, 1.0, touch_m=1.0)
+    assert v > 0
+
+
+def test_a_newcomer_follows_the_tail_of_its_arm_not_a_member_already_followed():
+    """Members 1 and 2 ahead on the left; 2 follows 1. The newcomer takes 2 although 1 is nearer."""
+    obs = frame(NORTH, [(1, 7.0, 0.2), (2, 9.0, -0.3)],
+                [member(1, target=0), member(2, target=1)])
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    _, bc, _ = decide(obs, mem, P)
+    assert bc.target_id == 2
+
+
+def test_a_never_informed_robot_does_not_follow_one_as_lost_as_itself():
+    """Three lost robots following each other circle for ever; with only such members in sight it searches."""
+    lost = Broadcast(1, 0.0, NO_ROLE, math.nan, -1, 1.0, 0.0, 3, 2)
+    _, bc, mem = decide(frame(NORTH, [(1, 6.0, 0.1)], [lost]), initial_memory(5, False, 0), P)
+    assert bc.target_id == NO_TARGET and mem.state == S1_SEARCH
+    sided = Broadcast(1, 0.0, LEFT, math.nan, -1, 1.0, 0.0, 3, 2)  # it had a part once: a guide
+    _, bc, _ = decide(frame(NORTH, [(1, 6.0, 0.1)], [sided]), initial_memory(5, False, 0), P)
+    assert bc.target_id == 1
+
+
+def test_the_leader_vector_is_chained_through_the_member_fewest_hops_from_the_leader():
+    """Member 1 (age 4) 10 m due east says the leader is 3 m north of it; member 2 (age 9) says otherwise.
+    Facing north, due east is bearing -90 deg, so the leader is at (10, 3) from me."""
+    obs = frame(NORTH, [(1, 10.0, -math.pi / 2), (2, 8.0, 0.0)],
+                [member(1, age=4, leader_dx=0.0, leader_dy=3.0), member(2, age=9, leader_dx=50.0, leader_dy=0.0)])
+    _, bc, mem = decide(obs, _evolve(initial_memory(5, False, 0), {"role": LEFT}), P)
+    assert math.isclose(mem.leader_dx_m, 10.0, abs_tol=1e-9) and math.isclose(mem.leader_dy_m, 3.0, abs_tol=1e-9)
+    assert (bc.leader_dx_m, bc.leader_dy_m) == (mem.leader_dx_m, mem.leader_dy_m)  # and passed on
+
+
+def test_the_leader_vector_is_dead_reckoned_out_of_sight():
+    """Nobody in sight: the leader moves on at its speed along its heading, I move by my odometry."""
+    mem = _evolve(initial_memory(5, False, 0), {
+        "role": LEFT, "leader_dx_m": 0.0, "leader_dy_m": 20.0, "last_leader_heading_rad": NORTH,
+        "last_v_mps": 1.5, "stale_ticks": 10})
+    _, _, new = decide(frame(0.0, [], []), mem, P)  # facing east, moved 0.15 m east last tick
+    assert math.isclose(new.leader_dx_m, -0.15, abs_tol=1e-9)
+    assert math.isclose(new.leader_dy_m, 20.0 + P.leader_speed_mps * P.dt_s, abs_tol=1e-9)
+
+
+def test_the_leaders_broadcast_puts_the_leader_at_zero():
+    _, bc, _ = decide(frame(NORTH, [], []), initial_memory(0, True, 0), P)
+    assert bc.role == LEADER and (bc.leader_dx_m, bc.leader_dy_m) == (0.0, 0.0) and bc.leader_age_ticks == 0
+
+
+def test_an_heir_does_not_claim_while_the_leader_is_still_heard_of():
+    """The heir lost sight of the leader (say behind an obstacle) but a member beside it is still fresh."""
+    heir = _evolve(initial_memory(5, False, 0), {"role": LEFT, "heir": True, "leader_silent_ticks": 100,
+                                                  "last_leader_heading_rad": NORTH})
+    _, bc, mem = decide(frame(NORTH, [(1, 7.0, 2.0)], [member(1, age=3)]), heir, P)
+    assert not mem.is_leader and bc.role == LEFT
+    # nobody fresh in sight and the relayed heading expired: the leader is gone, the heir takes over
+    stale = _evolve(heir, {"leader_age_ticks": -1})
+    _, bc, mem = decide(frame(NORTH, [(1, 7.0, 2.0)], [member(1, age=-1)]), stale, P)
+    assert mem.is_leader and bc.role == LEADER
+
+
+def test_join_carries_the_new_broadcast_fields():
+    obs = frame(NORTH, [(4, 6.0, 0.0)], [member(4, target=1, leader_dx=1.0, leader_dy=2.0)])
+    nb = join_seen_and_heard(obs)
+    assert nb.target_id.tolist() == [1] and nb.leader_dx_m.tolist() == [1.0] and nb.leader_dy_m.tolist() == [2.0]
+
