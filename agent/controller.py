@@ -455,8 +455,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             frame_h = _slot_frame(nb, target, ref, p)[0]
             sx, sy = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m, frame_h)
             desired = math.atan2(sy, sx)
-        elif math.isfinite(ref):  # catching up along a wall: still head for the leader's side
-            desired = float(wrap_angle(_rendezvous(mem, role, p)[0] - obs.heading_rad))
+        elif math.isfinite(mem.leader_dx_m):  # catching up along a wall: still head for the leader
+            desired = float(wrap_angle(math.atan2(mem.leader_dy_m, mem.leader_dx_m) - obs.heading_rad))
         else:
             desired = float(wrap_angle(ref - obs.heading_rad)) if math.isfinite(ref) else 0.0
         v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
