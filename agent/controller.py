@@ -8,7 +8,7 @@ positions or the world.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -367,9 +367,13 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
             route_h = float(wrap_angle(route_h + math.copysign(turn, to_go)))
     err = float(wrap_angle(route_h - obs.heading_rad))
     upd = {"avoid_side_ticks": mem.avoid_side_ticks - 1} if mem.avoid_side_ticks > 0 else {}
-    if fsm_input(obs.rangers_m, 1, p.safe_distance_m) == I2_TOO_CLOSE:
+    # the leader keeps away from what lies ahead of it only: members beside and behind it are its V
+    # (driving on opens the gap to them), and shying from them let followers herd it off its route
+    front = np.abs(np.asarray(p.ranger_centers_rad)) < 0.5 * math.pi
+    rangers = np.where(front, obs.rangers_m, p.ranger_max_m)
+    if fsm_input(rangers, 1, p.safe_distance_m) == I2_TOO_CLOSE:
         state = S2_AVOID
-        v, omega, more = _avoid(obs, mem, err, p.leader_speed_mps, p)
+        v, omega, more = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
         upd.update(more)
     else:
         state = S3_FORM
