@@ -17,6 +17,7 @@ from agent.control_law import l_phi_command, relative_to_target
 from agent.geometry import rotate, wrap_angle
 from agent.params import ControllerParams
 from agent.wire import (
+    BROADCAST_FIELDS,
     LEADER,
     LEFT,
     NO_ROLE,
@@ -26,6 +27,7 @@ from agent.wire import (
     S2_AVOID,
     S3_FORM,
     Broadcast,
+    BroadcastBatch,
     Command,
     Observation,
 )
@@ -70,6 +72,10 @@ class Memory:
     side_role: int = NO_ROLE  # a claimed leader's old part, to return to if it steps down
     avoid_side: int = 0  # +1 / -1: the side S2 goes round on; kept a while after leaving S2
     avoid_side_ticks: int = 0
+    # the last broadcast heard from each member, and the tick it was heard: a member seen but not
+    # heard this tick (a lost message) is taken at its word of a moment ago instead of dropping out
+    heard: BroadcastBatch | None = None
+    heard_tick: np.ndarray | None = None
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
 
 
@@ -116,8 +122,37 @@ class Neighbours:
     leader_dy_m: np.ndarray
 
 
-def join_seen_and_heard(obs: Observation) -> Neighbours:
+def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
+                        ) -> tuple[BroadcastBatch, BroadcastBatch, np.ndarray]:
+    """(inbox to use, broadcasts to remember, their ticks): this tick's inbox plus, for members
+    seen now but not heard, what they said within the last keep_ticks, its relay age grown by
+    the ticks since (so a remembered heading is never fresher than it is)."""
     inbox = obs.inbox
+    now = np.full(len(inbox), obs.tick, dtype=np.int64)
+    if keep_ticks <= 0 or mem.heard is None or len(mem.heard) == 0:
+        return inbox, inbox, now
+    old, old_tick = mem.heard, mem.heard_tick
+    age = obs.tick - old_tick
+    keep = (age > 0) & (age <= keep_ticks) & ~np.isin(old.sender_id, inbox.sender_id)
+    if not keep.any():
+        return inbox, inbox, now
+    idx = _nz(keep)
+    remembered = old.take(idx)
+    stored = BroadcastBatch(**{n: np.concatenate([getattr(inbox, n), getattr(remembered, n)])
+                               for n in BROADCAST_FIELDS})
+    stored_tick = np.concatenate([now, old_tick[idx]])
+    seen = _nz(np.isin(remembered.sender_id, obs.seen_id))
+    if len(seen) == 0:
+        return inbox, stored, stored_tick
+    use = remembered.take(seen)
+    la = use.leader_age_ticks
+    use = replace(use, leader_age_ticks=np.where(la >= 0, la + age[idx][seen], la))
+    merged = BroadcastBatch(**{n: np.concatenate([getattr(inbox, n), getattr(use, n)]) for n in BROADCAST_FIELDS})
+    return merged, stored, stored_tick
+
+
+def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -> Neighbours:
+    inbox = obs.inbox if inbox is None else inbox
     if len(inbox) == 0 or len(obs.seen_id) == 0:
         seen = np.zeros(0, dtype=np.int64)
         heard = seen
@@ -387,7 +422,9 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
 
 def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """Algorithm 1: one control step of one robot."""
-    nb = join_seen_and_heard(obs)
+    inbox, heard, heard_tick = remember_broadcasts(obs, mem, p.broadcast_memory_ticks)
+    mem = _evolve(mem, {"heard": heard, "heard_tick": heard_tick})
+    nb = join_seen_and_heard(obs, inbox)
     if mem.is_leader:
         if mem.side_role != NO_ROLE and np.any((nb.role == LEADER) & (nb.id < mem.robot_id)):
             # two heirs claimed: the one that sees a leader with a lower id steps down

@@ -42,6 +42,7 @@ class ControllerParams:
     touch_distance_m: float = 1.0  # S2: a ranger reading below this in front turns the robot in place
     avoid_side_hold_s: float = 3.0  # keep going round on the same side this long after S2
     leader_heading_max_age_ticks: int = 50
+    broadcast_memory_ticks: int = 5  # a member seen but not heard is taken at its last word this long
     search: str = "scan_dash"  # S1: "scan_dash" (full turn, then a straight dash) or "paper" (Eq. 8 as printed)
     search_dash_s: float = 10.0  # mean length of a dash
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from agent.avoidance import avoidance_command
-from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard
+from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
 from agent.params import ControllerParams
 from agent.wire import LEADER, LEFT, NO_ROLE, NO_TARGET, S1_SEARCH, Broadcast, BroadcastBatch, Observation
 
@@ -107,3 +107,18 @@ def test_join_carries_the_new_broadcast_fields():
     nb = join_seen_and_heard(obs)
     assert nb.target_id.tolist() == [1] and nb.leader_dx_m.tolist() == [1.0] and nb.leader_dy_m.tolist() == [2.0]
 
+
+
+def test_a_member_seen_but_not_heard_is_taken_at_its_last_word_for_a_while():
+    """Broadcast loss: member 1 heard at tick 10 (relay age 2), seen but not heard at tick 12."""
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    _, bc, mem = decide(frame(NORTH, [(1, 7.0, 0.2)], [member(1, age=2)], tick=10), mem, P)
+    assert bc.target_id == 1 and bc.leader_age_ticks == 3
+    _, bc, _ = decide(frame(NORTH, [(1, 7.0, 0.2)], [], tick=12), mem, P)
+    assert bc.target_id == 1  # still followed
+    inbox, _, _ = remember_broadcasts(frame(NORTH, [(1, 7.0, 0.2)], [], tick=12), mem, P.broadcast_memory_ticks)
+    assert inbox.sender_id.tolist() == [1] and inbox.leader_age_ticks.tolist() == [4]  # its word, 2 ticks older
+    _, bc, _ = decide(frame(NORTH, [(1, 7.0, 0.2)], [], tick=10 + P.broadcast_memory_ticks + 1), mem, P)
+    assert bc.target_id == NO_TARGET  # forgotten: a member long silent is no guide
+    _, bc, _ = decide(frame(NORTH, [], [], tick=12), mem, P)
+    assert bc.target_id == NO_TARGET  # and never for a member not seen now
