@@ -40,9 +40,21 @@ def test_observation_round_trip_is_exact():
 def test_command_and_broadcast_round_trip():
     cmd, inst = unpack_command(pack_command(Command(5, 1.25, -0.5), 99))
     assert cmd == Command(5, 1.25, -0.5) and inst == 99
-    b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0)
+    b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, 4.5, -12.0)
     tick, back, inst = unpack_broadcast(pack_broadcast(7, b, 42))
     assert (tick, back, inst) == (7, b, 42)
+    _, back, _ = unpack_broadcast(pack_broadcast(7, Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0), 42))
+    assert math.isnan(back.leader_dx_m) and math.isnan(back.leader_dy_m)  # unknown leader vector: NaN
+
+
+def test_an_infinite_leader_vector_is_rejected_by_name():
+    b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, math.inf, 0.0)
+    with pytest.raises(WireError, match="'leader_dx_m' is infinite"):
+        unpack_broadcast(pack_broadcast(7, b, 42))
+    good = msgpack.unpackb(pack_observation(_obs()), raw=False)
+    good["inbox"]["leader_dy_m"] = np.array([0.0, -math.inf]).tobytes()
+    with pytest.raises(WireError, match="not finite"):
+        unpack_observation(msgpack.packb(good, use_bin_type=True))
 
 
 @pytest.mark.parametrize("payload,needle", [
