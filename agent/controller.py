@@ -122,6 +122,10 @@ class Neighbours:
     leader_dy_m: np.ndarray
 
 
+def _concat(a: BroadcastBatch, b: BroadcastBatch) -> BroadcastBatch:
+    return BroadcastBatch(**{n: np.concatenate([getattr(a, n), getattr(b, n)]) for n in BROADCAST_FIELDS})
+
+
 def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
                         ) -> tuple[BroadcastBatch, BroadcastBatch, np.ndarray]:
     """(inbox to use, broadcasts to remember, their ticks): this tick's inbox plus, for members
@@ -138,8 +142,7 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
         return inbox, inbox, now
     idx = _nz(keep)
     remembered = old.take(idx)
-    stored = BroadcastBatch(**{n: np.concatenate([getattr(inbox, n), getattr(remembered, n)])
-                               for n in BROADCAST_FIELDS})
+    stored = _concat(inbox, remembered)
     stored_tick = np.concatenate([now, old_tick[idx]])
     seen = _nz(np.isin(remembered.sender_id, obs.seen_id))
     if len(seen) == 0:
@@ -147,8 +150,7 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
     use = remembered.take(seen)
     la = use.leader_age_ticks
     use = replace(use, leader_age_ticks=np.where(la >= 0, la + age[idx][seen], la))
-    merged = BroadcastBatch(**{n: np.concatenate([getattr(inbox, n), getattr(use, n)]) for n in BROADCAST_FIELDS})
-    return merged, stored, stored_tick
+    return _concat(inbox, use), stored, stored_tick
 
 
 def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -> Neighbours:
