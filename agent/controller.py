@@ -122,6 +122,15 @@ class Neighbours:
     leader_dy_m: np.ndarray
 
 
+def _member_of(values: np.ndarray, pool: np.ndarray) -> np.ndarray:
+    """np.isin for ids (values >= 0; the pool may hold -1 = none) by a lookup table: isin sorts."""
+    if len(values) == 0 or len(pool) == 0:
+        return np.zeros(len(values), bool)
+    table = np.zeros(max(int(values.max()), int(pool.max())) + 1, bool)
+    table[pool[pool >= 0]] = True
+    return table[values]
+
+
 def _concat(a: BroadcastBatch, b: BroadcastBatch) -> BroadcastBatch:
     return BroadcastBatch(**{n: np.concatenate([getattr(a, n), getattr(b, n)]) for n in BROADCAST_FIELDS})
 
@@ -137,14 +146,14 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
         return inbox, inbox, now
     old, old_tick = mem.heard, mem.heard_tick
     age = obs.tick - old_tick
-    keep = (age > 0) & (age <= keep_ticks) & ~np.isin(old.sender_id, inbox.sender_id)
+    keep = (age > 0) & (age <= keep_ticks) & ~_member_of(old.sender_id, inbox.sender_id)
     if not keep.any():
         return inbox, inbox, now
     idx = _nz(keep)
     remembered = old.take(idx)
     stored = _concat(inbox, remembered)
     stored_tick = np.concatenate([now, old_tick[idx]])
-    seen = _nz(np.isin(remembered.sender_id, obs.seen_id))
+    seen = _nz(_member_of(remembered.sender_id, obs.seen_id))
     if len(seen) == 0:
         return inbox, stored, stored_tick
     use = remembered.take(seen)
@@ -242,7 +251,7 @@ def choose_target(
         same = _nz(ahead & (nb.role == role))
         # the arm's tail among them: a member already followed by another one ahead of me is not
         # mine to follow (two followers of one target fight over one slot)
-        taken = np.isin(nb.id[same], nb.target_id[same])
+        taken = _member_of(nb.id[same], nb.target_id[same])
         if len(same) and not taken.all():
             same = same[~taken]
         if len(same):

@@ -122,3 +122,13 @@ def test_a_member_seen_but_not_heard_is_taken_at_its_last_word_for_a_while():
     assert bc.target_id == NO_TARGET  # forgotten: a member long silent is no guide
     _, bc, _ = decide(frame(NORTH, [], [], tick=12), mem, P)
     assert bc.target_id == NO_TARGET  # and never for a member not seen now
+
+
+def test_member_of_agrees_with_isin():
+    from agent.controller import _member_of
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        v = rng.integers(0, 40, rng.integers(0, 12))  # ids; the pool may hold -1 (no target)
+        pool = rng.integers(-1, 40, rng.integers(0, 12))
+        assert _member_of(v, pool).tolist() == np.isin(v, pool).tolist()
