@@ -20,7 +20,9 @@ EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
 _PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec: no Zenoh session exists here
+def die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (robots: between fork and exec, before any
+    Zenoh session; stats workers: at start)."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
@@ -65,7 +67,7 @@ class Swarm:
     def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False) -> subprocess.Popen:
         p = subprocess.Popen(
             [sys.executable, *argv], stdin=subprocess.DEVNULL, stdout=self.log,
-            stderr=None if inherit_stderr else self.log, start_new_session=True, preexec_fn=_die_with_parent,
+            stderr=None if inherit_stderr else self.log, start_new_session=True, preexec_fn=die_with_parent,
         )
         self.procs[name] = p
         self.started += 1

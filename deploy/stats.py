@@ -5,13 +5,17 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import statistics
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
-from multiprocessing import get_context
+from multiprocessing import get_context, parent_process
 from pathlib import Path
+
+from deploy.launcher import die_with_parent
 
 # Paper, Table 1 (and Section 4 for the single runs): (robots, R) -> (success %, mean s, runs)
 PAPER = {
@@ -101,6 +105,13 @@ def load_results(path: Path) -> dict[str, dict]:
     return done
 
 
+def _worker_start() -> None:
+    die_with_parent()
+    parent = parent_process()
+    if parent is not None and os.getppid() != parent.pid:
+        os._exit(1)  # the sweep died before this worker could ask to die with it
+
+
 def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool = True) -> dict[str, dict]:
     done = load_results(results_path)
     todo = [j for j in jobs if job_key(*j) not in done]
@@ -109,7 +120,13 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
               f"{len(todo)} to do on {workers} workers", file=sys.stderr)
     t0 = time.perf_counter()
     results_path.parent.mkdir(parents=True, exist_ok=True)
-    with results_path.open("a") as out, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    def on_term(signum, frame):
+        raise KeyboardInterrupt  # SIGTERM ends a sweep as Ctrl-C does: finished runs kept, workers stopped
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
+    # workers die with this process however it ends (even SIGKILL): a sweep leaves nothing running
+    with results_path.open("a") as out, ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
+                                                            initializer=_worker_start) as pool:
         futures = {pool.submit(run_job, *j): j for j in todo}
         try:
             for i, fut in enumerate(as_completed(futures), 1):
@@ -125,7 +142,11 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         except KeyboardInterrupt:
             for f in futures:
                 f.cancel()
+            for proc in list(getattr(pool, "_processes", {}).values()):  # a running job is not waited for
+                proc.kill()
             raise
+        finally:
+            signal.signal(signal.SIGTERM, old_term)
     if progress and todo:
         sys.stderr.write("\n")
     return done

@@ -1,0 +1,66 @@
+"""vform stats, small: resumable results, a table beside the paper's, nothing left running when stopped."""
+
+import json
+import signal
+import subprocess
+import time
+
+from tests.procs import pids_with, wait_until
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return [int(x) for x in out.stdout.split()]
+
+
+def _gone(pids: list[int]) -> bool:
+    return not set(pids) & set(pids_with("multiprocessing"))
+
+
+def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
+    results = tmp_path / "r.jsonl"
+    cmd = [*vform, "stats", "obstacles", "--seeds", "2", "--results", str(results), "--json",
+           "--markdown", str(tmp_path / "t.md")]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    (row,) = json.loads(out.stdout)
+    assert row["scenario"] == "obstacles" and row["runs"] == 2 and row["paper_mean_s"] == 130.4
+    assert 0 <= row["ci95"][0] <= row["success_rate"] <= row["ci95"][1] <= 1
+    lines = results.read_text().splitlines()
+    assert sorted(json.loads(x)["seed"] for x in lines) == [0, 1]
+    assert "| obstacles | 7 | 30 | default |" in (tmp_path / "t.md").read_text()
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert "2 already in" in again.stderr and "0 to do" in again.stderr
+    assert results.read_text().splitlines() == lines  # nothing redone, nothing appended
+    assert json.loads(again.stdout) == [row]
+
+
+def test_sigterm_stops_a_sweep_and_its_workers(vform, env, tmp_path):
+    results = tmp_path / "r.jsonl"
+    p = subprocess.Popen([*vform, "stats", "turn", "--seeds", "4", "--results", str(results)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: len(_children(p.pid)) >= 2, 60), "workers did not start"
+        workers = [c for c in _children(p.pid) if c in pids_with("multiprocessing")]
+        assert workers
+        time.sleep(2)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == 130
+        assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
+    finally:
+        p.kill()
+
+
+def test_a_sweep_killed_outright_takes_its_workers_with_it(vform, env, tmp_path):
+    p = subprocess.Popen([*vform, "stats", "turn", "--seeds", "4", "--results", str(tmp_path / "r.jsonl")],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        assert wait_until(lambda: len(_children(p.pid)) >= 2, 60), "workers did not start"
+        workers = [c for c in _children(p.pid) if c in pids_with("multiprocessing")]
+        assert workers
+        time.sleep(1)
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+        assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
+    finally:
+        p.kill()
