@@ -167,6 +167,8 @@ def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -
     if len(inbox) == 0 or len(obs.seen_id) == 0:
         seen = np.zeros(0, dtype=np.int64)
         heard = seen
+    elif len(inbox) == len(obs.seen_id) and np.array_equal(inbox.sender_id, obs.seen_id):
+        seen = heard = slice(None)  # the usual frame: everyone seen was heard, in the same order
     else:
         order = np.argsort(inbox.sender_id, kind="stable")
         ids_sorted = inbox.sender_id[order]
@@ -298,6 +300,20 @@ def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> t
     return speed_mps, p.heading_gain_per_s * heading_error_rad
 
 
+def _without_target(obs: Observation, nb: Neighbours, target: int | None, p: ControllerParams) -> np.ndarray:
+    """The rangers as I2 reads them for a follower: the reading that is its own target is left out
+    while the target is further than half d_s. Eq. (11) already holds the follower at l_d from its
+    target, and l_d = 1.2 d_s leaves only 0.7 m of surface distance before I2 fires: a follower
+    a little short of its slot otherwise drops into S2 and out again for tens of seconds."""
+    if target is None or nb.range_m[target] < 0.5 * p.safe_distance_m:
+        return obs.rangers_m
+    centres = np.asarray(p.ranger_centers_rad)
+    near_bearing = np.abs(wrap_angle(centres - nb.bearing_rad[target])) <= 0.5 * p.ranger_width_rad + 0.1
+    its_reading = np.abs(obs.rangers_m - nb.range_m[target]) < 1.0
+    mask = near_bearing & its_reading
+    return np.where(mask, p.ranger_max_m, obs.rangers_m) if mask.any() else obs.rangers_m
+
+
 def _clip(v: float, omega: float, p: ControllerParams) -> tuple[float, float]:
     v = 0.0 if not math.isfinite(v) else min(max(v, 0.0), p.v_max_mps)
     omega = 0.0 if not math.isfinite(omega) else min(max(omega, -p.omega_max_radps), p.omega_max_radps)
@@ -364,12 +380,15 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         if p.search == "paper":  # Eq. (8) as printed: a random forward and turn speed, held a while
             v, w, hold_s = u1 * p.search_speed_fraction * p.v_max_mps, u2 * p.omega_max_radps, p.search_hold_s
         elif mem.search_omega_radps == 0.0:
-            # scan: a full turn, slowly, shows everything within R; the random extra part of a
-            # turn sends the dash that follows off in a random direction
+            # scan: turning through the blind zone, slowly, shows everything within R; a random
+            # further turn sends the dash that follows off in a random direction
             v, w = 0.1 * p.v_max_mps, p.omega_max_radps
-            hold_s = (1.0 + u2) * 2 * math.pi / p.omega_max_radps
-        else:  # then dash: Eq. (8)'s turning alone never leaves the spot
-            v, w, hold_s = p.v_max_mps, 0.0, p.search_dash_s * (0.5 + u1)
+            hold_s = (2 * math.pi - p.fov_rad + 2 * math.pi * u2) / p.omega_max_radps
+        else:
+            # then dash: Eq. (8)'s turning alone never leaves the spot. Dashes grow the longer
+            # nobody is found (up to 4x): the swarm may be far, and short dashes only dither
+            grow = min(4.0, 1.0 + mem.lost_ticks * p.dt_s / 60.0)
+            v, w, hold_s = p.v_max_mps, 0.0, p.search_dash_s * (0.5 + u1) * grow
         ticks_left = max(1, round(hold_s / p.dt_s))
         return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w, "search_ticks_left": ticks_left - 1}
     return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": ticks_left - 1}
@@ -480,7 +499,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
                             "leader_silent_ticks": 0, "target_id": NO_TARGET})
         return _lead(obs, mem, p)
 
-    inp = fsm_input(obs.rangers_m, len(obs.seen_id), p.safe_distance_m)
+    inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
     ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
     mem = _evolve(mem, {
         "avoid_side_ticks": max(0, mem.avoid_side_ticks - 1),
@@ -509,8 +528,12 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             desired = math.atan2(sy, sx)
         elif math.isfinite(mem.leader_dx_m):  # catching up along a wall: still head for the leader
             desired = float(wrap_angle(math.atan2(mem.leader_dy_m, mem.leader_dx_m) - obs.heading_rad))
+        elif math.isfinite(ref):
+            desired = float(wrap_angle(ref - obs.heading_rad))
         else:
-            desired = float(wrap_angle(ref - obs.heading_rad)) if math.isfinite(ref) else 0.0
+            # searching: turn away from what is near rather than slide along it (a lost robot that
+            # met a wall followed it the length of the arena)
+            desired = float(wrap_angle(p.ranger_centers_rad[int(np.argmin(obs.rangers_m))] + math.pi))
         v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM

@@ -132,3 +132,43 @@ def test_member_of_agrees_with_isin():
         v = rng.integers(0, 40, rng.integers(0, 12))  # ids; the pool may hold -1 (no target)
         pool = rng.integers(-1, 40, rng.integers(0, 12))
         assert _member_of(v, pool).tolist() == np.isin(v, pool).tolist()
+
+
+def test_a_follower_short_of_its_slot_stays_in_s3_its_target_is_not_an_obstacle():
+    """Target 5.1 m dead ahead reads 4.8 m on the middle ranger (< d_s): Eq. (11) holds the distance, no S2.
+    Anything else inside d_s, or the target closer than d_s / 2, still means S2."""
+    rangers = np.full(9, 10.0)
+    rangers[4] = 4.8
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    ahead = [(1, 5.1, 0.0)]
+    _, bc, _ = decide(frame(NORTH, ahead, [member(1)], rangers), mem, P)
+    assert bc.target_id == 1 and bc.state == 3
+    rangers[7] = 3.0  # something else on the left
+    _, bc, _ = decide(frame(NORTH, ahead, [member(1)], rangers), mem, P)
+    assert bc.state == 2
+    close = np.full(9, 10.0)
+    close[4] = 1.7
+    _, bc, _ = decide(frame(NORTH, [(1, 2.0, 0.0)], [member(1)], close), mem, P)
+    assert bc.state == 2
+
+
+def test_a_lost_robot_turns_away_from_a_wall_instead_of_sliding_along_it():
+    rangers = np.full(9, 10.0)
+    rangers[0:2] = 3.0  # a wall along the right side (-110 and -82.5 deg): straight on is free
+    cmd, bc, _ = decide(frame(NORTH, [], [], rangers), initial_memory(5, False, 0), P)
+    assert bc.state == 2 and cmd.omega_radps > 0  # turns left, away
+    cmd, _, _ = decide(frame(NORTH, [], [], rangers[::-1].copy()), initial_memory(5, False, 0), P)
+    assert cmd.omega_radps < 0  # mirrored
+
+
+def test_search_dashes_grow_the_longer_nobody_is_found():
+    from agent.controller import _search
+
+    obs = frame(NORTH, [], [])
+    after_scan = _evolve(initial_memory(5, False, 0), {"search_omega_radps": 1.0})
+    _, _, fresh = _search(obs, after_scan, P)
+    _, _, long_lost = _search(obs, _evolve(after_scan, {"lost_ticks": 1200}), P)  # 120 s alone
+    assert fresh["search_omega_radps"] == 0.0 and fresh["search_v_mps"] == P.v_max_mps
+    assert abs((long_lost["search_ticks_left"] + 1) / (fresh["search_ticks_left"] + 1) - 3.0) < 0.02
+    _, _, longest = _search(obs, _evolve(after_scan, {"lost_ticks": 100_000}), P)
+    assert abs((longest["search_ticks_left"] + 1) / (fresh["search_ticks_left"] + 1) - 4.0) < 0.02  # capped
