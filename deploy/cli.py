@@ -131,11 +131,19 @@ def cmd_stats(args) -> int:
         load_scenario(specs[0][0]).with_channel(list(cond.channel))
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in args.variant
             for seed in range(args.seed_start, args.seed_start + n)]
+    if args.plot and not any(s == "large" for s, _, _ in specs):
+        raise ScenarioError("--plot draws the large swarm against R: include 'large' (or use --paper)")
     done = run_all(jobs, Path(args.results), args.workers, progress=True)
     rows = table(jobs, done)
     md = markdown(rows)
     if args.markdown:
         Path(args.markdown).write_text(md + "\n")
+    if args.plot:
+        from deploy.stats import PAPER
+        from viz.plot import plot_against_radius
+
+        large = [r for r in rows if r["scenario"] == "large"]
+        plot_against_radius(large, args.plot, {r: v[:2] for (s, r), v in PAPER.items() if s == "large"})
     print(json.dumps(rows) if args.json else md)
     return 0
 
@@ -238,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
     p.add_argument("--markdown", metavar="FILE.md", help="also write the table as Markdown")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="also plot the large swarm's success and formation time against R, beside the paper's")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_stats)
 

@@ -64,3 +64,16 @@ def test_a_sweep_killed_outright_takes_its_workers_with_it(vform, env, tmp_path)
         assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
     finally:
         p.kill()
+
+
+def test_the_radius_plot_needs_the_large_swarm_and_draws_it(vform, env, tmp_path):
+    out = subprocess.run([*vform, "stats", "obstacles", "--plot", str(tmp_path / "r.png")], capture_output=True,
+                         text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "--plot" in out.stderr and not (tmp_path / "r.png").exists()
+    from deploy.stats import PAPER
+    from viz.plot import plot_against_radius
+
+    rows = [{"variant": "default", "radius_m": r, "success_rate": s, "ci95": [max(0, s - 0.2), min(1, s + 0.2)],
+             "runs": 10, "mean_formed_s": t} for r, s, t in ((50.0, 0.5, 1500.0), (100.0, 1.0, 1000.0))]
+    plot_against_radius(rows, str(tmp_path / "r.png"), {r: v[:2] for (s, r), v in PAPER.items() if s == "large"})
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -55,3 +55,40 @@ def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, tar
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_against_radius(rows: list[dict], path: str, paper: dict) -> None:
+    """Success rate (with its 95 % interval) and mean formation time against the sensing radius,
+    one line per variant, beside the paper's Table 1 points (paper: {R: (success %, mean s)})."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 7), dpi=110, sharex=True)
+    for variant in sorted({r["variant"] for r in rows}):
+        mine = sorted((r for r in rows if r["variant"] == variant), key=lambda r: r["radius_m"])
+        radius = [r["radius_m"] for r in mine]
+        rate = np.array([100 * r["success_rate"] for r in mine])
+        lo = rate - np.array([100 * r["ci95"][0] for r in mine])
+        hi = np.array([100 * r["ci95"][1] for r in mine]) - rate
+        label = f"{variant} ({', '.join(str(r['runs']) for r in mine)} runs)"
+        top.errorbar(radius, rate, yerr=[lo, hi], marker="o", capsize=4, label=label)
+        timed = [(r["radius_m"], r["mean_formed_s"]) for r in mine if r["mean_formed_s"] is not None]
+        if timed:
+            bottom.plot(*zip(*timed, strict=True), marker="o", label=variant)
+    rs = sorted(paper)
+    top.plot(rs, [paper[r][0] for r in rs], "kx", ms=9, mew=2, label="paper, Table 1")
+    timed = [(r, paper[r][1]) for r in rs if paper[r][1] is not None]
+    bottom.plot(*zip(*timed, strict=True), "kx", ms=9, mew=2, label="paper, Table 1")
+    top.set_ylabel("success (%), 95 % interval")
+    top.set_ylim(-5, 105)
+    bottom.set_ylabel("mean time to formation (s)")
+    bottom.set_xlabel("sensing radius R (m)")
+    top.set_title("large: 201 robots")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
