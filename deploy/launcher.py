@@ -42,8 +42,12 @@ def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
 def check_port_free(endpoint: str) -> None:
     host, port = parse_tcp_endpoint(endpoint)
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
+        # as the router binds: connections of the last run lingering in TIME_WAIT do not block the port,
+        # a listener does
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind((host, port))
+            sock.listen()
         except OSError as exc:
             raise ScenarioError(f"cannot listen on {endpoint}: {exc.strerror} (another run or router uses it? "
                                 "pick another with --listen tcp/127.0.0.1:PORT)") from None

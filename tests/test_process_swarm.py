@@ -9,6 +9,7 @@ import sys
 import time
 
 import msgpack
+import pytest
 import zenoh
 
 from agent.transport import client_config
@@ -178,3 +179,27 @@ def test_world_killed_robots_stop_and_exit(env):
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
+    """Right after a run, its connections linger in TIME_WAIT on the router's port: the router can bind
+    again (SO_REUSEADDR), so the launcher's check must not refuse it. A live listener is refused."""
+    import socket
+
+    from deploy.launcher import check_port_free
+    from world.scenario import ScenarioError
+
+    port = free_port()
+    srv = socket.socket()
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", port))
+    srv.listen()
+    cli = socket.create_connection(("127.0.0.1", port))
+    conn, _ = srv.accept()
+    with pytest.raises(ScenarioError, match="cannot listen"):
+        check_port_free(f"tcp/127.0.0.1:{port}")
+    conn.close()  # the server side closes first: its end of the connection waits in TIME_WAIT
+    time.sleep(0.1)
+    cli.close()
+    srv.close()
+    check_port_free(f"tcp/127.0.0.1:{port}")
