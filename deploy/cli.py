@@ -189,15 +189,20 @@ def cmd_view(args) -> int:
     return view(args.file, args.port, args.web_port, force_web=args.web)
 
 
+def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
+    """A subcommand whose --help starts with what it does."""
+    return sub.add_parser(name, help=text, description=text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p = _command(sub, "scenarios", "list the built-in scenarios")
     p.set_defaults(func=cmd_scenarios)
 
-    p = sub.add_parser("sim", help="run a scenario in-process (no transport) and print a summary")
+    p = _command(sub, "sim", "run a scenario in-process (no transport) and print a summary")
     p.add_argument("scenario", help="built-in name (see 'vform scenarios') or path to a .toml file")
     p.add_argument("--seed", type=int, default=0, help="random seed for the start layout and robots (default 0)")
     p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
@@ -210,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from agent.transport import DEFAULT_ENDPOINT
 
-    p = sub.add_parser("run", help="run a scenario as real processes: world (Zenoh router), logger, one per robot")
+    p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
     p.add_argument("scenario", help="built-in name or path to a .toml file")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
@@ -232,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("stats", help="many seeds in parallel, resumable, tabulated beside the paper's Table 1")
+    p = _command(sub, "stats", "many seeds in parallel, resumable, tabulated beside the paper's Table 1")
     p.add_argument("scenario", nargs="*", help="scenarios to run (or use --paper)")
     p.add_argument("--paper", action="store_true", help="the paper's Table 1 layout with its run counts")
     p.add_argument("--seeds", type=int, default=10, help="runs per scenario and radius (default 10)")
@@ -251,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_stats)
 
-    p = sub.add_parser("bench", help="benchmarks that print ratios side by side in one run")
+    p = _command(sub, "bench", "benchmarks that print ratios side by side in one run")
     p.add_argument("what", choices=["transport", "logger"],
                    help="transport: in-process vs processes over Zenoh; logger: the recorder's cost at 201 robots")
     p.add_argument("--turn-seconds", type=float, default=60.0, help="simulated seconds of turn (default 60)")
@@ -260,12 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("report", help="read a .rrd recording back and recompute the run's summary")
+    p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
     p.add_argument("file", metavar="FILE.rrd")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("view", help="open a recording: native viewer with a display, else the web viewer")
+    p = _command(sub, "view", "open a recording: native viewer with a display, else the web viewer")
     p.add_argument("file", metavar="FILE.rrd")
     p.add_argument("--port", type=int, default=9876, help="gRPC port of the served recording (default 9876)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
