@@ -145,6 +145,8 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
     if keep_ticks <= 0 or mem.heard is None or len(mem.heard) == 0:
         return inbox, inbox, now
     old, old_tick = mem.heard, mem.heard_tick
+    if len(old) == len(inbox) and np.array_equal(old.sender_id, inbox.sender_id):
+        return inbox, inbox, now  # the usual tick: the same members heard again, nothing to make up
     age = obs.tick - old_tick
     keep = (age > 0) & (age <= keep_ticks) & ~_member_of(old.sender_id, inbox.sender_id)
     if not keep.any():
@@ -305,7 +307,7 @@ def _without_target(obs: Observation, nb: Neighbours, target: int | None, p: Con
     while the target is further than half d_s. Eq. (11) already holds the follower at l_d from its
     target, and l_d = 1.2 d_s leaves only 0.7 m of surface distance before I2 fires: a follower
     a little short of its slot otherwise drops into S2 and out again for tens of seconds."""
-    if target is None or nb.range_m[target] < 0.5 * p.safe_distance_m:
+    if target is None or nb.range_m[target] < 0.5 * p.safe_distance_m or obs.rangers_m.min() >= p.safe_distance_m:
         return obs.rangers_m
     centres = np.asarray(p.ranger_centers_rad)
     near_bearing = np.abs(wrap_angle(centres - nb.bearing_rad[target])) <= 0.5 * p.ranger_width_rad + 0.1
