@@ -564,12 +564,10 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             # blind zone); drift on slowly so the leader catches up. Racing ahead would drag the
             # whole group further from the leader.
             v, omega = _steer(float(wrap_angle(ref - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
-        elif math.isfinite(ref):
-            # the head of a group cut off from the relay: find the swarm as a lone robot would
-            # (a group that only waits falls ever further behind a leader moving on)
-            state = S1_SEARCH
-            v, omega, upd = _search(obs, mem, p)
-        else:  # never informed: nobody to follow yet
+        else:
+            # the head of a group cut off from the relay finds the swarm as a lone robot would (a
+            # group that only waits falls ever further behind a leader moving on); a never-informed
+            # robot has nobody to follow yet
             state = S1_SEARCH
             v, omega, upd = _search(obs, mem, p)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 
 LAWS = ("solved", "paper")
 SEARCHES = ("scan_dash", "paper")
@@ -60,7 +61,7 @@ class ControllerParams:
     route_heading_rad: float = math.pi / 2  # leader's initial route heading
     route: tuple[RouteLeg, ...] = field(default_factory=tuple)
 
-    @property
+    @cached_property  # read on the controller's hot path; the parameters never change
     def ranger_centers_rad(self) -> tuple[float, ...]:
         """Nine sector centres spread so the outer edges meet the FOV edges (+-125 deg)."""
         n = self.ranger_count

@@ -110,7 +110,7 @@ def _sim_status(status: Path) -> tuple[float, bool]:
 def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, fired: list) -> None:
     if f.kind == "kill_random":
         live = [i for i in range(1, robots) if (p := swarm.procs.get(f"robot-{i}")) and p.poll() is None]
-        for i in sorted(rng.sample(live, min(f.count, len(live)))):
+        for i in f.victims(live, rng):
             _fire(Fault("kill", f.time_s, i), swarm, robots, rng, robot_args, fired)
         return
     name = f"robot-{f.robot}"

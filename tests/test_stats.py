@@ -35,35 +35,30 @@ def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
     assert json.loads(again.stdout) == [row]
 
 
-def test_sigterm_stops_a_sweep_and_its_workers(vform, env, tmp_path):
-    results = tmp_path / "r.jsonl"
-    p = subprocess.Popen([*vform, "stats", "turn", "--seeds", "4", "--results", str(results)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        assert wait_until(lambda: len(_children(p.pid)) >= 2, 60), "workers did not start"
-        workers = [c for c in _children(p.pid) if c in pids_with("multiprocessing")]
-        assert workers
-        time.sleep(2)
-        p.send_signal(signal.SIGTERM)
-        assert p.wait(timeout=30) == 130
-        assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
-    finally:
-        p.kill()
-
-
-def test_a_sweep_killed_outright_takes_its_workers_with_it(vform, env, tmp_path):
+def _stop_a_sweep(vform, env, tmp_path, sig: int) -> tuple[int, list[int]]:
+    """Start a sweep, wait for its workers, send sig: (the sweep's exit code, its workers' pids)."""
     p = subprocess.Popen([*vform, "stats", "turn", "--seeds", "4", "--results", str(tmp_path / "r.jsonl")],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     try:
         assert wait_until(lambda: len(_children(p.pid)) >= 2, 60), "workers did not start"
         workers = [c for c in _children(p.pid) if c in pids_with("multiprocessing")]
         assert workers
-        time.sleep(1)
-        p.send_signal(signal.SIGKILL)
-        p.wait(timeout=10)
-        assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
+        time.sleep(2)
+        p.send_signal(sig)
+        return p.wait(timeout=30), workers
     finally:
         p.kill()
+
+
+def test_sigterm_stops_a_sweep_and_its_workers(vform, env, tmp_path):
+    code, workers = _stop_a_sweep(vform, env, tmp_path, signal.SIGTERM)
+    assert code == 130
+    assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
+
+
+def test_a_sweep_killed_outright_takes_its_workers_with_it(vform, env, tmp_path):
+    _, workers = _stop_a_sweep(vform, env, tmp_path, signal.SIGKILL)
+    assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
 
 
 def test_the_radius_plot_needs_the_large_swarm_and_draws_it(vform, env, tmp_path):

@@ -36,7 +36,7 @@ def run_inproc(
     monitor = RunMonitor(scenario, seed, run_past_formation=bool(faults))
     channel_rng = channel_generator(seed)
     pending = sorted(faults, key=lambda f: f.time_s)
-    pick = random.Random(seed)  # the launcher draws --kill-random victims the same way
+    pick = random.Random(seed)  # as the launcher's: the same --kill-random victims
     fired = []
     v = np.zeros(cfg.n)
     w = np.zeros(cfg.n)
@@ -49,7 +49,7 @@ def run_inproc(
             victims = [f.robot]
             if f.kind == "kill_random":
                 live = [i for i in range(1, cfg.n) if state.alive[i]]
-                victims = sorted(pick.sample(live, min(f.count, len(live))))
+                victims = f.victims(live, pick)
             for i in victims:
                 if f.kind == "respawn":
                     state.alive[i] = True

@@ -20,6 +20,11 @@ class Fault:
     def due(self, time_s: float, formed: bool) -> bool:
         return formed if self.time_s == AT_FORMATION else time_s >= self.time_s
 
+    def victims(self, live: list[int], rng) -> list[int]:
+        """kill_random: the followers it hits, drawn from live (one draw, shared by the launcher and the
+        in-process engine so that both kill the same robots for a seed)."""
+        return sorted(rng.sample(live, min(self.count, len(live))))
+
 
 def _split(spec: str, opt: str) -> tuple[int, float]:
     a, sep, b = spec.partition("@")

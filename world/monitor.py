@@ -16,10 +16,14 @@ from world.scenario import Scenario
 from world.step import BroadcastTable, WorldState
 
 
+def _say_they_lead(state: WorldState, table: BroadcastTable) -> np.ndarray:
+    return np.flatnonzero(state.alive & table.has & (table.batch.role == LEADER))
+
+
 def current_leader(state: WorldState, table: BroadcastTable) -> int:
     """The live robot that says it leads, lowest id first (after a succession there may briefly be two);
     the scenario's leader until anyone has spoken."""
-    says = np.flatnonzero(state.alive & table.has & (table.batch.role == LEADER))
+    says = _say_they_lead(state, table)
     return int(says[0]) if len(says) else state.leader
 
 
@@ -127,7 +131,7 @@ class RunMonitor:
             "right": int(np.sum(roles == RIGHT)),
             "alive": int(state.alive.sum()),
             "leader": current_leader(state, table),
-            "leaders": int(np.sum(state.alive & table.has & (table.batch.role == LEADER))),
+            "leaders": len(_say_they_lead(state, table)),
             "in_slot": self.last.in_slot if self.last else 0,
             "leader_travel_m": round(self.leader_travel_m, 2),
             "events": [list(e) for e in self.events],
