@@ -56,6 +56,7 @@ class Memory:
     search_v_mps: float = 0.0
     search_omega_radps: float = 0.0
     search_ticks_left: int = 0
+    search_leg: int = 0  # "spiral": the segment under way (0 the opening scan, odd a leg, even a turn)
     odometry_m: float = 0.0  # leader: distance travelled, drives the route
     route_heading_rad: float = NAN
     leg_index: int = 0
@@ -268,6 +269,40 @@ def choose_target(
     return None
 
 
+def queue_up(nb: Neighbours, k: int, role: int, own_heading_rad: float, ref: float,
+             p: ControllerParams) -> int:
+    """The slot behind a member belongs to whoever is nearest it: if a same-role member already
+    follows my chosen target and is nearer the target's slot than I am, I queue behind that member
+    instead, and so on down the chain. With a wide R dozens of robots had no same-role member ahead
+    by the margin, took the leader, and jammed at the apex for good; queueing sends them down the arm.
+
+    Whom I may queue behind: anyone who follows the leader (it cannot follow me in turn), else only
+    a member ahead of me, as for any target, which keeps the target graph free of cycles (queueing
+    behind anyone at all made rings of ten robots; behind anyone just ahead, targets flapped every
+    tick in a crowded arm). A robot in front of the leader, or level with it, may queue behind
+    anyone: nobody who sees the leader follows it."""
+    phi = p.desired_bearing_rad(role)
+    xs = nb.range_m * np.cos(nb.bearing_rad)
+    ys = nb.range_m * np.sin(nb.bearing_rad)
+    forward = nb.range_m * np.cos(nb.bearing_rad + own_heading_rad - ref)
+    lead = _nz(nb.role == LEADER)
+    in_front = len(lead) > 0 and forward[lead[0]] <= p.ahead_margin_m
+    same = nb.role == role
+    ahead = same & (forward > p.ahead_margin_m)
+    for _ in range(len(nb.id)):
+        eligible = same if in_front or nb.role[k] == LEADER else ahead
+        rivals = _nz(eligible & (nb.target_id == nb.id[k]))
+        if len(rivals) == 0:
+            return k
+        sx, sy = _slot_position(nb, k, own_heading_rad, phi, p.desired_distance_m, _slot_frame(nb, k, ref, p)[0])
+        gap = np.hypot(xs[rivals] - sx, ys[rivals] - sy)
+        j = int(np.argmin(gap))
+        if gap[j] >= math.hypot(sx, sy):
+            return k
+        k = int(rivals[j])
+    return k
+
+
 def side_of_target(nb: Neighbours, k: int, own_heading_rad: float, leader_heading_rad: float) -> int:
     """The part a roleless robot joins: the side of its target it already is on."""
     lateral = nb.range_m[k] * math.sin(nb.bearing_rad[k] + own_heading_rad - leader_heading_rad)
@@ -340,12 +375,11 @@ def _evolve(mem: Memory, updates: dict) -> Memory:
     return Memory(**{**mem.__dict__, **updates})
 
 
-def _rendezvous(mem: Memory, role: int, p: ControllerParams) -> tuple[float, float]:
+def _rendezvous(mem: Memory, ref: float, role: int, p: ControllerParams) -> tuple[float, float]:
     """(compass heading, speed) toward this robot's side of the leader with no target in sight:
     move with the leader (its speed along its heading) plus a pull toward the point l_d behind
     it on this robot's side. A point behind is waited for at a slow forward speed rather than met
     head-on: turned round, the robot would see the swarm as "behind" and have nobody to follow."""
-    ref = mem.last_leader_heading_rad
     if not math.isfinite(mem.leader_dx_m):
         return ref, p.catchup_speed_factor * p.leader_speed_mps
     phi = p.desired_bearing_rad(role) if role in (LEFT, RIGHT) else math.pi
@@ -360,7 +394,10 @@ def _rendezvous(mem: Memory, role: int, p: ControllerParams) -> tuple[float, flo
 
 def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
-    if math.isfinite(mem.last_leader_heading_rad) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
+    ref = mem.last_leader_heading_rad
+    if not math.isfinite(ref) and p.mission_brief:
+        ref = p.route_heading_rad  # never informed, but told at deployment which way the swarm sets off
+    if math.isfinite(ref) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
         scan_ticks = round(2 * math.pi / p.omega_max_radps / p.dt_s)  # a full turn shows the blind zone
         if math.isfinite(mem.leader_dx_m) and math.hypot(mem.leader_dx_m, mem.leader_dy_m) < p.rendezvous_radius_m:
             if mem.rendezvous_ticks + 1 >= scan_ticks:
@@ -372,9 +409,11 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         period = round(p.catchup_scan_period_s / p.dt_s)
         if mem.stale_ticks % period >= period - scan_ticks:
             return 0.2 * p.leader_speed_mps, p.omega_max_radps, {}
-        goal, speed = _rendezvous(mem, mem.role, p)
+        goal, speed = _rendezvous(mem, ref, mem.role, p)
         v, w = _steer(float(wrap_angle(goal - obs.heading_rad)), speed, p)
         return v, w, {"rendezvous_ticks": 0}
+    if p.search == "spiral":
+        return _spiral(mem, p)
     ticks_left = mem.search_ticks_left
     if ticks_left <= 0:
         u1, rng = _uniform(mem.rng_state)
@@ -394,6 +433,28 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         ticks_left = max(1, round(hold_s / p.dt_s))
         return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w, "search_ticks_left": ticks_left - 1}
     return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": ticks_left - 1}
+
+
+def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
+    """S1 with nothing to go on: a scan through the blind zone, then a square spiral out from where
+    the search began (legs L, L, 2L, 2L, 3L, ... with quarter turns left between them), timed by
+    the robot's own clock at a known speed. Random dashes carried a robot that started out of
+    everyone's reach ever further from the swarm (random walks wander off); a spiral sweeps the
+    ground round its start in widening loops and meets the swarm while it is still near."""
+    if mem.search_ticks_left > 0:
+        return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": mem.search_ticks_left - 1}
+    seg, rng = mem.search_leg, mem.rng_state
+    if seg == 0:  # the random extra turn points the spiral's first leg in a random direction
+        u, rng = _uniform(rng)
+        v, w, hold_s = 0.1 * p.v_max_mps, p.omega_max_radps, (2 * math.pi - p.fov_rad + 2 * math.pi * u) / p.omega_max_radps
+    elif seg % 2:
+        leg = (seg + 1) // 2  # 1, 2, 3, ...: lengths 1, 1, 2, 2, 3, ... times L
+        v, w, hold_s = p.v_max_mps, 0.0, p.search_spacing_m * ((leg + 1) // 2) / p.v_max_mps
+    else:
+        v, w, hold_s = 0.0, p.omega_max_radps, 0.5 * math.pi / p.omega_max_radps
+    ticks = max(1, round(hold_s / p.dt_s))
+    return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w,
+                  "search_ticks_left": ticks - 1, "search_leg": seg + 1}
 
 
 def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
@@ -478,6 +539,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         target = choose_target(nb, role, obs.heading_rad, ref, p.ahead_margin_m)
         if target is not None and role == NO_ROLE:
             role = side_of_target(nb, target, obs.heading_rad, ref)
+        if target is not None and role in (LEFT, RIGHT):
+            target = queue_up(nb, target, role, obs.heading_rad, ref, p)
         if role != NO_ROLE:
             desired_phi = p.desired_bearing_rad(role)
     else:
@@ -517,6 +580,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         "leader_silent_ticks": silent,
         "target_id": int(nb.id[target]) if target is not None else NO_TARGET,
     })
+    if (target is not None or informed) and mem.search_leg:  # found: a later search spirals from there
+        mem = _evolve(mem, {"search_leg": 0, "search_ticks_left": 0})
     upd = {}
 
     if inp == I1_NOBODY:

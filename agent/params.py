@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 LAWS = ("solved", "paper")
-SEARCHES = ("scan_dash", "paper")
+SEARCHES = ("spiral", "scan_dash", "paper")
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,13 @@ class ControllerParams:
     avoid_side_hold_s: float = 3.0  # keep going round on the same side this long after S2
     leader_heading_max_age_ticks: int = 50
     broadcast_memory_ticks: int = 5  # a member seen but not heard is taken at its last word this long
-    search: str = "scan_dash"  # S1: "scan_dash" (full turn, then a straight dash) or "paper" (Eq. 8 as printed)
+    # S1 with nothing to go on: "spiral" (a scan, then a square spiral out from where the search began),
+    # "scan_dash" (scans and random straight dashes) or "paper" (Eq. 8 as printed)
+    search: str = "spiral"
+    # a never-informed robot that finds nobody catches up along the route's first heading, as if told
+    # at deployment which way the swarm sets off (not in the paper: there a follower knows nothing)
+    mission_brief: bool = False
+    search_spacing_m: float = 30.0  # "spiral": the first leg, and how much each loop widens
     search_dash_s: float = 10.0  # mean length of a dash
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
