@@ -446,7 +446,8 @@ def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     seg, rng = mem.search_leg, mem.rng_state
     if seg == 0:  # the random extra turn points the spiral's first leg in a random direction
         u, rng = _uniform(rng)
-        v, w, hold_s = 0.1 * p.v_max_mps, p.omega_max_radps, (2 * math.pi - p.fov_rad + 2 * math.pi * u) / p.omega_max_radps
+        turn_rad = 2 * math.pi - p.fov_rad + 2 * math.pi * u
+        v, w, hold_s = 0.1 * p.v_max_mps, p.omega_max_radps, turn_rad / p.omega_max_radps
     elif seg % 2:
         leg = (seg + 1) // 2  # 1, 2, 3, ...: lengths 1, 1, 2, 2, 3, ... times L
         v, w, hold_s = p.v_max_mps, 0.0, p.search_spacing_m * ((leg + 1) // 2) / p.v_max_mps

@@ -229,7 +229,8 @@ def test_a_lost_robot_spirals_out_from_where_it_started():
     L = P.search_spacing_m
     assert np.allclose(legs[:6], [L, L, 2 * L, 2 * L, 3 * L, 3 * L], atol=0.5)
     pts = np.array(path)
-    grid = np.stack(np.meshgrid(np.linspace(-1.5 * L, 1.5 * L, 13), np.linspace(-1.5 * L, 1.5 * L, 13)), -1).reshape(-1, 2)
+    axis = np.linspace(-1.5 * L, 1.5 * L, 13)
+    grid = np.stack(np.meshgrid(axis, axis), -1).reshape(-1, 2)
     gaps = np.min(np.hypot(grid[:, None, 0] - pts[None, :, 0], grid[:, None, 1] - pts[None, :, 1]), axis=1)
     assert gaps.max() <= L
 
