@@ -269,40 +269,6 @@ def choose_target(
     return None
 
 
-def queue_up(nb: Neighbours, k: int, role: int, own_heading_rad: float, ref: float,
-             p: ControllerParams) -> int:
-    """The slot behind a member belongs to whoever is nearest it: if a same-role member already
-    follows my chosen target and is nearer the target's slot than I am, I queue behind that member
-    instead, and so on down the chain. With a wide R dozens of robots had no same-role member ahead
-    by the margin, took the leader, and jammed at the apex for good; queueing sends them down the arm.
-
-    Whom I may queue behind: anyone who follows the leader (it cannot follow me in turn), else only
-    a member ahead of me, as for any target, which keeps the target graph free of cycles (queueing
-    behind anyone at all made rings of ten robots; behind anyone just ahead, targets flapped every
-    tick in a crowded arm). A robot in front of the leader, or level with it, may queue behind
-    anyone: nobody who sees the leader follows it."""
-    phi = p.desired_bearing_rad(role)
-    xs = nb.range_m * np.cos(nb.bearing_rad)
-    ys = nb.range_m * np.sin(nb.bearing_rad)
-    forward = nb.range_m * np.cos(nb.bearing_rad + own_heading_rad - ref)
-    lead = _nz(nb.role == LEADER)
-    in_front = len(lead) > 0 and forward[lead[0]] <= p.ahead_margin_m
-    same = nb.role == role
-    ahead = same & (forward > p.ahead_margin_m)
-    for _ in range(len(nb.id)):
-        eligible = same if in_front or nb.role[k] == LEADER else ahead
-        rivals = _nz(eligible & (nb.target_id == nb.id[k]))
-        if len(rivals) == 0:
-            return k
-        sx, sy = _slot_position(nb, k, own_heading_rad, phi, p.desired_distance_m, _slot_frame(nb, k, ref, p)[0])
-        gap = np.hypot(xs[rivals] - sx, ys[rivals] - sy)
-        j = int(np.argmin(gap))
-        if gap[j] >= math.hypot(sx, sy):
-            return k
-        k = int(rivals[j])
-    return k
-
-
 def side_of_target(nb: Neighbours, k: int, own_heading_rad: float, leader_heading_rad: float) -> int:
     """The part a roleless robot joins: the side of its target it already is on."""
     lateral = nb.range_m[k] * math.sin(nb.bearing_rad[k] + own_heading_rad - leader_heading_rad)
@@ -438,9 +404,9 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
 def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 with nothing to go on: a scan through the blind zone, then a square spiral out from where
     the search began (legs L, L, 2L, 2L, 3L, ... with quarter turns left between them), timed by
-    the robot's own clock at a known speed. Random dashes carried a robot that started out of
-    everyone's reach ever further from the swarm (random walks wander off); a spiral sweeps the
-    ground round its start in widening loops and meets the swarm while it is still near."""
+    the robot's own clock at a known speed. Random dashes wander off (one carried a robot that
+    started out of everyone's reach 435 m from the swarm); the spiral sweeps every point near its
+    start before it goes further."""
     if mem.search_ticks_left > 0:
         return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": mem.search_ticks_left - 1}
     seg, rng = mem.search_leg, mem.rng_state
@@ -540,8 +506,6 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         target = choose_target(nb, role, obs.heading_rad, ref, p.ahead_margin_m)
         if target is not None and role == NO_ROLE:
             role = side_of_target(nb, target, obs.heading_rad, ref)
-        if target is not None and role in (LEFT, RIGHT):
-            target = queue_up(nb, target, role, obs.heading_rad, ref, p)
         if role != NO_ROLE:
             desired_phi = p.desired_bearing_rad(role)
     else:

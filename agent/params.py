@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 LAWS = ("solved", "paper")
-SEARCHES = ("spiral", "scan_dash", "paper")
+SEARCHES = ("scan_dash", "spiral", "paper")
 
 
 @dataclass(frozen=True)
@@ -44,9 +44,9 @@ class ControllerParams:
     avoid_side_hold_s: float = 3.0  # keep going round on the same side this long after S2
     leader_heading_max_age_ticks: int = 50
     broadcast_memory_ticks: int = 5  # a member seen but not heard is taken at its last word this long
-    # S1 with nothing to go on: "spiral" (a scan, then a square spiral out from where the search began),
-    # "scan_dash" (scans and random straight dashes) or "paper" (Eq. 8 as printed)
-    search: str = "spiral"
+    # S1 with nothing to go on: "scan_dash" (scans and random straight dashes), "spiral" (a scan, then
+    # a square spiral out from where the search began) or "paper" (Eq. 8 as printed)
+    search: str = "scan_dash"
     # a never-informed robot that finds nobody catches up along the route's first heading, as if told
     # at deployment which way the swarm sets off (not in the paper: there a follower knows nothing)
     mission_brief: bool = False

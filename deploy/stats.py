@@ -34,8 +34,8 @@ VARIANTS = {
     "default": {},
     # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame
     "paper": {"law": "paper", "search": "paper", "slot_frame": "target"},
-    # the search before the spiral: scans and random straight dashes
-    "scan_dash": {"search": "scan_dash"},
+    # a robot with nothing to go on sweeps a square spiral instead of dashing at random
+    "spiral": {"search": "spiral"},
     # never-informed robots that find nobody head along the route's first heading (not in the paper)
     "briefed": {"mission_brief": True},
 }

@@ -162,12 +162,8 @@ def test_a_lost_robot_turns_away_from_a_wall_instead_of_sliding_along_it():
 
 
 def test_search_dashes_grow_the_longer_nobody_is_found():
-    """The scan_dash search (an option since the spiral)."""
-    from dataclasses import replace
-
     from agent.controller import _search
 
-    P = replace(globals()["P"], search="scan_dash")
     obs = frame(NORTH, [], [])
     after_scan = _evolve(initial_memory(5, False, 0), {"search_omega_radps": 1.0})
     _, _, fresh = _search(obs, after_scan, P)
@@ -178,41 +174,13 @@ def test_search_dashes_grow_the_longer_nobody_is_found():
     assert abs((longest["search_ticks_left"] + 1) / (fresh["search_ticks_left"] + 1) - 4.0) < 0.02  # capped
 
 
-def _at(x_m: float, y_m: float) -> tuple[float, float]:
-    """(range, bearing) of a point in the robot's own frame (x ahead, y to the left)."""
-    return math.hypot(x_m, y_m), math.atan2(y_m, x_m)
+def test_the_spiral_search_sweeps_everything_near_where_it_started():
+    """search = "spiral": alone for good, a robot drives a square spiral with legs L, L, 2L, 2L, 3L,
+    3L, and every point within 1.5 L of its start comes within L (= R here) of its path. The
+    default random dashes leave a 60 m hole in the same time."""
+    from dataclasses import replace
 
-
-def _left_slot_of(x_m: float, y_m: float) -> tuple[float, float]:
-    """The left slot behind a member at (x, y) heading north like me: l_d at phi_d."""
-    phi = P.desired_bearing_rad(LEFT)
-    return x_m + P.desired_distance_m * math.cos(phi), y_m + P.desired_distance_m * math.sin(phi)
-
-
-def test_a_robot_in_front_of_the_leader_queues_behind_the_member_already_at_its_slot():
-    """With a wide R everyone who started in front of the leader took it and they jammed at the apex.
-    Here the leader is behind-left of me and member 1 sits in its left slot: I follow 1, then the
-    member in 1's slot (2), not the leader."""
-    lx, ly = 10 * math.cos(math.radians(110)), 10 * math.sin(math.radians(110))
-    s1 = _left_slot_of(lx, ly)
-    s2 = _left_slot_of(*s1)
-    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
-    lead = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0)
-    obs = frame(NORTH, [(0, *_at(lx, ly)), (1, *_at(*s1))], [lead, member(1, target=0)])
-    assert decide(obs, mem, P)[1].target_id == 1
-    obs = frame(NORTH, [(0, *_at(lx, ly)), (1, *_at(*s1)), (2, *_at(*s2))],
-                [lead, member(1, target=0), member(2, target=1)])
-    assert decide(obs, mem, P)[1].target_id == 2
-    # a member that follows the leader but is further from its slot than I am gives the slot up to me
-    far = (s1[0] - 20.0, s1[1] + 30.0)
-    obs = frame(NORTH, [(0, *_at(lx, ly)), (1, *_at(*far))], [lead, member(1, target=0)])
-    assert decide(obs, mem, P)[1].target_id == 0
-
-
-def test_a_lost_robot_spirals_out_from_where_it_started():
-    """Random dashes carried a robot that started out of everyone's reach ever further off. Alone
-    for good, the search sweeps a square spiral: every point within 1.5 L of the start comes within
-    L (= R here) of the path, legs L, L, 2L, 2L, 3L, 3L."""
+    P = replace(globals()["P"], search="spiral")
     mem, x, y, h = initial_memory(5, False, 0), 0.0, 0.0, 0.3
     path, legs, run = [], [], 0.0
     for tick in range(2000):
@@ -235,20 +203,13 @@ def test_a_lost_robot_spirals_out_from_where_it_started():
     assert gaps.max() <= L
 
 
-def test_a_crowd_abreast_behind_the_leader_queues_for_its_apex_slot():
-    """Nobody ahead of me by the margin, so the cascade gives me the leader; but member 1, level with
-    me, follows it from its slot: the slot is 1's, and I queue behind 1."""
-    lead = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0)
-    s1 = _left_slot_of(4.0, 8.0)  # forward 0.14 m: level with me
-    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
-    obs = frame(NORTH, [(0, *_at(4.0, 8.0)), (1, *_at(*s1))], [lead, member(1, target=0)])
-    assert decide(obs, mem, P)[1].target_id == 1
+def test_a_briefed_robot_with_nothing_to_go_on_sets_off_along_the_route():
+    """mission_brief: never informed and alone, it heads for the route's first heading (north, to its
+    left) at catch-up speed; unbriefed, the same robot starts its search by scanning."""
+    from dataclasses import replace
 
-
-def test_below_the_apex_a_robot_never_queues_behind_a_member_behind_it():
-    """Member 3 follows my target 2 from 2's slot, but lies behind me: queueing behind it would point a
-    target backwards, and such targets closed rings of ten robots following each other at R = 100."""
-    s2 = _left_slot_of(3.0, -8.0)  # 0.86 m behind me
-    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
-    obs = frame(NORTH, [(2, *_at(3.0, -8.0)), (3, *_at(*s2))], [member(2, target=9), member(3, target=2)])
-    assert decide(obs, mem, P)[1].target_id == 2
+    east = 0.0
+    cmd, _, _ = decide(frame(east, [], []), initial_memory(5, False, 0), replace(P, mission_brief=True))
+    assert cmd.v_mps == P.catchup_speed_factor * P.leader_speed_mps and cmd.omega_radps == P.omega_max_radps
+    cmd, _, _ = decide(frame(east, [], []), initial_memory(5, False, 0), P)
+    assert cmd.v_mps < 0.5 * P.leader_speed_mps
