@@ -161,11 +161,11 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
     for j in jobs:
         r = done.get(job_key(*j))
         if r is not None:
-            groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"],
-                               r.get("condition", "none")), []).append(r)
+            cond = j[4] if len(j) > 4 else Condition()
+            groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond), []).append(r)
     rows = []
     for (scen, radius, variant, robots, cond), rs in groups.items():
-        faulted = cond != "none" and any("kill" in c for c in cond.split(", "))
+        faulted = bool(cond.kill_random or cond.kill_leader)
         # with kills, success means: re-formed after every kill (the formed window after it held)
         ok = [r for r in rs if (r.get("reformed") if faulted else r["success"])]
         reform = [r["time_to_reform_s"] for r in rs if r.get("reformed")]
@@ -173,7 +173,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         lo, hi = wilson(len(ok), len(rs))
         paper = PAPER.get((scen, radius))
         rows.append({
-            "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond,
+            "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond.label,
             "runs": len(rs),
             "mean_time_to_reform_s": round(statistics.mean(reform), 1) if reform else None,
             "successes": len(ok), "success_rate": len(ok) / len(rs), "ci95": [round(lo, 3), round(hi, 3)],

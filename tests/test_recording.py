@@ -130,4 +130,9 @@ def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
         assert wait_until(up, 30)
     finally:
         p.send_signal(signal.SIGINT)
-        p.wait(timeout=20)
+        try:
+            p.wait(timeout=20)
+        finally:
+            p.kill()
+    # the viewer is a wrapper script and the binary it starts: Ctrl-C must take both
+    assert wait_until(lambda: not pids_with(str(rrd)), 10), pids_with(str(rrd))

@@ -72,3 +72,20 @@ def test_the_radius_plot_needs_the_large_swarm_and_draws_it(vform, env, tmp_path
              "runs": 10, "mean_formed_s": t} for r, s, t in ((50.0, 0.5, 1500.0), (100.0, 1.0, 1000.0))]
     plot_against_radius(rows, str(tmp_path / "r.png"), {r: v[:2] for (s, r), v in PAPER.items() if s == "large"})
     assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_with_kills_success_means_re_formed_after_them():
+    """The sweep's Condition, not its label, says whether a row had kills."""
+    from deploy.stats import Condition, job_key, table
+
+    kills = Condition(kill_leader="formed")
+    jobs = [("turn", None, "default", seed, kills) for seed in (0, 1)] + [("turn", None, "default", 0)]
+    row = {"scenario": "turn", "sensing_radius_m": 30.0, "variant": "default", "robots": 31, "contacts": 0,
+           "formed_at_s": 700.0}
+    done = {job_key(*jobs[0]): {**row, "success": True, "reformed": False, "time_to_reform_s": None},
+            job_key(*jobs[1]): {**row, "success": False, "reformed": True, "time_to_reform_s": 20.0},
+            job_key(*jobs[2]): {**row, "success": True}}
+    faulted, clean = table(jobs, done)
+    assert (faulted["condition"], faulted["successes"], faulted["mean_time_to_reform_s"]) == \
+        ("kill-leader @formed", 1, 20.0)
+    assert (clean["condition"], clean["successes"]) == ("none", 1)
