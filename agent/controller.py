@@ -387,10 +387,7 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         if p.search == "paper":  # Eq. (8) as printed: a random forward and turn speed, held a while
             v, w, hold_s = u1 * p.search_speed_fraction * p.v_max_mps, u2 * p.omega_max_radps, p.search_hold_s
         elif mem.search_omega_radps == 0.0:
-            # scan: turning through the blind zone, slowly, shows everything within R; a random
-            # further turn sends the dash that follows off in a random direction
-            v, w = 0.1 * p.v_max_mps, p.omega_max_radps
-            hold_s = (2 * math.pi - p.fov_rad + 2 * math.pi * u2) / p.omega_max_radps
+            v, w, hold_s = _scan(u2, p)
         else:
             # then dash: Eq. (8)'s turning alone never leaves the spot. Dashes grow the longer
             # nobody is found (up to 4x): the swarm may be far, and short dashes only dither
@@ -399,6 +396,14 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         ticks_left = max(1, round(hold_s / p.dt_s))
         return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w, "search_ticks_left": ticks_left - 1}
     return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": ticks_left - 1}
+
+
+def _scan(u: float, p: ControllerParams) -> tuple[float, float, float]:
+    """(v, omega, hold_s) of a search's opening scan: turning slowly through the blind zone shows
+    everything within R; a random further turn (u in [0, 1) of a full one) points what follows
+    (a dash, or the spiral's first leg) in a random direction."""
+    turn_rad = 2 * math.pi - p.fov_rad + 2 * math.pi * u
+    return 0.1 * p.v_max_mps, p.omega_max_radps, turn_rad / p.omega_max_radps
 
 
 def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
@@ -410,10 +415,9 @@ def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     if mem.search_ticks_left > 0:
         return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": mem.search_ticks_left - 1}
     seg, rng = mem.search_leg, mem.rng_state
-    if seg == 0:  # the random extra turn points the spiral's first leg in a random direction
+    if seg == 0:
         u, rng = _uniform(rng)
-        turn_rad = 2 * math.pi - p.fov_rad + 2 * math.pi * u
-        v, w, hold_s = 0.1 * p.v_max_mps, p.omega_max_radps, turn_rad / p.omega_max_radps
+        v, w, hold_s = _scan(u, p)
     elif seg % 2:
         leg = (seg + 1) // 2  # 1, 2, 3, ...: lengths 1, 1, 2, 2, 3, ... times L
         v, w, hold_s = p.v_max_mps, 0.0, p.search_spacing_m * ((leg + 1) // 2) / p.v_max_mps

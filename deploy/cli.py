@@ -243,8 +243,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=10, help="runs per scenario and radius (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
     p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
+    from deploy.stats import VARIANTS
+
     p.add_argument("--variant", action="append",
-                   help="algorithm variant: default, paper, spiral, briefed (repeatable; docs/algorithm.md)")
+                   help=f"algorithm variant: {', '.join(VARIANTS)} (repeatable; docs/algorithm.md)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
