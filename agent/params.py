@@ -9,6 +9,17 @@ from functools import cached_property
 LAWS = ("solved", "paper")
 SEARCHES = ("scan_dash", "spiral", "paper")
 
+# Named variants of the algorithm: parameter overrides on top of each scenario's own (docs/algorithm.md).
+VARIANTS = {
+    "default": {},
+    # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame
+    "paper": {"law": "paper", "search": "paper", "slot_frame": "target"},
+    # a robot with nothing to go on sweeps a square spiral instead of dashing at random
+    "spiral": {"search": "spiral"},
+    # never-informed robots that find nobody head along the route's first heading (not in the paper)
+    "briefed": {"mission_brief": True},
+}
+
 
 @dataclass(frozen=True)
 class RouteLeg:
@@ -55,7 +66,9 @@ class ControllerParams:
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
     catchup_speed_factor: float = 1.6  # S1 catch-up: this times the leader speed
-    catchup_give_up_s: float = 90.0  # stale this long: stop catching up (search if alone, else wait)
+    # stale this long: stop catching up (search if alone, else wait). Never, by default: a group cut off
+    # at `turn`'s corner that gave up after 90 s drifted at half speed and never came back
+    catchup_give_up_s: float = math.inf
     catchup_predict_s: float = 60.0  # the dead-reckoned swarm moves on along the leader heading this long
     catchup_gain_per_s: float = 0.1  # S1 catch-up: pull toward the dead-reckoned swarm, per metre away
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often

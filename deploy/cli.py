@@ -15,11 +15,22 @@ def _scenario(args) -> object:
         s = s.with_radius(args.radius)
     if getattr(args, "channel", None):
         s = s.with_channel(args.channel)
+    if isinstance(getattr(args, "variant", None), str):
+        s = s.with_variant(args.variant)
     return s
 
 
 CHANNEL_HELP = ("channel fault KEY=VALUE (repeatable): broadcast_loss (fraction), broadcast_delay_ticks, "
                 "range_noise_frac, bearing_noise_deg, heading_noise_deg, ranger_noise_m")
+
+
+def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> None:
+    from agent.params import VARIANTS
+
+    p.add_argument("--variant", choices=tuple(VARIANTS), action="append" if repeatable else "store",
+                   default=None if repeatable else "default", metavar="NAME",
+                   help=f"algorithm variant: {', '.join(VARIANTS)}" + (" (repeatable)" if repeatable else "")
+                   + " (docs/algorithm.md; default: default)")
 
 
 def cmd_scenarios(args) -> int:
@@ -73,7 +84,8 @@ def cmd_run(args) -> int:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
-                           extra_world_args=[a for c in args.channel for a in ("--channel", c)])
+                           extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
+                                             "--variant", args.variant])
     if summary is None:
         print("vform: the run produced no summary", file=sys.stderr)
         return code or 3
@@ -108,12 +120,9 @@ def cmd_viz(args) -> int:
 def cmd_stats(args) -> int:
     from pathlib import Path
 
-    from deploy.stats import PAPER_RUNS, VARIANTS, Condition, markdown, run_all, table
+    from deploy.stats import PAPER_RUNS, Condition, markdown, run_all, table
     from world.faults import parse_faults
 
-    for v in args.variant:
-        if v not in VARIANTS:
-            raise ScenarioError(f"--variant {v!r}: known variants are {', '.join(VARIANTS)}")
     if args.paper:
         specs = [(s, r, n) for s, r, n in PAPER_RUNS]
     else:
@@ -211,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
+    _variant_option(p)
     p.set_defaults(func=cmd_sim)
 
     from agent.transport import DEFAULT_ENDPOINT
@@ -235,6 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
                    help="start robot ID again at sim time T (killing it first if it runs)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    _variant_option(p)
     p.set_defaults(func=cmd_run)
 
     p = _command(sub, "stats", "many seeds in parallel, resumable, tabulated beside the paper's Table 1")
@@ -243,10 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=10, help="runs per scenario and radius (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
     p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
-    from deploy.stats import VARIANTS
-
-    p.add_argument("--variant", action="append",
-                   help=f"algorithm variant: {', '.join(VARIANTS)} (repeatable; docs/algorithm.md)")
+    _variant_option(p, repeatable=True)
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")

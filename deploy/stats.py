@@ -11,7 +11,7 @@ import statistics
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from multiprocessing import get_context, parent_process
 from pathlib import Path
 
@@ -29,16 +29,6 @@ PAPER = {
 PAPER_RUNS = [("obstacles", None, 20), ("turn", None, 20), ("large", 30.0, 10), ("large", 50.0, 10),
               ("large", 70.0, 10), ("large", 100.0, 10)]
 
-# Named variants of the algorithm: parameter overrides on top of each scenario's own.
-VARIANTS = {
-    "default": {},
-    # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame
-    "paper": {"law": "paper", "search": "paper", "slot_frame": "target"},
-    # a robot with nothing to go on sweeps a square spiral instead of dashing at random
-    "spiral": {"search": "spiral"},
-    # never-informed robots that find nobody head along the route's first heading (not in the paper)
-    "briefed": {"mission_brief": True},
-}
 
 
 @dataclass(frozen=True)
@@ -71,7 +61,7 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
         s = s.with_radius(radius)
     if cond.channel:
         s = s.with_channel(list(cond.channel))
-    s = replace(s, params=replace(s.params, **VARIANTS[variant]))
+    s = s.with_variant(variant)
     faults = tuple(parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader))
     summary, _ = run_inproc(s, seed, faults=faults)
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",

@@ -213,3 +213,15 @@ def test_a_briefed_robot_with_nothing_to_go_on_sets_off_along_the_route():
     assert cmd.v_mps == P.catchup_speed_factor * P.leader_speed_mps and cmd.omega_radps == P.omega_max_radps
     cmd, _, _ = decide(frame(east, [], []), initial_memory(5, False, 0), P)
     assert cmd.v_mps < 0.5 * P.leader_speed_mps
+
+
+def test_a_stale_robot_keeps_catching_up_long_after_its_relay_expired():
+    """200 s after it was last informed, a robot (alone, or at the head of a group it sees beside it)
+    still chases along the last leader heading faster than the leader. With a 90 s give-up a group
+    cut off at `turn`'s corner drifted at half speed and fell 400 m behind for good (seeds 16, 20)."""
+    stale = _evolve(initial_memory(5, False, 0), {"role": LEFT, "last_leader_heading_rad": NORTH,
+                                                  "stale_ticks": 2000})
+    for members, broadcasts in (([], []), ([(7, 7.0, -math.pi / 2)], [member(7, age=-1)])):
+        cmd, _, mem = decide(frame(NORTH, members, broadcasts), stale, P)
+        assert mem.target_id == NO_TARGET
+        assert cmd.v_mps == P.catchup_speed_factor * P.leader_speed_mps and cmd.omega_radps == 0.0

@@ -41,6 +41,17 @@ def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
     assert not pids_with(run_id)
 
 
+def test_a_variant_reaches_the_robot_processes(vform, env, tmp_path):
+    out, _ = _run(vform, env, tmp_path, "obstacles", "--seed", "3", "--duration", "20", "--no-record",
+                  "--variant", "paper")
+    assert out.returncode == 0, out.stderr
+    zen = json.loads(out.stdout)
+    ref, _ = run_inproc(load_scenario("obstacles").with_variant("paper"), 3, duration_s=20.0)
+    default, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0)
+    assert zen["variant"] == "paper" and zen["final_poses"] == ref["final_poses"]
+    assert ref["final_poses"] != default["final_poses"]
+
+
 def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):
     out, run_id = _run(vform, env, tmp_path, "turn", "--seed", "1", "--duration", "3")
     assert out.returncode == 0, out.stderr

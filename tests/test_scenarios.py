@@ -153,3 +153,6 @@ def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):
     out = subprocess.run([*vform, "sim", "obstacles", "--radius", "-3"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "--radius" in out.stderr
+    out = subprocess.run([*vform, "sim", "obstacles", "--variant", "bogus"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 2 and "bogus" in out.stderr and "briefed" in out.stderr

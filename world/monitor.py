@@ -116,6 +116,7 @@ class RunMonitor:
             "robots": s.robots,
             "mode": mode,
             "sensing_radius_m": s.sensing_radius_m,
+            "variant": s.variant,
             "success": self.formed_at_s is not None,
             "formed_at_s": self.formed_at_s,
             "first_formed_at_s": self.tracker.first_formed_s,

@@ -271,6 +271,7 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
                     help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
+    ap.add_argument("--variant", default="default", help="named algorithm variant (agent.params.VARIANTS)")
     ap.add_argument("--mode", choices=MODES, default="lockstep")
     ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
     ap.add_argument("--run-id", default="default")
@@ -296,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
             s = s.with_radius(args.radius)
         if args.channel:
             s = s.with_channel(args.channel)
+        s = s.with_variant(args.variant)
     except ScenarioError as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

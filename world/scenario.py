@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.params import ControllerParams, RouteLeg, check_params, safety_coefficient
+from agent.params import VARIANTS, ControllerParams, RouteLeg, check_params, safety_coefficient
 from world.shapes import Circle, Rect, walls_around
 
 DEAD_BODY = ("obstacle", "removed")
@@ -67,6 +67,7 @@ class Scenario:
     params: ControllerParams = field(default_factory=ControllerParams)
     spawn_poses: tuple = ()  # hand-placed followers (x_m, y_m, heading_rad); the rest are random
     channel: ChannelFaults = field(default_factory=ChannelFaults)
+    variant: str = "default"  # the named parameter overrides applied (with_variant)
 
     @property
     def all_obstacles(self) -> tuple:
@@ -77,6 +78,12 @@ class Scenario:
         if not radius_m > 0:
             raise ScenarioError(f"{self.source}: --radius must be > 0 (got {radius_m})")
         return replace(self, sensing_radius_m=float(radius_m))
+
+    def with_variant(self, variant: str) -> Scenario:
+        """The scenario with a named variant's parameter overrides (agent.params.VARIANTS) applied."""
+        if variant not in VARIANTS:
+            raise ScenarioError(f"--variant {variant!r}: known variants are {', '.join(VARIANTS)}")
+        return replace(self, params=replace(self.params, **VARIANTS[variant]), variant=variant)
 
     def with_channel(self, settings: list[str]) -> Scenario:
         """Apply --channel KEY=VALUE overrides (checked like the file's [channel] section)."""
