@@ -78,6 +78,7 @@ class Memory:
     heard: BroadcastBatch | None = None
     heard_tick: np.ndarray | None = None
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
+    slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -289,6 +290,17 @@ def _slot_frame(nb: Neighbours, k: int, ref: float, p: ControllerParams) -> tupl
     return own_h, float(nb.omega_radps[k]) * p.omega_feedforward
 
 
+def _turn_frame(frame_rad: float, ref: float, p: ControllerParams) -> float:
+    """The slot frame turned toward the leader heading ref by at most slot_frame_rate_radps."""
+    if not (math.isfinite(frame_rad) and math.isfinite(ref)):
+        return ref
+    step = float(wrap_angle(ref - frame_rad))
+    limit = p.slot_frame_rate_radps * p.dt_s
+    if abs(step) <= limit:
+        return ref
+    return float(wrap_angle(frame_rad + math.copysign(limit, step)))
+
+
 def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float,
                    l_d: float, frame_heading_rad: float) -> tuple[float, float]:
     """The follower's slot in its own frame: target position plus l_d at phi_d in a frame at the
@@ -361,8 +373,10 @@ def _rendezvous(mem: Memory, ref: float, role: int, p: ControllerParams) -> tupl
 def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
     ref = mem.last_leader_heading_rad
-    if not math.isfinite(ref) and p.mission_brief:
-        ref = p.route_heading_rad  # never informed, but told at deployment which way the swarm sets off
+    if not math.isfinite(ref) and p.mission_brief and _scanned(mem):
+        # never informed, but told at deployment which way the swarm sets off; after the opening scan,
+        # which shows anyone in the blind zone (setting off at once left members just behind unseen)
+        ref = p.route_heading_rad
     if math.isfinite(ref) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
         scan_ticks = round(2 * math.pi / p.omega_max_radps / p.dt_s)  # a full turn shows the blind zone
         if math.isfinite(mem.leader_dx_m) and math.hypot(mem.leader_dx_m, mem.leader_dy_m) < p.rendezvous_radius_m:
@@ -396,6 +410,11 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         ticks_left = max(1, round(hold_s / p.dt_s))
         return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w, "search_ticks_left": ticks_left - 1}
     return mem.search_v_mps, mem.search_omega_radps, {"search_ticks_left": ticks_left - 1}
+
+
+def _scanned(mem: Memory) -> bool:
+    """The search's opening scan (its first segment, dash or spiral alike) is over."""
+    return (mem.search_leg >= 1 or mem.search_omega_radps != 0.0) and mem.search_ticks_left <= 0
 
 
 def _scan(u: float, p: ControllerParams) -> tuple[float, float, float]:
@@ -504,6 +523,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     # the frame that defines "ahead": the relayed leader heading, else the last one known
     # (stale, but common to the group, so no cycle of followers can form)
     ref = lh if informed else mem.last_leader_heading_rad
+    frame = _turn_frame(mem.slot_frame_rad, ref, p)
     target = None
     desired_phi = math.pi  # never informed: fall in directly behind
     if math.isfinite(ref):
@@ -548,6 +568,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         "heir": heir,
         "leader_silent_ticks": silent,
         "target_id": int(nb.id[target]) if target is not None else NO_TARGET,
+        "slot_frame_rad": frame,
     })
     if (target is not None or informed) and mem.search_leg:  # found: a later search spirals from there
         mem = _evolve(mem, {"search_leg": 0, "search_ticks_left": 0})
@@ -559,7 +580,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     elif inp == I2_TOO_CLOSE:
         state = S2_AVOID
         if target is not None:
-            frame_h = _slot_frame(nb, target, ref, p)[0]
+            frame_h = _slot_frame(nb, target, frame, p)[0]
             sx, sy = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m, frame_h)
             desired = math.atan2(sy, sx)
         elif math.isfinite(mem.leader_dx_m):  # catching up along a wall: still head for the leader
@@ -575,7 +596,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         state = S3_FORM
         # the frame the slot is defined in: the leader's heading (Eq. 9's "heading error with the leader"),
         # so one wobbling target does not swing every slot behind it; the target's own as the option
-        frame_h, frame_w = _slot_frame(nb, target, ref, p) if target is not None else (NAN, 0.0)
+        frame_h, frame_w = _slot_frame(nb, target, frame, p) if target is not None else (NAN, 0.0)
         slot = _slot_position(nb, target, obs.heading_rad, desired_phi, p.desired_distance_m, frame_h) \
             if target is not None else None
         if slot is not None and math.hypot(*slot) > p.capture_range_m:

@@ -44,6 +44,9 @@ class ControllerParams:
     k_phi_per_s: float = 0.5  # Eq. (10) gain on bearing
     offset_d_m: float = 0.3  # control-point offset d of Eq. (9)-(11)
     slot_frame: str = "leader"  # slot placed in the leader-aligned frame ("leader") or the target's ("target")
+    # the slot frame follows the leader heading at most this fast: turned at once, it swung whole arms about
+    # the apex faster than their tails could drive, and `turn` broke up at the corner (docs/algorithm.md)
+    slot_frame_rate_radps: float = 0.01
     capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
     law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed

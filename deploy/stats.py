@@ -113,6 +113,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}, "
               f"{len(todo)} to do on {workers} workers", file=sys.stderr)
     t0 = time.perf_counter()
+    tty = sys.stderr.isatty()
     results_path.parent.mkdir(parents=True, exist_ok=True)
     def on_term(signum, frame):
         raise KeyboardInterrupt  # SIGTERM ends a sweep as Ctrl-C does: finished runs kept, workers stopped
@@ -131,7 +132,12 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                 if progress:
                     el = time.perf_counter() - t0
                     eta = el / i * (len(todo) - i)
-                    sys.stderr.write(f"\r  {i}/{len(todo)} done, {el:6.0f} s elapsed, ~{eta:6.0f} s left   ")
+                    line = f"  {i}/{len(todo)} done, {el:6.0f} s elapsed, ~{eta:6.0f} s left"
+                    if tty:
+                        sys.stderr.write(f"\r{line}   ")
+                    else:  # a log file gets a line per run, with what it gave
+                        outcome = f"formed {r['formed_at_s']:.1f} s" if r["success"] else "no formation"
+                        sys.stderr.write(f"{line}: {r['key']} {outcome}\n")
                     sys.stderr.flush()
         except KeyboardInterrupt:
             for f in futures:
@@ -141,7 +147,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
             raise
         finally:
             signal.signal(signal.SIGTERM, old_term)
-    if progress and todo:
+    if progress and todo and tty:
         sys.stderr.write("\n")
     return done
 

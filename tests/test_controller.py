@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from agent.avoidance import avoidance_command
 from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
@@ -204,15 +205,23 @@ def test_the_spiral_search_sweeps_everything_near_where_it_started():
 
 
 def test_a_briefed_robot_with_nothing_to_go_on_sets_off_along_the_route():
-    """mission_brief: never informed and alone, it heads for the route's first heading (north, to its
-    left) at catch-up speed; unbriefed, the same robot starts its search by scanning."""
+    """mission_brief: never informed and alone, it first scans its blind zone as every searcher does,
+    then heads for the route's first heading (north, to its left) at catch-up speed; unbriefed, the
+    same robot dashes off after the scan instead."""
     from dataclasses import replace
 
     east = 0.0
-    cmd, _, _ = decide(frame(east, [], []), initial_memory(5, False, 0), replace(P, mission_brief=True))
-    assert cmd.v_mps == P.catchup_speed_factor * P.leader_speed_mps and cmd.omega_radps == P.omega_max_radps
-    cmd, _, _ = decide(frame(east, [], []), initial_memory(5, False, 0), P)
-    assert cmd.v_mps < 0.5 * P.leader_speed_mps
+    for p, after_scan in ((replace(P, mission_brief=True), P.catchup_speed_factor * P.leader_speed_mps),
+                          (P, P.v_max_mps)):
+        mem = initial_memory(5, False, 0)
+        cmd, _, mem = decide(frame(east, [], []), mem, p)
+        assert cmd.v_mps < 0.5 * P.leader_speed_mps and cmd.omega_radps == P.omega_max_radps  # scanning
+        for tick in range(1, 200):
+            cmd, _, mem = decide(frame(east, [], [], tick=tick), mem, p)
+            if cmd.v_mps >= P.leader_speed_mps:
+                break
+        scan_s = (2 * math.pi - P.fov_rad) / P.omega_max_radps  # the blind zone, plus a random part of a turn
+        assert cmd.v_mps == after_scan and scan_s <= tick * P.dt_s <= scan_s + 2 * math.pi / P.omega_max_radps
 
 
 def test_a_stale_robot_keeps_catching_up_long_after_its_relay_expired():
@@ -225,3 +234,18 @@ def test_a_stale_robot_keeps_catching_up_long_after_its_relay_expired():
         cmd, _, mem = decide(frame(NORTH, members, broadcasts), stale, P)
         assert mem.target_id == NO_TARGET
         assert cmd.v_mps == P.catchup_speed_factor * P.leader_speed_mps and cmd.omega_radps == 0.0
+
+
+def test_the_slot_frame_turns_toward_a_new_leader_heading_at_a_limited_rate():
+    """The leader heading relayed this tick says west; the follower's slots were placed facing north. Its
+    slot frame turns toward west by slot_frame_rate_radps * dt only: turned at once, the frame swings a
+    whole arm about the apex faster than its tail can drive (`turn` seeds 11, 16, 20 broke up at the
+    corner). A robot informed for the first time takes the heading at once."""
+    west = math.pi
+    leader = Broadcast(0, west, LEADER, west, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0)
+    seen = frame(west, [(0, 6.0, 0.9 * math.pi)], [leader])
+    placed = _evolve(initial_memory(5, False, 0), {"role": LEFT, "slot_frame_rad": NORTH})
+    _, _, mem = decide(seen, placed, P)
+    assert mem.slot_frame_rad == pytest.approx(NORTH + P.slot_frame_rate_radps * P.dt_s, abs=1e-12)
+    _, _, mem = decide(seen, initial_memory(5, False, 0), P)
+    assert mem.slot_frame_rad == west
