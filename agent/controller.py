@@ -447,6 +447,12 @@ def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
                   "search_ticks_left": ticks - 1, "search_leg": seg + 1}
 
 
+def _leader_ahead(mem: Memory, ref: float, p: ControllerParams) -> bool:
+    """The leader vector puts the leader more than rendezvous_radius_m ahead along ref."""
+    return (math.isfinite(mem.leader_dx_m)
+            and mem.leader_dx_m * math.cos(ref) + mem.leader_dy_m * math.sin(ref) > p.rendezvous_radius_m)
+
+
 def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
                      p: ControllerParams) -> tuple[float, float]:
     """The vector from me to the leader, compass frame: through the informed member in sight that
@@ -614,10 +620,13 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
                 rel, p.desired_distance_m, desired_phi, float(nb.v_mps[target]), frame_w,
                 p.k_l_per_s, p.k_phi_per_s, p.offset_d_m, p.law,
             )
-        elif math.isfinite(ref) and (informed or stale_ticks * p.dt_s >= p.catchup_give_up_s):
+        elif (math.isfinite(ref) and (informed or stale_ticks * p.dt_s >= p.catchup_give_up_s)
+              and not _leader_ahead(mem, ref, p)):
             # nobody visible ahead: this robot leads its group and the leader is behind it (in its
             # blind zone); drift on slowly so the leader catches up. Racing ahead would drag the
-            # whole group further from the leader.
+            # whole group further from the leader. A leader vector that puts the leader well ahead
+            # says otherwise: then it catches up (a robot inside the V, beside the arm it could not
+            # join, drifted at half speed with the leader 128 m ahead and fell out of the run).
             v, omega = _steer(float(wrap_angle(ref - obs.heading_rad)), p.wait_speed_factor * p.leader_speed_mps, p)
         else:
             # the head of a group cut off from the relay finds the swarm as a lone robot would (a

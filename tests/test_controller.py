@@ -249,3 +249,14 @@ def test_the_slot_frame_turns_toward_a_new_leader_heading_at_a_limited_rate():
     assert mem.slot_frame_rad == pytest.approx(NORTH + P.slot_frame_rate_radps * P.dt_s, abs=1e-12)
     _, _, mem = decide(seen, initial_memory(5, False, 0), P)
     assert mem.slot_frame_rad == west
+
+
+def test_nobody_ahead_drifts_only_when_the_leader_vector_does_not_put_the_leader_ahead():
+    """Informed, nobody ahead to follow: with the leader reckoned behind, the robot is the front of its
+    group and drifts at half speed for the leader to come by; with it reckoned 120 m ahead, it catches up."""
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    for leader_dy, fast in ((-20.0, False), (120.0, True)):
+        beside = frame(NORTH, [(7, 7.0, -math.pi / 2)], [member(7, age=2, leader_dx=0.0, leader_dy=leader_dy)])
+        cmd, _, out = decide(beside, mem, P)
+        assert out.target_id == NO_TARGET and out.leader_age_ticks == 3
+        assert (cmd.v_mps > P.leader_speed_mps) if fast else cmd.v_mps == P.wait_speed_factor * P.leader_speed_mps
