@@ -373,9 +373,11 @@ def _rendezvous(mem: Memory, ref: float, role: int, p: ControllerParams) -> tupl
 def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     """S1 (Eq. 8 and DESIGN 3.7): catch up along the last leader heading, else random search."""
     ref = mem.last_leader_heading_rad
-    if not math.isfinite(ref) and p.mission_brief and _scanned(mem):
+    if (not math.isfinite(ref) and p.mission_brief and _scanned(mem)
+            and mem.stale_ticks * p.dt_s < p.mission_brief_s):
         # never informed, but told at deployment which way the swarm sets off; after the opening scan,
-        # which shows anyone in the blind zone (setting off at once left members just behind unseen)
+        # which shows anyone in the blind zone (setting off at once left members just behind unseen),
+        # and for a while only: a robot that started ahead of the swarm otherwise races off for good
         ref = p.route_heading_rad
     if math.isfinite(ref) and mem.stale_ticks * p.dt_s < p.catchup_give_up_s:
         scan_ticks = round(2 * math.pi / p.omega_max_radps / p.dt_s)  # a full turn shows the blind zone

@@ -30,7 +30,6 @@ PAPER_RUNS = [("obstacles", None, 20), ("turn", None, 20), ("large", 30.0, 10), 
               ("large", 70.0, 10), ("large", 100.0, 10)]
 
 
-
 @dataclass(frozen=True)
 class Condition:
     """Faults applied to every run of a sweep (empty: none)."""

@@ -9,7 +9,7 @@ def format_summary(s: dict) -> str:
 
     lines = [
         f"scenario {s['scenario']}  seed {s['seed']}  robots {s['robots']}  mode {s['mode']}  "
-        f"R {s['sensing_radius_m']:g} m",
+        f"R {s['sensing_radius_m']:g} m  variant {s.get('variant', 'default')}",
         f"  success        {'yes' if s['success'] else 'no'}",
         f"  formed at      {t(s['formed_at_s'])} (first formed {t(s['first_formed_at_s'])}, "
         f"disturbances over {t(s['settled_at_s'])})",

@@ -260,3 +260,16 @@ def test_nobody_ahead_drifts_only_when_the_leader_vector_does_not_put_the_leader
         cmd, _, out = decide(beside, mem, P)
         assert out.target_id == NO_TARGET and out.leader_age_ticks == 3
         assert (cmd.v_mps > P.leader_speed_mps) if fast else cmd.v_mps == P.wait_speed_factor * P.leader_speed_mps
+
+
+def test_a_briefed_robot_sets_off_along_the_route_for_a_while_only():
+    """After mission_brief_s with nothing found it searches again: briefed robots that started ahead
+    of the swarm raced north for good, and `turn` fell from 28/30 to 25/30 while the brief had no end."""
+    from dataclasses import replace
+
+    briefed = replace(P, mission_brief=True)
+    scanned = _evolve(initial_memory(5, False, 0), {"search_omega_radps": P.omega_max_radps, "search_ticks_left": 0})
+    for stale_s, v in ((10.0, P.catchup_speed_factor * P.leader_speed_mps), (100.0, P.v_max_mps)):
+        mem = _evolve(scanned, {"stale_ticks": round(stale_s / P.dt_s)})
+        cmd, _, _ = decide(frame(NORTH, [], []), mem, briefed)
+        assert cmd.v_mps == v and cmd.omega_radps == 0.0
