@@ -1,6 +1,7 @@
 """The pure controller's rules beyond the paper's equations, each on a hand-built sensor frame."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -179,8 +180,6 @@ def test_the_spiral_search_sweeps_everything_near_where_it_started():
     """search = "spiral": alone for good, a robot drives a square spiral with legs L, L, 2L, 2L, 3L,
     3L, and every point within 1.5 L of its start comes within L (= R here) of its path. The
     default random dashes leave a 60 m hole in the same time."""
-    from dataclasses import replace
-
     P = replace(globals()["P"], search="spiral")
     mem, x, y, h = initial_memory(5, False, 0), 0.0, 0.0, 0.3
     path, legs, run = [], [], 0.0
@@ -208,8 +207,6 @@ def test_a_briefed_robot_with_nothing_to_go_on_sets_off_along_the_route():
     """mission_brief: never informed and alone, it first scans its blind zone as every searcher does,
     then heads for the route's first heading (north, to its left) at catch-up speed; unbriefed, the
     same robot dashes off after the scan instead."""
-    from dataclasses import replace
-
     east = 0.0
     for p, after_scan in ((replace(P, mission_brief=True), P.catchup_speed_factor * P.leader_speed_mps),
                           (P, P.v_max_mps)):
@@ -265,8 +262,6 @@ def test_nobody_ahead_drifts_only_when_the_leader_vector_does_not_put_the_leader
 def test_a_briefed_robot_sets_off_along_the_route_for_a_while_only():
     """After mission_brief_s with nothing found it searches again: briefed robots that started ahead
     of the swarm raced north for good, and `turn` fell from 28/30 to 25/30 while the brief had no end."""
-    from dataclasses import replace
-
     briefed = replace(P, mission_brief=True)
     scanned = _evolve(initial_memory(5, False, 0), {"search_omega_radps": P.omega_max_radps, "search_ticks_left": 0})
     for stale_s, v in ((10.0, P.catchup_speed_factor * P.leader_speed_mps), (100.0, P.v_max_mps)):
