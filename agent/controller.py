@@ -290,15 +290,19 @@ def _slot_frame(nb: Neighbours, k: int, ref: float, p: ControllerParams) -> tupl
     return own_h, float(nb.omega_radps[k]) * p.omega_feedforward
 
 
+def _turn_toward(heading_rad: float, goal_rad: float, max_step_rad: float) -> float:
+    """heading_rad turned toward goal_rad by at most max_step_rad; exactly goal_rad once within it."""
+    step = wrap_angle(goal_rad - heading_rad)
+    if abs(step) <= max_step_rad:
+        return goal_rad
+    return float(wrap_angle(heading_rad + math.copysign(max_step_rad, step)))
+
+
 def _turn_frame(frame_rad: float, ref: float, p: ControllerParams) -> float:
     """The slot frame turned toward the leader heading ref by at most slot_frame_rate_radps."""
     if not (math.isfinite(frame_rad) and math.isfinite(ref)):
         return ref
-    step = float(wrap_angle(ref - frame_rad))
-    limit = p.slot_frame_rate_radps * p.dt_s
-    if abs(step) <= limit:
-        return ref
-    return float(wrap_angle(frame_rad + math.copysign(limit, step)))
+    return _turn_toward(frame_rad, ref, p.slot_frame_rate_radps * p.dt_s)
 
 
 def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float,
@@ -485,12 +489,10 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     route_h = mem.route_heading_rad if math.isfinite(mem.route_heading_rad) else p.route_heading_rad
     leg = mem.leg_index
     if leg < len(p.route) and odometry >= p.route[leg].after_m:
-        to_go = wrap_angle(p.route[leg].heading_rad - route_h)
-        turn = p.route[leg].turn_rate_radps * p.dt_s
-        if abs(to_go) <= turn:
-            route_h, leg = p.route[leg].heading_rad, leg + 1
-        else:
-            route_h = float(wrap_angle(route_h + math.copysign(turn, to_go)))
+        goal = p.route[leg].heading_rad
+        route_h = _turn_toward(route_h, goal, p.route[leg].turn_rate_radps * p.dt_s)
+        if route_h == goal:
+            leg += 1
     err = float(wrap_angle(route_h - obs.heading_rad))
     upd = {"avoid_side_ticks": mem.avoid_side_ticks - 1} if mem.avoid_side_ticks > 0 else {}
     # the leader keeps away from what lies ahead of it only: members beside and behind it are its V

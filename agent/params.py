@@ -64,7 +64,7 @@ class ControllerParams:
     # a never-informed robot that finds nobody catches up along the route's first heading, as if told
     # at deployment which way the swarm sets off (not in the paper: there a follower knows nothing)
     mission_brief: bool = False
-    mission_brief_s: float = 90.0  # ... for this long after it was last informed (or powered on), then it searches
+    mission_brief_s: float = 90.0  # how long after power-on that brief holds; then the robot searches
     search_spacing_m: float = 30.0  # "spiral": the first leg, and how much each loop widens
     search_dash_s: float = 10.0  # mean length of a dash
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long

@@ -15,7 +15,7 @@ def _scenario(args) -> object:
         s = s.with_radius(args.radius)
     if getattr(args, "channel", None):
         s = s.with_channel(args.channel)
-    if isinstance(getattr(args, "variant", None), str):
+    if getattr(args, "variant", None):  # sim and run: one variant
         s = s.with_variant(args.variant)
     return s
 
