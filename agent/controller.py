@@ -235,6 +235,12 @@ def choose_role(role: int, own_heading_rad: float, nb: Neighbours) -> int:
     return NO_ROLE
 
 
+def side_of_track(leader_dx_m: float, leader_dy_m: float, leader_heading_rad: float) -> int:
+    """The part of the V on the side of the leader's track where I am (leader vector, compass frame)."""
+    leader_to_my_left = -leader_dx_m * math.sin(leader_heading_rad) + leader_dy_m * math.cos(leader_heading_rad)
+    return RIGHT if leader_to_my_left > 0 else LEFT
+
+
 def choose_target(
     nb: Neighbours, role: int, own_heading_rad: float, leader_heading_rad: float, ahead_margin_m: float
 ) -> int | None:
@@ -527,12 +533,16 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             return _lead(obs, mem, p)
     lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks)
     informed = lage >= 0
-    role = choose_role(mem.role, obs.heading_rad, nb)
     stale_ticks = 0 if informed else mem.stale_ticks + 1
 
     # the frame that defines "ahead": the relayed leader heading, else the last one known
     # (stale, but common to the group, so no cycle of followers can form)
     ref = lh if informed else mem.last_leader_heading_rad
+    role = choose_role(mem.role, obs.heading_rad, nb)
+    if p.role_rule == "track" and mem.role == NO_ROLE and informed and not np.any(nb.role == LEADER):
+        ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
+        if math.isfinite(ldx):
+            role = side_of_track(ldx, ldy, lh)
     frame = _turn_frame(mem.slot_frame_rad, ref, p)
     target = None
     desired_phi = math.pi  # never informed: fall in directly behind

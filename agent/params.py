@@ -18,6 +18,9 @@ VARIANTS = {
     "spiral": {"search": "spiral"},
     # never-informed robots that find nobody scan, then head along the route's first heading (not in the paper)
     "briefed": {"mission_brief": True},
+    # a robot takes the part of the side of the leader's track it is on, from the relayed leader vector,
+    # instead of copying its nearest neighbour's: arms as even as the start (paper Section 5.2)
+    "balanced": {"role_rule": "track"},
 }
 
 
@@ -49,6 +52,9 @@ class ControllerParams:
     slot_frame_rate_radps: float = 0.01
     capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
+    # the part of a robot that cannot see the leader: "copy" the nearest member's with a part (DESIGN
+    # 3.5), or "track": the side of the leader's track the relayed leader vector puts it on
+    role_rule: str = "copy"
     law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed
     ranger_count: int = 9  # 2a + 1 sectors
     ranger_width_rad: float = math.radians(30.0)
@@ -123,6 +129,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append(f"search must be one of {SEARCHES} (got {p.search!r})")
     if p.slot_frame not in ("leader", "target"):
         problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
+    if p.role_rule not in ("copy", "track"):
+        problems.append(f"role_rule must be 'copy' or 'track' (got {p.role_rule!r})")
     if p.law not in LAWS:
         problems.append(f"law must be one of {LAWS} (got {p.law!r})")
     if p.ranger_count < 3 or p.ranger_count % 2 == 0:

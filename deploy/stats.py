@@ -175,6 +175,8 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             "mean_formed_s": round(statistics.mean(times), 1) if times else None,
             "median_formed_s": round(statistics.median(times), 1) if times else None,
             "mean_contacts": round(statistics.mean(r["contacts"] for r in rs), 2),
+            # how uneven the arms end (paper Section 5.2): 0 is a balanced V
+            "mean_abs_left_minus_right": round(statistics.mean(abs(r["left"] - r["right"]) for r in rs), 2),
             "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
             "paper_runs": paper[2] if paper else None,
         })
@@ -183,8 +185,8 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| scenario | robots | R (m) | variant | faults | runs | success (95 % CI) | mean / median formed (s) "
-            "| re-form after a kill (s) | contacts / run | paper: success, mean (runs) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|")
+            "| re-form after a kill (s) | contacts / run | \\|left − right\\| / run | paper: success, mean (runs) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         t = "-" if r["mean_formed_s"] is None else f"{r['mean_formed_s']:.1f} / {r['median_formed_s']:.1f}"
@@ -195,5 +197,6 @@ def markdown(rows: list[dict]) -> str:
                      f"{r['runs']} | "
                      f"{r['successes']}/{r['runs']} = {100 * r['success_rate']:.0f} % "
                      f"({100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %) | {t} | {rf} | {r['mean_contacts']:.2f} | "
+                     f"{r['mean_abs_left_minus_right']:.2f} | "
                      f"{paper} |")
     return "\n".join(lines)

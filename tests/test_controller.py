@@ -9,7 +9,7 @@ import pytest
 from agent.avoidance import avoidance_command
 from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
 from agent.params import ControllerParams
-from agent.wire import LEADER, LEFT, NO_ROLE, NO_TARGET, S1_SEARCH, Broadcast, BroadcastBatch, Observation
+from agent.wire import LEADER, LEFT, NO_ROLE, NO_TARGET, RIGHT, S1_SEARCH, Broadcast, BroadcastBatch, Observation
 
 P = ControllerParams()
 NORTH = math.pi / 2
@@ -268,3 +268,13 @@ def test_a_briefed_robot_sets_off_along_the_route_for_a_while_only():
         mem = _evolve(scanned, {"stale_ticks": round(stale_s / P.dt_s)})
         cmd, _, _ = decide(frame(NORTH, [], []), mem, briefed)
         assert cmd.v_mps == v and cmd.omega_radps == 0.0
+
+
+def test_balanced_takes_the_side_of_the_leader_track_not_the_nearest_members_part():
+    """Member 1, 8 m due west, is on the right and says the leader is 20 m east of it: the leader is
+    12 m east of me, so I am left of its northward track. "copy" takes RIGHT; "track" takes LEFT."""
+    obs = frame(NORTH, [(1, 8.0, math.pi / 2)], [member(1, role=RIGHT, leader_dx=20.0, leader_dy=0.0)])
+    _, bc, _ = decide(obs, initial_memory(5, False, 0), P)
+    assert bc.role == RIGHT
+    _, bc, _ = decide(obs, initial_memory(5, False, 0), replace(P, role_rule="track"))
+    assert bc.role == LEFT
