@@ -64,7 +64,7 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
     faults = tuple(parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader))
     summary, _ = run_inproc(s, seed, faults=faults)
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
-            "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot")
+            "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot", "start_apart")
     out = {k: summary[k] for k in keep}
     reform = [d["time_to_reform_s"] for d in summary.get("disturbances", []) if d["kind"] == "died"]
     out.update(variant=variant, condition=cond.label, key=job_key(scenario, radius, variant, seed, cond),
@@ -166,6 +166,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         reform = [r["time_to_reform_s"] for r in rs if r.get("reformed")]
         times = [r["formed_at_s"] for r in ok if r["formed_at_s"] is not None]
         lo, hi = wilson(len(ok), len(rs))
+        known_starts = all(r.get("start_apart") is not None for r in rs)
         paper = PAPER.get((scen, radius))
         rows.append({
             "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond.label,
@@ -177,6 +178,10 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             "mean_contacts": round(statistics.mean(r["contacts"] for r in rs), 2),
             # how uneven the arms end (paper Section 5.2): 0 is a balanced V
             "mean_abs_left_minus_right": round(statistics.mean(abs(r["left"] - r["right"]) for r in rs), 2),
+            # runs where some follower started beyond a chain of R-links from the leader, and how many formed
+            # (unknown for results files written before runs recorded it)
+            "split_starts": sum(1 for r in rs if r["start_apart"]) if known_starts else None,
+            "split_starts_ok": sum(1 for r in ok if r["start_apart"]) if known_starts else None,
             "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
             "paper_runs": paper[2] if paper else None,
         })
@@ -185,18 +190,20 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| scenario | robots | R (m) | variant | faults | runs | success (95 % CI) | mean / median formed (s) "
-            "| re-form after a kill (s) | contacts / run | \\|left − right\\| / run | paper: success, mean (runs) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|")
+            "| re-form after a kill (s) | contacts / run | \\|left − right\\| / run | split starts (of them ok) "
+            "| paper: success, mean (runs) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         t = "-" if r["mean_formed_s"] is None else f"{r['mean_formed_s']:.1f} / {r['median_formed_s']:.1f}"
         paper = "-" if r["paper_success_pct"] is None else (
             f"{r['paper_success_pct']} %, {r['paper_mean_s'] if r['paper_mean_s'] else '/'} ({r['paper_runs']})")
         rf = "-" if r["mean_time_to_reform_s"] is None else f"{r['mean_time_to_reform_s']:.1f}"
+        split = "-" if r["split_starts"] is None else f"{r['split_starts']} ({r['split_starts_ok']})"
         lines.append(f"| {r['scenario']} | {r['robots']} | {r['radius_m']:g} | {r['variant']} | {r['condition']} | "
                      f"{r['runs']} | "
                      f"{r['successes']}/{r['runs']} = {100 * r['success_rate']:.0f} % "
                      f"({100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %) | {t} | {rf} | {r['mean_contacts']:.2f} | "
-                     f"{r['mean_abs_left_minus_right']:.2f} | "
+                     f"{r['mean_abs_left_minus_right']:.2f} | {split} | "
                      f"{paper} |")
     return "\n".join(lines)

@@ -46,6 +46,15 @@ def test_straight_line_forms_from_a_hand_placed_start():
         assert abs(abs(math.degrees(wrap_angle(math.atan2(dy, dx) - p[0][2]))) - 130.0) < 15.0
 
 
+def test_a_follower_started_beyond_any_chain_of_r_links_is_counted_apart():
+    """R = 30 m: (-6, -5.5) is 8 m from the leader; (3, -40) is 40 m from it and 35 m from the other."""
+    apart = STRAIGHT.replace("[3.0, -3.0, 70.0]", "[3.0, -40.0, 70.0]")
+    assert run_inproc(parse_scenario(STRAIGHT, "s.toml"), 0, duration_s=1.0)[0]["start_apart"] == 0
+    assert run_inproc(parse_scenario(apart, "s.toml"), 0, duration_s=1.0)[0]["start_apart"] == 1
+    chain = apart.replace("[-6.0, -5.5, 110.0]", "[-6.0, -22.0, 110.0]")  # 23 m and 20 m: linked through it
+    assert run_inproc(parse_scenario(chain, "s.toml"), 0, duration_s=1.0)[0]["start_apart"] == 0
+
+
 def test_obstacles_forms_for_most_seeds_without_contacts():
     """Measured rate on seeds 0-5 (see README for the 20-seed figure): at least 4 of 6 form,
     and every run that forms has zero contacts."""

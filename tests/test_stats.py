@@ -83,11 +83,15 @@ def test_with_kills_success_means_re_formed_after_them():
     kills = Condition(kill_leader="formed")
     jobs = [("turn", None, "default", seed, kills) for seed in (0, 1)] + [("turn", None, "default", 0)]
     row = {"scenario": "turn", "sensing_radius_m": 30.0, "variant": "default", "robots": 31, "contacts": 0,
-           "formed_at_s": 700.0, "left": 12, "right": 18}
+           "formed_at_s": 700.0, "left": 12, "right": 18, "start_apart": 0}
     done = {job_key(*jobs[0]): {**row, "success": True, "reformed": False, "time_to_reform_s": None},
             job_key(*jobs[1]): {**row, "success": False, "reformed": True, "time_to_reform_s": 20.0},
-            job_key(*jobs[2]): {**row, "success": True}}
+            job_key(*jobs[2]): {**row, "success": True, "start_apart": 2}}
     faulted, clean = table(jobs, done)
     assert (faulted["condition"], faulted["successes"], faulted["mean_time_to_reform_s"]) == \
         ("kill-leader @formed", 1, 20.0)
     assert (clean["condition"], clean["successes"], clean["mean_abs_left_minus_right"]) == ("none", 1, 6)
+    assert (clean["split_starts"], clean["split_starts_ok"], faulted["split_starts"]) == (1, 1, 0)
+    old = {k: v for k, v in done[job_key(*jobs[2])].items() if k != "start_apart"}  # an older results file
+    (row_old,) = table(jobs[2:], {job_key(*jobs[2]): old})
+    assert row_old["split_starts"] is None

@@ -31,6 +31,21 @@ class FormationSample:
     right: int
 
 
+def reachable_within(xy: np.ndarray, radius_m: float, start: int) -> np.ndarray:
+    """Per robot: linked to start through a chain of robots each within radius_m of the next.
+
+    At power-on these are the robots that can find the start's group by looking round; the others
+    can meet it only by chance (the paper widens R for its large swarm to avoid exactly that)."""
+    near = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1)) <= radius_m
+    linked = np.zeros(len(xy), bool)
+    linked[start] = True
+    frontier = linked.copy()
+    while frontier.any():
+        frontier = near[frontier].any(axis=0) & ~linked
+        linked |= frontier
+    return linked
+
+
 def chains_reach_leader(targets: np.ndarray, alive: np.ndarray, leader: int) -> np.ndarray:
     """Per robot: does following targets from it reach the leader without a cycle or a dead link."""
     n = len(targets)

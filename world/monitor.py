@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.wire import LEADER, LEFT, RIGHT
-from world.metrics import FormationSample, FormationTracker, sample
+from world.metrics import FormationSample, FormationTracker, reachable_within, sample
 from world.scenario import Scenario
 from world.step import BroadcastTable, WorldState
 
@@ -44,6 +44,7 @@ class RunMonitor:
     _prev_leader_xy: np.ndarray | None = None
     _leader: int | None = None
     _formed_announced: bool = False
+    start_apart: int | None = None  # followers not linked to the leader at power-on (reachable_within R)
 
     def __post_init__(self):
         self.tracker = FormationTracker(self.scenario.formed_hold_s)
@@ -51,6 +52,9 @@ class RunMonitor:
     def observe(self, state: WorldState, table: BroadcastTable) -> bool:
         """Feed the state at tick k with the broadcasts decided at k; True once the run is done."""
         s = self.scenario
+        if self.start_apart is None:
+            linked = reachable_within(state.pose[:, :2], s.sensing_radius_m, state.leader)
+            self.start_apart = int((~linked & state.alive).sum())
         lead = current_leader(state, table)
         if lead != self._leader:
             if self._leader is not None:
@@ -135,6 +139,7 @@ class RunMonitor:
             "leaders": len(_say_they_lead(state, table)),
             "in_slot": self.last.in_slot if self.last else 0,
             "leader_travel_m": round(self.leader_travel_m, 2),
+            "start_apart": self.start_apart,
             "events": [list(e) for e in self.events],
             "disturbances": self.disturbances,
             "final_poses": [[i, float(p[0]), float(p[1]), float(p[2])] for i, p in enumerate(state.pose)],
