@@ -359,8 +359,12 @@ def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps:
 
 
 def _evolve(mem: Memory, updates: dict) -> Memory:
-    """One new Memory per decision (dataclasses.replace per change was the controller's top cost)."""
-    return Memory(**{**mem.__dict__, **updates})
+    """A new Memory with updates applied. Filled in directly: the frozen dataclass's __init__ sets its
+    30 fields one object.__setattr__ at a time, and was a fifth of the controller's time."""
+    new = object.__new__(Memory)
+    new.__dict__.update(mem.__dict__)
+    new.__dict__.update(updates)
+    return new
 
 
 def _rendezvous(mem: Memory, ref: float, role: int, p: ControllerParams) -> tuple[float, float]:

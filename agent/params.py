@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass, field, fields
 from functools import cached_property
 
+from agent.wire import LEFT
+
 LAWS = ("solved", "paper")
 SEARCHES = ("scan_dash", "spiral", "paper")
 
@@ -22,6 +24,21 @@ VARIANTS = {
     # instead of copying its nearest neighbour's: arms as even as the start (paper Section 5.2)
     "balanced": {"role_rule": "track"},
 }
+
+
+def variant_overrides(name: str) -> dict:
+    """The parameter overrides of a variant, or of variants joined by '+' (say "briefed+balanced").
+
+    Raises ValueError naming an unknown part, or two parts that set one parameter differently."""
+    merged: dict = {}
+    for part in name.split("+"):
+        if part not in VARIANTS:
+            raise ValueError(f"unknown variant {part!r}: known variants are {', '.join(VARIANTS)} (join with '+')")
+        for key, value in VARIANTS[part].items():
+            if merged.get(key, value) != value:
+                raise ValueError(f"variant {name!r}: its parts set {key} differently")
+            merged[key] = value
+    return merged
 
 
 @dataclass(frozen=True)
@@ -104,8 +121,6 @@ class ControllerParams:
 
     def desired_bearing_rad(self, role: int) -> float:
         """phi_d: where a follower sits in its target's frame (left part behind-left)."""
-        from agent.wire import LEFT
-
         phi = math.pi - 0.5 * self.v_angle_rad
         return phi if role == LEFT else -phi
 

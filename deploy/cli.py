@@ -24,13 +24,23 @@ CHANNEL_HELP = ("channel fault KEY=VALUE (repeatable): broadcast_loss (fraction)
                 "range_noise_frac, bearing_noise_deg, heading_noise_deg, ranger_noise_m")
 
 
+def _variant_name(name: str) -> str:
+    from agent.params import variant_overrides
+
+    try:
+        variant_overrides(name)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return name
+
+
 def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> None:
     from agent.params import VARIANTS
 
-    p.add_argument("--variant", choices=tuple(VARIANTS), action="append" if repeatable else "store",
+    p.add_argument("--variant", type=_variant_name, action="append" if repeatable else "store",
                    default=None if repeatable else "default", metavar="NAME",
-                   help=f"algorithm variant: {', '.join(VARIANTS)}" + (" (repeatable)" if repeatable else "")
-                   + " (docs/algorithm.md; default: default)")
+                   help=f"algorithm variant: {', '.join(VARIANTS)}, or several joined by '+'"
+                   + (" (repeatable)" if repeatable else "") + " (docs/algorithm.md; default: default)")
 
 
 def cmd_scenarios(args) -> int:

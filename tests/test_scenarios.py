@@ -134,6 +134,16 @@ def test_bad_scenarios_name_the_file_and_key(text, needle):
     assert str(exc.value).startswith("my.toml") and needle in str(exc.value)
 
 
+def test_variants_joined_by_plus_apply_together_and_clash_by_name():
+    both = load_scenario("turn").with_variant("briefed+balanced")
+    assert both.params.mission_brief and both.params.role_rule == "track" and both.variant == "briefed+balanced"
+    assert not load_scenario("turn").with_variant("balanced").params.mission_brief
+    with pytest.raises(ScenarioError, match="set search differently"):  # both set the search
+        load_scenario("turn").with_variant("paper+spiral")
+    with pytest.raises(ScenarioError, match="'nope'"):
+        load_scenario("turn").with_variant("briefed+nope")
+
+
 def test_unknown_scenario_and_missing_file():
     with pytest.raises(ScenarioError, match="unknown scenario 'nope'"):
         load_scenario("nope")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.params import VARIANTS, ControllerParams, RouteLeg, check_params, safety_coefficient
+from agent.params import ControllerParams, RouteLeg, check_params, safety_coefficient, variant_overrides
 from world.shapes import Circle, Rect, walls_around
 
 DEAD_BODY = ("obstacle", "removed")
@@ -80,10 +80,13 @@ class Scenario:
         return replace(self, sensing_radius_m=float(radius_m))
 
     def with_variant(self, variant: str) -> Scenario:
-        """The scenario with a named variant's parameter overrides (agent.params.VARIANTS) applied."""
-        if variant not in VARIANTS:
-            raise ScenarioError(f"--variant {variant!r}: known variants are {', '.join(VARIANTS)}")
-        return replace(self, params=replace(self.params, **VARIANTS[variant]), variant=variant)
+        """The scenario with a named variant's parameter overrides (agent.params.VARIANTS) applied;
+        variants joined by '+' apply together."""
+        try:
+            overrides = variant_overrides(variant)
+        except ValueError as e:
+            raise ScenarioError(f"--variant: {e}") from None
+        return replace(self, params=replace(self.params, **overrides), variant=variant)
 
     def with_channel(self, settings: list[str]) -> Scenario:
         """Apply --channel KEY=VALUE overrides (checked like the file's [channel] section)."""
