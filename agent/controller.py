@@ -542,11 +542,11 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     # the frame that defines "ahead": the relayed leader heading, else the last one known
     # (stale, but common to the group, so no cycle of followers can form)
     ref = lh if informed else mem.last_leader_heading_rad
+    ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
     role = choose_role(mem.role, obs.heading_rad, nb)
-    if p.role_rule == "track" and mem.role == NO_ROLE and informed and not np.any(nb.role == LEADER):
-        ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
-        if math.isfinite(ldx):
-            role = side_of_track(ldx, ldy, lh)
+    if (p.role_rule == "track" and mem.role == NO_ROLE and informed and math.isfinite(ldx)
+            and not np.any(nb.role == LEADER)):
+        role = side_of_track(ldx, ldy, lh)
     frame = _turn_frame(mem.slot_frame_rad, ref, p)
     target = None
     desired_phi = math.pi  # never informed: fall in directly behind
@@ -578,7 +578,6 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         return _lead(obs, mem, p)
 
     inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
-    ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
     mem = _evolve(mem, {
         "avoid_side_ticks": max(0, mem.avoid_side_ticks - 1),
         "leader_dx_m": ldx,
