@@ -94,6 +94,7 @@ def cmd_run(args) -> int:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
+                           keep_going=args.keep_going,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              "--variant", args.variant])
     if summary is None:
@@ -182,6 +183,22 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_kill(args) -> int:
+    from deploy.kill import find_run, signal_robots, sim_time_s
+
+    run_dir = find_run(args.runs_dir, args.run)
+    t = sim_time_s(run_dir)
+    when = f" at t = {t:.1f} s" if t is not None else ""
+    code = 0
+    for robot, pid in signal_robots(run_dir, args.robots, args.signal):
+        if pid is None:
+            print(f"vform kill: robot {robot} of run {run_dir.name} is not running", file=sys.stderr)
+            code = 1
+        else:
+            print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {run_dir.name}{when}")
+    return code
+
+
 def cmd_report(args) -> int:
     from viz.report import ReportError, report
 
@@ -254,6 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
                    help="start robot ID again at sim time T (killing it first if it runs)")
+    p.add_argument("--keep-going", action="store_true",
+                   help="run on past the formation to --duration or the time limit (to kill robots with vform kill)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     _variant_option(p)
     p.set_defaults(func=cmd_run)
@@ -285,6 +304,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime-seconds", type=float, default=20.0, help="seconds of large in realtime mode")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+    p = _command(sub, "kill", "signal robots of a running swarm (started by vform run on this host) by id")
+    p.add_argument("robots", type=int, nargs="+", metavar="ID")
+    p.add_argument("--run", metavar="RUN_ID", help="the run's id or folder (default: the newest run still going)")
+    p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
+    p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM"), default="KILL",
+                   help="KILL (default: a dead robot), STOP (a hung one), CONT (it resumes), TERM")
+    p.set_defaults(func=cmd_kill)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
     p.add_argument("file", metavar="FILE.rrd")

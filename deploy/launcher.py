@@ -75,7 +75,15 @@ class Swarm:
         )
         self.procs[name] = p
         self.started += 1
+        self._write_pids()
         return p
+
+    def _write_pids(self) -> None:
+        """runs/<run_id>/pids.json: what `vform kill` signals (it checks each pid's command line first)."""
+        pids = {n: p.pid for n, p in self.procs.items() if "-until-" not in n}
+        tmp = self.run_dir / "pids.json.tmp"
+        tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": self.run_dir.name, "pids": pids}))
+        tmp.replace(self.run_dir / "pids.json")
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -134,7 +142,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
-           faults: list[Fault] = ()) -> tuple[int, dict | None]:
+           faults: list[Fault] = (), keep_going: bool = False) -> tuple[int, dict | None]:
     check_port_free(listen)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
@@ -157,9 +165,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world_args += ["--radius", str(radius)]
     if duration is not None:
         world_args += ["--duration", str(duration)]
-    status = run_dir / "status.json"
-    if faults:
-        world_args += ["--run-past-formation", "--status-out", str(status)]
+    status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
+    world_args += ["--status-out", str(status)]
+    if faults or keep_going:
+        world_args += ["--run-past-formation"]
 
     def robot_args(i: int) -> list[str]:
         return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id]

@@ -5,7 +5,7 @@ import subprocess
 import textwrap
 
 from deploy.launcher import free_port
-from tests.procs import pids_with
+from tests.procs import pids_with, wait_until
 from world.faults import parse_faults
 
 FIVE = textwrap.dedent("""
@@ -100,3 +100,35 @@ def test_inprocess_faults_match_the_process_runs_behaviour():
     assert died["kind"] == "died" and died["time_to_reform_s"] is not None
     r, _ = run_inproc(s, 0, duration_s=60, faults=tuple(parse_faults(kill_random=["2@formed"])))
     assert len(r["faults"]) == 2 and r["alive"] == 3 and 0 not in [f["robot"] for f in r["faults"]]
+
+
+def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
+    """vform kill, with no --run, finds the run still going and SIGKILLs robot 3; the world notices."""
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    port = free_port()
+    run_id = f"k{port}"
+    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+                            "--runs-dir", str(tmp_path), "--no-record", "--json", "--keep-going", "--duration", "60"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        status = tmp_path / run_id / "status.json"
+        assert wait_until(lambda: status.exists() and json.loads(status.read_text())["time_s"] >= 10.0, 120)
+        kill = subprocess.run([*vform, "kill", "3", "--runs-dir", str(tmp_path)], capture_output=True, text=True,
+                              env=env, timeout=30)
+        assert kill.returncode == 0 and "robot 3 (pid" in kill.stdout and run_id in kill.stdout, kill.stderr
+        again = subprocess.run([*vform, "kill", "3", "9", "--run", run_id, "--runs-dir", str(tmp_path)],
+                               capture_output=True, text=True, env=env, timeout=30)
+        assert again.returncode == 1 and "robot 9" in again.stderr
+        out, err = run.communicate(timeout=240)
+    finally:
+        run.kill()
+    assert run.returncode == 0, err
+    s = json.loads(out)
+    died = [d for d in s["disturbances"] if d["kind"] == "died"]
+    assert len(died) == 1 and "robot 3" in died[0]["text"] and died[0]["time_s"] >= 10.0
+    assert s["robot_exit_codes"] == {"robot-3": -9} and s["processes_left"] == 0 and s["sim_time_s"] >= 59.9
+    assert not pids_with(run_id)
+    missing = subprocess.run([*vform, "kill", "3", "--runs-dir", str(tmp_path / "none")], capture_output=True,
+                             text=True, env=env, timeout=30)
+    assert missing.returncode == 2 and "no run is going" in missing.stderr
