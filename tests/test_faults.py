@@ -100,6 +100,10 @@ def test_inprocess_faults_match_the_process_runs_behaviour():
     assert died["kind"] == "died" and died["time_to_reform_s"] is not None
     r, _ = run_inproc(s, 0, duration_s=60, faults=tuple(parse_faults(kill_random=["2@formed"])))
     assert len(r["faults"]) == 2 and r["alive"] == 3 and 0 not in [f["robot"] for f in r["faults"]]
+    # a respawned robot starts afresh (search, role, target) and takes a slot again
+    r, _ = run_inproc(s, 0, duration_s=200, faults=tuple(parse_faults(kill=["3@40"], respawn=["3@60"])))
+    rejoined = [d for d in r["disturbances"] if d["kind"] == "rejoined"]
+    assert r["alive"] == 5 and r["in_slot"] == 4 and rejoined[0]["time_to_reform_s"] is not None
 
 
 def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
