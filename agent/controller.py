@@ -360,7 +360,7 @@ def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps:
 
 def _evolve(mem: Memory, updates: dict) -> Memory:
     """A new Memory with updates applied. Filled in directly: the frozen dataclass's __init__ sets its
-    30 fields one object.__setattr__ at a time, and was a fifth of the controller's time."""
+    30 fields one object.__setattr__ at a time (15 % of decide under cProfile)."""
     new = object.__new__(Memory)
     new.__dict__.update(mem.__dict__)
     new.__dict__.update(updates)
