@@ -184,11 +184,12 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import find_run, signal_robots, sim_time_s
+    from deploy.kill import find_run, signal_robots
+    from deploy.launcher import sim_status
 
     run_dir = find_run(args.runs_dir, args.run)
-    t = sim_time_s(run_dir)
-    when = f" at t = {t:.1f} s" if t is not None else ""
+    t, _ = sim_status(run_dir / "status.json")
+    when = f" at t = {t:.1f} s" if t >= 0 else ""
     code = 0
     for robot, pid in signal_robots(run_dir, args.robots, args.signal):
         if pid is None:

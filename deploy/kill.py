@@ -17,8 +17,8 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+    except PermissionError:  # it exists, under another user
+        pass
     return True
 
 
@@ -67,10 +67,3 @@ def signal_robots(run_dir: Path, robots: list[int], sig: str = "KILL") -> list[t
         os.kill(pid, SIGNALS[sig])
         out.append((r, pid))
     return out
-
-
-def sim_time_s(run_dir: Path) -> float | None:
-    try:
-        return float(json.loads((run_dir / "status.json").read_text())["time_s"])
-    except (OSError, ValueError, KeyError):
-        return None

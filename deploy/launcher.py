@@ -107,7 +107,8 @@ class Swarm:
         self.log.close()
 
 
-def _sim_status(status: Path) -> tuple[float, bool]:
+def sim_status(status: Path) -> tuple[float, bool]:
+    """(sim time, formed yet) from the world's status file; (-1, False) before it is written."""
     try:
         d = json.loads(status.read_text())
         return float(d["time_s"]), bool(d.get("formed"))
@@ -195,7 +196,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         while world.poll() is None:
             time.sleep(0.02)
             if pending and not interrupted:
-                now, formed = _sim_status(status)
+                now, formed = sim_status(status)
                 while pending and pending[0].due(now, formed):
                     _fire(pending.pop(0), swarm, robots, rng, robot_args, fired)
         rc = world.returncode

@@ -36,7 +36,7 @@ def reachable_within(xy: np.ndarray, radius_m: float, start: int) -> np.ndarray:
 
     At power-on these are the robots that can find the start's group by looking round; the others
     can meet it only by chance (the paper widens R for its large swarm to avoid exactly that)."""
-    near = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1)) <= radius_m
+    near = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2) <= radius_m
     linked = np.zeros(len(xy), bool)
     linked[start] = True
     frontier = linked.copy()
