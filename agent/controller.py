@@ -325,6 +325,15 @@ def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> t
     return speed_mps, p.heading_gain_per_s * heading_error_rad
 
 
+def _readings_of(obs: Observation, range_m: np.ndarray, bearing_rad: np.ndarray, p: ControllerParams) -> np.ndarray:
+    """Which ranger readings are those members (range, bearing): a reading within 1 m of a member's
+    range, on a ranger whose cone takes in its bearing."""
+    centres = np.asarray(p.ranger_centers_rad)
+    near_bearing = np.abs(wrap_angle(centres[:, None] - bearing_rad[None, :])) <= 0.5 * p.ranger_width_rad + 0.1
+    its_reading = np.abs(obs.rangers_m[:, None] - range_m[None, :]) < 1.0
+    return (near_bearing & its_reading).any(axis=1)
+
+
 def _without_target(obs: Observation, nb: Neighbours, target: int | None, p: ControllerParams) -> np.ndarray:
     """The rangers as I2 reads them for a follower: the reading that is its own target is left out
     while the target is further than half d_s. Eq. (11) already holds the follower at l_d from its
@@ -332,10 +341,7 @@ def _without_target(obs: Observation, nb: Neighbours, target: int | None, p: Con
     a little short of its slot otherwise drops into S2 and out again for tens of seconds."""
     if target is None or nb.range_m[target] < 0.5 * p.safe_distance_m or obs.rangers_m.min() >= p.safe_distance_m:
         return obs.rangers_m
-    centres = np.asarray(p.ranger_centers_rad)
-    near_bearing = np.abs(wrap_angle(centres - nb.bearing_rad[target])) <= 0.5 * p.ranger_width_rad + 0.1
-    its_reading = np.abs(obs.rangers_m - nb.range_m[target]) < 1.0
-    mask = near_bearing & its_reading
+    mask = _readings_of(obs, nb.range_m[target:target + 1], nb.bearing_rad[target:target + 1], p)
     return np.where(mask, p.ranger_max_m, obs.rangers_m) if mask.any() else obs.rangers_m
 
 
@@ -346,7 +352,8 @@ def _clip(v: float, omega: float, p: ControllerParams) -> tuple[float, float]:
 
 
 def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps: float,
-           p: ControllerParams) -> tuple[float, float, dict]:
+           p: ControllerParams) -> tuple[float, float, dict, int]:
+    """S2: (v, omega, memory updates, the sector k_s chosen)."""
     half = (p.ranger_count - 1) // 2
     side = mem.avoid_side if mem.avoid_side_ticks > 0 and mem.is_leader else 0
     v, omega, k_s = avoidance_command(
@@ -355,7 +362,7 @@ def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps:
     )
     if k_s:
         side = 1 if k_s > 0 else -1
-    return v, omega, {"avoid_side": side, "avoid_side_ticks": round(p.avoid_side_hold_s / p.dt_s)}
+    return v, omega, {"avoid_side": side, "avoid_side_ticks": round(p.avoid_side_hold_s / p.dt_s)}, k_s
 
 
 def _evolve(mem: Memory, updates: dict) -> Memory:
@@ -507,15 +514,26 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     upd = {"avoid_side_ticks": mem.avoid_side_ticks - 1} if mem.avoid_side_ticks > 0 else {}
     # the leader keeps away from what lies ahead of it only: members beside and behind it are its V
     # (driving on opens the gap to them), and shying from them let followers herd it off its route
-    front = np.abs(np.asarray(p.ranger_centers_rad)) < 0.5 * math.pi
-    rangers = np.where(front, obs.rangers_m, p.ranger_max_m)
+    centres = np.abs(np.asarray(p.ranger_centers_rad))
+    rangers = np.where(centres < 0.5 * math.pi, obs.rangers_m, p.ranger_max_m)
+    state, speed = S3_FORM, p.leader_speed_mps
     if fsm_input(rangers, 1, p.safe_distance_m) == I2_TOO_CLOSE:
-        state = S2_AVOID
-        v, omega, more = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
-        upd.update(more)
-    else:
-        state = S3_FORM
-        v, omega = _steer(err, p.leader_speed_mps, p)
+        v, omega, more, k_s = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
+        members = _readings_of(obs, obs.seen_range_m, obs.seen_bearing_rad, p) if p.leader_yields else None
+        if (members is not None and abs(k_s * p.ranger_step_rad) > p.yield_turn_rad
+                and fsm_input(np.where(members, p.ranger_max_m, rangers), 1, p.safe_distance_m) != I2_TOO_CLOSE):
+            # "yielding": only members in the way, and going round them is a sharp turn off the route:
+            # hold the route and slow for those in front instead (the members avoid the leader on their
+            # own). Turning from every follower that came near, the leader wound about in `large`'s crowd
+            ahead = members & (centres <= p.yield_turn_rad)
+            if ahead.any():
+                gap = (float(rangers[ahead].min()) - p.touch_distance_m) / (p.safe_distance_m - p.touch_distance_m)
+                speed *= min(1.0, max(0.0, gap))
+        else:
+            state = S2_AVOID
+            upd.update(more)
+    if state == S3_FORM:
+        v, omega = _steer(err, speed, p)
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {**upd, "state": state, "odometry_m": odometry, "route_heading_rad": route_h,
                         "leg_index": leg, "last_v_mps": v})
@@ -614,7 +632,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             # searching: turn away from what is near rather than slide along it (a lost robot that
             # met a wall followed it the length of the arena)
             desired = float(wrap_angle(p.ranger_centers_rad[int(np.argmin(obs.rangers_m))] + math.pi))
-        v, omega, upd = _avoid(obs, mem, desired, p.v_max_mps, p)
+        v, omega, upd, _ = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM
         # the frame the slot is defined in: the leader's heading (Eq. 9's "heading error with the leader"),

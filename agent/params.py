@@ -23,6 +23,8 @@ VARIANTS = {
     # a robot takes the part of the side of the leader's track it is on, from the relayed leader vector,
     # instead of copying its nearest neighbour's: arms as even as the start (paper Section 5.2)
     "balanced": {"role_rule": "track"},
+    # the leader slows for members in its way instead of turning sharply off its route (not in the paper)
+    "yielding": {"leader_yields": True},
 }
 
 
@@ -101,6 +103,10 @@ class ControllerParams:
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
+    # "yielding": the leader turns at most yield_turn_rad off its route for members; rather than turn
+    # further it holds the route and slows for the members within yield_turn_rad of its heading
+    leader_yields: bool = False
+    yield_turn_rad: float = math.radians(45.0)
     succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
     ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
     heading_gain_per_s: float = 1.0  # leader / catch-up steering gain

@@ -21,6 +21,7 @@ import zenoh
 
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
+from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys
 from agent.wire import Command, WireError, pack_broadcast, pack_command, unpack_observation
 
@@ -79,7 +80,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         log(robot_id, f"unusable scenario reply: {exc}")
         return EXIT_BAD_SETUP
 
-    frames: queue.Queue = queue.Queue()
+    frames: queue.SimpleQueue = queue.SimpleQueue()  # in C: 0.8 us a frame against queue.Queue 3.5 us
     world_gone = threading.Event()
 
     def on_frame(sample):  # Zenoh thread: no Zenoh calls, no blocking
@@ -106,7 +107,9 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     code = EXIT_OK
     try:
         while not stop.is_set():
-            batch = _drain(frames, timeout_s=0.1)
+            # a frame wakes it at once; the timeout only paces the watchdog checks, and with 200 robot
+            # processes on two cores their idle wake-ups add up (profiled: 13 per frame when ticks were slow)
+            batch = _drain(frames, timeout_s=min(0.25, watchdog_s / 4))
             if None in batch or world_gone.is_set():
                 cmd_pub.put(pack_command(STOP, instance))
                 log(robot_id, "world gone: wheels stopped, exiting")
@@ -146,7 +149,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     return code
 
 
-def _drain(frames: queue.Queue, timeout_s: float) -> list:
+def _drain(frames: queue.SimpleQueue, timeout_s: float) -> list:
     """Everything waiting (None marks the world's end), blocking up to timeout_s for the first."""
     try:
         batch = [frames.get(timeout=timeout_s)]
@@ -193,5 +196,5 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("RUST_LOG", "error")
-    return run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world, args.watchdog,
-               args.world_timeout)
+    return profiled(lambda: run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world,
+                                args.watchdog, args.world_timeout), f"robot-{args.id}")

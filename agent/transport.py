@@ -31,18 +31,19 @@ def _base(mode: str, lease_ms: int) -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
-    # short lease: a hung (SIGSTOPped) peer is noticed in about a second, not ten
+    # short lease: a hung (SIGSTOPped) peer is noticed in 2-3 s, not ten. At 1 s, with 201 robots starting on
+    # two cores, keep-alives came late and the router dropped live robots: half the launches failed
     c.insert_json5("transport/link/tx/lease", str(lease_ms))
     return c
 
 
-def router_config(listen: list[str], lease_ms: int = 1000) -> zenoh.Config:
+def router_config(listen: list[str], lease_ms: int = 2000) -> zenoh.Config:
     c = _base("router", lease_ms)
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return c
 
 
-def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = 1000) -> zenoh.Config:
+def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = 2000) -> zenoh.Config:
     c = _base("client", lease_ms)
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("connect/timeout_ms", str(timeout_ms))

@@ -148,6 +148,10 @@ def pack_command(c: Command, instance: int) -> bytes:
 def unpack_command(payload: bytes) -> tuple[Command, int]:
     """The command and the sender's process instance number (tells two processes with one id apart)."""
     obj = _unpack_map(payload, "cmd")
+    tick, v, omega, instance = obj.get("tick"), obj.get("v_mps"), obj.get("omega_radps"), obj.get("instance")
+    if (type(tick) is int and type(instance) is int and type(v) is float and type(omega) is float
+            and math.isfinite(v) and math.isfinite(omega) and -(2**62) < tick < 2**62 and -(2**62) < instance < 2**62):
+        return Command(tick, v, omega), instance  # the usual command, checked inline (one per robot a tick)
     cmd = Command(
         tick=_number(obj, "tick", "cmd", integer=True),
         v_mps=_number(obj, "v_mps", "cmd"),
@@ -164,15 +168,26 @@ def pack_broadcast(tick: int, b: Broadcast, instance: int) -> bytes:
     return pack({"tick": tick, "instance": instance, **broadcast_to_dict(b)})
 
 
+_FIELD_KINDS = tuple((n, n in _INT_FIELDS, n not in _NAN_FIELDS) for n in BROADCAST_FIELDS)
+
+
 def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
     vals = {}
-    for n in BROADCAST_FIELDS:
-        vals[n] = _number(obj, n, what, integer=n in _INT_FIELDS, finite=n not in _NAN_FIELDS)
+    for n, integer, finite in _FIELD_KINDS:
+        val = obj.get(n)
+        kind = type(val)
+        # the usual values checked inline (the world reads one per robot per tick); anything else
+        # goes through _number, which says what is wrong
+        if kind is float and not integer and (math.isfinite(val) or (not finite and val != val)):
+            vals[n] = val
+        elif kind is int and -(2**62) < val < 2**62:
+            vals[n] = val if integer else float(val)
+        else:
+            vals[n] = _number(obj, n, what, integer=integer, finite=finite)
+            if math.isinf(vals[n]):
+                raise WireError(f"{what}: field {n!r} is infinite")
     if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES:
         raise WireError(f"{what}: role or state out of range")
-    for n in _NAN_FIELDS:
-        if math.isinf(vals[n]):
-            raise WireError(f"{what}: field {n!r} is infinite")
     return Broadcast(**vals)
 
 
@@ -183,26 +198,37 @@ def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast, int]:
             _number(obj, "instance", "bcast", integer=True))
 
 
-def _arr(a: np.ndarray, integer: bool) -> bytes:
-    return np.ascontiguousarray(a, dtype="<i8" if integer else "<f8").tobytes()
+_FLOAT_FIELDS = tuple(n for n in BROADCAST_FIELDS if n not in _INT_FIELDS)
+_FINITE_COLUMNS = [i for i, n in enumerate(_FLOAT_FIELDS) if n not in _NAN_FIELDS]
 
 
-def _unarr(b, integer: bool) -> np.ndarray:
-    if not isinstance(b, bytes) or len(b) % 8:
-        raise ValueError("array field must be bytes of 8-byte values")
-    return np.frombuffer(b, dtype="<i8" if integer else "<f8").astype(np.int64 if integer else float)
+def _block(columns: list[np.ndarray], integer: bool) -> bytes:
+    """Aligned arrays as one field-major block of raw little-endian 8-byte values."""
+    dtype = "<i8" if integer else "<f8"
+    return b"".join(np.asarray(c, dtype=dtype).tobytes() for c in columns)  # np.stack made packing twice as slow
+
+
+def _unblock(b, fields: int, integer: bool, what: str) -> np.ndarray:
+    """(fields, n) array over a _block's bytes (no copy: rows are contiguous, read-only views)."""
+    if not isinstance(b, bytes) or len(b) % (8 * fields):
+        raise WireError(f"sense: field {what!r} must be bytes of {fields} x n 8-byte values")
+    return np.frombuffer(b, dtype="<i8" if integer else "<f8").reshape(fields, -1)
 
 
 def pack_observation(o: Observation) -> bytes:
-    """Arrays travel as raw little-endian bytes: exact, and no Python object per value."""
+    """Arrays travel as raw little-endian bytes, one block per type: exact, no Python object per value,
+    and few arrays to decode (a robot process spent a third of its time decoding 15 of them)."""
+    ib = o.inbox
     return pack(
         {
             "tick": o.tick,
             "time_s": o.time_s,
             "heading_rad": o.heading_rad,
-            "seen": [_arr(o.seen_id, True), _arr(o.seen_range_m, False), _arr(o.seen_bearing_rad, False)],
-            "inbox": {n: _arr(getattr(o.inbox, n), n in _INT_FIELDS) for n in BROADCAST_FIELDS},
-            "rangers_m": _arr(o.rangers_m, False),
+            "seen_id": _block([o.seen_id], True),
+            "seen": _block([o.seen_range_m, o.seen_bearing_rad], False),
+            "inbox_int": _block([getattr(ib, n) for n in _INT_FIELDS], True),
+            "inbox_float": _block([getattr(ib, n) for n in _FLOAT_FIELDS], False),
+            "rangers_m": _block([o.rangers_m], False),
         }
     )
 
@@ -210,32 +236,25 @@ def pack_observation(o: Observation) -> bytes:
 def unpack_observation(payload: bytes) -> Observation:
     obj = _unpack_map(payload, "sense")
     try:
-        ids, ranges, bearings = obj["seen"]
-        inbox = BroadcastBatch(**{n: _unarr(obj["inbox"][n], n in _INT_FIELDS) for n in BROADCAST_FIELDS})
-        obs = Observation(
-            tick=int(obj["tick"]),
-            time_s=float(obj["time_s"]),
-            heading_rad=float(obj["heading_rad"]),
-            seen_id=_unarr(ids, True),
-            seen_range_m=_unarr(ranges, False),
-            seen_bearing_rad=_unarr(bearings, False),
-            inbox=inbox,
-            rangers_m=_unarr(obj["rangers_m"], False),
-        )
-    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        seen_id = _unblock(obj["seen_id"], 1, True, "seen_id")[0]
+        seen = _unblock(obj["seen"], 2, False, "seen")
+        ints = _unblock(obj["inbox_int"], len(_INT_FIELDS), True, "inbox_int")
+        floats = _unblock(obj["inbox_float"], len(_FLOAT_FIELDS), False, "inbox_float")
+        rangers = _unblock(obj["rangers_m"], 1, False, "rangers_m")[0]
+        tick, time_s, heading = obj["tick"], float(obj["time_s"]), float(obj["heading_rad"])
+    except KeyError as exc:
+        raise WireError(f"sense: missing field {exc}") from None
+    except (TypeError, ValueError) as exc:
         raise WireError(f"sense: malformed frame ({type(exc).__name__})") from None
-    if not (len(obs.seen_id) == len(obs.seen_range_m) == len(obs.seen_bearing_rad)):
-        raise WireError("sense: seen arrays differ in length")
-    if len({len(getattr(inbox, n)) for n in BROADCAST_FIELDS}) != 1:
-        raise WireError("sense: inbox arrays differ in length")
-    if any(a.ndim != 1 for a in (obs.seen_id, obs.seen_range_m, obs.rangers_m, *(getattr(inbox, n) for n in
-                                                                                  BROADCAST_FIELDS))):
-        raise WireError("sense: arrays must be flat lists")
-    finite = [obs.seen_range_m, obs.seen_bearing_rad, obs.rangers_m, inbox.heading_rad, inbox.v_mps,
-              inbox.omega_radps]
-    if not (math.isfinite(obs.time_s) and math.isfinite(obs.heading_rad) and all(np.isfinite(a).all() for a in finite)
-            and not any(np.isinf(getattr(inbox, n)).any() for n in _NAN_FIELDS)):
+    if isinstance(tick, bool) or not isinstance(tick, int):
+        raise WireError("sense: field 'tick' must be an integer")
+    if len(seen_id) != seen.shape[1] or ints.shape[1] != floats.shape[1]:
+        raise WireError("sense: seen or inbox arrays differ in length")
+    if not (math.isfinite(time_s) and math.isfinite(heading) and np.isfinite(seen).all()
+            and np.isfinite(rangers).all() and not np.isinf(floats).any()
+            and not np.isnan(floats[_FINITE_COLUMNS]).any()):
         raise WireError("sense: a value is not finite")
-    if len(obs.rangers_m) == 0 or (obs.seen_range_m < 0).any():
+    if len(rangers) == 0 or (seen[0] < 0).any():
         raise WireError("sense: no rangers, or a negative range")
-    return obs
+    inbox = BroadcastBatch(**dict(zip(_INT_FIELDS, ints, strict=True)), **dict(zip(_FLOAT_FIELDS, floats, strict=True)))
+    return Observation(tick, time_s, heading, seen_id, seen[0], seen[1], inbox, rangers)

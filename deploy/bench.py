@@ -9,7 +9,7 @@ import threading
 import time
 from pathlib import Path
 
-from deploy.launcher import free_port, launch
+from deploy.launcher import free_port, launch, sim_status
 from world.engine import run_inproc
 from world.scenario import load_scenario
 
@@ -26,12 +26,47 @@ def pss_mib(pid: int) -> float | None:
 
 def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started=None) -> dict:
     port = free_port()
+    run_id = f"bench-{mode}-{scenario}-{port}"
     code, summary = launch(scenario, load_scenario(scenario).robots, 0, mode, f"tcp/127.0.0.1:{port}",
-                           f"bench-{mode}-{scenario}-{port}", None, duration, record=False, runs_dir=runs_dir,
-                           plot=False, on_started=on_started)
+                           run_id, None, duration, record=False, runs_dir=runs_dir, plot=False, on_started=on_started)
     if summary is None:
-        raise RuntimeError(f"bench run of {scenario} ({mode}) produced no summary (exit code {code})")
+        log = Path(runs_dir) / run_id / "processes.log"  # in a temporary folder: show its end before it goes
+        tail = log.read_text(errors="replace").splitlines()[-15:] if log.exists() else []
+        raise RuntimeError(f"bench run of {scenario} ({mode}) produced no summary (exit code {code}); "
+                           "the end of its processes.log:\n" + "\n".join(tail))
     return summary
+
+
+def _cpu_probe(probe: dict):
+    """on_started hook: samples (sim time, robots' CPU s, world's CPU s, robots) every second of a run."""
+    def hook(swarm):
+        def run():
+            status = swarm.run_dir / "status.json"
+            while swarm.procs["world"].poll() is None:
+                sim_s, _ = sim_status(status)
+                robots = [_cpu_s(p.pid) for n, p in list(swarm.procs.items()) if n.startswith("robot")]
+                world = _cpu_s(swarm.procs["world"].pid)
+                if sim_s > 0 and world is not None:
+                    sample = (sim_s, sum(c for c in robots if c is not None), world, len(robots))
+                    probe.setdefault("first", sample)
+                    probe["last"] = sample
+                time.sleep(1.0)
+        threading.Thread(target=run, daemon=True).start()
+    return hook
+
+
+def cpu_per_tick(probe: dict, dt_s: float, cores: int) -> dict:
+    """CPU ms per tick of each robot process and of the world between the probe's first and last samples,
+    and the real-time factor that CPU alone allows in lockstep: the world's share runs alone, the robots'
+    spread over the cores."""
+    (t0, r0, w0, n), (t1, r1, w1, _) = probe["first"], probe["last"]
+    ticks = (t1 - t0) / dt_s
+    if ticks <= 0:
+        return {}
+    robot_ms, world_ms = 1000 * (r1 - r0) / ticks / n, 1000 * (w1 - w0) / ticks
+    tick_ms = max(world_ms, (n * robot_ms + world_ms) / cores)
+    return {"robot_cpu_ms_per_tick": round(robot_ms, 3), "world_cpu_ms_per_tick": round(world_ms, 2),
+            "cpu_bound_realtime_factor": round(1000 * dt_s / tick_ms, 2)}
 
 
 def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print) -> dict:
@@ -49,8 +84,12 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
         out["turn_identical_final_poses"] = zen["final_poses"] == ref["final_poses"]
 
         log(f"[3/4] large, {large_s:g} s simulated, 201 robot processes, lockstep ...")
-        lock = _launch("large", "lockstep", large_s, tmp)
+        probe: dict = {}
+        lock = _launch("large", "lockstep", large_s, tmp, on_started=_cpu_probe(probe))
         out["large_lockstep_realtime_factor"] = round(lock["sim_time_s"] / lock["wall_time_s"], 2)
+        if "last" in probe:
+            out.update({f"large_lockstep_{k}": v for k, v in
+                        cpu_per_tick(probe, lock["dt_s"], os.cpu_count() or 1).items()})
         out["large_robots_up_s"] = lock.get("robots_up_s")
 
         log(f"[4/4] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz, sampling PSS ...")
@@ -75,6 +114,9 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
         out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
         out["robot_pss_samples"] = len(samples)
         out["processes_left"] = zen["processes_left"] + lock["processes_left"] + rt["processes_left"]
+        # a robot the world lost mid-run (say its link dropped) makes every later tick cheaper: the figures
+        # above mean something only with the whole swarm alive to the end
+        out["alive_at_end"] = [f"{r['alive']}/{r['robots']}" for r in (zen, lock, rt)]
     return out
 
 
@@ -85,6 +127,11 @@ def format_bench(b: dict) -> str:
          f"{b['turn_identical_final_poses']}", "<= 3x"),
         ("large (201 processes) lockstep real-time factor", f"{b['large_lockstep_realtime_factor']:.2f}x",
          "simulated / wall seconds", ">= 5x"),
+        ("  CPU per tick: each robot process / the world",
+         f"{b.get('large_lockstep_robot_cpu_ms_per_tick', '-')} / "
+         f"{b.get('large_lockstep_world_cpu_ms_per_tick', '-')} ms",
+         f"that CPU alone allows at most {b.get('large_lockstep_cpu_bound_realtime_factor', '-')}x real time "
+         f"on {os.cpu_count()} cores", ""),
         ("realtime 10 Hz, 201 processes: commands that miss their tick",
          f"{100 * b['realtime_late_command_fraction']:.2f} %", "", "<= 1 %"),
         ("realtime 10 Hz: sense-to-command latency p50 / p99",
@@ -92,6 +139,8 @@ def format_bench(b: dict) -> str:
         ("robot process memory (PSS), median / max", f"{b['robot_pss_mib_median']} / {b['robot_pss_mib_max']} MiB",
          f"{b['robot_pss_samples']} processes sampled", "<= 25 MiB"),
         ("launch to all 201 robots alive", f"{b['large_robots_up_s']:.1f} s", "", "<= 30 s"),
+        ("robots alive at the end: turn / large lockstep / realtime", " / ".join(b.get("alive_at_end", [])),
+         "", "all"),
         ("processes left after the runs", str(b["processes_left"]), "", "0"),
     ]
     w = max(len(r[0]) for r in rows)

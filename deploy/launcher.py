@@ -17,6 +17,10 @@ from world.faults import Fault
 from world.scenario import ScenarioError
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
+# Robots run at a lower CPU priority than the world (the router) and the logger: while 201 robots start on
+# two cores, the router must keep up with every link's keep-alives or it drops live robots (the lease in
+# agent/transport.py)
+ROBOT_NICE = 10
 _PR_SET_PDEATHSIG = 1
 
 
@@ -68,10 +72,15 @@ class Swarm:
         self.log = open(run_dir / "processes.log", "ab")
         self.started = 0
 
-    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False) -> subprocess.Popen:
+    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0) -> subprocess.Popen:
+        def before_exec():
+            die_with_parent()
+            if nice:
+                os.nice(nice)
+
         p = subprocess.Popen(
             [sys.executable, *argv], stdin=subprocess.DEVNULL, stdout=self.log,
-            stderr=None if inherit_stderr else self.log, start_new_session=True, preexec_fn=die_with_parent,
+            stderr=None if inherit_stderr else self.log, start_new_session=True, preexec_fn=before_exec,
         )
         self.procs[name] = p
         self.started += 1
@@ -130,7 +139,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
                 p.kill()
                 p.wait()
             swarm.procs[f"{name}-until-{f.time_s:g}s"] = p  # still reaped and reported
-        swarm.spawn(name, robot_args(f.robot))
+        swarm.spawn(name, robot_args(f.robot), nice=ROBOT_NICE)
     elif p is None or p.poll() is not None:
         print(f"vform: fault {f.kind} {f.robot}@{f.time_s:g}: robot {f.robot} is not running", file=sys.stderr)
         return
@@ -172,7 +181,9 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world_args += ["--run-past-formation"]
 
     def robot_args(i: int) -> list[str]:
-        return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id]
+        # a robot waits for the world as long as the world waits for it (python -m world's --wait-robots),
+        # not its default 10 s: 201 robots starting on two cores are slow (once, robot 81 never came up)
+        return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id, "--wait-world", "60"]
 
     pending = list(faults)
     fired: list = []
@@ -190,7 +201,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         for i in range(robots):
             if interrupted or world.poll() is not None:
                 break
-            swarm.spawn(f"robot-{i}", robot_args(i))
+            swarm.spawn(f"robot-{i}", robot_args(i), nice=ROBOT_NICE)
         if on_started is not None:
             on_started(swarm)
         while world.poll() is None:

@@ -9,7 +9,19 @@ import pytest
 from agent.avoidance import avoidance_command
 from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
 from agent.params import ControllerParams
-from agent.wire import LEADER, LEFT, NO_ROLE, NO_TARGET, RIGHT, S1_SEARCH, Broadcast, BroadcastBatch, Observation
+from agent.wire import (
+    LEADER,
+    LEFT,
+    NO_ROLE,
+    NO_TARGET,
+    RIGHT,
+    S1_SEARCH,
+    S2_AVOID,
+    S3_FORM,
+    Broadcast,
+    BroadcastBatch,
+    Observation,
+)
 
 P = ControllerParams()
 NORTH = math.pi / 2
@@ -278,3 +290,24 @@ def test_balanced_takes_the_side_of_the_leader_track_not_the_nearest_members_par
     assert bc.role == RIGHT
     _, bc, _ = decide(obs, initial_memory(5, False, 0), replace(P, role_rule="track"))
     assert bc.role == LEFT
+
+
+def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_rest():
+    """A member 3 m dead ahead (middle ranger): going round it is a 55 deg turn (k_s = -2), so by default the
+    leader turns; yielding, it holds its route and slows to (3 - 1) / (5 - 1) = half its speed. A member
+    27.5 deg to the side takes a 27.5 deg swerve, which the yielding leader keeps; and the same dead-ahead
+    reading with nobody seen there is an obstacle, steered round either way."""
+    leader, yielding = initial_memory(0, True, 0), replace(P, leader_yields=True)
+
+    def ahead(sector: int, seen: bool) -> Observation:
+        rangers = np.full(P.ranger_count, P.ranger_max_m)
+        rangers[P.ranger_count // 2 + sector] = 3.0
+        bearing = P.ranger_centers_rad[P.ranger_count // 2 + sector]
+        return frame(NORTH, [(4, 3.0, bearing)] if seen else [], [member(4)] if seen else [], rangers_m=rangers)
+
+    cmd, bc, _ = decide(ahead(0, True), leader, P)
+    assert bc.state == S2_AVOID and cmd.omega_radps < -0.9
+    cmd, bc, _ = decide(ahead(0, True), leader, yielding)
+    assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
+    assert decide(ahead(1, True), leader, yielding)[:2] == decide(ahead(1, True), leader, P)[:2]
+    assert decide(ahead(0, False), leader, yielding)[1].state == S2_AVOID

@@ -61,7 +61,7 @@ def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10")
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
     assert len(died) == 1 and "robot 2" in died[0]["text"]
-    assert 3.0 <= died[0]["time_s"] <= 5.5  # realtime: sim time is wall time; lease 1 s
+    assert 3.0 <= died[0]["time_s"] <= 6.5  # realtime: sim time is wall time; lease 2 s
     assert s["alive"] == 6 and s["sim_time_s"] >= 9.9
 
 

@@ -52,7 +52,9 @@ def test_an_infinite_leader_vector_is_rejected_by_name():
     with pytest.raises(WireError, match="'leader_dx_m' is infinite"):
         unpack_broadcast(pack_broadcast(7, b, 42))
     good = msgpack.unpackb(pack_observation(_obs()), raw=False)
-    good["inbox"]["leader_dy_m"] = np.array([0.0, -math.inf]).tobytes()
+    floats = np.frombuffer(good["inbox_float"]).reshape(6, 2).copy()
+    floats[-1, 1] = -math.inf  # leader_dy_m may be NaN (unknown), never infinite
+    good["inbox_float"] = floats.tobytes()
     with pytest.raises(WireError, match="not finite"):
         unpack_observation(msgpack.packb(good, use_bin_type=True))
 
@@ -73,9 +75,11 @@ def test_bad_commands_name_the_problem(payload, needle):
 def test_bad_sense_frames_are_rejected():
     good = msgpack.unpackb(pack_observation(_obs()), raw=False)
     for mutate in (
-        lambda d: d["seen"].pop(),
+        lambda d: d.pop("seen"),
         lambda d: d.__setitem__("rangers_m", b"\x00" * 7),
-        lambda d: d["inbox"].__setitem__("v_mps", b"\x00" * 8),  # inbox arrays differ in length
+        lambda d: d.__setitem__("inbox_float", b"\x00" * 48),  # inbox arrays differ in length
+        lambda d: d.__setitem__("seen", b"\x00" * 24),  # not a whole number of (range, bearing) pairs
+        lambda d: d.__setitem__("tick", 1.5),
         lambda d: d.__setitem__("heading_rad", float("inf")),
         lambda d: d.__setitem__("rangers_m", np.array([math.nan] * 9).tobytes()),
         lambda d: d.__setitem__("rangers_m", b""),

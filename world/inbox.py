@@ -27,6 +27,7 @@ class Inbox:
         self.instance: dict[int, int] = {}
         self.cmd: dict[int, tuple[Command, float]] = {}  # latest per robot, with arrival time
         self.bcast: dict[int, tuple[int, Broadcast]] = {}
+        self.touched: set[int] = set()  # robots with a message accepted since answered_since last looked
 
     def count(self, kind: str, detail: str) -> None:
         self.bad[kind] += 1
@@ -79,6 +80,7 @@ class Inbox:
             self.count("clipped_cmd", f"agent/{rid}/cmd v={cmd.v_mps} omega={cmd.omega_radps}")
             cmd = Command(cmd.tick, v, w)
         self.cmd[rid] = (cmd, arrival)
+        self.touched.add(rid)
 
     def _bcast(self, rid: int, payload: bytes, tick: int) -> None:
         btick, b, instance = unpack_broadcast(payload)
@@ -97,12 +99,22 @@ class Inbox:
             self.count("malformed_bcast", f"agent/{rid}/bcast not finite")
             return
         self.bcast[rid] = (btick, b)
+        self.touched.add(rid)
+
+    def _has_answered(self, i: int, tick: int) -> bool:
+        c, b = self.cmd.get(i), self.bcast.get(i)
+        return c is not None and c[0].tick == tick and b is not None and b[0] == tick
+
+    def answered_since(self, tick: int) -> set[int]:
+        """The robots that have sent both their tick-`tick` command and broadcast, among those heard from
+        since the last call: the lockstep wait looks at each message once, not at every robot per message."""
+        done = {i for i in self.touched if self._has_answered(i, tick)}
+        self.touched.clear()
+        return done
 
     def answered(self, tick: int, live: np.ndarray) -> np.ndarray:
         """Which live robots have sent both their tick-`tick` command and broadcast."""
         out = np.zeros(self.n, bool)
         for i in np.flatnonzero(live):
-            c = self.cmd.get(int(i))
-            b = self.bcast.get(int(i))
-            out[i] = c is not None and c[0].tick == tick and b is not None and b[0] == tick
+            out[i] = self._has_answered(int(i), tick)
         return out

@@ -15,6 +15,7 @@ import numpy as np
 import zenoh
 
 from agent.params import params_to_dict
+from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
 from agent.wire import pack, pack_observation
 from world.inbox import Inbox
@@ -233,15 +234,18 @@ class World:
     def _collect_lockstep(self, tick: int, live: np.ndarray) -> None:
         """Wait for every live robot's tick-k command and broadcast (a robot that misses the timeout holds v = 0)."""
         deadline = time.perf_counter() + self.tick_timeout_s
+        self.inbox.touched.clear()  # the frames just went out: no tick-k answer can be older
+        waiting = set(np.flatnonzero(live).tolist())
         while not self.stop.is_set():
             self.inbox.drain(tick)
             for up, rid in list(self.lively):  # a robot dying mid-tick is not waited for
                 if not up:
-                    live[rid] = False
-            if self.inbox.answered(tick, live)[live].all():
+                    waiting.discard(rid)
+            waiting -= self.inbox.answered_since(tick)
+            if not waiting:
                 return
             if time.perf_counter() > deadline:
-                self.missed_ticks += int((~self.inbox.answered(tick, live))[live].sum())
+                self.missed_ticks += len(waiting)
                 return
             self.wake.wait(0.05)
             self.wake.clear()
@@ -290,6 +294,10 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return profiled(lambda: _main(argv), "world")
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     try:
         s = load_scenario(args.scenario)

@@ -1,0 +1,25 @@
+"""Opt-in CPU profile of a process's main thread (VFORM_PROFILE_DIR), for finding where a swarm's time goes."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+
+
+def profiled(main: Callable[[], int], name: str) -> int:
+    """main(); with VFORM_PROFILE_DIR set, under cProfile timed by this thread's CPU clock (not wall time:
+    with hundreds of processes on a few cores, wall time mostly measures waiting for a core), dumped to
+    $VFORM_PROFILE_DIR/<name>.prof. Read them together with pstats.Stats(*files)."""
+    out = os.environ.get("VFORM_PROFILE_DIR")
+    if not out:
+        return main()
+    import cProfile
+
+    prof = cProfile.Profile(time.thread_time)
+    prof.enable()
+    try:
+        return main()
+    finally:
+        prof.disable()
+        prof.dump_stats(os.path.join(out, f"{name}.prof"))
