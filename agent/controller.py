@@ -519,9 +519,10 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     state, speed = S3_FORM, p.leader_speed_mps
     if fsm_input(rangers, 1, p.safe_distance_m) == I2_TOO_CLOSE:
         v, omega, more, k_s = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
-        members = _readings_of(obs, obs.seen_range_m, obs.seen_bearing_rad, p) if p.leader_yields else None
-        if (members is not None and abs(k_s * p.ranger_step_rad) > p.yield_turn_rad
-                and fsm_input(np.where(members, p.ranger_max_m, rangers), 1, p.safe_distance_m) != I2_TOO_CLOSE):
+        sharp = p.leader_yields and abs(k_s * p.ranger_step_rad) > p.yield_turn_rad
+        members = _readings_of(obs, obs.seen_range_m, obs.seen_bearing_rad, p) if sharp else None
+        if members is not None and fsm_input(np.where(members, p.ranger_max_m, rangers), 1,
+                                             p.safe_distance_m) != I2_TOO_CLOSE:
             # "yielding": only members in the way, and going round them is a sharp turn off the route:
             # hold the route and slow for those in front instead (the members avoid the leader on their
             # own). Turning from every follower that came near, the leader wound about in `large`'s crowd

@@ -234,7 +234,6 @@ class World:
     def _collect_lockstep(self, tick: int, live: np.ndarray) -> None:
         """Wait for every live robot's tick-k command and broadcast (a robot that misses the timeout holds v = 0)."""
         deadline = time.perf_counter() + self.tick_timeout_s
-        self.inbox.touched.clear()  # the frames just went out: no tick-k answer can be older
         waiting = set(np.flatnonzero(live).tolist())
         while not self.stop.is_set():
             self.inbox.drain(tick)
