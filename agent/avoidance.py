@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 
@@ -10,11 +12,14 @@ def sector_density(rangers_m: np.ndarray, safe_distance_m: float) -> np.ndarray:
     return (1.0 - np.minimum(safe_distance_m, rangers_m) / safe_distance_m) ** 2
 
 
+@lru_cache(maxsize=8)
 def smoothing_weights(window: int) -> np.ndarray:
     """Eq. (16): w(i) = (l - |i| + 1) / sum, for i = -l..l."""
     i = np.arange(-window, window + 1)
     w = (window - np.abs(i) + 1).astype(float)
-    return w / w.sum()
+    w = w / w.sum()
+    w.flags.writeable = False  # cached: shared by every call
+    return w
 
 
 def smoothed_density(rangers_m: np.ndarray, safe_distance_m: float, window: int) -> np.ndarray:
@@ -71,7 +76,7 @@ def avoidance_command(
     # closing in is not free for long (two robots side by side otherwise drive into each other)
     crowding = min(1.0, float(np.min(rangers_m)) / (0.5 * safe_distance_m))
     v = v_cap_mps * clearance * crowding * max(0.0, float(np.cos(k_s * step_rad)))
-    omega = float(np.clip(k_s * step_rad, -omega_max_radps, omega_max_radps))
+    omega = min(max(k_s * step_rad, -omega_max_radps), omega_max_radps)
     k_near = int(np.argmin(rangers_m)) - a
     if rangers_m[k_near + a] < touch_m and abs(k_near * step_rad) < 0.5 * np.pi:
         # touching something in front: any move forward closes on it and is refused, so two robots
@@ -83,4 +88,4 @@ def avoidance_command(
 
 def sector_of(bearing_rad: float, step_rad: float, half_sectors: int) -> int:
     """The sector index (-a..a) containing a direction in the robot's frame (clipped to the FOV)."""
-    return int(np.clip(round(bearing_rad / step_rad), -half_sectors, half_sectors))
+    return int(min(max(round(bearing_rad / step_rad), -half_sectors), half_sectors))

@@ -75,14 +75,18 @@ class Memory:
     avoid_side_ticks: int = 0
     # the last broadcast heard from each member, and the tick it was heard: a member seen but not
     # heard this tick (a lost message) is taken at its word of a moment ago instead of dropping out
-    heard: BroadcastBatch | None = None
-    heard_tick: np.ndarray | None = None
+    heard: tuple[tuple[int, BroadcastBatch], ...] = ()  # (tick, inbox) of the last ticks, newest first
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
     slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
     return mask.nonzero()[0]
+
+
+def _same_ids(a: np.ndarray, b: np.ndarray) -> bool:
+    """The same ids in the same order (np.array_equal, without its checks: it runs twice a tick)."""
+    return len(a) == len(b) and bool((a == b).all())
 
 
 def initial_memory(robot_id: int, is_leader: bool, seed: int) -> Memory:
@@ -133,37 +137,36 @@ def _member_of(values: np.ndarray, pool: np.ndarray) -> np.ndarray:
     return table[values]
 
 
-def _concat(a: BroadcastBatch, b: BroadcastBatch) -> BroadcastBatch:
-    return BroadcastBatch(**{n: np.concatenate([getattr(a, n), getattr(b, n)]) for n in BROADCAST_FIELDS})
-
-
 def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
-                        ) -> tuple[BroadcastBatch, BroadcastBatch, np.ndarray]:
-    """(inbox to use, broadcasts to remember, their ticks): this tick's inbox plus, for members
-    seen now but not heard, what they said within the last keep_ticks, its relay age grown by
-    the ticks since (so a remembered heading is never fresher than it is)."""
+                        ) -> tuple[BroadcastBatch, tuple[tuple[int, BroadcastBatch], ...]]:
+    """(inbox to use, inboxes to remember): this tick's inbox plus, for members seen now but not
+    heard, the newest thing they said within the last keep_ticks, its relay age grown by the ticks
+    since (so a remembered heading is never fresher than it is).
+
+    The memory is the recent inboxes themselves, newest first: keeping them costs nothing, and
+    they are searched only on a tick when someone seen was not heard."""
     inbox = obs.inbox
-    now = np.full(len(inbox), obs.tick, dtype=np.int64)
-    if keep_ticks <= 0 or mem.heard is None or len(mem.heard) == 0:
-        return inbox, inbox, now
-    old, old_tick = mem.heard, mem.heard_tick
-    if len(old) == len(inbox) and np.array_equal(old.sender_id, inbox.sender_id):
-        return inbox, inbox, now  # the usual tick: the same members heard again, nothing to make up
-    age = obs.tick - old_tick
-    keep = (age > 0) & (age <= keep_ticks) & ~_member_of(old.sender_id, inbox.sender_id)
-    if not keep.any():
-        return inbox, inbox, now
-    idx = _nz(keep)
-    remembered = old.take(idx)
-    stored = _concat(inbox, remembered)
-    stored_tick = np.concatenate([now, old_tick[idx]])
-    seen = _nz(_member_of(remembered.sender_id, obs.seen_id))
-    if len(seen) == 0:
-        return inbox, stored, stored_tick
-    use = remembered.take(seen)
-    la = use.leader_age_ticks
-    use = replace(use, leader_age_ticks=np.where(la >= 0, la + age[idx][seen], la))
-    return _concat(inbox, use), stored, stored_tick
+    if keep_ticks <= 0:
+        return inbox, ()
+    older = tuple(e for e in mem.heard if 0 < obs.tick - e[0] <= keep_ticks)
+    ring = ((obs.tick, inbox), *older)
+    seen = obs.seen_id
+    if not older or _same_ids(inbox.sender_id, seen):
+        return inbox, ring  # the usual tick: everyone seen was heard
+    missing = seen[~_member_of(seen, inbox.sender_id)]
+    parts = [inbox]
+    for tick, batch in older:
+        if not len(missing):
+            break
+        found = _member_of(batch.sender_id, missing)
+        if found.any():
+            use = batch.take(_nz(found))
+            la = use.leader_age_ticks
+            parts.append(replace(use, leader_age_ticks=np.where(la >= 0, la + (obs.tick - tick), la)))
+            missing = missing[~_member_of(missing, use.sender_id)]
+    if len(parts) == 1:
+        return inbox, ring
+    return BroadcastBatch(**{n: np.concatenate([getattr(b, n) for b in parts]) for n in BROADCAST_FIELDS}), ring
 
 
 def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -> Neighbours:
@@ -171,7 +174,7 @@ def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -
     if len(inbox) == 0 or len(obs.seen_id) == 0:
         seen = np.zeros(0, dtype=np.int64)
         heard = seen
-    elif len(inbox) == len(obs.seen_id) and np.array_equal(inbox.sender_id, obs.seen_id):
+    elif _same_ids(inbox.sender_id, obs.seen_id):
         seen = heard = slice(None)  # the usual frame: everyone seen was heard, in the same order
     else:
         order = np.argsort(inbox.sender_id, kind="stable")
@@ -544,8 +547,8 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
 
 def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """Algorithm 1: one control step of one robot."""
-    inbox, heard, heard_tick = remember_broadcasts(obs, mem, p.broadcast_memory_ticks)
-    mem = _evolve(mem, {"heard": heard, "heard_tick": heard_tick})
+    inbox, heard = remember_broadcasts(obs, mem, p.broadcast_memory_ticks)
+    mem = _evolve(mem, {"heard": heard})
     nb = join_seen_and_heard(obs, inbox)
     if mem.is_leader:
         if mem.side_role != NO_ROLE and np.any((nb.role == LEADER) & (nb.id < mem.robot_id)):

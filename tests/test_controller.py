@@ -130,12 +130,31 @@ def test_a_member_seen_but_not_heard_is_taken_at_its_last_word_for_a_while():
     assert bc.target_id == 1 and bc.leader_age_ticks == 3
     _, bc, _ = decide(frame(NORTH, [(1, 7.0, 0.2)], [], tick=12), mem, P)
     assert bc.target_id == 1  # still followed
-    inbox, _, _ = remember_broadcasts(frame(NORTH, [(1, 7.0, 0.2)], [], tick=12), mem, P.broadcast_memory_ticks)
+    inbox, _ = remember_broadcasts(frame(NORTH, [(1, 7.0, 0.2)], [], tick=12), mem, P.broadcast_memory_ticks)
     assert inbox.sender_id.tolist() == [1] and inbox.leader_age_ticks.tolist() == [4]  # its word, 2 ticks older
     _, bc, _ = decide(frame(NORTH, [(1, 7.0, 0.2)], [], tick=10 + P.broadcast_memory_ticks + 1), mem, P)
     assert bc.target_id == NO_TARGET  # forgotten: a member long silent is no guide
     _, bc, _ = decide(frame(NORTH, [], [], tick=12), mem, P)
     assert bc.target_id == NO_TARGET  # and never for a member not seen now
+
+
+def test_the_remembered_word_is_the_newest_and_the_memory_stays_short():
+    """Member 2 heard at ticks 0..3 (relay age 2 x tick), then silent: at tick 5 its tick-3 word is
+    used (age 6 + 2; an older word would say 5 to 7); member 1, heard every tick, is never made up. The memory holds only the
+    inboxes young enough to be used."""
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    seen = [(1, 7.0, 0.2), (2, 9.0, -0.3)]
+    for tick in range(4):
+        _, _, mem = decide(frame(NORTH, seen, [member(1, age=1), member(2, age=2 * tick)], tick=tick), mem, P)
+    for tick in range(4, 40):
+        obs = frame(NORTH, seen, [member(1, age=1)], tick=tick)
+        if tick == 5:
+            inbox, _ = remember_broadcasts(obs, mem, P.broadcast_memory_ticks)
+            assert inbox.sender_id.tolist() == [1, 2] and inbox.leader_age_ticks.tolist() == [1, 8]
+        _, _, mem = decide(obs, mem, P)
+        assert len(mem.heard) <= P.broadcast_memory_ticks + 1
+    inbox, _ = remember_broadcasts(frame(NORTH, seen, [member(1, age=1)], tick=40), mem, P.broadcast_memory_ticks)
+    assert inbox.sender_id.tolist() == [1]  # member 2 silent too long: forgotten
 
 
 def test_member_of_agrees_with_isin():
