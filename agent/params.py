@@ -14,8 +14,9 @@ SEARCHES = ("scan_dash", "spiral", "paper")
 # Named variants of the algorithm: parameter overrides on top of each scenario's own (docs/algorithm.md).
 VARIANTS = {
     "default": {},
-    # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame
-    "paper": {"law": "paper", "search": "paper", "slot_frame": "target"},
+    # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame,
+    # a leader that goes round members as round anything else
+    "paper": {"law": "paper", "search": "paper", "slot_frame": "target", "leader_yields": False},
     # a robot with nothing to go on sweeps a square spiral instead of dashing at random
     "spiral": {"search": "spiral"},
     # never-informed robots that find nobody scan, then head along the route's first heading (not in the paper)
@@ -23,8 +24,9 @@ VARIANTS = {
     # a robot takes the part of the side of the leader's track it is on, from the relayed leader vector,
     # instead of copying its nearest neighbour's: arms as even as the start (paper Section 5.2)
     "balanced": {"role_rule": "track"},
-    # the leader slows for members in its way instead of turning sharply off its route (not in the paper)
-    "yielding": {"leader_yields": True},
+    # the default up to session 7: the leader goes round members in its way as round obstacles,
+    # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
+    "swerving": {"leader_yields": False},
 }
 
 
@@ -103,9 +105,10 @@ class ControllerParams:
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
-    # "yielding": the leader turns at most yield_turn_rad off its route for members; rather than turn
-    # further it holds the route and slows for the members within yield_turn_rad of its heading
-    leader_yields: bool = False
+    # the leader turns at most yield_turn_rad off its route for members; rather than turn further it
+    # holds the route and slows for the members within yield_turn_rad of its heading (not in the paper:
+    # turning from every follower that came near, `large`'s leader wound about in its crowd and stalled)
+    leader_yields: bool = True
     yield_turn_rad: float = math.radians(45.0)
     succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
     ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this

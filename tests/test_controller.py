@@ -140,8 +140,8 @@ def test_a_member_seen_but_not_heard_is_taken_at_its_last_word_for_a_while():
 
 def test_the_remembered_word_is_the_newest_and_the_memory_stays_short():
     """Member 2 heard at ticks 0..3 (relay age 2 x tick), then silent: at tick 5 its tick-3 word is
-    used (age 6 + 2; an older word would say 5 to 7); member 1, heard every tick, is never made up. The memory holds only the
-    inboxes young enough to be used."""
+    used (age 6 + 2; an older word would say 5 to 7); member 1, heard every tick, is never made up.
+    The memory holds only the inboxes young enough to be used."""
     mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
     seen = [(1, 7.0, 0.2), (2, 9.0, -0.3)]
     for tick in range(4):
@@ -312,11 +312,13 @@ def test_balanced_takes_the_side_of_the_leader_track_not_the_nearest_members_par
 
 
 def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_rest():
-    """A member 3 m dead ahead (middle ranger): going round it is a 55 deg turn (k_s = -2), so by default the
-    leader turns; yielding, it holds its route and slows to (3 - 1) / (5 - 1) = half its speed. A member
-    27.5 deg to the side takes a 27.5 deg swerve, which the yielding leader keeps; and the same dead-ahead
-    reading with nobody seen there is an obstacle, steered round either way."""
-    leader, yielding = initial_memory(0, True, 0), replace(P, leader_yields=True)
+    """A member 3 m dead ahead (middle ranger): going round it is a 55 deg turn (k_s = -2), so the
+    swerving leader (leader_yields off) turns; the yielding one (the default) holds its route and slows to
+    (3 - 1) / (5 - 1) = half its speed. A member 27.5 deg to the side takes a 27.5 deg swerve, which the
+    yielding leader keeps; and the same dead-ahead reading with nobody seen there is an obstacle, steered
+    round either way."""
+    leader, yielding, swerving = initial_memory(0, True, 0), P, replace(P, leader_yields=False)
+    assert yielding.leader_yields
 
     def ahead(sector: int, seen: bool) -> Observation:
         rangers = np.full(P.ranger_count, P.ranger_max_m)
@@ -324,9 +326,9 @@ def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_re
         bearing = P.ranger_centers_rad[P.ranger_count // 2 + sector]
         return frame(NORTH, [(4, 3.0, bearing)] if seen else [], [member(4)] if seen else [], rangers_m=rangers)
 
-    cmd, bc, _ = decide(ahead(0, True), leader, P)
+    cmd, bc, _ = decide(ahead(0, True), leader, swerving)
     assert bc.state == S2_AVOID and cmd.omega_radps < -0.9
     cmd, bc, _ = decide(ahead(0, True), leader, yielding)
     assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
-    assert decide(ahead(1, True), leader, yielding)[:2] == decide(ahead(1, True), leader, P)[:2]
+    assert decide(ahead(1, True), leader, yielding)[:2] == decide(ahead(1, True), leader, swerving)[:2]
     assert decide(ahead(0, False), leader, yielding)[1].state == S2_AVOID
