@@ -153,7 +153,7 @@ def cmd_stats(args) -> int:
             for seed in range(args.seed_start, args.seed_start + n)]
     if args.plot and not any(s == "large" for s, _, _ in specs):
         raise ScenarioError("--plot draws the large swarm against R: include 'large' (or use --paper)")
-    done = run_all(jobs, Path(args.results), args.workers, progress=True)
+    done = run_all(jobs, Path(args.results), args.workers, progress=True, run=not args.table_only)
     rows = table(jobs, done)
     md = markdown(rows)
     if args.markdown:
@@ -291,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
+    p.add_argument("--table-only", action="store_true",
+                   help="run nothing: tabulate the runs already in the results file (say, of a sweep still going)")
     p.add_argument("--markdown", metavar="FILE.md", help="also write the table as Markdown")
     p.add_argument("--plot", metavar="FILE.png",
                    help="also plot the large swarm's success and formation time against R, beside the paper's")

@@ -3,6 +3,7 @@ beside the paper's Table 1 with 95 % intervals."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -73,6 +74,16 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
     return out
 
 
+def code_fingerprint() -> str:
+    """A short hash of what decides a run's outcome: the controller, the world and the scenario files.
+    Stored with every result, so a resumed sweep can tell runs measured with other code."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted([*root.glob("agent/*.py"), *root.glob("world/*.py"), *root.glob("world/scenarios/*.toml")]):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95 % Wilson score interval for k successes in n runs."""
     if n == 0:
@@ -105,9 +116,22 @@ def _worker_start() -> None:
         os._exit(1)  # the sweep died before this worker could ask to die with it
 
 
-def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool = True) -> dict[str, dict]:
+def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool = True,
+            run: bool = True) -> dict[str, dict]:
+    """Run the jobs not yet in results_path (none when run is False); returns every finished run."""
     done = load_results(results_path)
     todo = [j for j in jobs if job_key(*j) not in done]
+    code = code_fingerprint()
+    other = sum(1 for j in jobs if job_key(*j) in done and done[job_key(*j)].get("code") != code)
+    if other:
+        print(f"vform stats: {other} of the finished runs in {results_path} were measured with other code "
+              f"(agent/, world/ or the scenarios changed since); they are used as they are. "
+              f"Give a new --results file to measure them again", file=sys.stderr)
+    if not run:
+        if todo:
+            print(f"vform stats: {len(todo)} of {len(jobs)} runs are not in {results_path} yet (--table-only: "
+                  f"none run)", file=sys.stderr)
+        return done
     if progress:
         print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}, "
               f"{len(todo)} to do on {workers} workers", file=sys.stderr)
@@ -124,7 +148,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         futures = {pool.submit(run_job, *j): j for j in todo}
         try:
             for i, fut in enumerate(as_completed(futures), 1):
-                r = fut.result()
+                r = {**fut.result(), "code": code}
                 out.write(json.dumps(r) + "\n")
                 out.flush()  # a finished run is never redone, whatever happens next
                 done[r["key"]] = r

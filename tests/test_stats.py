@@ -28,6 +28,9 @@ def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
     assert 0 <= row["ci95"][0] <= row["success_rate"] <= row["ci95"][1] <= 1
     lines = results.read_text().splitlines()
     assert sorted(json.loads(x)["seed"] for x in lines) == [0, 1]
+    from deploy.stats import code_fingerprint
+
+    assert {json.loads(x)["code"] for x in lines} == {code_fingerprint()}  # which code measured them
     assert "| obstacles | 7 | 30 | default |" in (tmp_path / "t.md").read_text()
     assert "2/2 done" in out.stderr and "obstacles|-|default|none|1 " in out.stderr  # a log line per run
     assert "\r" not in out.stderr
@@ -95,3 +98,26 @@ def test_with_kills_success_means_re_formed_after_them():
     old = {k: v for k, v in done[job_key(*jobs[2])].items() if k != "start_apart"}  # an older results file
     (row_old,) = table(jobs[2:], {job_key(*jobs[2]): old})
     assert row_old["split_starts"] is None
+
+
+def test_table_only_runs_nothing_and_runs_from_other_code_are_flagged(vform, env, tmp_path):
+    """A results file holding seed 0 of obstacles, measured by code other than this tree's (no fingerprint
+    or another one): --table-only tabulates it, says seed 1 is missing, and runs nothing."""
+    from deploy.stats import code_fingerprint
+
+    results = tmp_path / "r.jsonl"
+    rec = {"scenario": "obstacles", "seed": 0, "robots": 7, "sensing_radius_m": 30.0, "success": True,
+           "formed_at_s": 140.0, "contacts": 0, "left": 3, "right": 3, "start_apart": 0, "variant": "default",
+           "condition": "none", "key": "obstacles|-|default|none|0", "code": "0123456789ab"}
+    results.write_text(json.dumps(rec) + "\n")
+    cmd = [*vform, "stats", "obstacles", "--seeds", "2", "--results", str(results), "--table-only", "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    (row,) = json.loads(out.stdout)
+    assert (row["runs"], row["mean_formed_s"]) == (1, 140.0)
+    assert "1 of the finished runs" in out.stderr and "other code" in out.stderr
+    assert "1 of 2 runs are not in" in out.stderr
+    assert results.read_text() == json.dumps(rec) + "\n"  # nothing run, nothing written
+    results.write_text(json.dumps({**rec, "code": code_fingerprint()}) + "\n")
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
+    assert "other code" not in out.stderr
