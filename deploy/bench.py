@@ -69,28 +69,41 @@ def cpu_per_tick(probe: dict, dt_s: float, cores: int) -> dict:
             "cpu_bound_realtime_factor": round(1000 * dt_s / tick_ms, 2)}
 
 
+def _stage(out: dict, name: str, log, fn):
+    """Run one bench stage; a failed run is noted under out["failed"] and the bench goes on with the rest."""
+    try:
+        return fn()
+    except RuntimeError as exc:
+        out.setdefault("failed", {})[name] = str(exc)
+        log(f"    {name} failed: {exc}")
+        return None
+
+
 def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print) -> dict:
-    out = {}
+    out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         log(f"[1/4] turn, {turn_s:g} s simulated, in-process ...")
         t0 = time.perf_counter()
         ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=turn_s)
         inproc_wall = time.perf_counter() - t0
-        log(f"[2/4] turn, {turn_s:g} s simulated, 31 robot processes over Zenoh, lockstep ...")
-        zen = _launch("turn", "lockstep", turn_s, tmp)
         out["turn_inproc_wall_s"] = round(inproc_wall, 2)
-        out["turn_zenoh_wall_s"] = round(zen["wall_time_s"], 2)
-        out["turn_zenoh_over_inproc"] = round(zen["wall_time_s"] / inproc_wall, 2)
-        out["turn_identical_final_poses"] = zen["final_poses"] == ref["final_poses"]
+        log(f"[2/4] turn, {turn_s:g} s simulated, 31 robot processes over Zenoh, lockstep ...")
+        zen = _stage(out, "turn lockstep", log, lambda: _launch("turn", "lockstep", turn_s, tmp))
+        if zen:
+            out["turn_zenoh_wall_s"] = round(zen["wall_time_s"], 2)
+            out["turn_zenoh_over_inproc"] = round(zen["wall_time_s"] / inproc_wall, 2)
+            out["turn_identical_final_poses"] = zen["final_poses"] == ref["final_poses"]
 
         log(f"[3/4] large, {large_s:g} s simulated, 201 robot processes, lockstep ...")
         probe: dict = {}
-        lock = _launch("large", "lockstep", large_s, tmp, on_started=_cpu_probe(probe))
-        out["large_lockstep_realtime_factor"] = round(lock["sim_time_s"] / lock["wall_time_s"], 2)
-        if "last" in probe:
-            out.update({f"large_lockstep_{k}": v for k, v in
-                        cpu_per_tick(probe, lock["dt_s"], os.cpu_count() or 1).items()})
-        out["large_robots_up_s"] = lock.get("robots_up_s")
+        lock = _stage(out, "large lockstep", log,
+                      lambda: _launch("large", "lockstep", large_s, tmp, on_started=_cpu_probe(probe)))
+        if lock:
+            out["large_lockstep_realtime_factor"] = round(lock["sim_time_s"] / lock["wall_time_s"], 2)
+            if "last" in probe:
+                out.update({f"large_lockstep_{k}": v for k, v in
+                            cpu_per_tick(probe, lock["dt_s"], os.cpu_count() or 1).items()})
+            out["large_robots_up_s"] = lock.get("robots_up_s")
 
         log(f"[4/4] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz, sampling PSS ...")
         samples: list[float] = []
@@ -106,39 +119,49 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
                         samples[:] = got
             threading.Thread(target=run, daemon=True).start()
 
-        rt = _launch("large", "realtime", realtime_s, tmp, on_started=sample)
-        out["realtime_late_command_fraction"] = rt["late_command_fraction"]
-        out["realtime_latency_p50_ms"] = rt["latency_p50_ms"]
-        out["realtime_latency_p99_ms"] = rt["latency_p99_ms"]
-        out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
-        out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
-        out["robot_pss_samples"] = len(samples)
-        out["processes_left"] = zen["processes_left"] + lock["processes_left"] + rt["processes_left"]
+        rt = _stage(out, "large realtime", log,
+                    lambda: _launch("large", "realtime", realtime_s, tmp, on_started=sample))
+        if rt:
+            out["realtime_late_command_fraction"] = rt["late_command_fraction"]
+            out["realtime_latency_p50_ms"] = rt["latency_p50_ms"]
+            out["realtime_latency_p99_ms"] = rt["latency_p99_ms"]
+            out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
+            out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
+            out["robot_pss_samples"] = len(samples)
+        runs = (zen, lock, rt)
+        out["processes_left"] = sum(r["processes_left"] for r in runs if r)
         # a robot the world lost mid-run (say its link dropped) makes every later tick cheaper: the figures
         # above mean something only with the whole swarm alive to the end
-        out["alive_at_end"] = [f"{r['alive']}/{r['robots']}" for r in (zen, lock, rt)]
+        out["alive_at_end"] = [f"{r['alive']}/{r['robots']}" if r else "failed" for r in runs]
     return out
 
 
 def format_bench(b: dict) -> str:
+    """The bench as a table; a measure whose run failed reads "failed"."""
+    def val(*keys: str, fmt=lambda *v: " / ".join(map(str, v))) -> str:
+        got = [b.get(k) for k in keys]
+        return "failed" if any(v is None for v in got) else fmt(*got)
+
     rows = [
-        ("turn (31 robots): Zenoh lockstep / in-process wall time", f"{b['turn_zenoh_over_inproc']:.2f}x",
-         f"{b['turn_zenoh_wall_s']:.1f} s vs {b['turn_inproc_wall_s']:.1f} s; identical poses: "
-         f"{b['turn_identical_final_poses']}", "<= 3x"),
-        ("large (201 processes) lockstep real-time factor", f"{b['large_lockstep_realtime_factor']:.2f}x",
-         "simulated / wall seconds", ">= 5x"),
+        ("turn (31 robots): Zenoh lockstep / in-process wall time", val("turn_zenoh_over_inproc", fmt="{:.2f}x".format),
+         val("turn_zenoh_wall_s", "turn_inproc_wall_s", "turn_identical_final_poses",
+             fmt=lambda z, i, same: f"{z:.1f} s vs {i:.1f} s; identical poses: {same}"), "<= 3x"),
+        ("large (201 processes) lockstep real-time factor",
+         val("large_lockstep_realtime_factor", fmt="{:.2f}x".format), "simulated / wall seconds", ">= 5x"),
         ("  CPU per tick: each robot process / the world",
-         f"{b.get('large_lockstep_robot_cpu_ms_per_tick', '-')} / "
-         f"{b.get('large_lockstep_world_cpu_ms_per_tick', '-')} ms",
-         f"that CPU alone allows at most {b.get('large_lockstep_cpu_bound_realtime_factor', '-')}x real time "
-         f"on {os.cpu_count()} cores", ""),
+         val("large_lockstep_robot_cpu_ms_per_tick", "large_lockstep_world_cpu_ms_per_tick",
+             fmt=lambda r, w: f"{r} / {w} ms"),
+         val("large_lockstep_cpu_bound_realtime_factor",
+             fmt=lambda f: f"that CPU alone allows at most {f}x real time on {os.cpu_count()} cores"), ""),
         ("realtime 10 Hz, 201 processes: commands that miss their tick",
-         f"{100 * b['realtime_late_command_fraction']:.2f} %", "", "<= 1 %"),
+         val("realtime_late_command_fraction", fmt=lambda f: f"{100 * f:.2f} %"), "", "<= 1 %"),
         ("realtime 10 Hz: sense-to-command latency p50 / p99",
-         f"{b['realtime_latency_p50_ms']:.1f} / {b['realtime_latency_p99_ms']:.1f} ms", "", "p99 <= 20 ms"),
-        ("robot process memory (PSS), median / max", f"{b['robot_pss_mib_median']} / {b['robot_pss_mib_max']} MiB",
-         f"{b['robot_pss_samples']} processes sampled", "<= 25 MiB"),
-        ("launch to all 201 robots alive", f"{b['large_robots_up_s']:.1f} s", "", "<= 30 s"),
+         val("realtime_latency_p50_ms", "realtime_latency_p99_ms", fmt=lambda a, c: f"{a:.1f} / {c:.1f} ms"),
+         "", "p99 <= 20 ms"),
+        ("robot process memory (PSS), median / max",
+         val("robot_pss_mib_median", "robot_pss_mib_max", fmt=lambda m, x: f"{m} / {x} MiB"),
+         val("robot_pss_samples", fmt="{} processes sampled".format), "<= 25 MiB"),
+        ("launch to all 201 robots alive", val("large_robots_up_s", fmt="{:.1f} s".format), "", "<= 30 s"),
         ("robots alive at the end: turn / large lockstep / realtime", " / ".join(b.get("alive_at_end", [])),
          "", "all"),
         ("processes left after the runs", str(b["processes_left"]), "", "0"),
@@ -146,6 +169,8 @@ def format_bench(b: dict) -> str:
     w = max(len(r[0]) for r in rows)
     lines = [f"{'measure':<{w}}  {'value':>18}  {'target':>12}  notes"]
     lines += [f"{a:<{w}}  {v:>18}  {t:>12}  {n}" for a, v, n, t in rows]
+    for stage, why in b.get("failed", {}).items():
+        lines.append(f"FAILED: {stage}: {why}")
     return "\n".join(lines)
 
 

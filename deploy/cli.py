@@ -180,7 +180,7 @@ def cmd_bench(args) -> int:
         return 0
     b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log)
     print(json.dumps(b) if args.json else format_bench(b))
-    return 0
+    return 1 if b.get("failed") else 0
 
 
 def cmd_kill(args) -> int:

@@ -18,3 +18,32 @@ def test_a_busy_world_bounds_the_tick_alone():
     got = cpu_per_tick({"first": (0.0, 0.0, 0.0, 10), "last": (10.0, 0.1, 5.0, 10)}, 0.1, 2)
     assert got["world_cpu_ms_per_tick"] == 50.0 and got["cpu_bound_realtime_factor"] == 2.0
     assert cpu_per_tick({"first": (3.0, 0.0, 0.0, 10), "last": (3.0, 0.0, 0.0, 10)}, 0.1, 2) == {}
+
+
+def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
+    """The 201-robot lockstep run fails (its launch is stubbed: the stages around it are under test): the
+    bench still reports the turn and realtime runs, marks the lockstep rows failed and says why."""
+    from deploy import bench
+
+    def fake_launch(scenario, mode, duration, runs_dir, on_started=None):
+        if (scenario, mode) == ("large", "lockstep"):
+            raise RuntimeError("bench run of large (lockstep) produced no summary (exit code 3)")
+        common = {"processes_left": 0, "alive": 31 if scenario == "turn" else 201,
+                  "robots": 31 if scenario == "turn" else 201, "wall_time_s": 4.0}
+        if scenario == "turn":
+            return {**common, "final_poses": ref["final_poses"]}
+        return {**common, "late_command_fraction": 0.25, "latency_p50_ms": 30.0, "latency_p99_ms": 90.0}
+
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=1.0)
+    monkeypatch.setattr(bench, "_launch", fake_launch)
+    b = bench.bench_transport(turn_s=1.0, large_s=1.0, realtime_s=1.0, log=lambda m: None)
+    assert b["turn_identical_final_poses"] and b["realtime_latency_p99_ms"] == 90.0
+    assert "large_lockstep_realtime_factor" not in b and "exit code 3" in b["failed"]["large lockstep"]
+    assert b["alive_at_end"] == ["31/31", "failed", "201/201"] and b["processes_left"] == 0
+    text = bench.format_bench(b)
+    assert "real-time factor" in text and "FAILED: large lockstep" in text
+    assert " failed " in [ln for ln in text.splitlines() if "real-time factor" in ln][0]
+    assert "25.00 %" in text and "30.0 / 90.0 ms" in text
