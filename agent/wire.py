@@ -91,7 +91,11 @@ class BroadcastBatch:
         return len(self.sender_id)
 
     def take(self, index: np.ndarray) -> BroadcastBatch:
-        return BroadcastBatch(**{n: getattr(self, n)[index] for n in BROADCAST_FIELDS})
+        # filled in directly: the frozen dataclass's __init__ sets its fields one object.__setattr__ at a time,
+        # and the world takes one batch per robot per tick
+        new = object.__new__(BroadcastBatch)
+        new.__dict__.update({n: v[index] for n, v in self.__dict__.items()})
+        return new
 
 
 @dataclass(frozen=True)

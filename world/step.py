@@ -144,8 +144,9 @@ def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
         if ch.ranger_noise_m:
             rng_m = np.clip(rng_m + rng.normal(0.0, ch.ranger_noise_m, rng_m.shape), 0.0, cfg.ranger_max_m)
     out = {}
+    everyone_heard = np.array_equal(heard, vis)  # the usual tick: no loss, everybody has broadcast
     for row, i in enumerate(live):
-        seen = np.flatnonzero(vis[i])
+        seen = vis[i].nonzero()[0]
         out[int(i)] = Observation(
             tick=state.tick,
             time_s=state.time_s,
@@ -153,7 +154,7 @@ def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
             seen_id=seen,
             seen_range_m=np.maximum(sensed_dist[i, seen], 0.0),
             seen_bearing_rad=sensed_bearing[i, seen],
-            inbox=batch.take(np.flatnonzero(heard[i])),
+            inbox=batch.take(seen if everyone_heard else heard[i].nonzero()[0]),
             rangers_m=rng_m[row],
         )
     return out
