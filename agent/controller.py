@@ -73,9 +73,9 @@ class Memory:
     side_role: int = NO_ROLE  # a claimed leader's old part, to return to if it steps down
     avoid_side: int = 0  # +1 / -1: the side S2 goes round on; kept a while after leaving S2
     avoid_side_ticks: int = 0
-    # the last broadcast heard from each member, and the tick it was heard: a member seen but not
-    # heard this tick (a lost message) is taken at its word of a moment ago instead of dropping out
-    heard: tuple[tuple[int, BroadcastBatch], ...] = ()  # (tick, inbox) of the last ticks, newest first
+    # the inboxes of the last broadcast_memory_ticks ticks, (tick, inbox) newest first: a member seen but
+    # not heard this tick (a lost message) is taken at its word of a moment ago instead of dropping out
+    heard: tuple[tuple[int, BroadcastBatch], ...] = ()
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
     slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
 
