@@ -170,8 +170,10 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
             raise
         finally:
             signal.signal(signal.SIGTERM, old_term)
-    if progress and todo and tty:
-        sys.stderr.write("\n")
+    if progress and todo:
+        el = time.perf_counter() - t0
+        sys.stderr.write(f"{chr(10) if tty else ''}vform stats: {len(todo)} runs in {el:.0f} s ({el / 60:.1f} min) "
+                         f"on {workers} workers\n")
     return done
 
 

@@ -33,6 +33,7 @@ def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
     assert {json.loads(x)["code"] for x in lines} == {code_fingerprint()}  # which code measured them
     assert "| obstacles | 7 | 30 | default |" in (tmp_path / "t.md").read_text()
     assert "2/2 done" in out.stderr and "obstacles|-|default|none|1 " in out.stderr  # a log line per run
+    assert "vform stats: 2 runs in " in out.stderr  # and how long the sweep took
     assert "\r" not in out.stderr
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert "2 already in" in again.stderr and "0 to do" in again.stderr
