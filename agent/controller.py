@@ -78,7 +78,6 @@ class Memory:
     heard: tuple[tuple[int, BroadcastBatch], ...] = ()
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
     slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
-    yield_ticks: int = 0  # leader: ticks it has yielded to members since its way was last clear
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -521,19 +520,15 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     centres = np.abs(np.asarray(p.ranger_centers_rad))
     rangers = np.where(centres < 0.5 * math.pi, obs.rangers_m, p.ranger_max_m)
     state, speed = S3_FORM, p.leader_speed_mps
-    yield_ticks = 0  # the way is clear
     if fsm_input(rangers, 1, p.safe_distance_m) == I2_TOO_CLOSE:
-        yield_ticks = mem.yield_ticks
         v, omega, more, k_s = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
         sharp = p.leader_yields and abs(k_s * p.ranger_step_rad) > p.yield_turn_rad
-        patient = yield_ticks * p.dt_s < p.yield_patience_s
-        members = _readings_of(obs, obs.seen_range_m, obs.seen_bearing_rad, p) if sharp and patient else None
+        members = _readings_of(obs, obs.seen_range_m, obs.seen_bearing_rad, p) if sharp else None
         if members is not None and fsm_input(np.where(members, p.ranger_max_m, rangers), 1,
                                              p.safe_distance_m) != I2_TOO_CLOSE:
-            # yielding: only members in the way, and going round them is a sharp turn off the route:
+            # "yielding": only members in the way, and going round them is a sharp turn off the route:
             # hold the route and slow for those in front instead (the members avoid the leader on their
             # own). Turning from every follower that came near, the leader wound about in `large`'s crowd
-            yield_ticks += 1
             ahead = members & (centres <= p.yield_turn_rad)
             if ahead.any():
                 gap = (float(rangers[ahead].min()) - p.touch_distance_m) / (p.safe_distance_m - p.touch_distance_m)
@@ -541,7 +536,6 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
         else:
             state = S2_AVOID
             upd.update(more)
-    upd["yield_ticks"] = yield_ticks
     if state == S3_FORM:
         v, omega = _steer(err, speed, p)
     v, omega = _clip(v, omega, p)

@@ -110,10 +110,6 @@ class ControllerParams:
     # turning from every follower that came near, `large`'s leader wound about in its crowd and stalled)
     leader_yields: bool = True
     yield_turn_rad: float = math.radians(45.0)
-    # ... but for this long in a row at most; then it goes round them until its way is clear. Members ahead
-    # of it that cannot see it (it is in their blind zone) drift on at half speed, waiting for it, and a
-    # leader that only slowed for them crawled behind them for good (`large`, R = 50 and 70)
-    yield_patience_s: float = 10.0
     succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
     ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
     heading_gain_per_s: float = 1.0  # leader / catch-up steering gain

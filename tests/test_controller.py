@@ -332,22 +332,3 @@ def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_re
     assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
     assert decide(ahead(1, True), leader, yielding)[:2] == decide(ahead(1, True), leader, swerving)[:2]
     assert decide(ahead(0, False), leader, yielding)[1].state == S2_AVOID
-
-
-def test_the_leader_yields_for_yield_patience_s_at_most_then_goes_round():
-    """The member stays 3 m dead ahead (say it drifts on, waiting for a leader in its blind zone): the leader
-    slows for it for 10 s (100 ticks), then goes round it as round an obstacle; once its way is clear it
-    yields again for the next member."""
-    rangers = np.full(P.ranger_count, P.ranger_max_m)
-    rangers[P.ranger_count // 2] = 3.0
-    blocked = frame(NORTH, [(4, 3.0, 0.0)], [member(4)], rangers_m=rangers)
-    mem = initial_memory(0, True, 0)
-    states = []
-    for tick in range(round(P.yield_patience_s / P.dt_s) + 5):
-        _, bc, mem = decide(replace(blocked, tick=tick), mem, P)
-        states.append(bc.state)
-    n = round(P.yield_patience_s / P.dt_s)
-    assert states[:n] == [S3_FORM] * n and set(states[n:]) == {S2_AVOID}
-    _, bc, mem = decide(frame(NORTH, [], [], tick=200), mem, P)  # clear
-    assert bc.state == S3_FORM and mem.yield_ticks == 0
-    assert decide(replace(blocked, tick=201), mem, P)[1].state == S3_FORM  # patient again
