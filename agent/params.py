@@ -24,7 +24,7 @@ VARIANTS = {
     # a robot takes the part of the side of the leader's track it is on, from the relayed leader vector,
     # instead of copying its nearest neighbour's: arms as even as the start (paper Section 5.2)
     "balanced": {"role_rule": "track"},
-    # the default up to session 7: the leader goes round members in its way as round obstacles,
+    # the old default (until b728540): the leader goes round members in its way as round obstacles,
     # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
     "swerving": {"leader_yields": False},
 }

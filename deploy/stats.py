@@ -3,6 +3,7 @@ beside the paper's Table 1 with 95 % intervals."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import math
@@ -11,6 +12,7 @@ import signal
 import statistics
 import sys
 import time
+import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context, parent_process
@@ -74,13 +76,28 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
     return out
 
 
+def _meaning(path: Path) -> bytes:
+    """A source file as what it does: Python as its syntax tree without docstrings, TOML as its data,
+    so that comments, docstrings and layout do not change the fingerprint."""
+    text = path.read_text()
+    if path.suffix == ".toml":
+        return json.dumps(tomllib.loads(text), sort_keys=True).encode()
+    tree = ast.parse(text)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree).encode()
+
+
 def code_fingerprint() -> str:
     """A short hash of what decides a run's outcome: the controller, the world and the scenario files.
     Stored with every result, so a resumed sweep can tell runs measured with other code."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
     for f in sorted([*root.glob("agent/*.py"), *root.glob("world/*.py"), *root.glob("world/scenarios/*.toml")]):
-        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + _meaning(f) + b"\0")
     return h.hexdigest()[:12]
 
 

@@ -122,3 +122,17 @@ def test_table_only_runs_nothing_and_runs_from_other_code_are_flagged(vform, env
     results.write_text(json.dumps({**rec, "code": code_fingerprint()}) + "\n")
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
     assert "other code" not in out.stderr
+
+
+def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
+    from deploy.stats import _meaning
+
+    a, b, c = tmp_path / "a.py", tmp_path / "b.py", tmp_path / "c.py"
+    a.write_text('def f(x):\n    """Doubles."""\n    return 2 * x  # why\n')
+    b.write_text('def f(x):\n\n    # no docstring now\n    return 2*x\n')
+    c.write_text('def f(x):\n    return 3 * x\n')
+    assert _meaning(a) == _meaning(b) != _meaning(c)
+    t1, t2 = tmp_path / "s1.toml", tmp_path / "s2.toml"
+    t1.write_text('[scenario]\nrobots = 7  # seven\n')
+    t2.write_text('# a comment\n[scenario]\nrobots = 7\n')
+    assert _meaning(t1) == _meaning(t2)
