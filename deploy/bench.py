@@ -138,7 +138,7 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
 
 def format_bench(b: dict) -> str:
     """The bench as a table; a measure whose run failed reads "failed"."""
-    def val(*keys: str, fmt=lambda *v: " / ".join(map(str, v))) -> str:
+    def val(*keys: str, fmt) -> str:
         got = [b.get(k) for k in keys]
         return "failed" if any(v is None for v in got) else fmt(*got)
 
