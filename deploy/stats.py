@@ -19,6 +19,7 @@ from multiprocessing import get_context, parent_process
 from pathlib import Path
 
 from deploy.launcher import die_with_parent
+from deploy.summary import format_out_of_slot
 
 # Paper, Table 1 (and Section 4 for the single runs): (robots, R) -> (success %, mean s, runs)
 PAPER = {
@@ -67,7 +68,8 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
     faults = tuple(parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader))
     summary, _ = run_inproc(s, seed, faults=faults)
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
-            "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot", "start_apart")
+            "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot",
+            "out_of_slot", "start_apart")
     out = {k: summary[k] for k in keep}
     reform = [d["time_to_reform_s"] for d in summary.get("disturbances", []) if d["kind"] == "died"]
     out.update(variant=variant, condition=cond.label, key=job_key(scenario, radius, variant, seed, cond),
@@ -225,17 +227,34 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             # (unknown for results files written before runs recorded it)
             "split_starts": sum(1 for r in rs if r["start_apart"]) if known_starts else None,
             "split_starts_ok": sum(1 for r in ok if r["start_apart"]) if known_starts else None,
+            # the failed runs' followers out of slot at their end, summed by reason (unknown for results
+            # files written before runs recorded it)
+            "failed_out_of_slot": _summed([r.get("out_of_slot") for r in rs if r not in ok]),
             "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
             "paper_runs": paper[2] if paper else None,
         })
     return rows
 
 
+def _summed(counts: list[dict | None]) -> dict | None:
+    if not counts or any(c is None for c in counts):
+        return None
+    return {k: sum(c.get(k, 0) for c in counts) for k in counts[0]}
+
+
+def _why_failed(row: dict) -> str:
+    if row["successes"] == row["runs"]:
+        return "-"
+    if row["failed_out_of_slot"] is None:
+        return "?"  # some of its runs came from before results recorded it
+    return format_out_of_slot(row["failed_out_of_slot"]) or "all in slot"
+
+
 def markdown(rows: list[dict]) -> str:
     head = ("| scenario | robots | R (m) | variant | faults | runs | success (95 % CI) | mean / median formed (s) "
             "| re-form after a kill (s) | contacts / run | \\|left − right\\| / run | split starts (of them ok) "
-            "| paper: success, mean (runs) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+            "| failed runs: out of slot at the end | paper: success, mean (runs) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         t = "-" if r["mean_formed_s"] is None else f"{r['mean_formed_s']:.1f} / {r['median_formed_s']:.1f}"
@@ -247,6 +266,6 @@ def markdown(rows: list[dict]) -> str:
                      f"{r['runs']} | "
                      f"{r['successes']}/{r['runs']} = {100 * r['success_rate']:.0f} % "
                      f"({100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %) | {t} | {rf} | {r['mean_contacts']:.2f} | "
-                     f"{r['mean_abs_left_minus_right']:.2f} | {split} | "
+                     f"{r['mean_abs_left_minus_right']:.2f} | {split} | {_why_failed(r)} | "
                      f"{paper} |")
     return "\n".join(lines)

@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+from world.metrics import OUT_OF_SLOT_REASONS
+
+
+def format_out_of_slot(counts: dict | None) -> str:
+    """'4 ahead of the leader, 22 sharing a target' (reasons with none left out); '' for none or unknown."""
+    return ", ".join(f"{counts[k]} {text}" for k, text in OUT_OF_SLOT_REASONS.items() if counts and counts.get(k))
+
 
 def format_summary(s: dict) -> str:
     def t(x):
@@ -14,6 +21,8 @@ def format_summary(s: dict) -> str:
         f"  formed at      {t(s['formed_at_s'])} (first formed {t(s['first_formed_at_s'])}, "
         f"disturbances over {t(s['settled_at_s'])})",
         f"  in slot        {s['in_slot']}/{s['alive'] - 1} followers; left {s['left']}, right {s['right']}",
+        *([f"  out of slot    {format_out_of_slot(s.get('out_of_slot'))}"] if format_out_of_slot(s.get("out_of_slot"))
+          else []),
         f"  contacts       {s['contacts']}  min separation {s['min_separation_m']} m",
         f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",

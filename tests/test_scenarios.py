@@ -160,6 +160,7 @@ def test_sim_cli_json_is_one_object_with_the_summary_keys(vform, env):
         assert key in obj
     assert obj["mode"] == "inproc" and obj["seed"] == 2 and obj["sim_time_s"] == pytest.approx(5.0)
     assert len(obj["final_poses"]) == 7 and len(obj["final_poses"][0]) == 4
+    assert sum(obj["out_of_slot"].values()) == obj["alive"] - 1 - obj["in_slot"] > 0  # 5 s in: not formed yet
 
 
 def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):

@@ -136,3 +136,24 @@ def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
     t1.write_text('[scenario]\nrobots = 7  # seven\n')
     t2.write_text('# a comment\n[scenario]\nrobots = 7\n')
     assert _meaning(t1) == _meaning(t2)
+
+
+def test_the_table_sums_why_the_failed_runs_failed():
+    """Two failed runs' out-of-slot reasons are summed (the run that formed is left out); a row with a run
+    from before results recorded them says it does not know."""
+    from deploy.stats import job_key, markdown, table
+
+    jobs = [("large", 50.0, "default", seed) for seed in (0, 1, 2)]
+    row = {"scenario": "large", "sensing_radius_m": 50.0, "variant": "default", "robots": 201, "contacts": 0,
+           "left": 100, "right": 100, "start_apart": 0, "formed_at_s": None}
+    why = {"ahead_of_leader": 4, "cut_off": 0, "shared_target": 12, "on_the_way": 11}
+    done = {job_key(*jobs[0]): {**row, "success": False, "out_of_slot": why},
+            job_key(*jobs[1]): {**row, "success": False, "out_of_slot": {**why, "ahead_of_leader": 0}},
+            job_key(*jobs[2]): {**row, "success": True, "formed_at_s": 1500.0,
+                                "out_of_slot": dict.fromkeys(why, 0)}}
+    (r,) = table(jobs, done)
+    assert r["failed_out_of_slot"] == {"ahead_of_leader": 4, "cut_off": 0, "shared_target": 24, "on_the_way": 22}
+    assert "| 4 ahead of the leader, 24 sharing a target, 22 on the way |" in markdown([r])
+    del done[job_key(*jobs[1])]["out_of_slot"]
+    (r,) = table(jobs, done)
+    assert r["failed_out_of_slot"] is None and "| ? |" in markdown([r])

@@ -87,8 +87,9 @@ def formation_errors(pose: np.ndarray, targets: np.ndarray, roles: np.ndarray, l
     return e_l, e_phi, e_alpha
 
 
-def sample(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: float,
-           tol: Tolerances = Tolerances()) -> FormationSample:
+def _slot_conditions(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: float,
+                     tol: Tolerances) -> tuple[np.ndarray, ...]:
+    """(live followers' indices, then per robot: in its slot, its chain reaches the leader, e_l, e_phi)."""
     followers = alive.copy()
     followers[leader] = False
     e_l, e_phi, e_alpha = formation_errors(pose, targets, roles, leader, l_d, phi_d)
@@ -102,7 +103,12 @@ def sample(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: 
             & chain
             & ((roles == LEFT) | (roles == RIGHT))
         )
-    f = np.flatnonzero(followers)
+    return np.flatnonzero(followers), each, chain, e_l, e_phi
+
+
+def sample(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: float,
+           tol: Tolerances = Tolerances()) -> FormationSample:
+    f, each, _, e_l, e_phi = _slot_conditions(pose, alive, states, roles, targets, leader, l_d, phi_d, tol)
     el = np.abs(e_l[f]) / l_d
     ep = np.abs(e_phi[f])
     return FormationSample(
@@ -114,6 +120,28 @@ def sample(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: 
         left=int(np.sum(roles[f] == LEFT)),
         right=int(np.sum(roles[f] == RIGHT)),
     )
+
+
+# why a live follower is out of its slot, first that applies (a failed run's summary counts them)
+OUT_OF_SLOT_REASONS = {
+    "ahead_of_leader": "ahead of the leader",  # where the leader is in its blind zone
+    "cut_off": "not linked to the leader",  # no target, or a chain of targets that does not reach it
+    "shared_target": "sharing a target",  # two followers of one member: one slot for both
+    "on_the_way": "on the way",  # linked, alone behind its target, not yet in its slot
+}
+
+
+def out_of_slot_reasons(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: float,
+                        tol: Tolerances = Tolerances()) -> dict[str, int]:
+    """How many live followers are out of slot, by reason (keys of OUT_OF_SLOT_REASONS)."""
+    f, each, chain, _, _ = _slot_conditions(pose, alive, states, roles, targets, leader, l_d, phi_d, tol)
+    out = f[~each[f]]
+    lx, ly, lh = pose[leader]
+    ahead = (pose[out, 0] - lx) * math.cos(lh) + (pose[out, 1] - ly) * math.sin(lh) > 0
+    followed = targets[f][(targets[f] >= 0) & (targets[f] < len(pose))]
+    shared = (targets[out] >= 0) & (np.bincount(followed, minlength=len(pose))[np.clip(targets[out], 0, None)] > 1)
+    reasons = np.select([ahead, ~chain[out], shared], ["ahead_of_leader", "cut_off", "shared_target"], "on_the_way")
+    return {k: int(np.sum(reasons == k)) for k in OUT_OF_SLOT_REASONS}
 
 
 @dataclass

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.wire import LEADER, LEFT, RIGHT
-from world.metrics import FormationSample, FormationTracker, reachable_within, sample
+from world.metrics import FormationSample, FormationTracker, out_of_slot_reasons, reachable_within, sample
 from world.scenario import Scenario
 from world.step import BroadcastTable, WorldState
 
@@ -114,6 +114,10 @@ class RunMonitor:
         s = self.scenario
         self.final_table(table)
         roles = np.where(table.has & state.alive, table.batch.role, 0)
+        lead = current_leader(state, table)
+        out_of_slot = out_of_slot_reasons(
+            state.pose, state.alive, np.where(table.has, table.batch.state, 0), self.final_roles, self.final_targets,
+            lead, s.params.desired_distance_m, s.params.desired_bearing_rad(LEFT))
         return {
             "scenario": s.name,
             "seed": self.seed,
@@ -135,9 +139,10 @@ class RunMonitor:
             "left": int(np.sum(roles == LEFT)),
             "right": int(np.sum(roles == RIGHT)),
             "alive": int(state.alive.sum()),
-            "leader": current_leader(state, table),
+            "leader": lead,
             "leaders": len(_say_they_lead(state, table)),
             "in_slot": self.last.in_slot if self.last else 0,
+            "out_of_slot": out_of_slot,  # live followers out of slot at the end, by reason (OUT_OF_SLOT_REASONS)
             "leader_travel_m": round(self.leader_travel_m, 2),
             "start_apart": self.start_apart,
             "events": [list(e) for e in self.events],
