@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from world.scenario import ScenarioError, builtin_names, describe, load_scenario
@@ -32,6 +33,16 @@ def _variant_name(name: str) -> str:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return name
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
+    return value
 
 
 def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> None:
@@ -64,11 +75,14 @@ def cmd_sim(args) -> int:
         from viz.record import InprocRecorder
 
         recorder = InprocRecorder(s, args.seed, args.record)
+    hooks = [recorder.on_tick] if recorder else []
+    if args.trace is not None:
+        hooks.append(_tracer(args.trace, s.params.dt_s, bar))
     try:
         summary, monitor = run_inproc(
             s, args.seed, args.duration,
             progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
-            on_tick=recorder.on_tick if recorder else None,
+            on_tick=(lambda *a: [h(*a) for h in hooks]) if hooks else None,
         )
     finally:
         bar.close()
@@ -80,6 +94,26 @@ def cmd_sim(args) -> int:
         plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles, targets=monitor.final_targets)
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 0
+
+
+def _tracer(every_s: float, dt_s: float, bar):
+    """An on_tick hook writing, every every_s simulated seconds, who is in slot and why the others are not."""
+    from agent.wire import S1_SEARCH, S2_AVOID
+    from deploy.summary import format_out_of_slot
+
+    every = max(1, round(every_s / dt_s))
+
+    def trace(state, table, v, w, monitor) -> None:
+        if state.tick % every:
+            return
+        smp = monitor.last
+        states = table.batch.state[table.has & state.alive]
+        out = format_out_of_slot(monitor.out_of_slot(state, table))
+        bar.note(f"t {state.time_s:7.1f} s  in slot {smp.in_slot}/{smp.followers}"
+                 f"{'; out: ' + out if out else ''}; S1 {int((states == S1_SEARCH).sum())}, "
+                 f"S2 {int((states == S2_AVOID).sum())}")
+
+    return trace
 
 
 def cmd_run(args) -> int:
@@ -248,6 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
+    p.add_argument("--trace", type=_positive_seconds, metavar="S",
+                   help="every S simulated seconds, write to stderr who is in slot and why the others are not")
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
 

@@ -163,6 +163,19 @@ def test_sim_cli_json_is_one_object_with_the_summary_keys(vform, env):
     assert sum(obj["out_of_slot"].values()) == obj["alive"] - 1 - obj["in_slot"] > 0  # 5 s in: not formed yet
 
 
+def test_sim_trace_says_who_is_in_slot_every_so_often_and_keeps_stdout_clean(vform, env):
+    out = subprocess.run([*vform, "sim", "obstacles", "--seed", "2", "--duration", "10", "--trace", "5", "--json"],
+                         capture_output=True, text=True, env=env, timeout=120, check=True)
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("t ")]
+    assert [ln.split()[1] for ln in lines] == ["0.0", "5.0", "10.0"], out.stderr
+    assert all("in slot" in ln and "/6" in ln and "S2" in ln for ln in lines)
+    assert "out:" in lines[0]  # nobody is in slot at power-on
+    json.loads(out.stdout)
+    bad = subprocess.run([*vform, "sim", "obstacles", "--trace", "-1"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert bad.returncode != 0 and "--trace" in bad.stderr
+
+
 def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):
     out = subprocess.run([*vform, "sim", "nope"], capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 2 and "nope" in out.stderr

@@ -103,6 +103,14 @@ class RunMonitor:
         self.final_roles = np.where(table.has, table.batch.role, 0)
         self.final_targets = np.where(table.has, table.batch.target_id, -1)
 
+    def out_of_slot(self, state: WorldState, table: BroadcastTable) -> dict[str, int]:
+        """The live followers out of slot now, by reason (metrics.OUT_OF_SLOT_REASONS)."""
+        p = self.scenario.params
+        return out_of_slot_reasons(
+            state.pose, state.alive, np.where(table.has, table.batch.state, 0),
+            np.where(table.has, table.batch.role, 0), np.where(table.has, table.batch.target_id, -1),
+            current_leader(state, table), p.desired_distance_m, p.desired_bearing_rad(LEFT))
+
     def event(self, time_s: float, kind: str, text: str) -> None:
         self.events.append((round(time_s, 3), kind, text))
         if kind in ("died", "rejoined", "leader"):
@@ -115,9 +123,6 @@ class RunMonitor:
         self.final_table(table)
         roles = np.where(table.has & state.alive, table.batch.role, 0)
         lead = current_leader(state, table)
-        out_of_slot = out_of_slot_reasons(
-            state.pose, state.alive, np.where(table.has, table.batch.state, 0), self.final_roles, self.final_targets,
-            lead, s.params.desired_distance_m, s.params.desired_bearing_rad(LEFT))
         return {
             "scenario": s.name,
             "seed": self.seed,
@@ -142,7 +147,7 @@ class RunMonitor:
             "leader": lead,
             "leaders": len(_say_they_lead(state, table)),
             "in_slot": self.last.in_slot if self.last else 0,
-            "out_of_slot": out_of_slot,  # live followers out of slot at the end, by reason (OUT_OF_SLOT_REASONS)
+            "out_of_slot": self.out_of_slot(state, table),  # live followers out of slot at the end, by reason
             "leader_travel_m": round(self.leader_travel_m, 2),
             "start_apart": self.start_apart,
             "events": [list(e) for e in self.events],

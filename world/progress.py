@@ -25,6 +25,12 @@ class Progress:
                          f"wall {now - self.t0:6.1f} s {extra}\x1b[K")
         sys.stderr.flush()
 
+    def note(self, text: str) -> None:
+        """A line of its own on stderr, above the progress line (whether or not stderr is a terminal)."""
+        sys.stderr.write(("\r\x1b[K" if self.enabled else "") + text + "\n")
+        sys.stderr.flush()
+        self._last = 0.0  # redraw the bar at the next update
+
     def close(self) -> None:
         if self.enabled:
             sys.stderr.write("\n")
