@@ -503,6 +503,19 @@ def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
             float(nb.range_m[k]) * math.sin(a) + float(nb.leader_dy_m[k]))
 
 
+def _yielded_to(obs: Observation, p: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
+    """(range, bearing) of the members a yielding leader waits for: all it sees, or with yield_to
+    "seeing" only those whose field of view takes the leader in (their broadcast heading says so).
+    One that cannot see it will not move aside: waited for, a few robots drifting ahead of the
+    leader in `large` held it to their half speed and never joined."""
+    if p.yield_to == "all":
+        return obs.seen_range_m, obs.seen_bearing_rad
+    nb = join_seen_and_heard(obs)
+    leader_from_them = wrap_angle(nb.bearing_rad + obs.heading_rad + math.pi - nb.heading_rad)
+    sees = np.abs(leader_from_them) <= 0.5 * p.fov_rad
+    return nb.range_m[sees], nb.bearing_rad[sees]
+
+
 def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """DESIGN 3.9: drive the route (legs by own odometry), avoid like everyone else."""
     odometry = mem.odometry_m + mem.last_v_mps * p.dt_s
@@ -523,7 +536,7 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     if fsm_input(rangers, 1, p.safe_distance_m) == I2_TOO_CLOSE:
         v, omega, more, k_s = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
         sharp = p.leader_yields and abs(k_s * p.ranger_step_rad) > p.yield_turn_rad
-        members = _readings_of(obs, obs.seen_range_m, obs.seen_bearing_rad, p) if sharp else None
+        members = _readings_of(obs, *_yielded_to(obs, p), p) if sharp else None
         if members is not None and fsm_input(np.where(members, p.ranger_max_m, rangers), 1,
                                              p.safe_distance_m) != I2_TOO_CLOSE:
             # "yielding": only members in the way, and going round them is a sharp turn off the route:

@@ -27,6 +27,9 @@ VARIANTS = {
     # the old default (until b728540): the leader goes round members in its way as round obstacles,
     # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
     "swerving": {"leader_yields": False},
+    # the yielding leader waits only for members that can see it, and goes round those that cannot
+    # (they will not move aside: in their blind zone it is nobody's to avoid)
+    "passing": {"yield_to": "seeing"},
 }
 
 
@@ -110,6 +113,7 @@ class ControllerParams:
     # turning from every follower that came near, `large`'s leader wound about in its crowd and stalled)
     leader_yields: bool = True
     yield_turn_rad: float = math.radians(45.0)
+    yield_to: str = "all"  # the members it yields to: "all", or "seeing" (only those that can see it)
     succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
     ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
     heading_gain_per_s: float = 1.0  # leader / catch-up steering gain
@@ -155,6 +159,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
     if p.role_rule not in ("copy", "track"):
         problems.append(f"role_rule must be 'copy' or 'track' (got {p.role_rule!r})")
+    if p.yield_to not in ("all", "seeing"):
+        problems.append(f"yield_to must be 'all' or 'seeing' (got {p.yield_to!r})")
     if p.law not in LAWS:
         problems.append(f"law must be one of {LAWS} (got {p.law!r})")
     if p.ranger_count < 3 or p.ranger_count % 2 == 0:

@@ -332,3 +332,24 @@ def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_re
     assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
     assert decide(ahead(1, True), leader, yielding)[:2] == decide(ahead(1, True), leader, swerving)[:2]
     assert decide(ahead(0, False), leader, yielding)[1].state == S2_AVOID
+
+
+def test_a_passing_leader_waits_only_for_members_that_can_see_it():
+    """Member 4, 3 m dead ahead, faces north as the leader does: the leader is in its blind zone and the
+    "passing" leader goes round it. Turned 50 deg left, the leader is 130 deg off its heading: still blind
+    (the field of view is +-125 deg). Turned 60 deg, it is at 120 deg, in view, and the leader yields as
+    by default; facing west too."""
+    leader, passing = initial_memory(0, True, 0), replace(P, yield_to="seeing")
+    rangers = np.full(P.ranger_count, P.ranger_max_m)
+    rangers[P.ranger_count // 2] = 3.0
+
+    def facing(heading_rad: float):
+        return decide(frame(NORTH, [(4, 3.0, 0.0)], [member(4, heading=heading_rad)], rangers_m=rangers), leader,
+                      passing)
+
+    assert facing(NORTH)[1].state == S2_AVOID and facing(NORTH)[0].omega_radps != 0.0
+    assert facing(NORTH + math.radians(50.0))[1].state == S2_AVOID
+    assert facing(NORTH + math.radians(60.0))[1].state == S3_FORM
+    cmd, bc, _ = facing(math.pi)
+    assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
+    assert cmd == decide(frame(NORTH, [(4, 3.0, 0.0)], [member(4, heading=math.pi)], rangers_m=rangers), leader, P)[0]
