@@ -14,6 +14,7 @@ def format_summary(s: dict) -> str:
     def t(x):
         return "-" if x is None else f"{x:.1f} s"
 
+    out = format_out_of_slot(s.get("out_of_slot"))
     lines = [
         f"scenario {s['scenario']}  seed {s['seed']}  robots {s['robots']}  mode {s['mode']}  "
         f"R {s['sensing_radius_m']:g} m  variant {s.get('variant', 'default')}",
@@ -21,8 +22,7 @@ def format_summary(s: dict) -> str:
         f"  formed at      {t(s['formed_at_s'])} (first formed {t(s['first_formed_at_s'])}, "
         f"disturbances over {t(s['settled_at_s'])})",
         f"  in slot        {s['in_slot']}/{s['alive'] - 1} followers; left {s['left']}, right {s['right']}",
-        *([f"  out of slot    {format_out_of_slot(s.get('out_of_slot'))}"] if format_out_of_slot(s.get("out_of_slot"))
-          else []),
+        *([f"  out of slot    {out}"] if out else []),
         f"  contacts       {s['contacts']}  min separation {s['min_separation_m']} m",
         f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",

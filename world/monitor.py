@@ -122,7 +122,6 @@ class RunMonitor:
         s = self.scenario
         self.final_table(table)
         roles = np.where(table.has & state.alive, table.batch.role, 0)
-        lead = current_leader(state, table)
         return {
             "scenario": s.name,
             "seed": self.seed,
@@ -144,7 +143,7 @@ class RunMonitor:
             "left": int(np.sum(roles == LEFT)),
             "right": int(np.sum(roles == RIGHT)),
             "alive": int(state.alive.sum()),
-            "leader": lead,
+            "leader": current_leader(state, table),
             "leaders": len(_say_they_lead(state, table)),
             "in_slot": self.last.in_slot if self.last else 0,
             "out_of_slot": self.out_of_slot(state, table),  # live followers out of slot at the end, by reason
