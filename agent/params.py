@@ -30,6 +30,10 @@ VARIANTS = {
     # the yielding leader waits only for members that can see it, and goes round those that cannot
     # (they will not move aside: in their blind zone it is nobody's to avoid)
     "passing": {"yield_to": "seeing"},
+    # a robot catching up with a swarm out of sight reckons the leader going on along its heading for as
+    # long as it takes, not for 60 s, and drives at v_max: a group cut off 300 m behind `large`'s
+    # leader otherwise closed on a frozen point at 1.6 m/s and never came back (docs/algorithm.md)
+    "chasing": {"catchup_predict_s": math.inf, "catchup_speed_factor": 2.0},
 }
 
 
