@@ -99,6 +99,22 @@ def test_the_leader_vector_is_dead_reckoned_out_of_sight():
     assert math.isclose(new.leader_dy_m, 20.0 + P.leader_speed_mps * P.dt_s, abs_tol=1e-9)
 
 
+def test_a_chasing_robot_reckons_the_leader_on_for_good_and_drives_at_v_max():
+    """Stale for 100 s: by default the reckoned leader stopped 40 s ago (it may have turned), and the
+    robot catches up at 1.6 m/s; with the variant chasing it is still moving on, and the robot drives
+    at v_max. Facing north, the leader 300 m north: the catch-up heads straight for it."""
+    from agent.params import variant_overrides
+
+    chasing = replace(P, **variant_overrides("chasing"))
+    mem = _evolve(initial_memory(5, False, 0), {
+        "role": LEFT, "leader_dx_m": 0.0, "leader_dy_m": 300.0, "last_leader_heading_rad": NORTH,
+        "last_v_mps": 0.0, "stale_ticks": 1000})
+    cmd, _, new = decide(frame(NORTH, [], []), mem, P)
+    assert new.leader_dy_m == 300.0 and cmd.v_mps == pytest.approx(1.6)
+    cmd, _, new = decide(frame(NORTH, [], []), mem, chasing)
+    assert math.isclose(new.leader_dy_m, 300.0 + P.leader_speed_mps * P.dt_s) and cmd.v_mps == P.v_max_mps
+
+
 def test_the_leaders_broadcast_puts_the_leader_at_zero():
     _, bc, _ = decide(frame(NORTH, [], []), initial_memory(0, True, 0), P)
     assert bc.role == LEADER and (bc.leader_dx_m, bc.leader_dy_m) == (0.0, 0.0) and bc.leader_age_ticks == 0
