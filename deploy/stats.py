@@ -212,6 +212,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         times = [r["formed_at_s"] for r in ok if r["formed_at_s"] is not None]
         lo, hi = wilson(len(ok), len(rs))
         known_starts = all(r.get("start_apart") is not None for r in rs)
+        known = [r["out_of_slot"] for r in rs if r not in ok and r.get("out_of_slot") is not None]
         paper = PAPER.get((scen, radius))
         rows.append({
             "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond.label,
@@ -227,27 +228,29 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             # (unknown for results files written before runs recorded it)
             "split_starts": sum(1 for r in rs if r["start_apart"]) if known_starts else None,
             "split_starts_ok": sum(1 for r in ok if r["start_apart"]) if known_starts else None,
-            # the failed runs' followers out of slot at their end, summed by reason (unknown for results
-            # files written before runs recorded it)
-            "failed_out_of_slot": _summed([r.get("out_of_slot") for r in rs if r not in ok]),
+            # the failed runs' followers out of slot at their end, summed by reason, over the failed runs that
+            # recorded it (runs written before results kept it did not)
+            "failed_out_of_slot": _summed(known), "failed_out_of_slot_runs": len(known),
+            "failed_runs": len(rs) - len(ok),
             "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
             "paper_runs": paper[2] if paper else None,
         })
     return rows
 
 
-def _summed(counts: list[dict | None]) -> dict | None:
-    if not counts or any(c is None for c in counts):
-        return None
-    return {k: sum(c.get(k, 0) for c in counts) for k in counts[0]}
+def _summed(counts: list[dict]) -> dict | None:
+    return {k: sum(c.get(k, 0) for c in counts) for k in counts[0]} if counts else None
 
 
 def _why_failed(row: dict) -> str:
-    if row["successes"] == row["runs"]:
+    if not row["failed_runs"]:
         return "-"
-    if row["failed_out_of_slot"] is None:
-        return "?"  # some of its runs came from before results recorded it
-    return format_out_of_slot(row["failed_out_of_slot"]) or "all in slot"
+    if not row["failed_out_of_slot_runs"]:
+        return "?"  # its runs came from before results recorded it
+    text = format_out_of_slot(row["failed_out_of_slot"]) or "all in slot"
+    if row["failed_out_of_slot_runs"] < row["failed_runs"]:
+        text += f" ({row['failed_out_of_slot_runs']} of {row['failed_runs']} failed runs)"
+    return text
 
 
 def markdown(rows: list[dict]) -> str:

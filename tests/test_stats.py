@@ -139,8 +139,8 @@ def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
 
 
 def test_the_table_sums_why_the_failed_runs_failed():
-    """Two failed runs' out-of-slot reasons are summed (the run that formed is left out); a row with a run
-    from before results recorded them says it does not know."""
+    """Two failed runs' out-of-slot reasons are summed (the run that formed is left out). Runs from
+    before results recorded them are left out, and the table says so."""
     from deploy.stats import job_key, markdown, table
 
     jobs = [("large", 50.0, "default", seed) for seed in (0, 1, 2)]
@@ -155,5 +155,8 @@ def test_the_table_sums_why_the_failed_runs_failed():
     assert r["failed_out_of_slot"] == {"ahead_of_leader": 4, "cut_off": 0, "shared_target": 24, "on_the_way": 22}
     assert "| 4 ahead of the leader, 24 sharing a target, 22 on the way |" in markdown([r])
     del done[job_key(*jobs[1])]["out_of_slot"]
+    (r,) = table(jobs, done)
+    assert "| 4 ahead of the leader, 12 sharing a target, 11 on the way (1 of 2 failed runs) |" in markdown([r])
+    del done[job_key(*jobs[0])]["out_of_slot"]
     (r,) = table(jobs, done)
     assert r["failed_out_of_slot"] is None and "| ? |" in markdown([r])
