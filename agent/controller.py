@@ -539,7 +539,7 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
         members = _readings_of(obs, *_yielded_to(obs, p), p) if sharp else None
         if members is not None and fsm_input(np.where(members, p.ranger_max_m, rangers), 1,
                                              p.safe_distance_m) != I2_TOO_CLOSE:
-            # "yielding": only members in the way, and going round them is a sharp turn off the route:
+            # yielding: only members in the way, and going round them is a sharp turn off the route:
             # hold the route and slow for those in front instead (the members avoid the leader on their
             # own). Turning from every follower that came near, the leader wound about in `large`'s crowd
             ahead = members & (centres <= p.yield_turn_rad)

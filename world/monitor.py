@@ -20,6 +20,12 @@ def _say_they_lead(state: WorldState, table: BroadcastTable) -> np.ndarray:
     return np.flatnonzero(state.alive & table.has & (table.batch.role == LEADER))
 
 
+def heard_fields(table: BroadcastTable) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(state, role, target) per robot from its last broadcast; 0, 0 and -1 for one never heard."""
+    return (np.where(table.has, table.batch.state, 0), np.where(table.has, table.batch.role, 0),
+            np.where(table.has, table.batch.target_id, -1))
+
+
 def current_leader(state: WorldState, table: BroadcastTable) -> int:
     """The live robot that says it leads, lowest id first (after a succession there may briefly be two);
     the scenario's leader until anyone has spoken."""
@@ -64,10 +70,7 @@ class RunMonitor:
         if self._prev_leader_xy is not None:
             self.leader_travel_m += float(np.hypot(*(xy - self._prev_leader_xy)))
         self._prev_leader_xy = xy.copy()
-        states = np.where(table.has, table.batch.state, 0)
-        roles = np.where(table.has, table.batch.role, 0)
-        targets = np.where(table.has, table.batch.target_id, -1)
-        smp = sample(state.pose, state.alive, states, roles, targets, lead, s.params.desired_distance_m,
+        smp = sample(state.pose, state.alive, *heard_fields(table), lead, s.params.desired_distance_m,
                      s.params.desired_bearing_rad(LEFT))
         self.last = smp
         if state.tick % self.history_every_ticks == 0:
@@ -100,16 +103,13 @@ class RunMonitor:
         return state.time_s >= s.time_limit_s
 
     def final_table(self, table: BroadcastTable) -> None:
-        self.final_roles = np.where(table.has, table.batch.role, 0)
-        self.final_targets = np.where(table.has, table.batch.target_id, -1)
+        _, self.final_roles, self.final_targets = heard_fields(table)
 
     def out_of_slot(self, state: WorldState, table: BroadcastTable) -> dict[str, int]:
         """The live followers out of slot now, by reason (metrics.OUT_OF_SLOT_REASONS)."""
         p = self.scenario.params
-        return out_of_slot_reasons(
-            state.pose, state.alive, np.where(table.has, table.batch.state, 0),
-            np.where(table.has, table.batch.role, 0), np.where(table.has, table.batch.target_id, -1),
-            current_leader(state, table), p.desired_distance_m, p.desired_bearing_rad(LEFT))
+        return out_of_slot_reasons(state.pose, state.alive, *heard_fields(table), current_leader(state, table),
+                                   p.desired_distance_m, p.desired_bearing_rad(LEFT))
 
     def event(self, time_s: float, kind: str, text: str) -> None:
         self.events.append((round(time_s, 3), kind, text))

@@ -19,7 +19,7 @@ from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
 from agent.wire import pack, pack_observation
 from world.inbox import Inbox
-from world.monitor import RunMonitor, current_leader
+from world.monitor import RunMonitor, current_leader, heard_fields
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
@@ -49,13 +49,12 @@ def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
 def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_events: list) -> dict:
     """The world/state message: ground truth of one tick, for loggers and tools."""
     smp = monitor.last
+    states, roles, targets = heard_fields(table)
     return {
         "tick": state.tick, "time_s": state.time_s,
         "pose": state.pose.ravel().tolist(), "alive": state.alive.tolist(),
         "v_mps": np.asarray(v).tolist(), "omega_radps": np.asarray(w).tolist(),
-        "state": np.where(table.has, table.batch.state, 0).tolist(),
-        "role": np.where(table.has, table.batch.role, 0).tolist(),
-        "target": np.where(table.has, table.batch.target_id, -1).tolist(),
+        "state": states.tolist(), "role": roles.tolist(), "target": targets.tolist(),
         "contacts": state.contacts, "leader": current_leader(state, table),
         "in_slot": smp.in_slot, "followers": smp.followers,
         "max_abs_el_frac": smp.max_abs_el_frac, "max_abs_ephi_rad": smp.max_abs_ephi_rad,
