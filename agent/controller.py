@@ -503,20 +503,22 @@ def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
             float(nb.range_m[k]) * math.sin(a) + float(nb.leader_dy_m[k]))
 
 
-def _yielded_to(obs: Observation, p: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
+def _yielded_to(obs: Observation, inbox: BroadcastBatch, p: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
     """(range, bearing) of the members a yielding leader waits for: all it sees, or with yield_to
-    "seeing" only those whose field of view takes the leader in (their broadcast heading says so).
+    "seeing" only those whose field of view takes the leader in (their broadcast heading, or the one
+    remembered from a moment ago, says so).
     One that cannot see it will not move aside: waited for, a few robots drifting ahead of the
     leader in `large` held it to their half speed and never joined."""
     if p.yield_to == "all":
         return obs.seen_range_m, obs.seen_bearing_rad
-    nb = join_seen_and_heard(obs)
+    nb = join_seen_and_heard(obs, inbox)
     leader_from_them = wrap_angle(nb.bearing_rad + obs.heading_rad + math.pi - nb.heading_rad)
     sees = np.abs(leader_from_them) <= 0.5 * p.fov_rad
     return nb.range_m[sees], nb.bearing_rad[sees]
 
 
-def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
+def _lead(obs: Observation, mem: Memory, inbox: BroadcastBatch, p: ControllerParams
+          ) -> tuple[Command, Broadcast, Memory]:
     """DESIGN 3.9: drive the route (legs by own odometry), avoid like everyone else."""
     odometry = mem.odometry_m + mem.last_v_mps * p.dt_s
     route_h = mem.route_heading_rad if math.isfinite(mem.route_heading_rad) else p.route_heading_rad
@@ -536,7 +538,7 @@ def _lead(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, 
     if fsm_input(rangers, 1, p.safe_distance_m) == I2_TOO_CLOSE:
         v, omega, more, k_s = _avoid(replace(obs, rangers_m=rangers), mem, err, p.leader_speed_mps, p)
         sharp = p.leader_yields and abs(k_s * p.ranger_step_rad) > p.yield_turn_rad
-        members = _readings_of(obs, *_yielded_to(obs, p), p) if sharp else None
+        members = _readings_of(obs, *_yielded_to(obs, inbox, p), p) if sharp else None
         if members is not None and fsm_input(np.where(members, p.ranger_max_m, rangers), 1,
                                              p.safe_distance_m) != I2_TOO_CLOSE:
             # yielding: only members in the way, and going round them is a sharp turn off the route:
@@ -569,7 +571,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False,
                                 "leader_silent_ticks": 0, "route_heading_rad": NAN})
         else:
-            return _lead(obs, mem, p)
+            return _lead(obs, mem, inbox, p)
     lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks)
     informed = lage >= 0
     stale_ticks = 0 if informed else mem.stale_ticks + 1
@@ -610,7 +612,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         mem = _evolve(mem, {"is_leader": True, "side_role": role, "role": LEADER, "heir": False,
                             "route_heading_rad": ref, "leg_index": len(p.route), "odometry_m": 0.0,
                             "leader_silent_ticks": 0, "target_id": NO_TARGET})
-        return _lead(obs, mem, p)
+        return _lead(obs, mem, inbox, p)
 
     inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
     mem = _evolve(mem, {

@@ -369,3 +369,18 @@ def test_a_passing_leader_waits_only_for_members_that_can_see_it():
     cmd, bc, _ = facing(math.pi)
     assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
     assert cmd == decide(frame(NORTH, [(4, 3.0, 0.0)], [member(4, heading=math.pi)], rangers_m=rangers), leader, P)[0]
+
+
+def test_a_passing_leader_goes_by_the_remembered_broadcast_of_a_member_not_heard_this_tick():
+    """Member 4, 3 m dead ahead and facing west (it sees the leader), is heard at tick 0 and only seen
+    at tick 1 (its broadcast lost): the leader still yields to it, on what it said at tick 0."""
+    passing = replace(P, yield_to="seeing")
+    rangers = np.full(P.ranger_count, P.ranger_max_m)
+    rangers[P.ranger_count // 2] = 3.0
+    heard = frame(NORTH, [(4, 3.0, 0.0)], [member(4, heading=math.pi)], rangers_m=rangers, tick=0)
+    cmd, bc, mem = decide(heard, initial_memory(0, True, 0), passing)
+    assert bc.state == S3_FORM
+    lost = frame(NORTH, [(4, 3.0, 0.0)], [], rangers_m=rangers, tick=1)
+    cmd, bc, _ = decide(lost, mem, passing)
+    assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
+    assert decide(lost, initial_memory(0, True, 0), passing)[1].state == S2_AVOID  # nothing remembered: go round
