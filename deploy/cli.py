@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
+from world.progress import positive_seconds
 from world.scenario import ScenarioError, builtin_names, describe, load_scenario
 
 
@@ -35,14 +35,9 @@ def _variant_name(name: str) -> str:
     return name
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
-    return value
+def _trace_option(p) -> None:
+    p.add_argument("--trace", type=positive_seconds, metavar="S",
+                   help="every S simulated seconds, write to stderr who is in slot and why the others are not")
 
 
 def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> None:
@@ -63,6 +58,7 @@ def cmd_scenarios(args) -> int:
 def cmd_sim(args) -> int:
     from deploy.summary import format_summary
     from world.engine import run_inproc
+    from world.monitor import tracer
     from world.progress import Progress
 
     s = _scenario(args)
@@ -77,7 +73,7 @@ def cmd_sim(args) -> int:
         recorder = InprocRecorder(s, args.seed, args.record)
     hooks = [recorder.on_tick] if recorder else []
     if args.trace is not None:
-        hooks.append(_tracer(args.trace, s.params.dt_s, bar))
+        hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
     try:
         summary, monitor = run_inproc(
             s, args.seed, args.duration,
@@ -96,26 +92,6 @@ def cmd_sim(args) -> int:
     return 0
 
 
-def _tracer(every_s: float, dt_s: float, bar):
-    """An on_tick hook writing, every every_s simulated seconds, who is in slot and why the others are not."""
-    from agent.wire import S1_SEARCH, S2_AVOID
-    from deploy.summary import format_out_of_slot
-
-    every = max(1, round(every_s / dt_s))
-
-    def trace(state, table, v, w, monitor) -> None:
-        if state.tick % every:
-            return
-        smp = monitor.last
-        states = table.batch.state[table.has & state.alive]
-        out = format_out_of_slot(monitor.out_of_slot(state, table))
-        bar.note(f"t {state.time_s:7.1f} s  in slot {smp.in_slot}/{smp.followers}"
-                 f"{'; out: ' + out if out else ''}; S1 {int((states == S1_SEARCH).sum())}, "
-                 f"S2 {int((states == S2_AVOID).sum())}")
-
-    return trace
-
-
 def cmd_run(args) -> int:
     from deploy.launcher import launch
     from deploy.summary import format_summary
@@ -130,7 +106,8 @@ def cmd_run(args) -> int:
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
-                                             "--variant", args.variant])
+                                             "--variant", args.variant,
+                                             *(("--trace", str(args.trace)) if args.trace else ())])
     if summary is None:
         print("vform: the run produced no summary", file=sys.stderr)
         return code or 3
@@ -282,8 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
-    p.add_argument("--trace", type=_positive_seconds, metavar="S",
-                   help="every S simulated seconds, write to stderr who is in slot and why the others are not")
+    _trace_option(p)
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
 
@@ -308,6 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
                    help="start robot ID again at sim time T (killing it first if it runs)")
+    _trace_option(p)
     p.add_argument("--keep-going", action="store_true",
                    help="run on past the formation to --duration or the time limit (to kill robots with vform kill)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")

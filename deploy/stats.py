@@ -19,7 +19,7 @@ from multiprocessing import get_context, parent_process
 from pathlib import Path
 
 from deploy.launcher import die_with_parent
-from deploy.summary import format_out_of_slot
+from world.metrics import format_out_of_slot
 
 # Paper, Table 1 (and Section 4 for the single runs): (robots, R) -> (success %, mean s, runs)
 PAPER = {

@@ -2,12 +2,7 @@
 
 from __future__ import annotations
 
-from world.metrics import OUT_OF_SLOT_REASONS
-
-
-def format_out_of_slot(counts: dict | None) -> str:
-    """'4 ahead of the leader, 22 sharing a target' (reasons with none left out); '' for none or unknown."""
-    return ", ".join(f"{counts[k]} {text}" for k, text in OUT_OF_SLOT_REASONS.items() if counts and counts.get(k))
+from world.metrics import format_out_of_slot
 
 
 def format_summary(s: dict) -> str:

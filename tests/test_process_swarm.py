@@ -16,6 +16,7 @@ from agent.transport import client_config
 from deploy.launcher import free_port
 from tests.procs import pids_with, wait_until
 from world.engine import run_inproc
+from world.monitor import tracer
 from world.scenario import load_scenario
 
 
@@ -41,12 +42,16 @@ def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
     assert not pids_with(run_id)
 
 
-def test_a_variant_reaches_the_robot_processes(vform, env, tmp_path):
+def test_a_variant_reaches_the_robot_processes_and_the_trace_is_the_in_process_one(vform, env, tmp_path):
     out, _ = _run(vform, env, tmp_path, "obstacles", "--seed", "3", "--duration", "20", "--no-record",
-                  "--variant", "paper")
+                  "--variant", "paper", "--trace", "10")
     assert out.returncode == 0, out.stderr
     zen = json.loads(out.stdout)
-    ref, _ = run_inproc(load_scenario("obstacles").with_variant("paper"), 3, duration_s=20.0)
+    lines = []
+    ref, _ = run_inproc(load_scenario("obstacles").with_variant("paper"), 3, duration_s=20.0,
+                        on_tick=tracer(10.0, 0.1, lines.append))
+    assert [ln.split()[1] for ln in lines] == ["0.0", "10.0", "20.0"]
+    assert [ln for ln in out.stderr.splitlines() if ln.startswith("t ")] == lines, out.stderr
     default, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0)
     assert zen["variant"] == "paper" and zen["final_poses"] == ref["final_poses"]
     assert ref["final_poses"] != default["final_poses"]

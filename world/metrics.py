@@ -131,6 +131,11 @@ OUT_OF_SLOT_REASONS = {
 }
 
 
+def format_out_of_slot(counts: dict | None) -> str:
+    """'4 ahead of the leader, 22 sharing a target' (reasons with none left out); '' for none or unknown."""
+    return ", ".join(f"{counts[k]} {text}" for k, text in OUT_OF_SLOT_REASONS.items() if counts and counts.get(k))
+
+
 def out_of_slot_reasons(pose, alive, states, roles, targets, leader: int, l_d: float, phi_d: float,
                         tol: Tolerances = Tolerances()) -> dict[str, int]:
     """How many live followers are out of slot, by reason (keys of OUT_OF_SLOT_REASONS)."""

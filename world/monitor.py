@@ -10,8 +10,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.wire import LEADER, LEFT, RIGHT
-from world.metrics import FormationSample, FormationTracker, out_of_slot_reasons, reachable_within, sample
+from agent.wire import LEADER, LEFT, RIGHT, S1_SEARCH, S2_AVOID
+from world.metrics import (
+    FormationSample,
+    FormationTracker,
+    format_out_of_slot,
+    out_of_slot_reasons,
+    reachable_within,
+    sample,
+)
 from world.scenario import Scenario
 from world.step import BroadcastTable, WorldState
 
@@ -153,3 +160,21 @@ class RunMonitor:
             "disturbances": self.disturbances,
             "final_poses": [[i, float(p[0]), float(p[1]), float(p[2])] for i, p in enumerate(state.pose)],
         }
+
+
+def tracer(every_s: float, dt_s: float, write):
+    """An on_tick hook (state, table, v, w, monitor) that writes, every every_s simulated seconds, who is
+    in slot, why the others are not, and how many search (S1) and avoid (S2)."""
+    every = max(1, round(every_s / dt_s))
+
+    def trace(state: WorldState, table: BroadcastTable, v, w, monitor: RunMonitor) -> None:
+        if state.tick % every:
+            return
+        smp = monitor.last
+        states = table.batch.state[table.has & state.alive]
+        out = format_out_of_slot(monitor.out_of_slot(state, table))
+        write(f"t {state.time_s:7.1f} s  in slot {smp.in_slot}/{smp.followers}"
+              f"{'; out: ' + out if out else ''}; S1 {int((states == S1_SEARCH).sum())}, "
+              f"S2 {int((states == S2_AVOID).sum())}")
+
+    return trace

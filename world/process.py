@@ -19,7 +19,8 @@ from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
 from agent.wire import pack, pack_observation
 from world.inbox import Inbox
-from world.monitor import RunMonitor, current_leader, heard_fields
+from world.monitor import RunMonitor, current_leader, heard_fields, tracer
+from world.progress import Progress, positive_seconds
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
@@ -166,7 +167,7 @@ class World:
             self.wake.clear()
         return missing
 
-    def run(self, duration_s: float | None, progress=None) -> dict:
+    def run(self, duration_s: float | None, progress=None, on_tick=None) -> dict:
         s, cfg = self.s, self.cfg
         state = initial_state(s, self.seed)
         table = BroadcastTable(self.n)
@@ -208,6 +209,8 @@ class World:
             table.keep(cfg.channel.broadcast_delay_ticks)
             steps += len(frames)
             done = monitor.observe(state, table)
+            if on_tick is not None:
+                on_tick(state, table, v, w, monitor)
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
             self.state_pub.put(pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events])))
@@ -286,6 +289,8 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
                     help="do not stop at the final formation (for fault experiments): run to the limit or duration")
     ap.add_argument("--status-out", help="rewrite this file with the current tick and sim time every tick")
     ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
+    ap.add_argument("--trace", type=positive_seconds, metavar="S",
+                    help="every S simulated seconds, write to stderr who is in slot and why the others are not")
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -321,8 +326,6 @@ def _main(argv: list[str] | None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    from world.progress import Progress
-
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
@@ -340,7 +343,8 @@ def _main(argv: list[str] | None) -> int:
         if world.stop.is_set():
             return EXIT_INTERRUPTED
         summary = world.run(args.duration, lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/"
-                                                                             f"{m.last.followers}"))
+                                                                             f"{m.last.followers}"),
+                            on_tick=tracer(args.trace, s.params.dt_s, bar.note) if args.trace else None)
         summary["robots_up_s"] = round(robots_up_s, 3)
     finally:
         bar.close()

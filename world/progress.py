@@ -1,9 +1,22 @@
-"""One-line progress on stderr, only when it is a terminal."""
+"""One-line progress on stderr, only when it is a terminal; and the seconds option of a trace."""
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 import time
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
+    return value
 
 
 class Progress:
