@@ -50,8 +50,15 @@ def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> Non
 
 
 def cmd_scenarios(args) -> int:
-    for name in builtin_names():
-        print(describe(load_scenario(name)))
+    from world.scenario import builtin_text, controller_toml
+
+    if args.show:
+        sys.stdout.write(builtin_text(args.show))
+    elif args.params:
+        sys.stdout.write(controller_toml())
+    else:
+        for name in builtin_names():
+            print(describe(load_scenario(name)))
     return 0
 
 
@@ -247,7 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = _command(sub, "scenarios", "list the built-in scenarios")
+    p = _command(sub, "scenarios", "list the built-in scenarios (docs/scenarios.md: the file format)")
+    show = p.add_mutually_exclusive_group()
+    show.add_argument("--show", metavar="NAME", help="print a built-in scenario's TOML, to copy and edit")
+    show.add_argument("--params", action="store_true",
+                      help="print a [controller] section with every parameter a file may set, at its default")
     p.set_defaults(func=cmd_scenarios)
 
     p = _command(sub, "sim", "run a scenario in-process (no transport) and print a summary")

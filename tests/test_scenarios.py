@@ -2,8 +2,10 @@
 
 import json
 import math
+import re
 import subprocess
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ import pytest
 from agent.geometry import wrap_angle
 from agent.params import safety_coefficient
 from world.engine import run_inproc
-from world.scenario import ScenarioError, builtin_names, load_scenario, parse_scenario
+from world.scenario import ScenarioError, builtin_names, controller_toml, load_scenario, parse_scenario
 from world.shapes import Circle, Rect
 
 STRAIGHT = textwrap.dedent("""
@@ -189,3 +191,45 @@ def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):
     out = subprocess.run([*vform, "sim", "obstacles", "--variant", "bogus"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "bogus" in out.stderr and "briefed" in out.stderr
+
+
+def test_controller_section_takes_booleans_strings_and_inf_where_they_mean_something():
+    """Every variant can be written in a file: [controller] with the variant's parameters gives its params."""
+    head = "[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n[controller]\n"
+    s = parse_scenario(head + "mission_brief = true\nleader_yields = false\nrole_rule = 'track'\n"
+                       "catchup_predict_s = inf\ncatchup_speed_factor = 2.0\n", "my.toml")
+    p = s.params
+    assert p.mission_brief is True and p.leader_yields is False and p.role_rule == "track"
+    assert p.catchup_predict_s == math.inf and p.catchup_speed_factor == 2.0
+    assert p == parse_scenario(head, "my.toml").with_variant("briefed+swerving+balanced+chasing").params
+    for line, needle in (("mission_brief = 1", "controller.mission_brief: must be true or false"),
+                         ("catchup_speed_factor = inf", "controller.catchup_speed_factor: must be finite"),
+                         ("catchup_predict_s = -inf", "controller.catchup_predict_s"),
+                         ("ranger_count = true", "controller.ranger_count: must be an integer")):
+        with pytest.raises(ScenarioError, match=re.escape(needle)):
+            parse_scenario(head + line + "\n", "my.toml")
+
+
+def test_scenarios_params_prints_a_controller_section_that_reads_back_to_the_defaults(vform, env, tmp_path):
+    out = subprocess.run([*vform, "scenarios", "--params"], capture_output=True, text=True, env=env, timeout=60,
+                         check=True).stdout
+    head = "[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n"
+    assert parse_scenario(head + out, "p.toml").params == parse_scenario(head, "p.toml").params
+    chasing = parse_scenario(head, "p.toml").with_variant("chasing+briefed+paper").params
+    assert parse_scenario(head + controller_toml(chasing), "p.toml").params == chasing
+    shown = subprocess.run([*vform, "scenarios", "--show", "turn"], capture_output=True, text=True, env=env,
+                           timeout=60, check=True).stdout
+    (tmp_path / "t.toml").write_text(shown)
+    assert load_scenario(str(tmp_path / "t.toml")).params == load_scenario("turn").params
+    bad = subprocess.run([*vform, "scenarios", "--show", "nope"], capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "'nope'" in bad.stderr
+
+
+def test_docs_scenarios_names_every_key_a_file_may_hold():
+    import world.scenario as sc
+
+    text = (Path(__file__).parent.parent / "docs" / "scenarios.md").read_text()
+    keys = (sc._SECTIONS | sc._SCENARIO_KEYS | sc._LEADER_KEYS | sc._LEG_KEYS | sc._SPAWN_KEYS | sc._ARENA_KEYS
+            | sc._CIRCLE_KEYS | sc._RECT_KEYS | sc.CHANNEL_KEYS | sc._CONTROLLER_MAY_BE_INF | set(sc._CONTROLLER_DEG))
+    missing = sorted(k for k in keys if f"`{k}`" not in text and f"[{k}]" not in text and f"[[{k}]]" not in text)
+    assert not missing, f"docs/scenarios.md does not name {missing}"

@@ -114,6 +114,8 @@ _CIRCLE_KEYS = {"kind", "x_m", "y_m", "radius_m"}
 _RECT_KEYS = {"kind", "x_m", "y_m"}
 # controller keys in files: the dataclass fields, with angles in degrees
 _CONTROLLER_DEG = {"v_angle_deg": "v_angle_rad", "fov_deg": "fov_rad", "ranger_width_deg": "ranger_width_rad"}
+# durations where inf means "for good" (TOML writes it inf)
+_CONTROLLER_MAY_BE_INF = {"catchup_give_up_s", "catchup_predict_s"}
 _CONTROLLER_PLAIN = {f.name for f in fields(ControllerParams)} - set(_CONTROLLER_DEG.values()) - {
     "route", "route_heading_rad", "leader_speed_mps"}
 
@@ -231,6 +233,12 @@ def parse_scenario(text: str, source: str) -> Scenario:
             if not isinstance(v, str):
                 r.fail(f"controller.{k}", f"must be a string, got {v!r}")
             overrides[name] = v
+        elif isinstance(cur, bool):
+            if not isinstance(v, bool):
+                r.fail(f"controller.{k}", f"must be true or false, got {v!r}")
+            overrides[name] = v
+        elif k in _CONTROLLER_MAY_BE_INF and v == math.inf:
+            overrides[name] = v
         else:
             num = r.num(ctl, k, "controller", integer=isinstance(cur, int))
             overrides[name] = math.radians(num) if k in _CONTROLLER_DEG else num
@@ -283,8 +291,37 @@ def parse_scenario(text: str, source: str) -> Scenario:
     return scen
 
 
+def controller_toml(p: ControllerParams = ControllerParams()) -> str:
+    """A [controller] section setting every parameter a scenario file may set, to p's values (angles in
+    degrees): what `vform scenarios --params` prints, ready to paste into a file and edit."""
+    files = {v: k for k, v in _CONTROLLER_DEG.items()}
+    lines = ["[controller]"]
+    for f in fields(ControllerParams):
+        key = files.get(f.name, f.name)
+        if key not in _CONTROLLER_PLAIN and key not in _CONTROLLER_DEG:
+            continue
+        v = getattr(p, f.name)
+        if isinstance(v, bool):
+            text = "true" if v else "false"
+        elif isinstance(v, str):
+            text = f'"{v}"'
+        elif f.name in files:
+            text = repr(round(math.degrees(v), 9))
+        else:
+            text = "inf" if v == math.inf else repr(v)
+        lines.append(f"{key} = {text}")
+    return "\n".join(lines) + "\n"
+
+
 def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files("world.scenarios").iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    """The TOML of a built-in scenario."""
+    if name not in builtin_names():
+        raise ScenarioError(f"unknown scenario {name!r}: built-in ones are {', '.join(builtin_names())}")
+    return (resources.files("world.scenarios") / f"{name}.toml").read_text()
 
 
 def load_scenario(name_or_path: str) -> Scenario:
@@ -299,8 +336,7 @@ def load_scenario(name_or_path: str) -> Scenario:
     if name_or_path not in builtin_names():
         raise ScenarioError(f"unknown scenario {name_or_path!r}: built-in ones are {', '.join(builtin_names())}, "
                             "or give a path to a .toml file")
-    res = resources.files("world.scenarios") / f"{name_or_path}.toml"
-    return parse_scenario(res.read_text(), f"{name_or_path}.toml")
+    return parse_scenario(builtin_text(name_or_path), f"{name_or_path}.toml")
 
 
 def initial_poses(s: Scenario, seed: int) -> np.ndarray:
