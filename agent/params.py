@@ -153,6 +153,10 @@ def check_params(p: ControllerParams) -> list[str]:
     for name in ("safe_distance_m", "desired_distance_m", "v_max_mps", "omega_max_radps", "dt_s", "offset_d_m"):
         if not getattr(p, name) > 0:
             problems.append(f"{name} must be > 0 (got {getattr(p, name)})")
+    for f in fields(ControllerParams):  # distances, durations, speeds, gains, counts: none is negative
+        v = getattr(p, f.name)
+        if f.name != "route_heading_rad" and isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
+            problems.append(f"{f.name} must be >= 0 (got {v})")
     if not 0 < p.v_angle_rad < math.pi:
         problems.append("v_angle must lie in (0, 180) degrees")
     if not 0 < p.fov_rad <= 2 * math.pi:

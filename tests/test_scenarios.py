@@ -205,6 +205,7 @@ def test_controller_section_takes_booleans_strings_and_inf_where_they_mean_somet
     for line, needle in (("mission_brief = 1", "controller.mission_brief: must be true or false"),
                          ("catchup_speed_factor = inf", "controller.catchup_speed_factor: must be finite"),
                          ("catchup_predict_s = -inf", "controller.catchup_predict_s"),
+                         ("catchup_predict_s = -5.0", "catchup_predict_s must be >= 0 (got -5.0)"),
                          ("ranger_count = true", "controller.ranger_count: must be an integer")):
         with pytest.raises(ScenarioError, match=re.escape(needle)):
             parse_scenario(head + line + "\n", "my.toml")
