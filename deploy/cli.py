@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from world.progress import positive_seconds
+from world.progress import add_trace_option
 from world.scenario import ScenarioError, builtin_names, describe, load_scenario
 
 
@@ -33,11 +33,6 @@ def _variant_name(name: str) -> str:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return name
-
-
-def _trace_option(p) -> None:
-    p.add_argument("--trace", type=positive_seconds, metavar="S",
-                   help="every S simulated seconds, write to stderr who is in slot and why the others are not")
 
 
 def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> None:
@@ -270,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
-    _trace_option(p)
+    add_trace_option(p)
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
 
@@ -295,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
                    help="start robot ID again at sim time T (killing it first if it runs)")
-    _trace_option(p)
+    add_trace_option(p)
     p.add_argument("--keep-going", action="store_true",
                    help="run on past the formation to --duration or the time limit (to kill robots with vform kill)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")

@@ -117,6 +117,9 @@ def test_obstacle_layout_is_the_designed_one():
             assert gap >= 2 * s.params.safe_distance_m - 0.1
 
 
+MINIMAL = "[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n"  # the least a file needs
+
+
 @pytest.mark.parametrize("text,needle", [
     ("[scenario]\nname='x'\nrobots=3\nspeed=1\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n",
      "scenario.speed: unknown key"),
@@ -195,7 +198,7 @@ def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):
 
 def test_controller_section_takes_booleans_strings_and_inf_where_they_mean_something():
     """Every variant can be written in a file: [controller] with the variant's parameters gives its params."""
-    head = "[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n[controller]\n"
+    head = MINIMAL + "[controller]\n"
     s = parse_scenario(head + "mission_brief = true\nleader_yields = false\nrole_rule = 'track'\n"
                        "catchup_predict_s = inf\ncatchup_speed_factor = 2.0\n", "my.toml")
     p = s.params
@@ -214,7 +217,7 @@ def test_controller_section_takes_booleans_strings_and_inf_where_they_mean_somet
 def test_scenarios_params_prints_a_controller_section_that_reads_back_to_the_defaults(vform, env, tmp_path):
     out = subprocess.run([*vform, "scenarios", "--params"], capture_output=True, text=True, env=env, timeout=60,
                          check=True).stdout
-    head = "[scenario]\nname='x'\nrobots=3\n[leader]\n[spawn]\nx_m=[0,1]\ny_m=[0,1]\n"
+    head = MINIMAL
     assert parse_scenario(head + out, "p.toml").params == parse_scenario(head, "p.toml").params
     chasing = parse_scenario(head, "p.toml").with_variant("chasing+briefed+paper").params
     assert parse_scenario(head + controller_toml(chasing), "p.toml").params == chasing

@@ -20,7 +20,7 @@ from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
 from agent.wire import pack, pack_observation
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
-from world.progress import Progress, positive_seconds
+from world.progress import Progress, add_trace_option
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
@@ -289,8 +289,7 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
                     help="do not stop at the final formation (for fault experiments): run to the limit or duration")
     ap.add_argument("--status-out", help="rewrite this file with the current tick and sim time every tick")
     ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
-    ap.add_argument("--trace", type=positive_seconds, metavar="S",
-                    help="every S simulated seconds, write to stderr who is in slot and why the others are not")
+    add_trace_option(ap)
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     ap.add_argument("--quiet", action="store_true")
     return ap

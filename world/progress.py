@@ -1,4 +1,4 @@
-"""One-line progress on stderr, only when it is a terminal; and the seconds option of a trace."""
+"""One-line progress on stderr, only when it is a terminal; and the --trace option that writes above it."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 import time
 
 
-def positive_seconds(text: str) -> float:
+def _positive_seconds(text: str) -> float:
     """argparse type: a finite number of seconds > 0."""
     try:
         value = float(text)
@@ -17,6 +17,12 @@ def positive_seconds(text: str) -> float:
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
     return value
+
+
+def add_trace_option(parser: argparse.ArgumentParser) -> None:
+    """--trace S, as `vform sim`, `vform run` and the world process take it (world.monitor.tracer)."""
+    parser.add_argument("--trace", type=_positive_seconds, metavar="S",
+                        help="every S simulated seconds, write to stderr who is in slot and why the others are not")
 
 
 class Progress:
