@@ -380,13 +380,17 @@ def _evolve(mem: Memory, updates: dict) -> Memory:
 def _rendezvous(mem: Memory, ref: float, role: int, p: ControllerParams) -> tuple[float, float]:
     """(compass heading, speed) toward this robot's side of the leader with no target in sight:
     move with the leader (its speed along its heading) plus a pull toward the point l_d behind
-    it on this robot's side. A point behind is waited for at a slow forward speed rather than met
-    head-on: turned round, the robot would see the swarm as "behind" and have nobody to follow."""
+    it on this robot's side (or, with rendezvous "arm", toward its arm). A point behind is waited
+    for at a slow forward speed rather than met head-on: turned round, the robot would see the
+    swarm as "behind" and have nobody to follow."""
     if not math.isfinite(mem.leader_dx_m):
         return ref, p.catchup_speed_factor * p.leader_speed_mps
     phi = p.desired_bearing_rad(role) if role in (LEFT, RIGHT) else math.pi
-    gx = mem.leader_dx_m + p.desired_distance_m * math.cos(ref + phi)
-    gy = mem.leader_dy_m + p.desired_distance_m * math.sin(ref + phi)
+    ax, ay = math.cos(ref + phi), math.sin(ref + phi)  # along the arm, away from the leader
+    along_m = p.desired_distance_m
+    if p.rendezvous == "arm" and role in (LEFT, RIGHT):
+        along_m = max(along_m, -(mem.leader_dx_m * ax + mem.leader_dy_m * ay) - p.arm_inward_m)
+    gx, gy = mem.leader_dx_m + along_m * ax, mem.leader_dy_m + along_m * ay
     c, s = math.cos(ref), math.sin(ref)
     v_fwd = max(p.wait_speed_factor * p.leader_speed_mps, p.leader_speed_mps + p.catchup_gain_per_s * (gx * c + gy * s))
     v_lat = p.catchup_gain_per_s * (-gx * s + gy * c)

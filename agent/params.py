@@ -34,6 +34,10 @@ VARIANTS = {
     # long as it takes, not for 60 s, and drives at v_max: a group cut off 300 m behind `large`'s
     # leader otherwise closed on a frozen point at 1.6 m/s and never came back (docs/algorithm.md)
     "chasing": {"catchup_predict_s": math.inf, "catchup_speed_factor": 2.0},
+    # a robot with a part catching up heads for the nearest point of its arm (the ray from the leader at
+    # phi_d), not for the apex: a group cut off 200 m behind `large`'s leader drove up the hollow of the V,
+    # 130 m from either arm, and crowded in at the apex
+    "flanking": {"rendezvous": "arm"},
 }
 
 
@@ -111,6 +115,10 @@ class ControllerParams:
     catchup_gain_per_s: float = 0.1  # S1 catch-up: pull toward the dead-reckoned swarm, per metre away
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
+    # where a robot with a part catches up to: "apex" (its slot behind the leader) or "arm" (the point of its
+    # arm nearest it, arm_inward_m nearer the apex, so that on the arm's line it goes up it to the tail)
+    rendezvous: str = "apex"
+    arm_inward_m: float = 20.0
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
     # the leader turns at most yield_turn_rad off its route for members; rather than turn further it
     # holds the route and slows for the members within yield_turn_rad of its heading (not in the paper:
@@ -167,6 +175,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
     if p.role_rule not in ("copy", "track"):
         problems.append(f"role_rule must be 'copy' or 'track' (got {p.role_rule!r})")
+    if p.rendezvous not in ("apex", "arm"):
+        problems.append(f"rendezvous must be 'apex' or 'arm' (got {p.rendezvous!r})")
     if p.yield_to not in ("all", "seeing"):
         problems.append(f"yield_to must be 'all' or 'seeing' (got {p.yield_to!r})")
     if p.law not in LAWS:

@@ -115,6 +115,23 @@ def test_a_chasing_robot_reckons_the_leader_on_for_good_and_drives_at_v_max():
     assert math.isclose(new.leader_dy_m, 300.0 + P.leader_speed_mps * P.dt_s) and cmd.v_mps == P.v_max_mps
 
 
+def test_a_flanking_robot_catches_up_to_the_nearest_point_of_its_arm_not_to_the_apex():
+    """Left part, facing north, the leader 200 m north (reckoned still: stale 100 s). Its arm runs from
+    the leader at compass 90 + 130 = 220 deg, a = (-0.766, -0.643). By default the goal is the slot l_d
+    along it, (-4.60, 196.14) from me: v_fwd = 1 + 0.1 * 196.14, v_lat = 0.1 * 4.60, a turn of 1.28 deg
+    to the left. Flanking, the goal is the foot of my position on the arm, 200 * 0.643 = 128.56 m out,
+    20 m nearer the apex: 108.56 a + (0, 200) = (-83.16, 130.22); v_fwd = 14.02, v_lat = 8.32, 30.68 deg."""
+    from agent.params import variant_overrides
+
+    mem = _evolve(initial_memory(5, False, 0), {
+        "role": LEFT, "leader_dx_m": 0.0, "leader_dy_m": 200.0, "last_leader_heading_rad": NORTH,
+        "last_v_mps": 0.0, "stale_ticks": 1000})
+    for p, turn_deg in ((P, 1.28), (replace(P, **variant_overrides("flanking")), 30.68)):
+        cmd, _, _ = decide(frame(NORTH, [], []), mem, p)
+        assert cmd.v_mps == pytest.approx(1.6)
+        assert math.degrees(cmd.omega_radps / P.heading_gain_per_s) == pytest.approx(turn_deg, abs=0.01)
+
+
 def test_the_leaders_broadcast_puts_the_leader_at_zero():
     _, bc, _ = decide(frame(NORTH, [], []), initial_memory(0, True, 0), P)
     assert bc.role == LEADER and (bc.leader_dx_m, bc.leader_dy_m) == (0.0, 0.0) and bc.leader_age_ticks == 0
