@@ -116,7 +116,7 @@ class ControllerParams:
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     # where a robot with a part catches up to: "apex" (its slot behind the leader) or "arm" (the point of its
-    # arm nearest it, arm_inward_m nearer the apex, so that on the arm's line it goes up it to the tail)
+    # arm nearest it, arm_inward_m nearer the apex: on the arm's line it goes on toward the apex to the tail)
     rendezvous: str = "apex"
     arm_inward_m: float = 20.0
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
