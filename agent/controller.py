@@ -57,6 +57,7 @@ class Memory:
     search_omega_radps: float = 0.0
     search_ticks_left: int = 0
     search_leg: int = 0  # "spiral": the segment under way (0 the opening scan, odd a leg, even a turn)
+    search_heading_rad: float = NAN  # "drifting": the leg's compass direction in the frame moving with the swarm
     odometry_m: float = 0.0  # leader: distance travelled, drives the route
     route_heading_rad: float = NAN
     leg_index: int = 0
@@ -424,6 +425,8 @@ def _search(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, 
         return v, w, {"rendezvous_ticks": 0}
     if p.search == "spiral":
         return _spiral(mem, p)
+    if p.search == "drifting":
+        return _drifting_spiral(obs, mem, p)
     ticks_left = mem.search_ticks_left
     if ticks_left <= 0:
         u1, rng = _uniform(mem.rng_state)
@@ -475,6 +478,44 @@ def _spiral(mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
     ticks = max(1, round(hold_s / p.dt_s))
     return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w,
                   "search_ticks_left": ticks - 1, "search_leg": seg + 1}
+
+
+def _drifting_spiral(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[float, float, dict]:
+    """S1 with nothing to go on, told at deployment the swarm's first heading and speed: a scan, then
+    the square spiral of "spiral" (legs L, L, 2L, 2L, ... with quarter turns left) drawn in the frame
+    that moves with the swarm (along the route's first heading, or the last leader heading known, at
+    the leader's speed). A spiral on the ground sweeps the start area while the swarm drives off;
+    this one sweeps the swarm's surroundings wherever it has got to. Each leg is a straight line on
+    the ground at v_max: direction u in the moving frame, at the speed s there that |s u + v_l h| = v_max."""
+    seg = mem.search_leg
+    if seg == 0:  # the opening scan; its random part points the first leg
+        u, rng = _uniform(mem.rng_state)
+        v, w, hold_s = _scan(u, p)
+        return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w,
+                      "search_ticks_left": max(1, round(hold_s / p.dt_s)) - 1, "search_leg": 1}
+    rel = mem.search_heading_rad
+    upd: dict = {"search_ticks_left": mem.search_ticks_left - 1}
+    if mem.search_ticks_left <= 0:  # the next leg: straight on from the scan, then a quarter turn left each
+        rel = float(wrap_angle(obs.heading_rad if not math.isfinite(rel) else rel + 0.5 * math.pi))
+        length_m = p.search_spacing_m * ((seg + 1) // 2)
+        upd = {"search_heading_rad": rel, "search_leg": seg + 1,
+               "search_ticks_left": max(1, round(length_m / _drift_speeds(rel, mem, p)[0] / p.dt_s)) - 1}
+    elif not math.isfinite(rel):  # still scanning
+        return mem.search_v_mps, mem.search_omega_radps, upd
+    s, drift = _drift_speeds(rel, mem, p)
+    gx = s * math.cos(rel) + p.leader_speed_mps * math.cos(drift)
+    gy = s * math.sin(rel) + p.leader_speed_mps * math.sin(drift)
+    v, w = _steer(float(wrap_angle(math.atan2(gy, gx) - obs.heading_rad)), p.v_max_mps, p)
+    return v, w, upd
+
+
+def _drift_speeds(rel_rad: float, mem: Memory, p: ControllerParams) -> tuple[float, float]:
+    """(the speed along rel_rad in the frame moving with the swarm that makes the ground speed v_max,
+    the swarm's compass heading)."""
+    drift = mem.last_leader_heading_rad if math.isfinite(mem.last_leader_heading_rad) else p.route_heading_rad
+    a = rel_rad - drift
+    vl = p.leader_speed_mps
+    return -vl * math.cos(a) + math.sqrt(p.v_max_mps ** 2 - (vl * math.sin(a)) ** 2), drift
 
 
 def _leader_ahead(mem: Memory, ref: float, p: ControllerParams) -> bool:
@@ -635,7 +676,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         "slot_frame_rad": frame,
     })
     if (target is not None or informed) and mem.search_leg:  # found: a later search spirals from there
-        mem = _evolve(mem, {"search_leg": 0, "search_ticks_left": 0})
+        mem = _evolve(mem, {"search_leg": 0, "search_ticks_left": 0, "search_heading_rad": NAN})
     upd = {}
 
     if inp == I1_NOBODY:

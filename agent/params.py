@@ -9,7 +9,7 @@ from functools import cached_property
 from agent.wire import LEFT
 
 LAWS = ("solved", "paper")
-SEARCHES = ("scan_dash", "spiral", "paper")
+SEARCHES = ("scan_dash", "spiral", "drifting", "paper")
 
 # Named variants of the algorithm: parameter overrides on top of each scenario's own (docs/algorithm.md).
 VARIANTS = {
@@ -19,6 +19,9 @@ VARIANTS = {
     "paper": {"law": "paper", "search": "paper", "slot_frame": "target", "leader_yields": False},
     # a robot with nothing to go on sweeps a square spiral instead of dashing at random
     "spiral": {"search": "spiral"},
+    # ... or a square spiral drawn in the frame moving with the swarm, told at deployment the route's first
+    # heading and the leader's speed (not in the paper): it sweeps round the swarm wherever it has got to
+    "sweeping": {"search": "drifting"},
     # never-informed robots that find nobody scan, then head along the route's first heading (not in the paper)
     "briefed": {"mission_brief": True},
     # a robot takes the part of the side of the leader's track it is on, from the relayed leader vector,
@@ -97,7 +100,8 @@ class ControllerParams:
     leader_heading_max_age_ticks: int = 50
     broadcast_memory_ticks: int = 5  # a member seen but not heard is taken at its last word this long
     # S1 with nothing to go on: "scan_dash" (scans and random straight dashes), "spiral" (a scan, then
-    # a square spiral out from where the search began) or "paper" (Eq. 8 as printed)
+    # a square spiral out from where the search began), "drifting" (that spiral in the frame moving with
+    # the swarm, along the route's first heading at the leader's speed) or "paper" (Eq. 8 as printed)
     search: str = "scan_dash"
     # a never-informed robot that finds nobody catches up along the route's first heading, as if told
     # at deployment which way the swarm sets off (not in the paper: there a follower knows nothing)
