@@ -189,6 +189,9 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append("ranger_count must be odd and >= 3")
     if p.leader_speed_mps > p.v_max_mps:
         problems.append("leader_speed_mps must not exceed v_max_mps")
+    elif p.search == "drifting" and p.leader_speed_mps >= p.v_max_mps:
+        problems.append("search 'drifting' needs leader_speed_mps < v_max_mps: a robot must outrun the swarm "
+                        "to search round it")
     if not problems and safety_coefficient(p) <= 1.0:
         problems.append(
             f"Eq. (18) violated: K_s = {safety_coefficient(p):.2f} <= 1 for d_s = {p.safe_distance_m} m, "

@@ -267,6 +267,52 @@ def test_the_spiral_search_sweeps_everything_near_where_it_started():
     assert gaps.max() <= L
 
 
+def test_the_drifting_spiral_sweeps_everything_near_the_swarm_as_it_moves_on():
+    """search = "drifting": the square spiral drawn in the frame moving with the swarm (north, the
+    route's first heading, at the leader's speed). Seen from that frame every point within 1.5 L of
+    the start comes within L of the path, at v_max on the ground. The ground spiral of "spiral" leaves
+    a hole in that frame: by then the swarm has moved on from the area it sweeps."""
+    L = P.search_spacing_m
+    axis = np.linspace(-1.5 * L, 1.5 * L, 13)
+    grid = np.stack(np.meshgrid(axis, axis), -1).reshape(-1, 2)
+    worst_gap_m = {}
+    for search in ("drifting", "spiral"):
+        p = replace(P, search=search)
+        mem, x, y, h = initial_memory(5, False, 0), 0.0, 0.0, 0.3
+        path, speeds = [], []
+        for tick in range(3000):
+            cmd, _, mem = decide(frame(h, [], [], tick=tick), mem, p)
+            if search == "drifting" and mem.search_leg >= 2:
+                speeds.append(cmd.v_mps)
+            h += cmd.omega_radps * p.dt_s
+            x += cmd.v_mps * math.cos(h) * p.dt_s
+            y += cmd.v_mps * math.sin(h) * p.dt_s
+            path.append((x, y - p.leader_speed_mps * (tick + 1) * p.dt_s))  # in the swarm's frame
+        pts = np.array(path)
+        gaps = np.min(np.hypot(grid[:, None, 0] - pts[None, :, 0], grid[:, None, 1] - pts[None, :, 1]), axis=1)
+        worst_gap_m[search] = gaps.max()
+        if search == "drifting":
+            assert min(speeds) == P.v_max_mps
+    assert worst_gap_m["drifting"] <= L < worst_gap_m["spiral"]
+
+
+def test_drifting_legs_take_the_time_their_length_takes_in_the_moving_frame():
+    """|s u + v_l h| = v_max: with the swarm (north) s = v_max - v_l = 1 m/s, against it v_max + v_l = 3 m/s,
+    across it sqrt(v_max^2 - v_l^2) = 1.73 m/s (v_max 2, v_l 1)."""
+    from agent.controller import _drift_speeds
+
+    mem = initial_memory(5, False, 0)
+    for rel, s in ((NORTH, 1.0), (-NORTH, 3.0), (0.0, math.sqrt(3.0))):
+        speed, drift = _drift_speeds(rel, mem, P)
+        assert abs(speed - s) < 1e-12 and drift == P.route_heading_rad
+    west = _evolve(mem, {"last_leader_heading_rad": math.pi})  # once informed, the swarm's last heading
+    assert abs(_drift_speeds(math.pi, west, P)[0] - 1.0) < 1e-12
+    from agent.params import check_params  # a swarm as fast as the robot cannot be searched round
+
+    assert check_params(replace(P, search="drifting")) == []
+    assert any("drifting" in e for e in check_params(replace(P, search="drifting", leader_speed_mps=P.v_max_mps)))
+
+
 def test_a_briefed_robot_with_nothing_to_go_on_sets_off_along_the_route():
     """mission_brief: never informed and alone, it first scans its blind zone as every searcher does,
     then heads for the route's first heading (north, to its left) at catch-up speed; unbriefed, the
