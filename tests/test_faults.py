@@ -48,7 +48,9 @@ def test_killed_robots_are_noticed_and_the_rest_re_form(vform, env, tmp_path):
 
 
 def test_kill_random_and_respawn(vform, env, tmp_path):
-    s = _run(vform, env, tmp_path, "turn", "--kill-random", "3@5", "--respawn", "4@10", "--duration", "20")
+    # lockstep's clock does not wait for a respawned process: it must come alive within the 50 s of simulated
+    # time left (with 20 s it did not, with two nice-5 sweep workers on the cores)
+    s = _run(vform, env, tmp_path, "turn", "--kill-random", "3@5", "--respawn", "4@10", "--duration", "60")
     killed = [f["robot"] for f in s["faults"] if f["kind"] == "kill"]
     assert len(killed) == 3 and 0 not in killed
     kinds = [d["kind"] for d in s["disturbances"]]
