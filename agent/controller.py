@@ -487,22 +487,18 @@ def _drifting_spiral(obs: Observation, mem: Memory, p: ControllerParams) -> tupl
     the leader's speed). A spiral on the ground sweeps the start area while the swarm drives off;
     this one sweeps the swarm's surroundings wherever it has got to. Each leg is a straight line on
     the ground at v_max: direction u in the moving frame, at the speed s there that |s u + v_l h| = v_max."""
-    seg = mem.search_leg
-    if seg == 0:  # the opening scan; its random part points the first leg
-        u, rng = _uniform(mem.rng_state)
-        v, w, hold_s = _scan(u, p)
-        return v, w, {"rng_state": rng, "search_v_mps": v, "search_omega_radps": w,
-                      "search_ticks_left": max(1, round(hold_s / p.dt_s)) - 1, "search_leg": 1}
     rel = mem.search_heading_rad
-    upd: dict = {"search_ticks_left": mem.search_ticks_left - 1}
-    if mem.search_ticks_left <= 0:  # the next leg: straight on from the scan, then a quarter turn left each
+    if not math.isfinite(rel) and (mem.search_leg == 0 or mem.search_ticks_left > 0):
+        return _spiral(mem, p)  # the opening scan, as the ground spiral's; its random part points the first leg
+    new_leg = mem.search_ticks_left <= 0
+    if new_leg:  # straight on from the scan, then a quarter turn left each
         rel = float(wrap_angle(obs.heading_rad if not math.isfinite(rel) else rel + 0.5 * math.pi))
-        length_m = p.search_spacing_m * ((seg + 1) // 2)
-        upd = {"search_heading_rad": rel, "search_leg": seg + 1,
-               "search_ticks_left": max(1, round(length_m / _drift_speeds(rel, mem, p)[0] / p.dt_s)) - 1}
-    elif not math.isfinite(rel):  # still scanning
-        return mem.search_v_mps, mem.search_omega_radps, upd
     s, drift = _drift_speeds(rel, mem, p)
+    upd: dict = {"search_ticks_left": mem.search_ticks_left - 1}
+    if new_leg:
+        length_m = p.search_spacing_m * ((mem.search_leg + 1) // 2)
+        upd = {"search_heading_rad": rel, "search_leg": mem.search_leg + 1,
+               "search_ticks_left": max(1, round(length_m / s / p.dt_s)) - 1}
     gx = s * math.cos(rel) + p.leader_speed_mps * math.cos(drift)
     gy = s * math.sin(rel) + p.leader_speed_mps * math.sin(drift)
     v, w = _steer(float(wrap_angle(math.atan2(gy, gx) - obs.heading_rad)), p.v_max_mps, p)

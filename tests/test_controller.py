@@ -8,7 +8,7 @@ import pytest
 
 from agent.avoidance import avoidance_command
 from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
-from agent.params import ControllerParams
+from agent.params import ControllerParams, check_params
 from agent.wire import (
     LEADER,
     LEFT,
@@ -307,8 +307,7 @@ def test_drifting_legs_take_the_time_their_length_takes_in_the_moving_frame():
         assert abs(speed - s) < 1e-12 and drift == P.route_heading_rad
     west = _evolve(mem, {"last_leader_heading_rad": math.pi})  # once informed, the swarm's last heading
     assert abs(_drift_speeds(math.pi, west, P)[0] - 1.0) < 1e-12
-    from agent.params import check_params  # a swarm as fast as the robot cannot be searched round
-
+    # a swarm as fast as the robot cannot be searched round
     assert check_params(replace(P, search="drifting")) == []
     assert any("drifting" in e for e in check_params(replace(P, search="drifting", leader_speed_mps=P.v_max_mps)))
 
