@@ -28,13 +28,16 @@ def smoothed_density(rangers_m: np.ndarray, safe_distance_m: float, window: int)
     return np.convolve(f, smoothing_weights(window)[::-1], mode="same")
 
 
-def choose_sector(rho: np.ndarray, target_sector: int, side: int = 0, tol: float = 1e-12) -> int:
+def choose_sector(rho: np.ndarray, target_sector: int, side: int = 0, tol: float = 1e-12,
+                  rangers_m: np.ndarray | None = None) -> int:
     """Eq. (17): the unique argmin of rho, else the minimiser closest to the target sector.
 
     Sectors are indexed -a..a (0 = straight ahead); further ties go to the smaller |k|.
     side (+1 left, -1 right, 0 none) keeps a robot going round an obstacle on the side
     it chose first: without it, a blocked target direction makes it flip between the
     free sectors either side every tick and stall (a VFH local minimum).
+    Given rangers_m, a tie between k and -k goes to the side whose readings add up to
+    more (the more open side); otherwise, and on a tie there too, to the right.
     """
     a = (len(rho) - 1) // 2
     ks = np.arange(-a, a + 1)
@@ -45,7 +48,12 @@ def choose_sector(rho: np.ndarray, target_sector: int, side: int = 0, tol: float
         return int(cands[0])
     dist = np.abs(cands - target_sector)
     best = cands[dist == dist.min()]
-    return int(best[np.argmin(np.abs(best))])
+    best = best[np.abs(best) == np.abs(best).min()]  # ascending: a pair k, -k is (-k, k)
+    if rangers_m is not None and len(best) == 2:
+        left, right = float(rangers_m[a + 1:].sum()), float(rangers_m[:a].sum())
+        if left > right:
+            return int(best[1])
+    return int(best[0])
 
 
 def avoidance_command(
@@ -58,6 +66,7 @@ def avoidance_command(
     omega_max_radps: float,
     side: int = 0,
     touch_m: float = 0.0,
+    open_side: bool = False,
 ) -> tuple[float, float, int]:
     """Eqs. (17)-(20): (v, omega, k_s).
 
@@ -66,10 +75,10 @@ def avoidance_command(
     and by cos(k_s beta), never negative (a sector behind the shoulder turns the robot in
     place). omega turns toward the
     chosen sector, limited by omega_max (left positive). Within touch_m of something in
-    front it turns in place away from it.
+    front it turns in place away from it. open_side: choose_sector's tie rule by the readings.
     """
     rho = smoothed_density(rangers_m, safe_distance_m, window)
-    k_s = choose_sector(rho, target_sector, side)
+    k_s = choose_sector(rho, target_sector, side, rangers_m=rangers_m if open_side else None)
     a = (len(rangers_m) - 1) // 2
     clearance = min(1.0, float(rangers_m[k_s + a]) / safe_distance_m)
     # and slow down with whatever is nearest, wherever it is: a free sector beside a robot that is

@@ -363,6 +363,7 @@ def _avoid(obs: Observation, mem: Memory, desired_bearing_rad: float, v_cap_mps:
     v, omega, k_s = avoidance_command(
         obs.rangers_m, sector_of(desired_bearing_rad, p.ranger_step_rad, half), p.safe_distance_m,
         p.vfh_window, p.ranger_step_rad, v_cap_mps, p.omega_max_radps, side, p.touch_distance_m,
+        open_side=mem.is_leader and p.leader_open_side,
     )
     if k_s:
         side = 1 if k_s > 0 else -1

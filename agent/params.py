@@ -15,8 +15,9 @@ SEARCHES = ("scan_dash", "spiral", "drifting", "paper")
 VARIANTS = {
     "default": {},
     # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame,
-    # a leader that goes round members as round anything else
-    "paper": {"law": "paper", "search": "paper", "slot_frame": "target", "leader_yields": False},
+    # a leader that goes round members as round anything else, and on the right when both sides are free
+    "paper": {"law": "paper", "search": "paper", "slot_frame": "target", "leader_yields": False,
+              "leader_open_side": False},
     # a robot with nothing to go on sweeps a square spiral instead of dashing at random
     "spiral": {"search": "spiral"},
     # ... or a square spiral drawn in the frame moving with the swarm, told at deployment the route's first
@@ -130,6 +131,10 @@ class ControllerParams:
     leader_yields: bool = True
     yield_turn_rad: float = math.radians(45.0)
     yield_to: str = "all"  # the members it yields to: "all", or "seeing" (only those that can see it)
+    # something dead ahead, free either side: the leader goes round on the more open side (the paper leaves
+    # Eq. 17's tie open). Going right on a tie, `obstacles`' leader drove 11 m along a block whose near
+    # corner was 0.2 m to its left and lost 9 s, and the V with it (docs/findings.md)
+    leader_open_side: bool = True
     succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
     ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
     heading_gain_per_s: float = 1.0  # leader / catch-up steering gain

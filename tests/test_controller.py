@@ -412,6 +412,18 @@ def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_re
     assert decide(ahead(0, False), leader, yielding)[1].state == S2_AVOID
 
 
+def test_a_leader_goes_round_a_block_dead_ahead_on_its_open_side():
+    """A block 4 m dead ahead that reaches out to the right (5.5 m there, clear on the left): the leader turns
+    left, round its near end (sector 2: omega = 2 beta). The paper variant's leader takes the tie's right-hand
+    sector and turns right."""
+    rangers = np.array([5.5, 5.5, 5.5, 5.5, 4.0, 10.0, 10.0, 10.0, 10.0])
+    leader = initial_memory(0, True, 0)
+    cmd, bc, _ = decide(frame(NORTH, [], [], rangers_m=rangers), leader, P)
+    assert bc.state == S2_AVOID and cmd.omega_radps == pytest.approx(2 * P.ranger_step_rad)
+    cmd, bc, _ = decide(frame(NORTH, [], [], rangers_m=rangers), leader, replace(P, leader_open_side=False))
+    assert bc.state == S2_AVOID and cmd.omega_radps == pytest.approx(-2 * P.ranger_step_rad)
+
+
 def test_a_passing_leader_waits_only_for_members_that_can_see_it():
     """Member 4, 3 m dead ahead, faces north as the leader does: the leader is in its blind zone and the
     "passing" leader goes round it. Turned 50 deg left, the leader is 130 deg off its heading: still blind

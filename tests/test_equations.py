@@ -105,6 +105,20 @@ def test_eq14_to_17_sector_choice_hand_values():
     assert choose_sector(smoothed_density(rangers2, 5.0, 1), 4) == -4
 
 
+def test_eq17_tie_goes_to_the_more_open_side_given_the_readings():
+    """A block 4 m dead ahead whose right side reads 5.5 m, the left 10 m: f = 0.04 ahead only, so rho
+    is 0.01 at +-1 and 0 from |k| = 2 out. Sectors -2 and 2 tie for the target 0: the bare rule takes the
+    right one, the readings (22 m on the right against 40 m on the left) the left one."""
+    rangers = np.array([5.5, 5.5, 5.5, 5.5, 4.0, 10.0, 10.0, 10.0, 10.0])
+    rho = smoothed_density(rangers, 5.0, 1)
+    assert rho[3:6] == pytest.approx([0.01, 0.02, 0.01])
+    assert choose_sector(rho, 0) == -2
+    assert choose_sector(rho, 0, rangers_m=rangers) == 2
+    assert choose_sector(rho, 0, rangers_m=rangers[::-1]) == -2  # mirrored: open on the right
+    assert choose_sector(rho, 0, rangers_m=np.full(9, 7.0)) == -2  # even: right, as without readings
+    assert choose_sector(rho, 0, side=-1, rangers_m=rangers) == -2  # a held side still wins
+
+
 def test_eq19_eq20_speeds():
     rangers = np.full(9, 10.0)
     rangers[4] = 2.5
