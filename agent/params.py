@@ -12,16 +12,22 @@ LAWS = ("solved", "paper")
 SEARCHES = ("scan_dash", "spiral", "drifting", "paper")
 
 # Named variants of the algorithm: parameter overrides on top of each scenario's own (docs/algorithm.md).
+# The default is the best measured (docs/results.jsonl); "classic" is the default until the twelfth session.
+CLASSIC = {"catchup_predict_s": 60.0, "catchup_speed_factor": 1.6, "rendezvous": "apex", "search": "scan_dash"}
 VARIANTS = {
     "default": {},
+    # a robot catching up reckons the leader on for 60 s and drives at 1.6 times its speed, for its slot
+    # behind the leader; one with nothing to go on scans and dashes at random
+    "classic": CLASSIC,
     # the paper read literally: Eq. (11) as printed, Eq. (8) search, slots in the target's own frame,
     # a leader that goes round members as round anything else, and on the right when both sides are free
-    "paper": {"law": "paper", "search": "paper", "slot_frame": "target", "leader_yields": False,
+    "paper": {**CLASSIC, "law": "paper", "search": "paper", "slot_frame": "target", "leader_yields": False,
               "leader_open_side": False},
-    # a robot with nothing to go on sweeps a square spiral instead of dashing at random
+    # a robot with nothing to go on sweeps a square spiral out from where it is, not round the swarm
     "spiral": {"search": "spiral"},
-    # ... or a square spiral drawn in the frame moving with the swarm, told at deployment the route's first
-    # heading and the leader's speed (not in the paper): it sweeps round the swarm wherever it has got to
+    # the default's parts, for "classic+...": a square spiral drawn in the frame moving with the swarm, told
+    # at deployment the route's first heading and the leader's speed (not in the paper): it sweeps round
+    # the swarm wherever it has got to
     "sweeping": {"search": "drifting"},
     # never-informed robots that find nobody scan, then head along the route's first heading (not in the paper)
     "briefed": {"mission_brief": True},
@@ -34,30 +40,37 @@ VARIANTS = {
     # the yielding leader waits only for members that can see it, and goes round those that cannot
     # (they will not move aside: in their blind zone it is nobody's to avoid)
     "passing": {"yield_to": "seeing"},
-    # a robot catching up with a swarm out of sight reckons the leader going on along its heading for as
-    # long as it takes, not for 60 s, and drives at v_max: a group cut off 300 m behind `large`'s
-    # leader otherwise closed on a frozen point at 1.6 m/s and never came back (docs/algorithm.md)
+    # the default's: a robot catching up with a swarm out of sight reckons the leader going on along its
+    # heading for as long as it takes, not for 60 s, and drives at v_max (docs/algorithm.md)
     "chasing": {"catchup_predict_s": math.inf, "catchup_speed_factor": 2.0},
-    # a robot with a part catching up heads for the nearest point of its arm (the ray from the leader at
-    # phi_d), not for the apex: a group cut off 200 m behind `large`'s leader drove up the hollow of the V,
-    # 130 m from either arm, and crowded in at the apex
+    # the default's: a robot with a part catching up heads for the nearest point of its arm (the ray from the
+    # leader at phi_d), not for the apex: a group cut off 200 m behind `large`'s leader drove up the hollow of
+    # the V, 130 m from either arm, and crowded in at the apex
     "flanking": {"rendezvous": "arm"},
 }
+BASES = ("classic", "paper")  # may come first in a joined name, and the parts after it override it
 
 
 def variant_overrides(name: str) -> dict:
-    """The parameter overrides of a variant, or of variants joined by '+' (say "briefed+balanced").
+    """The parameter overrides of a variant, or of variants joined by '+' (say "briefed+balanced", or
+    "classic+chasing": a base first, which the parts after it override).
 
-    Raises ValueError naming an unknown part, or two parts that set one parameter differently."""
-    merged: dict = {}
-    for part in name.split("+"):
+    Raises ValueError naming an unknown part, a base not first, or two parts that set one parameter
+    differently."""
+    parts = name.split("+")
+    for n, part in enumerate(parts):
         if part not in VARIANTS:
             raise ValueError(f"unknown variant {part!r}: known variants are {', '.join(VARIANTS)} (join with '+')")
+        if part in BASES and n > 0:
+            raise ValueError(f"variant {name!r}: {part!r} is a base, and comes first or not at all")
+    base = VARIANTS[parts[0]] if parts[0] in BASES else {}
+    merged: dict = {}
+    for part in parts[1:] if base else parts:
         for key, value in VARIANTS[part].items():
             if merged.get(key, value) != value:
                 raise ValueError(f"variant {name!r}: its parts set {key} differently")
             merged[key] = value
-    return merged
+    return {**base, **merged}
 
 
 @dataclass(frozen=True)
@@ -102,8 +115,9 @@ class ControllerParams:
     broadcast_memory_ticks: int = 5  # a member seen but not heard is taken at its last word this long
     # S1 with nothing to go on: "scan_dash" (scans and random straight dashes), "spiral" (a scan, then
     # a square spiral out from where the search began), "drifting" (that spiral in the frame moving with
-    # the swarm, along the route's first heading at the leader's speed) or "paper" (Eq. 8 as printed)
-    search: str = "scan_dash"
+    # the swarm, along the route's first heading at the leader's speed: the default since the twelfth
+    # session) or "paper" (Eq. 8 as printed)
+    search: str = "drifting"
     # a never-informed robot that finds nobody catches up along the route's first heading, as if told
     # at deployment which way the swarm sets off (not in the paper: there a follower knows nothing)
     mission_brief: bool = False
@@ -112,17 +126,19 @@ class ControllerParams:
     search_dash_s: float = 10.0  # mean length of a dash
     search_hold_s: float = 4.0  # "paper": hold a random (v, omega) this long
     search_speed_fraction: float = 0.5  # S1: v_r drawn in (0, fraction * v_max)
-    catchup_speed_factor: float = 1.6  # S1 catch-up: this times the leader speed
+    catchup_speed_factor: float = 2.0  # S1 catch-up: this times the leader speed (v_max; "classic" 1.6)
     # stale this long: stop catching up (search if alone, else wait). Never, by default: a group cut off
     # at `turn`'s corner that gave up after 90 s drifted at half speed and never came back
     catchup_give_up_s: float = math.inf
-    catchup_predict_s: float = 60.0  # the dead-reckoned swarm moves on along the leader heading this long
+    # the dead-reckoned swarm moves on along the leader heading this long: for good ("classic": 60 s, and a
+    # group cut off 300 m behind `large`'s leader closed on a frozen point at 1.6 m/s and never came back)
+    catchup_predict_s: float = math.inf
     catchup_gain_per_s: float = 0.1  # S1 catch-up: pull toward the dead-reckoned swarm, per metre away
     catchup_scan_period_s: float = 20.0  # a full scanning turn this often
     rendezvous_radius_m: float = 8.0  # catch-up: scan once the dead-reckoned swarm is this close
     # where a robot with a part catches up to: "apex" (its slot behind the leader) or "arm" (the point of its
     # arm nearest it, arm_inward_m nearer the apex: on the arm's line it goes on toward the apex to the tail)
-    rendezvous: str = "apex"
+    rendezvous: str = "arm"
     arm_inward_m: float = 20.0
     wait_speed_factor: float = 0.5  # informed but nobody ahead: drift at this times leader speed
     # the leader turns at most yield_turn_rad off its route for members; rather than turn further it

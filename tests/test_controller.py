@@ -8,7 +8,7 @@ import pytest
 
 from agent.avoidance import avoidance_command
 from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
-from agent.params import ControllerParams, check_params
+from agent.params import ControllerParams, check_params, variant_overrides
 from agent.wire import (
     LEADER,
     LEFT,
@@ -24,6 +24,7 @@ from agent.wire import (
 )
 
 P = ControllerParams()
+CLASSIC = replace(P, **variant_overrides("classic"))  # the default until the twelfth session
 NORTH = math.pi / 2
 
 
@@ -100,33 +101,31 @@ def test_the_leader_vector_is_dead_reckoned_out_of_sight():
 
 
 def test_a_chasing_robot_reckons_the_leader_on_for_good_and_drives_at_v_max():
-    """Stale for 100 s: by default the reckoned leader stopped 40 s ago (it may have turned), and the
-    robot catches up at 1.6 m/s; with the variant chasing it is still moving on, and the robot drives
+    """Stale for 100 s: with the variant classic the reckoned leader stopped 40 s ago (it may have turned),
+    and the robot catches up at 1.6 m/s; by default (chasing) it is still moving on, and the robot drives
     at v_max. Facing north, the leader 300 m north: the catch-up heads straight for it."""
-    from agent.params import variant_overrides
-
-    chasing = replace(P, **variant_overrides("chasing"))
     mem = _evolve(initial_memory(5, False, 0), {
         "role": LEFT, "leader_dx_m": 0.0, "leader_dy_m": 300.0, "last_leader_heading_rad": NORTH,
         "last_v_mps": 0.0, "stale_ticks": 1000})
-    cmd, _, new = decide(frame(NORTH, [], []), mem, P)
+    cmd, _, new = decide(frame(NORTH, [], []), mem, CLASSIC)
     assert new.leader_dy_m == 300.0 and cmd.v_mps == pytest.approx(1.6)
-    cmd, _, new = decide(frame(NORTH, [], []), mem, chasing)
+    assert replace(CLASSIC, **variant_overrides("chasing")) == replace(P, rendezvous="apex", search="scan_dash")
+    cmd, _, new = decide(frame(NORTH, [], []), mem, P)
     assert math.isclose(new.leader_dy_m, 300.0 + P.leader_speed_mps * P.dt_s) and cmd.v_mps == P.v_max_mps
 
 
 def test_a_flanking_robot_catches_up_to_the_nearest_point_of_its_arm_not_to_the_apex():
     """Left part, facing north, the leader 200 m north (reckoned still: stale 100 s). Its arm runs from
-    the leader at compass 90 + 130 = 220 deg, a = (-0.766, -0.643). By default the goal is the slot l_d
-    along it, (-4.60, 196.14) from me: v_fwd = 1 + 0.1 * 196.14, v_lat = 0.1 * 4.60, a turn of 1.28 deg
-    to the left. Flanking, the goal is the foot of my position on the arm, 200 * 0.643 = 128.56 m out,
-    20 m nearer the apex: 108.56 a + (0, 200) = (-83.16, 130.22); v_fwd = 14.02, v_lat = 8.32, 30.68 deg."""
-    from agent.params import variant_overrides
-
+    the leader at compass 90 + 130 = 220 deg, a = (-0.766, -0.643). With the variant classic the goal is
+    the slot l_d along it, (-4.60, 196.14) from me: v_fwd = 1 + 0.1 * 196.14, v_lat = 0.1 * 4.60, a turn
+    of 1.28 deg to the left. Flanking (the default's), the goal is the foot of my position on the arm,
+    200 * 0.643 = 128.56 m out, 20 m nearer the apex: 108.56 a + (0, 200) = (-83.16, 130.22); v_fwd =
+    14.02, v_lat = 8.32, 30.68 deg. (Classic's catch-up, 1.6 m/s, for both.)"""
     mem = _evolve(initial_memory(5, False, 0), {
         "role": LEFT, "leader_dx_m": 0.0, "leader_dy_m": 200.0, "last_leader_heading_rad": NORTH,
         "last_v_mps": 0.0, "stale_ticks": 1000})
-    for p, turn_deg in ((P, 1.28), (replace(P, **variant_overrides("flanking")), 30.68)):
+    assert P.rendezvous == "arm"
+    for p, turn_deg in ((CLASSIC, 1.28), (replace(CLASSIC, **variant_overrides("flanking")), 30.68)):
         cmd, _, _ = decide(frame(NORTH, [], []), mem, p)
         assert cmd.v_mps == pytest.approx(1.6)
         assert math.degrees(cmd.omega_radps / P.heading_gain_per_s) == pytest.approx(turn_deg, abs=0.01)
@@ -232,11 +231,11 @@ def test_search_dashes_grow_the_longer_nobody_is_found():
 
     obs = frame(NORTH, [], [])
     after_scan = _evolve(initial_memory(5, False, 0), {"search_omega_radps": 1.0})
-    _, _, fresh = _search(obs, after_scan, P)
-    _, _, long_lost = _search(obs, _evolve(after_scan, {"lost_ticks": 1200}), P)  # 120 s alone
+    _, _, fresh = _search(obs, after_scan, CLASSIC)  # scan_dash
+    _, _, long_lost = _search(obs, _evolve(after_scan, {"lost_ticks": 1200}), CLASSIC)  # 120 s alone
     assert fresh["search_omega_radps"] == 0.0 and fresh["search_v_mps"] == P.v_max_mps
     assert abs((long_lost["search_ticks_left"] + 1) / (fresh["search_ticks_left"] + 1) - 3.0) < 0.02
-    _, _, longest = _search(obs, _evolve(after_scan, {"lost_ticks": 100_000}), P)
+    _, _, longest = _search(obs, _evolve(after_scan, {"lost_ticks": 100_000}), CLASSIC)
     assert abs((longest["search_ticks_left"] + 1) / (fresh["search_ticks_left"] + 1) - 4.0) < 0.02  # capped
 
 
@@ -371,9 +370,9 @@ def test_nobody_ahead_drifts_only_when_the_leader_vector_does_not_put_the_leader
 def test_a_briefed_robot_sets_off_along_the_route_for_a_while_only():
     """After mission_brief_s with nothing found it searches again: briefed robots that started ahead
     of the swarm raced north for good, and `turn` fell from 28/30 to 25/30 while the brief had no end."""
-    briefed = replace(P, mission_brief=True)
+    briefed = replace(CLASSIC, mission_brief=True)
     scanned = _evolve(initial_memory(5, False, 0), {"search_omega_radps": P.omega_max_radps, "search_ticks_left": 0})
-    for stale_s, v in ((10.0, P.catchup_speed_factor * P.leader_speed_mps), (100.0, P.v_max_mps)):
+    for stale_s, v in ((10.0, CLASSIC.catchup_speed_factor * P.leader_speed_mps), (100.0, P.v_max_mps)):
         mem = _evolve(scanned, {"stale_ticks": round(stale_s / P.dt_s)})
         cmd, _, _ = decide(frame(NORTH, [], []), mem, briefed)
         assert cmd.v_mps == v and cmd.omega_radps == 0.0

@@ -144,7 +144,13 @@ def test_variants_joined_by_plus_apply_together_and_clash_by_name():
     assert both.params.mission_brief and both.params.role_rule == "track" and both.variant == "briefed+balanced"
     assert not load_scenario("turn").with_variant("balanced").params.mission_brief
     with pytest.raises(ScenarioError, match="set search differently"):  # both set the search
-        load_scenario("turn").with_variant("paper+spiral")
+        load_scenario("turn").with_variant("spiral+sweeping")
+    # a base comes first, and the parts after it override it
+    classic_chasing = load_scenario("turn").with_variant("classic+chasing").params
+    assert classic_chasing.catchup_predict_s == math.inf and classic_chasing.rendezvous == "apex"
+    assert load_scenario("turn").with_variant("paper+spiral").params.search == "spiral"
+    with pytest.raises(ScenarioError, match="'classic' is a base"):
+        load_scenario("turn").with_variant("chasing+classic")
     with pytest.raises(ScenarioError, match="'nope'"):
         load_scenario("turn").with_variant("briefed+nope")
 
@@ -219,7 +225,7 @@ def test_scenarios_params_prints_a_controller_section_that_reads_back_to_the_def
                          check=True).stdout
     head = MINIMAL
     assert parse_scenario(head + out, "p.toml").params == parse_scenario(head, "p.toml").params
-    chasing = parse_scenario(head, "p.toml").with_variant("chasing+briefed+paper").params
+    chasing = parse_scenario(head, "p.toml").with_variant("paper+chasing+briefed").params
     assert parse_scenario(head + controller_toml(chasing), "p.toml").params == chasing
     shown = subprocess.run([*vform, "scenarios", "--show", "turn"], capture_output=True, text=True, env=env,
                            timeout=60, check=True).stdout
