@@ -239,6 +239,14 @@ def choose_role(role: int, own_heading_rad: float, nb: Neighbours) -> int:
     return NO_ROLE
 
 
+def even_part(role: int, nb: Neighbours) -> int:
+    """The part fewer of the members I see or hear have taken, else role (the rule's own choice)."""
+    left, right = int(np.sum(nb.role == LEFT)), int(np.sum(nb.role == RIGHT))
+    if left == right:
+        return role
+    return LEFT if left < right else RIGHT
+
+
 def side_of_track(leader_dx_m: float, leader_dy_m: float, leader_heading_rad: float) -> int:
     """The part of the V on the side of the leader's track where I am (leader vector, compass frame)."""
     leader_to_my_left = -leader_dx_m * math.sin(leader_heading_rad) + leader_dy_m * math.cos(leader_heading_rad)
@@ -626,6 +634,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     if (p.role_rule == "track" and mem.role == NO_ROLE and informed and math.isfinite(ldx)
             and not np.any(nb.role == LEADER)):
         role = side_of_track(ldx, ldy, lh)
+    if p.role_rule == "even" and mem.role == NO_ROLE:
+        role = even_part(role, nb)
     frame = _turn_frame(mem.slot_frame_rad, ref, p)
     target = None
     desired_phi = math.pi  # never informed: fall in directly behind

@@ -34,6 +34,9 @@ VARIANTS = {
     # a robot takes the part of the side of the leader's track it is on, from the relayed leader vector,
     # instead of copying its nearest neighbour's: arms as even as the start (paper Section 5.2)
     "balanced": {"role_rule": "track"},
+    # a robot takes the part fewer of the members it sees or hears have taken (not in the paper, whose
+    # Section 5.2 names the uneven V as a weakness): in `obstacles` the one-sided Vs formed 20 s late
+    "even": {"role_rule": "even"},
     # the old default (until b728540): the leader goes round members in its way as round obstacles,
     # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
     "swerving": {"leader_yields": False},
@@ -102,7 +105,8 @@ class ControllerParams:
     capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
     # the part of a robot that cannot see the leader: "copy" the nearest member's with a part (DESIGN
-    # 3.5), or "track": the side of the leader's track the relayed leader vector puts it on
+    # 3.5), or "track": the side of the leader's track the relayed leader vector puts it on; or for any
+    # robot, "even": the part fewer of the members it sees or hears have, on a tie as "copy"
     role_rule: str = "copy"
     law: str = "solved"  # "solved": Eq. (9)-(10) solved exactly; "paper": Eq. (11) as printed
     ranger_count: int = 9  # 2a + 1 sectors
@@ -198,8 +202,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append(f"search must be one of {SEARCHES} (got {p.search!r})")
     if p.slot_frame not in ("leader", "target"):
         problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
-    if p.role_rule not in ("copy", "track"):
-        problems.append(f"role_rule must be 'copy' or 'track' (got {p.role_rule!r})")
+    if p.role_rule not in ("copy", "track", "even"):
+        problems.append(f"role_rule must be 'copy', 'track' or 'even' (got {p.role_rule!r})")
     if p.rendezvous not in ("apex", "arm"):
         problems.append(f"rendezvous must be 'apex' or 'arm' (got {p.rendezvous!r})")
     if p.yield_to not in ("all", "seeing"):

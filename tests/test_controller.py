@@ -388,6 +388,22 @@ def test_balanced_takes_the_side_of_the_leader_track_not_the_nearest_members_par
     assert bc.role == LEFT
 
 
+def test_even_takes_the_part_fewer_of_the_members_it_knows_have():
+    """The leader is 10 m ahead and to my right, both facing north: I am on its left, and by default take
+    LEFT. Two members on the left and one on the right are in sight: "even" takes RIGHT. With one of each
+    it takes the leader's side as by default; and a part once taken is kept."""
+    lead = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0)
+    seen = [(0, 10.0, -math.pi / 4), (1, 8.0, math.pi / 2), (2, 12.0, math.pi / 2), (3, 9.0, -math.pi / 2)]
+    heard = [lead, member(1, role=LEFT), member(2, role=LEFT), member(3, role=RIGHT)]
+    even = replace(P, role_rule="even")
+    assert decide(frame(NORTH, seen, heard), initial_memory(5, False, 0), P)[1].role == LEFT
+    assert decide(frame(NORTH, seen, heard), initial_memory(5, False, 0), even)[1].role == RIGHT
+    assert decide(frame(NORTH, seen[:2] + seen[3:], heard[:2] + heard[3:]), initial_memory(5, False, 0),
+                  even)[1].role == LEFT
+    taken = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    assert decide(frame(NORTH, seen, heard), taken, even)[1].role == LEFT
+
+
 def test_a_yielding_leader_slows_for_a_member_dead_ahead_but_steers_round_the_rest():
     """A member 3 m dead ahead (middle ranger): going round it is a 55 deg turn (k_s = -2), so the
     swerving leader (leader_yields off) turns; the yielding one (the default) holds its route and slows to
