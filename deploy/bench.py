@@ -43,7 +43,7 @@ def _cpu_probe(probe: dict):
         def run():
             status = swarm.run_dir / "status.json"
             while swarm.procs["world"].poll() is None:
-                sim_s, _ = sim_status(status)
+                sim_s, _, _ = sim_status(status)
                 robots = [_cpu_s(p.pid) for n, p in list(swarm.procs.items()) if n.startswith("robot")]
                 world = _cpu_s(swarm.procs["world"].pid)
                 if sim_s > 0 and world is not None:

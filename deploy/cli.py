@@ -201,7 +201,7 @@ def cmd_kill(args) -> int:
     from deploy.launcher import sim_status
 
     run_dir = find_run(args.runs_dir, args.run)
-    t, _ = sim_status(run_dir / "status.json")
+    t, _, _ = sim_status(run_dir / "status.json")
     when = f" at t = {t:.1f} s" if t >= 0 else ""
     code = 0
     for robot, pid in signal_robots(run_dir, args.robots, args.signal):

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from world.faults import Fault
+from world.faults import Fault, faults_to_json
 from world.scenario import ScenarioError
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
@@ -116,13 +116,14 @@ class Swarm:
         self.log.close()
 
 
-def sim_status(status: Path) -> tuple[float, bool]:
-    """(sim time, formed yet) from the world's status file; (-1, False) before it is written."""
+def sim_status(status: Path) -> tuple[float, bool, dict | None]:
+    """(sim time, formed yet, the world's fault request or None) from the world's status file;
+    (-1, False, None) before it is written."""
     try:
         d = json.loads(status.read_text())
-        return float(d["time_s"]), bool(d.get("formed"))
+        return float(d["time_s"]), bool(d.get("formed")), d.get("request")
     except (OSError, ValueError, KeyError):
-        return -1.0, False
+        return -1.0, False, None
 
 
 def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, fired: list) -> None:
@@ -179,6 +180,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     world_args += ["--status-out", str(status)]
     if faults or keep_going:
         world_args += ["--run-past-formation"]
+    if faults and mode == "lockstep":
+        # the world holds its clock at each fault until the robots' liveliness shows it done, so the fault
+        # takes effect at the tick it is due, as in-process; it asks for each in the status file
+        world_args += ["--faults", faults_to_json(faults)]
 
     def robot_args(i: int) -> list[str]:
         # a robot waits for the world as long as the world waits for it (python -m world's --wait-robots),
@@ -204,10 +209,17 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             swarm.spawn(f"robot-{i}", robot_args(i), nice=ROBOT_NICE)
         if on_started is not None:
             on_started(swarm)
+        handled = 0
         while world.poll() is None:
             time.sleep(0.02)
             if pending and not interrupted:
-                now, formed = sim_status(status)
+                now, formed, request = sim_status(status)
+                if mode == "lockstep":
+                    if request is not None and request["seq"] > handled:
+                        handled = request["seq"]
+                        for i in request["robots"]:
+                            _fire(Fault(request["kind"], now, int(i)), swarm, robots, rng, robot_args, fired)
+                    continue
                 while pending and pending[0].due(now, formed):
                     _fire(pending.pop(0), swarm, robots, rng, robot_args, fired)
         rc = world.returncode

@@ -41,22 +41,25 @@ def test_killed_robots_are_noticed_and_the_rest_re_form(vform, env, tmp_path):
     s = _run(vform, env, tmp_path, str(scen), "--kill", "3@40", "--duration", "120")
     assert s["faults"] == [{"kind": "kill", "robot": 3, "time_s": 40.0}]
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
-    assert len(died) == 1 and 40.0 <= died[0]["time_s"] <= 41.0
+    assert len(died) == 1 and died[0]["time_s"] == 40.0  # lockstep: at the tick it was due
     assert s["alive"] == 4 and s["processes_left"] == 0
     assert died[0]["reformed_at_s"] is not None  # the survivors hold a V again
     assert s["robot_exit_codes"] == {"robot-3": -9}
 
 
-def test_kill_random_and_respawn(vform, env, tmp_path):
-    # lockstep's clock does not wait for a respawned process: it must come alive within the 50 s of simulated
-    # time left (with 20 s it did not, with two nice-5 sweep workers on the cores)
-    s = _run(vform, env, tmp_path, "turn", "--kill-random", "3@5", "--respawn", "4@10", "--duration", "60")
-    killed = [f["robot"] for f in s["faults"] if f["kind"] == "kill"]
-    assert len(killed) == 3 and 0 not in killed
-    kinds = [d["kind"] for d in s["disturbances"]]
-    assert kinds.count("died") >= 3
-    expect_alive = 31 - 3 + (1 if 4 in killed else 0)
-    assert s["alive"] == expect_alive
+def test_kill_random_and_respawn_in_lockstep_equal_the_in_process_run(vform, env, tmp_path):
+    """The world holds its clock at each fault until the robots' liveliness shows it done: three random
+    followers die at 5 s and robot 4 is restarted at 10 s at those very ticks, as in-process, so the run
+    ends with exactly run_inproc's poses (before, the clock ran on while a respawned process started)."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    s = _run(vform, env, tmp_path, "turn", "--kill-random", "3@5", "--respawn", "4@10", "--duration", "30")
+    ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=30,
+                        faults=tuple(parse_faults(kill_random=["3@5"], respawn=["4@10"])))
+    assert s["faults"] == ref["faults"] and len([f for f in s["faults"] if f["kind"] == "kill"]) == 3
+    assert s["final_poses"] == ref["final_poses"] and s["alive"] == ref["alive"]
+    assert s["missed_ticks"] == 0 and s["bad_messages"] == {}
 
 
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):

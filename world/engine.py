@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from agent.controller import decide, initial_memory
-from world.faults import Fault
+from world.faults import Fault, apply_fault, due_faults
 from world.monitor import RunMonitor
 from world.scenario import Scenario
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
@@ -44,23 +44,12 @@ def run_inproc(
     t0 = time.perf_counter()
     while True:
         formed = monitor.tracker.first_formed_s is not None
-        while pending and pending[0].due(state.time_s, formed):
-            f = pending.pop(0)
-            victims = [f.robot]
-            if f.kind == "kill_random":
-                live = [i for i in range(1, cfg.n) if state.alive[i]]
-                victims = f.victims(live, pick)
+        for kind, victims in due_faults(pending, state.time_s, formed, state.alive, pick):
             for i in victims:
-                if f.kind == "respawn":
-                    state.alive[i] = True
+                apply_fault(kind, i, state, table, monitor)
+                if kind == "respawn":
                     memory[i] = initial_memory(i, False, seed)
-                    monitor.event(state.time_s, "rejoined", f"robot {i} rejoined")
-                elif state.alive[i]:
-                    state.alive[i] = False
-                    table.forget(i)
-                    monitor.event(state.time_s, "died", f"robot {i} died ({f.kind})")
-                fired.append({"kind": "kill" if f.kind == "kill_random" else f.kind, "robot": i,
-                              "time_s": round(state.time_s, 3)})
+                fired.append({"kind": kind, "robot": i, "time_s": round(state.time_s, 3)})
         frames = sense(state, table, cfg, channel_rng)
         v[:] = 0.0
         w[:] = 0.0

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
 from world.scenario import ScenarioError
+from world.step import BroadcastTable, WorldState
 
 AT_FORMATION = math.inf  # "@formed": fires at the first formation instead of a time
 
@@ -49,3 +51,45 @@ def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=())
     if kill_leader is not None:
         faults.append(Fault("kill", _split(f"0@{kill_leader}", "--kill-leader")[1], 0))
     return sorted(faults, key=lambda f: f.time_s)
+
+
+def due_faults(pending: list[Fault], time_s: float, formed: bool, alive, pick) -> list[tuple[str, list[int]]]:
+    """Take the faults due now off pending (sorted by time); (kind, robots) for each, a kill_random's
+    victims drawn from the live followers with pick (one draw per fault, so the engine and the world
+    hit the same robots for a seed)."""
+    out = []
+    while pending and pending[0].due(time_s, formed):
+        f = pending.pop(0)
+        if f.kind == "kill_random":
+            out.append(("kill", f.victims([i for i in range(1, len(alive)) if alive[i]], pick)))
+        else:
+            out.append((f.kind, [f.robot]))
+    return out
+
+
+def apply_fault(kind: str, robot: int, state: WorldState, table: BroadcastTable, monitor) -> bool:
+    """The fault as the world's state sees it, from this tick: a killed or stopped robot is dead (its body
+    stays, per the scenario), a respawned one alive. True if the robot died."""
+    if kind == "respawn":
+        state.alive[robot] = True
+        monitor.event(state.time_s, "rejoined", f"robot {robot} rejoined")
+    elif state.alive[robot]:
+        state.alive[robot] = False
+        table.forget(robot)
+        monitor.event(state.time_s, "died", f"robot {robot} died ({kind})")
+        return True
+    return False
+
+
+def faults_to_json(faults) -> str:
+    return json.dumps([{"kind": f.kind, "time_s": "formed" if f.time_s == AT_FORMATION else f.time_s,
+                        "robot": f.robot, "count": f.count} for f in faults])
+
+
+def faults_from_json(text: str) -> list[Fault]:
+    """The launcher's schedule as handed to the world (--faults); raises ScenarioError naming what is wrong."""
+    try:
+        return sorted((Fault(d["kind"], AT_FORMATION if d["time_s"] == "formed" else float(d["time_s"]),
+                             int(d["robot"]), int(d["count"])) for d in json.loads(text)), key=lambda f: f.time_s)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ScenarioError(f"--faults: not a fault schedule ({exc})") from None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import signal
 import sys
 import threading
@@ -18,6 +19,7 @@ from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
 from agent.wire import pack, pack_observation
+from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
 from world.progress import Progress, add_trace_option
@@ -63,11 +65,12 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
     }
 
 
-def _write_status(path: Path, state, monitor: RunMonitor) -> None:
-    """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it)."""
+def _write_status(path: Path, state, monitor: RunMonitor, request: dict | None = None) -> None:
+    """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it, or carries out
+    the world's request: {"seq", "kind", "robots"} while the lockstep clock holds for it)."""
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum()),
-                               "formed": monitor.tracker.first_formed_s is not None}))
+                               "formed": monitor.tracker.first_formed_s is not None, "request": request}))
     tmp.replace(path)
 
 
@@ -93,6 +96,9 @@ class World:
         self.latency_ms: list[float] = []
         self.late_cmds = 0
         self.expected_cmds = 0
+        self.faults: list = []  # lockstep: the schedule the clock holds for (the launcher carries it out)
+        self.fault_timeout_s = 30.0
+        self.requests = 0
 
     # -- Zenoh callbacks: append and wake, nothing else
     def _on_msg(self, kind):
@@ -177,7 +183,14 @@ class World:
         steps, t0 = 0, time.perf_counter()
         next_tick = time.perf_counter()
         seen_events = 0
+        pending, pick = list(self.faults), random.Random(self.seed)  # as run_inproc's
         while not self.stop.is_set():
+            formed = monitor.tracker.first_formed_s is not None
+            for kind, robots in due_faults(pending, state.time_s, formed, state.alive, pick):
+                self._hold_for(kind, robots, state, monitor)
+                for i in robots:
+                    if apply_fault(kind, i, state, table, monitor):
+                        self.inbox.release(i)
             for up, rid in self._liveliness():
                 if not up and state.alive[rid]:
                     state.alive[rid] = False
@@ -232,6 +245,36 @@ class World:
             summary["latency_p50_ms"] = round(float(np.nanpercentile(lat, 50)), 3)
             summary["latency_p99_ms"] = round(float(np.nanpercentile(lat, 99)), 3)
         return summary
+
+    def _hold_for(self, kind: str, robots: list[int], state, monitor: RunMonitor) -> None:
+        """Lockstep: ask for a fault (status file) and hold the clock until the robots' liveliness shows it
+        done, so that it takes effect at this very tick, as in-process: a killed or stopped robot's token
+        gone, a respawned one's back (after going, if it was still up)."""
+        self.requests += 1
+        if self.status_path is not None:
+            _write_status(self.status_path, state, monitor, {"seq": self.requests, "kind": kind, "robots": robots})
+        was_up, went = set(robots) & self.tokens, set()
+        todo = set(robots) if kind == "respawn" else set(was_up)  # a robot already gone is done
+        deadline, others = time.monotonic() + self.fault_timeout_s, []
+        while todo and not self.stop.is_set():
+            while self.lively:
+                up, rid = self.lively.popleft()
+                if rid not in todo:
+                    others.append((up, rid))  # for the tick's own liveliness pass
+                    continue
+                (self.tokens.add if up else self.tokens.discard)(rid)
+                if not up:
+                    went.add(rid)
+                    self.inbox.release(rid)  # the next process with this id is not a second claimant
+                if (kind == "respawn") == up and (not up or rid not in was_up or rid in went):
+                    todo.discard(rid)
+            if todo and time.monotonic() > deadline:
+                print(f"world: {kind} of robot(s) {sorted(todo)} at t={state.time_s:g} s not seen within "
+                      f"{self.fault_timeout_s:g} s; applied as scheduled", file=sys.stderr, flush=True)
+                break
+            self.wake.wait(0.05)
+            self.wake.clear()
+        self.lively.extendleft(reversed(others))
 
     def _collect_lockstep(self, tick: int, live: np.ndarray) -> None:
         """Wait for every live robot's tick-k command and broadcast (a robot that misses the timeout holds v = 0)."""
@@ -288,6 +331,8 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--run-past-formation", action="store_true",
                     help="do not stop at the final formation (for fault experiments): run to the limit or duration")
     ap.add_argument("--status-out", help="rewrite this file with the current tick and sim time every tick")
+    ap.add_argument("--faults", metavar="JSON", help="lockstep: the launcher's fault schedule; at each, the clock "
+                    "holds until the robots' liveliness shows it done (requests go in the --status-out file)")
     ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
     add_trace_option(ap)
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
@@ -308,6 +353,7 @@ def _main(argv: list[str] | None) -> int:
         if args.channel:
             s = s.with_channel(args.channel)
         s = s.with_variant(args.variant)
+        faults = faults_from_json(args.faults) if args.faults else []
     except ScenarioError as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -329,6 +375,7 @@ def _main(argv: list[str] | None) -> int:
                    enabled=sys.stderr.isatty() and not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
     world.run_past_formation = args.run_past_formation
+    world.faults = faults if args.mode == "lockstep" else []
     try:
         world.open()
         t_open = time.monotonic()
