@@ -317,10 +317,11 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files("world.scenarios").iterdir() if p.name.endswith(".toml"))
 
 
-def builtin_text(name: str) -> str:
-    """The TOML of a built-in scenario."""
+def builtin_text(name: str, otherwise: str = "") -> str:
+    """The TOML of a built-in scenario; an unknown name is an error listing them (and what else to give)."""
     if name not in builtin_names():
-        raise ScenarioError(f"unknown scenario {name!r}: built-in ones are {', '.join(builtin_names())}")
+        raise ScenarioError(f"unknown scenario {name!r}: built-in ones are {', '.join(builtin_names())}"
+                            + (f", {otherwise}" if otherwise else ""))
     return (resources.files("world.scenarios") / f"{name}.toml").read_text()
 
 
@@ -333,10 +334,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         except OSError as exc:
             raise ScenarioError(f"{name_or_path}: cannot read scenario file ({exc.strerror})") from None
         return parse_scenario(text, str(path))
-    if name_or_path not in builtin_names():
-        raise ScenarioError(f"unknown scenario {name_or_path!r}: built-in ones are {', '.join(builtin_names())}, "
-                            "or give a path to a .toml file")
-    return parse_scenario(builtin_text(name_or_path), f"{name_or_path}.toml")
+    return parse_scenario(builtin_text(name_or_path, "or give a path to a .toml file"), f"{name_or_path}.toml")
 
 
 def initial_poses(s: Scenario, seed: int) -> np.ndarray:
