@@ -45,7 +45,7 @@ def fetch_setup(session, scenario_key: str, robot_id: int, wait_s: float) -> dic
 
 
 def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
-        world_timeout_s: float = 5.0) -> int:
+        world_timeout_s: float = 5.0, rejoin: bool = False) -> int:
     k = keys(run_id)
     stop = threading.Event()
 
@@ -60,13 +60,13 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({exc})")
         return EXIT_NO_WORLD
     try:
-        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop)
+        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, rejoin)
     finally:
         session.close()
 
 
 def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,
-          stop: threading.Event) -> int:
+          stop: threading.Event, rejoin: bool = False) -> int:
     try:
         setup = fetch_setup(session, k["scenario"], robot_id, wait_world_s)
         params = params_from_dict(setup["params"])
@@ -91,7 +91,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
             world_gone.set()
             frames.put(None)
 
-    memory = initial_memory(robot_id, robot_id == int(setup["leader"]), int(setup["seed"]))
+    # a robot restarted mid-run joins as a follower, whatever its id (as in-process): the swarm has a leader
+    memory = initial_memory(robot_id, robot_id == int(setup["leader"]) and not rejoin, int(setup["seed"]))
     instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
     sub = session.declare_subscriber(k["sense"].format(id=robot_id), on_frame)
     world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
@@ -190,6 +191,8 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
                     help="stop the wheels after this many seconds without a sensor frame (default 1)")
     ap.add_argument("--world-timeout", type=float, default=5.0,
                     help="exit after this many seconds without a sensor frame once running (default 5)")
+    ap.add_argument("--rejoin", action="store_true",
+                    help="a restart mid-run: join as a follower even with the leader's id")
     return ap
 
 
@@ -197,4 +200,4 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("RUST_LOG", "error")
     return profiled(lambda: run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world,
-                                args.watchdog, args.world_timeout), f"robot-{args.id}")
+                                args.watchdog, args.world_timeout, args.rejoin), f"robot-{args.id}")

@@ -140,7 +140,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
                 p.kill()
                 p.wait()
             swarm.procs[f"{name}-until-{f.time_s:g}s"] = p  # still reaped and reported
-        swarm.spawn(name, robot_args(f.robot), nice=ROBOT_NICE)
+        swarm.spawn(name, [*robot_args(f.robot), "--rejoin"], nice=ROBOT_NICE)
     elif p is None or p.poll() is not None:
         print(f"vform: fault {f.kind} {f.robot}@{f.time_s:g}: robot {f.robot} is not running", file=sys.stderr)
         return

@@ -62,6 +62,21 @@ def test_kill_random_and_respawn_in_lockstep_equal_the_in_process_run(vform, env
     assert s["missed_ticks"] == 0 and s["bad_messages"] == {}
 
 
+def test_a_restarted_leader_rejoins_as_a_follower_as_in_process(vform, env, tmp_path):
+    """The leader killed at 30 s, robot 1 succeeds it; robot 0 restarted at 60 s joins as a follower (the
+    launcher passes --rejoin), and the run equals the in-process one, where a respawn starts afresh."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    s = _run(vform, env, tmp_path, str(scen), "--kill-leader", "30", "--respawn", "0@60", "--duration", "120")
+    ref, _ = run_inproc(load_scenario(str(scen)), 0, duration_s=120,
+                        faults=tuple(parse_faults(kill_leader=30, respawn=["0@60"])))
+    assert [d["kind"] for d in s["disturbances"]] == ["died", "leader", "rejoined"]
+    assert s["final_poses"] == ref["final_poses"] and s["alive"] == 5
+
+
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10")
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
