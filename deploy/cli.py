@@ -289,7 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill-leader", type=float, metavar="T", help="SIGKILL the leader at sim time T")
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
-                   help="start robot ID again at sim time T (killing it first if it runs)")
+                   help="start robot ID again at sim time T (killing it first if it runs); it rejoins as a "
+                        "follower. Lockstep holds the clock at each fault until it is done")
     add_trace_option(p)
     p.add_argument("--keep-going", action="store_true",
                    help="run on past the formation to --duration or the time limit (to kill robots with vform kill)")
