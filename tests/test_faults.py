@@ -77,6 +77,16 @@ def test_a_restarted_leader_rejoins_as_a_follower_as_in_process(vform, env, tmp_
     assert s["final_poses"] == ref["final_poses"] and s["alive"] == 5
 
 
+def test_a_sigstopped_robot_in_lockstep_is_dead_from_the_tick_it_was_due(vform, env, tmp_path):
+    """The clock holds until the hung robot's lease runs out, then goes on without it, as in-process."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    s = _run(vform, env, tmp_path, "obstacles", "--stop", "2@3", "--duration", "10")
+    ref, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=10, faults=tuple(parse_faults(stop=["2@3"])))
+    assert s["final_poses"] == ref["final_poses"] and s["alive"] == 6 and s["disturbances"][0]["time_s"] == 3.0
+
+
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10")
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
