@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from world.scenario import ScenarioError
 from world.step import BroadcastTable, WorldState
@@ -82,14 +82,13 @@ def apply_fault(kind: str, robot: int, state: WorldState, table: BroadcastTable,
 
 
 def faults_to_json(faults) -> str:
-    return json.dumps([{"kind": f.kind, "time_s": "formed" if f.time_s == AT_FORMATION else f.time_s,
-                        "robot": f.robot, "count": f.count} for f in faults])
+    return json.dumps([asdict(f) for f in faults])  # AT_FORMATION goes as Infinity, which json reads back
 
 
 def faults_from_json(text: str) -> list[Fault]:
     """The launcher's schedule as handed to the world (--faults); raises ScenarioError naming what is wrong."""
     try:
-        return sorted((Fault(d["kind"], AT_FORMATION if d["time_s"] == "formed" else float(d["time_s"]),
-                             int(d["robot"]), int(d["count"])) for d in json.loads(text)), key=lambda f: f.time_s)
+        return sorted((Fault(str(d["kind"]), float(d["time_s"]), int(d["robot"]), int(d["count"]))
+                       for d in json.loads(text)), key=lambda f: f.time_s)
     except (ValueError, KeyError, TypeError) as exc:
         raise ScenarioError(f"--faults: not a fault schedule ({exc})") from None

@@ -266,7 +266,8 @@ class World:
                 if not up:
                     went.add(rid)
                     self.inbox.release(rid)  # the next process with this id is not a second claimant
-                if (kind == "respawn") == up and (not up or rid not in was_up or rid in went):
+                back = up and (rid not in was_up or rid in went)  # a respawned robot's new token
+                if back if kind == "respawn" else not up:
                     todo.discard(rid)
             if todo and time.monotonic() > deadline:
                 print(f"world: {kind} of robot(s) {sorted(todo)} at t={state.time_s:g} s not seen within "
