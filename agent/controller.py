@@ -79,6 +79,8 @@ class Memory:
     heard: tuple[tuple[int, BroadcastBatch], ...] = ()
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
     slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
+    place: int = -1  # hops to the leader along the targets, from my target's broadcast; -1 unknown
+    place_ticks: int = 0  # how long it has been the same
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -127,6 +129,7 @@ class Neighbours:
     target_id: np.ndarray
     leader_dx_m: np.ndarray
     leader_dy_m: np.ndarray
+    place: np.ndarray
 
 
 def _member_of(values: np.ndarray, pool: np.ndarray) -> np.ndarray:
@@ -198,6 +201,7 @@ def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -
         target_id=inbox.target_id[heard],
         leader_dx_m=inbox.leader_dx_m[heard],
         leader_dy_m=inbox.leader_dy_m[heard],
+        place=inbox.place[heard],
     )
 
 
@@ -331,6 +335,18 @@ def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_r
     sx, sy = rotate(l_d * math.cos(desired_phi_rad), l_d * math.sin(desired_phi_rad),
                     frame_heading_rad - own_heading_rad)
     return float(tx + sx), float(ty + sy)
+
+
+def _placed_slot(leader_dx_m: float, leader_dy_m: float, place: int, desired_phi_rad: float, frame_rad: float,
+                 own_heading_rad: float, p: ControllerParams) -> tuple[float, float]:
+    """Where my place in the arm puts me, in my own frame: place times l_d out from the leader along my
+    arm (at phi_d in the slot frame), by the leader vector. The slot behind a target still out of its
+    own slot is out of place too, and a chain that only follows straightens from the apex one robot at
+    a time; headed for this point, the robots of a bent arm all close in on the V at once."""
+    d = place * p.desired_distance_m
+    gx = leader_dx_m + d * math.cos(frame_rad + desired_phi_rad)
+    gy = leader_dy_m + d * math.sin(frame_rad + desired_phi_rad)
+    return rotate(gx, gy, -own_heading_rad)
 
 
 def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> tuple[float, float]:
@@ -549,8 +565,14 @@ def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
     else:
         return NAN, NAN
     a = float(nb.bearing_rad[k]) + obs.heading_rad
-    return (float(nb.range_m[k]) * math.cos(a) + float(nb.leader_dx_m[k]),
-            float(nb.range_m[k]) * math.sin(a) + float(nb.leader_dy_m[k]))
+    dx, dy = 0.0, 0.0
+    if p.leader_vector_motion and nb.role[k] != LEADER and math.isfinite(ref):
+        # its vector is a tick old: it has moved since (v, heading of its broadcast), and so has the leader
+        step, own = p.leader_speed_mps * p.dt_s, float(nb.v_mps[k]) * p.dt_s
+        dx = step * math.cos(ref) - own * math.cos(float(nb.heading_rad[k]))
+        dy = step * math.sin(ref) - own * math.sin(float(nb.heading_rad[k]))
+    return (float(nb.range_m[k]) * math.cos(a) + float(nb.leader_dx_m[k]) + dx,
+            float(nb.range_m[k]) * math.sin(a) + float(nb.leader_dy_m[k]) + dy)
 
 
 def _yielded_to(obs: Observation, inbox: BroadcastBatch, p: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
@@ -606,7 +628,7 @@ def _lead(obs: Observation, mem: Memory, inbox: BroadcastBatch, p: ControllerPar
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {**upd, "state": state, "odometry_m": odometry, "route_heading_rad": route_h,
                         "leg_index": leg, "last_v_mps": v})
-    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET, 0.0, 0.0)
+    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET, 0.0, 0.0, 0)
     return Command(obs.tick, v, omega), bc, mem
 
 
@@ -667,7 +689,13 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         return _lead(obs, mem, inbox, p)
 
     inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
+    # my place in my arm: one past my target's, if it is of my arm or the leader (a chain through a member
+    # of the other part, or one without a part, is no arm)
+    place = (int(nb.place[target]) + 1 if target is not None and nb.place[target] >= 0
+             and nb.role[target] in (role, LEADER) else -1)
     mem = _evolve(mem, {
+        "place": place,
+        "place_ticks": mem.place_ticks + 1 if place == mem.place else 0,
         "avoid_side_ticks": max(0, mem.avoid_side_ticks - 1),
         "leader_dx_m": ldx,
         "leader_dy_m": ldy,
@@ -714,6 +742,9 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         if slot is not None and math.hypot(*slot) > p.capture_range_m:
             # far from the slot: Eq. (11) is a local law; with large errors its omega saturates and the
             # robot orbits on the spot. Head for the slot point instead, faster the further it is.
+            if (p.far_goal == "place" and mem.place > 0 and mem.place_ticks * p.dt_s >= p.place_settle_s
+                    and math.isfinite(ldx) and math.isfinite(frame)):
+                slot = _placed_slot(ldx, ldy, mem.place, desired_phi, frame, obs.heading_rad, p)
             bearing = math.atan2(slot[1], slot[0])
             speed = min(p.v_max_mps, float(nb.v_mps[target]) + p.k_l_per_s * math.hypot(*slot))
             v, omega = speed * max(0.0, math.cos(bearing)), p.heading_gain_per_s * 2.0 * bearing
@@ -744,5 +775,5 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {"rendezvous_ticks": 0, **upd, "state": state, "last_v_mps": v})
     bc = Broadcast(mem.robot_id, obs.heading_rad, role, lh, lage, v, omega, state, mem.target_id,
-                   mem.leader_dx_m, mem.leader_dy_m)
+                   mem.leader_dx_m, mem.leader_dy_m, mem.place)
     return Command(obs.tick, v, omega), bc, mem

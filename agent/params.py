@@ -37,6 +37,9 @@ VARIANTS = {
     # a robot takes the part fewer of the members it sees or hears have taken (not in the paper, whose
     # Section 5.2 names the uneven V as a weakness): in `obstacles` the one-sided Vs formed 20 s late
     "even": {"role_rule": "even"},
+    # a follower out of its slot heads for the point its place in the arm puts it at, not for the slot
+    # behind its target: a bent arm closes in at once
+    "placed": {"far_goal": "place", "leader_vector_motion": True},
     # the old default (until b728540): the leader goes round members in its way as round obstacles,
     # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
     "swerving": {"leader_yields": False},
@@ -103,6 +106,12 @@ class ControllerParams:
     # the apex faster than their tails could drive, and `turn` broke up at the corner (docs/algorithm.md)
     slot_frame_rate_radps: float = 0.01
     capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
+    # where a follower out of its slot heads: "target" (its slot behind its target) or "place" (the point
+    # its place in the arm puts it at from the leader, by the leader vector; docs/algorithm.md)
+    far_goal: str = "target"
+    place_settle_s: float = 10.0  # "place": only once my place has held this long
+    # a member's leader vector taken with its motion and the leader's over the tick since it was sent
+    leader_vector_motion: bool = False
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
     # the part of a robot that cannot see the leader: "copy" the nearest member's with a part (DESIGN
     # 3.5), or "track": the side of the leader's track the relayed leader vector puts it on; or for any
@@ -204,6 +213,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
     if p.role_rule not in ("copy", "track", "even"):
         problems.append(f"role_rule must be 'copy', 'track' or 'even' (got {p.role_rule!r})")
+    if p.far_goal not in ("target", "place"):
+        problems.append(f"far_goal must be 'target' or 'place' (got {p.far_goal!r})")
     if p.rendezvous not in ("apex", "arm"):
         problems.append(f"rendezvous must be 'apex' or 'arm' (got {p.rendezvous!r})")
     if p.yield_to not in ("all", "seeing"):

@@ -49,10 +49,11 @@ class Broadcast:
     # nan when unknown. Chained from range, bearing and compass alone: no GPS.
     leader_dx_m: float = math.nan
     leader_dy_m: float = math.nan
+    place: int = -1  # hops to the leader along the targets (the leader 0, its followers 1); -1 unknown
 
 
 BROADCAST_FIELDS = tuple(f.name for f in fields(Broadcast))
-_INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id")
+_INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id", "place")
 _NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m")  # nan = unknown; never infinite
 
 
@@ -71,6 +72,7 @@ class BroadcastBatch:
     target_id: np.ndarray
     leader_dx_m: np.ndarray
     leader_dy_m: np.ndarray
+    place: np.ndarray
 
     @staticmethod
     def empty() -> BroadcastBatch:
@@ -190,8 +192,8 @@ def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
             vals[n] = _number(obj, n, what, integer=integer, finite=finite)
             if math.isinf(vals[n]):
                 raise WireError(f"{what}: field {n!r} is infinite")
-    if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES:
-        raise WireError(f"{what}: role or state out of range")
+    if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES or vals["place"] < -1:
+        raise WireError(f"{what}: role, state or place out of range")
     return Broadcast(**vals)
 
 

@@ -473,3 +473,42 @@ def test_a_passing_leader_goes_by_the_remembered_broadcast_of_a_member_not_heard
     cmd, bc, _ = decide(lost, mem, passing)
     assert bc.state == S3_FORM and cmd.v_mps == pytest.approx(0.5 * P.leader_speed_mps) and cmd.omega_radps == 0.0
     assert decide(lost, initial_memory(0, True, 0), passing)[1].state == S2_AVOID  # nothing remembered: go round
+
+
+@pytest.mark.parametrize("far_goal, v_mps", [("target", 2.0 * math.cos(math.atan2(7.55, 5.70))),
+                                             ("place", 2.0 * math.cos(math.atan2(9.19, 12.29)))])
+def test_a_follower_far_from_its_slot_heads_for_its_place_in_the_arm_with_far_goal_place(far_goal, v_mps):
+    """Leader 20 m dead ahead; my target (left, place 1) at 10 m, 0.3 rad left, out of its own slot. Its
+    slot, 6 m behind it at 130 deg: (5.70, 7.55) in my frame. My place, 2: 12 m from the leader at 130 deg,
+    (-9.19, 12.29) east/north, so 12.29 m ahead and 9.19 m left. Far from either, I go at v_max, slowed by
+    the cosine of the bearing to the point I head for (hand-worked)."""
+    lead = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0, 0)
+    target = replace(member(1, target=0), place=1)
+    obs = frame(NORTH, [(0, 20.0, 0.0), (1, 10.0, 0.3)], [lead, target])
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT, "place": 2, "place_ticks": 100})
+    cmd, bc, _ = decide(obs, mem, replace(P, far_goal=far_goal))
+    assert bc.target_id == 1 and bc.place == 2
+    assert cmd.v_mps == pytest.approx(v_mps, abs=2e-3)
+
+
+def test_a_place_counts_along_my_arm_only():
+    """My place is one past my target's if it is of my part or the leader; through a member of the other
+    part (the informed fallback) the chain is no arm, and my place is unknown."""
+    lead = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0, 0)
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    _, bc, _ = decide(frame(NORTH, [(0, 8.0, 0.9)], [lead]), mem, P)
+    assert bc.target_id == 0 and bc.place == 1
+    right = replace(member(1, role=RIGHT, target=0), place=1)
+    _, bc, _ = decide(frame(NORTH, [(1, 8.0, 0.2)], [right]), mem, P)
+    assert bc.target_id == 1 and bc.place == -1
+
+
+@pytest.mark.parametrize("motion, expected", [(False, (0.0, 30.0)), (True, (-0.2, 30.1))])
+def test_a_leader_vector_taken_from_a_member_allows_for_the_tick_since_it_was_sent(motion, expected):
+    """Member 10 m north of me says the leader is 20 m north of it, a tick ago; since then it has driven
+    0.2 m east (2 m/s, heading east) and the leader 0.1 m north (1 m/s): (0, 30) + (-0.2, 0.1) with
+    leader_vector_motion (hand-worked)."""
+    m = Broadcast(1, 0.0, LEFT, NORTH, 2, 2.0, 0.0, 3, 0, 0.0, 20.0, 1)
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    _, _, new = decide(frame(NORTH, [(1, 10.0, 0.0)], [m]), mem, replace(P, leader_vector_motion=motion))
+    assert (new.leader_dx_m, new.leader_dy_m) == pytest.approx(expected, abs=1e-9)

@@ -28,3 +28,13 @@ def test_answered_since_needs_both_messages_of_this_tick_and_reports_each_robot_
     inbox.drain(5)
     assert inbox.answered_since(5) == {1}
     assert inbox.answered(5, np.ones(4, bool)).tolist() == [True, True, False, False]
+
+
+def test_a_place_no_chain_of_these_robots_can_have_is_rejected():
+    """A place is hops to the leader along the targets: -1 (unknown) up to n - 1. Any other is garbage."""
+    inbox = Inbox(4, ROOT, 2.0, 1.0, quiet=True)
+    for rid, place in ((0, 3), (1, 4), (2, -2)):
+        b = Broadcast(rid, 0.0, 1, 0.0, 1, 1.0, 0.0, 3, -1, place=place)
+        inbox.raw.append(("bcast", f"{ROOT}/agent/{rid}/bcast", pack_broadcast(5, b, 100 + rid), 0.0))
+    inbox.drain(5)
+    assert sorted(inbox.bcast) == [0] and inbox.bad["malformed_bcast"] == 2

@@ -86,6 +86,7 @@ class BroadcastTable:
         self.batch.sender_id[:] = np.arange(n)
         self.batch.target_id[:] = -1
         self.batch.leader_age_ticks[:] = -1
+        self.batch.place[:] = -1
         self.batch.leader_dx_m[:] = np.nan
         self.batch.leader_dy_m[:] = np.nan
         self.has = np.zeros(n, bool)
