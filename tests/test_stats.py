@@ -80,6 +80,23 @@ def test_the_radius_plot_needs_the_large_swarm_and_draws_it(vform, env, tmp_path
     assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_variant_keeps_its_colour_in_both_panels_when_another_never_formed(tmp_path, monkeypatch):
+    """'a' never formed, so it has no times to draw below; 'b' must not take its colour there."""
+    import matplotlib.figure
+
+    from viz.plot import plot_against_radius
+
+    figures = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, path: figures.append(fig))
+    rows = [{"variant": v, "radius_m": 100.0, "success_rate": s, "ci95": [0.0, 1.0], "runs": 2, "mean_formed_s": t}
+            for v, s, t in (("a", 0.0, None), ("b", 1.0, 900.0))]
+    plot_against_radius(rows, str(tmp_path / "r.png"), {100.0: (100.0, 1284.0)})
+    top, bottom = figures[0].axes
+    colour = {h.get_label(): h.lines[0].get_color() for h in top.containers}
+    assert bottom.lines[0].get_label() == "b"
+    assert bottom.lines[0].get_color() == colour["b (2 runs)"] != colour["a (2 runs)"]
+
+
 def test_with_kills_success_means_re_formed_after_them():
     """The sweep's Condition, not its label, says whether a row had kills."""
     from deploy.stats import Condition, job_key, table

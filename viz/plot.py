@@ -66,17 +66,18 @@ def plot_against_radius(rows: list[dict], path: str, paper: dict) -> None:
     import matplotlib.pyplot as plt
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 7), dpi=110, sharex=True)
-    for variant in sorted({r["variant"] for r in rows}):
+    for n, variant in enumerate(sorted({r["variant"] for r in rows})):
+        color = f"C{n}"  # one colour per variant in both panels: a variant that never formed has no times
         mine = sorted((r for r in rows if r["variant"] == variant), key=lambda r: r["radius_m"])
         radius = [r["radius_m"] for r in mine]
         rate = np.array([100 * r["success_rate"] for r in mine])
         lo = rate - np.array([100 * r["ci95"][0] for r in mine])
         hi = np.array([100 * r["ci95"][1] for r in mine]) - rate
         label = f"{variant} ({', '.join(str(r['runs']) for r in mine)} runs)"
-        top.errorbar(radius, rate, yerr=[lo, hi], marker="o", capsize=4, label=label)
+        top.errorbar(radius, rate, yerr=[lo, hi], marker="o", capsize=4, label=label, color=color)
         timed = [(r["radius_m"], r["mean_formed_s"]) for r in mine if r["mean_formed_s"] is not None]
         if timed:
-            bottom.plot(*zip(*timed, strict=True), marker="o", label=variant)
+            bottom.plot(*zip(*timed, strict=True), marker="o", label=variant, color=color)
     rs = sorted(paper)
     top.plot(rs, [paper[r][0] for r in rs], "kx", ms=9, mew=2, label="paper, Table 1")
     timed = [(r, paper[r][1]) for r in rs if paper[r][1] is not None]
