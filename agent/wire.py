@@ -192,8 +192,8 @@ def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
             vals[n] = _number(obj, n, what, integer=integer, finite=finite)
             if math.isinf(vals[n]):
                 raise WireError(f"{what}: field {n!r} is infinite")
-    if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES or vals["place"] < -1:
-        raise WireError(f"{what}: role, state or place out of range")
+    if vals["role"] not in ROLE_NAMES or vals["state"] not in STATE_NAMES:
+        raise WireError(f"{what}: role or state out of range")
     return Broadcast(**vals)
 
 

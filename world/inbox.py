@@ -98,7 +98,7 @@ class Inbox:
         if not (math.isfinite(b.heading_rad) and math.isfinite(b.v_mps) and math.isfinite(b.omega_radps)):
             self.count("malformed_bcast", f"agent/{rid}/bcast not finite")
             return
-        if b.place >= self.n:  # hops to the leader along the targets: fewer than the robots
+        if not -1 <= b.place < self.n:  # hops to the leader along the targets (-1 unknown): fewer than the robots
             self.count("malformed_bcast", f"agent/{rid}/bcast place {b.place}")
             return
         self.bcast[rid] = (btick, b)
