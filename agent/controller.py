@@ -79,8 +79,10 @@ class Memory:
     heard: tuple[tuple[int, BroadcastBatch], ...] = ()
     rendezvous_ticks: int = 0  # ticks spent scanning where the leader is reckoned to be
     slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
-    place: int = -1  # hops to the leader along the targets, from my target's broadcast; -1 unknown
+    place: int = -1  # hops to the leader along the targets, from my target's broadcast ("rank": my rank); -1 unknown
     place_ticks: int = 0  # how long it has been the same
+    rank: int = 0  # far_goal "rank": my place were my arm sorted along it (arm_rank); 0 none
+    rank_ticks: int = 0  # how long a lower count has held (members behind me drop into my blind zone)
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -337,16 +339,53 @@ def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_r
     return float(tx + sx), float(ty + sy)
 
 
+def arm_link(desired_phi_rad: float, frame_rad: float, p: ControllerParams) -> tuple[float, float]:
+    """One link of a straight arm, compass frame: from a target to its follower's centre, the follower in
+    its slot and heading along the frame. Eq. (11) holds the control point, d ahead of the centre, at l_d
+    and phi_d: each link reaches d further back along the frame, 24 m over `large`'s 80 links."""
+    a = frame_rad + desired_phi_rad
+    return (p.desired_distance_m * math.cos(a) - p.offset_d_m * math.cos(frame_rad),
+            p.desired_distance_m * math.sin(a) - p.offset_d_m * math.sin(frame_rad))
+
+
 def _placed_slot(leader_dx_m: float, leader_dy_m: float, place: int, desired_phi_rad: float, frame_rad: float,
                  own_heading_rad: float, p: ControllerParams) -> tuple[float, float]:
-    """Where my place in the arm puts me, in my own frame: place times l_d out from the leader along my
-    arm (at phi_d in the slot frame), by the leader vector. The slot behind a target still out of its
-    own slot is out of place too, and a chain that only follows straightens from the apex one robot at
-    a time; headed for this point, the robots of a bent arm all close in on the V at once."""
-    d = place * p.desired_distance_m
-    gx = leader_dx_m + d * math.cos(frame_rad + desired_phi_rad)
-    gy = leader_dy_m + d * math.sin(frame_rad + desired_phi_rad)
-    return rotate(gx, gy, -own_heading_rad)
+    """Where my place in the arm puts me, in my own frame: place links out from the leader along my arm,
+    by the leader vector. The slot behind a target still out of its own slot is out of place too, and a
+    chain that only follows straightens from the apex one robot at a time; headed for this point, the
+    robots of a bent arm all close in on the V at once."""
+    lx, ly = arm_link(desired_phi_rad, frame_rad, p)
+    return rotate(leader_dx_m + place * lx, leader_dy_m + place * ly, -own_heading_rad)
+
+
+def arm_rank(nb: Neighbours, role: int, leader_dx_m: float, leader_dy_m: float, own_heading_rad: float,
+             arm_rad: float, margin_m: float) -> int:
+    """My place in my arm were it sorted by how near the apex its robots are along it (the ray at compass
+    heading arm_rad from the leader), from the members of my part in sight nearer it by margin_m than I:
+    one past the place any of them gives plus the members in sight between it and me, or one past their
+    count, whichever is more (the count alone stops at those in sight; a place alone loses one for each
+    pair abreast, who give the same). Unlike the place along the targets it is known from the start's crowd
+    on. The margin keeps two robots abreast from each counting the other ahead: their places would climb
+    without end."""
+    same = nb.role == role
+    ux, uy = math.cos(arm_rad), math.sin(arm_rad)
+    a = nb.bearing_rad[same] + own_heading_rad
+    mine = -(leader_dx_m * ux + leader_dy_m * uy)
+    out = mine + nb.range_m[same] * (np.cos(a) * ux + np.sin(a) * uy)
+    ahead = out < mine - margin_m
+    nearest_me_first = np.argsort(-out[ahead], kind="stable")
+    relayed = nb.place[same][ahead][nearest_me_first] + np.arange(len(nearest_me_first))
+    return 1 + max(len(relayed), int(relayed.max()) if len(relayed) else 0)
+
+
+def _held_rank(count: int, apex_in_view: bool, mem: Memory, p: ControllerParams) -> tuple[int, int]:
+    """(rank, rank_ticks): a higher count at once, and a lower one while the apex is in my field of view;
+    with the apex in my blind zone (turned back along my arm) those nearer it are out of sight too, and
+    a lower count is taken only once it has held place_settle_s. Held whatever the heading, one robot's
+    passing another left both high, and each robot behind them in turn: the arms grew a third too long."""
+    if count >= mem.rank or apex_in_view or (mem.rank_ticks + 1) * p.dt_s >= p.place_settle_s:
+        return count, 0
+    return mem.rank, mem.rank_ticks + 1
 
 
 def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> tuple[float, float]:
@@ -693,7 +732,17 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     # of the other part, or one without a part, is no arm)
     place = (int(nb.place[target]) + 1 if target is not None and nb.place[target] >= 0
              and nb.role[target] in (role, LEADER) else -1)
+    rank, rank_ticks = mem.rank, mem.rank_ticks
+    if p.far_goal == "rank":  # the place I broadcast is my rank
+        if role in (LEFT, RIGHT) and math.isfinite(ldx) and math.isfinite(frame):
+            arm = math.atan2(*arm_link(p.desired_bearing_rad(role), frame, p)[::-1])
+            apex_in_view = abs(wrap_angle(math.atan2(ldy, ldx) - obs.heading_rad)) <= 0.5 * p.fov_rad
+            rank, rank_ticks = _held_rank(arm_rank(nb, role, ldx, ldy, obs.heading_rad, arm, p.rank_margin_m),
+                                          apex_in_view, mem, p)
+        place = rank if rank > 0 else -1
     mem = _evolve(mem, {
+        "rank": rank,
+        "rank_ticks": rank_ticks,
         "place": place,
         "place_ticks": mem.place_ticks + 1 if place == mem.place else 0,
         "avoid_side_ticks": max(0, mem.avoid_side_ticks - 1),
@@ -742,9 +791,14 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         if slot is not None and math.hypot(*slot) > p.capture_range_m:
             # far from the slot: Eq. (11) is a local law; with large errors its omega saturates and the
             # robot orbits on the spot. Head for the slot point instead, faster the further it is.
-            if (p.far_goal == "place" and mem.place > 0 and mem.place_ticks * p.dt_s >= p.place_settle_s
-                    and math.isfinite(ldx) and math.isfinite(frame)):
+            known = math.isfinite(ldx) and math.isfinite(frame)
+            if p.far_goal == "place" and mem.place > 0 and mem.place_ticks * p.dt_s >= p.place_settle_s and known:
                 slot = _placed_slot(ldx, ldy, mem.place, desired_phi, frame, obs.heading_rad, p)
+            elif p.far_goal == "rank" and mem.rank > 0 and known:
+                # near the point, the slot behind my target: two robots of one rank (or a gap) would each hold
+                # a point not behind its target, and a robot in its slot counts its rank right
+                ranked = _placed_slot(ldx, ldy, mem.rank, desired_phi, frame, obs.heading_rad, p)
+                slot = ranked if math.hypot(*ranked) > p.place_reach_m else slot
             bearing = math.atan2(slot[1], slot[0])
             speed = min(p.v_max_mps, float(nb.v_mps[target]) + p.k_l_per_s * math.hypot(*slot))
             v, omega = speed * max(0.0, math.cos(bearing)), p.heading_gain_per_s * 2.0 * bearing

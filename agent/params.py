@@ -40,6 +40,9 @@ VARIANTS = {
     # a follower out of its slot heads for the point its place in the arm puts it at, not for the slot
     # behind its target: a bent arm closes in at once
     "placed": {"far_goal": "place", "leader_vector_motion": True},
+    # ...or for the point its rank among the members of its part it sees puts it at (sorted by how near
+    # the apex they are along the arm), known from the start's crowd on
+    "ranked": {"far_goal": "rank", "leader_vector_motion": True},
     # the old default (until b728540): the leader goes round members in its way as round obstacles,
     # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
     "swerving": {"leader_yields": False},
@@ -107,9 +110,12 @@ class ControllerParams:
     slot_frame_rate_radps: float = 0.01
     capture_range_m: float = 4.0  # within this of its slot a follower uses Eq. (11), further out it heads there
     # where a follower out of its slot heads: "target" (its slot behind its target) or "place" (the point
-    # its place in the arm puts it at from the leader, by the leader vector; docs/algorithm.md)
+    # its place in the arm puts it at from the leader, by the leader vector) or "rank" (the point of its rank
+    # along its arm, counted from the members in sight; docs/algorithm.md item 3)
     far_goal: str = "target"
-    place_settle_s: float = 10.0  # "place": only once my place has held this long
+    place_settle_s: float = 10.0  # "place": only once my place has held this long ("rank": a lower one)
+    place_reach_m: float = 12.0  # "rank": the point is headed for only while further than this
+    rank_margin_m: float = 2.0  # "rank": a member counts as nearer the apex than I by at least this
     # a member's leader vector taken with its motion and the leader's over the tick since it was sent
     leader_vector_motion: bool = False
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
@@ -213,8 +219,8 @@ def check_params(p: ControllerParams) -> list[str]:
         problems.append(f"slot_frame must be 'leader' or 'target' (got {p.slot_frame!r})")
     if p.role_rule not in ("copy", "track", "even"):
         problems.append(f"role_rule must be 'copy', 'track' or 'even' (got {p.role_rule!r})")
-    if p.far_goal not in ("target", "place"):
-        problems.append(f"far_goal must be 'target' or 'place' (got {p.far_goal!r})")
+    if p.far_goal not in ("target", "place", "rank"):
+        problems.append(f"far_goal must be 'target', 'place' or 'rank' (got {p.far_goal!r})")
     if p.rendezvous not in ("apex", "arm"):
         problems.append(f"rendezvous must be 'apex' or 'arm' (got {p.rendezvous!r})")
     if p.yield_to not in ("all", "seeing"):

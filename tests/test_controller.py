@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from agent.avoidance import avoidance_command
-from agent.controller import _evolve, decide, initial_memory, join_seen_and_heard, remember_broadcasts
+from agent.controller import (
+    _evolve,
+    _held_rank,
+    arm_rank,
+    decide,
+    initial_memory,
+    join_seen_and_heard,
+    remember_broadcasts,
+)
 from agent.params import ControllerParams, check_params, variant_overrides
 from agent.wire import (
     LEADER,
@@ -476,11 +484,12 @@ def test_a_passing_leader_goes_by_the_remembered_broadcast_of_a_member_not_heard
 
 
 @pytest.mark.parametrize("far_goal, v_mps", [("target", 2.0 * math.cos(math.atan2(7.55, 5.70))),
-                                             ("place", 2.0 * math.cos(math.atan2(9.19, 12.29)))])
+                                             ("place", 2.0 * math.cos(math.atan2(9.19, 11.69)))])
 def test_a_follower_far_from_its_slot_heads_for_its_place_in_the_arm_with_far_goal_place(far_goal, v_mps):
     """Leader 20 m dead ahead; my target (left, place 1) at 10 m, 0.3 rad left, out of its own slot. Its
-    slot, 6 m behind it at 130 deg: (5.70, 7.55) in my frame. My place, 2: 12 m from the leader at 130 deg,
-    (-9.19, 12.29) east/north, so 12.29 m ahead and 9.19 m left. Far from either, I go at v_max, slowed by
+    slot, 6 m behind it at 130 deg: (5.70, 7.55) in my frame. My place, 2: two links from the leader, each
+    6 m at 130 deg less the 0.3 m offset d along north, (-9.19, 20 - 7.71 - 0.6) east/north, so 11.69 m
+    ahead and 9.19 m left. Far from either, I go at v_max, slowed by
     the cosine of the bearing to the point I head for (hand-worked)."""
     lead = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, 3, NO_TARGET, 0.0, 0.0, 0)
     target = replace(member(1, target=0), place=1)
@@ -512,3 +521,42 @@ def test_a_leader_vector_taken_from_a_member_allows_for_the_tick_since_it_was_se
     mem = _evolve(initial_memory(5, False, 0), {"role": LEFT})
     _, _, new = decide(frame(NORTH, [(1, 10.0, 0.0)], [m]), mem, replace(P, leader_vector_motion=motion))
     assert (new.leader_dx_m, new.leader_dy_m) == pytest.approx(expected, abs=1e-9)
+
+
+def test_a_rank_counts_the_members_of_my_part_nearer_the_apex_along_my_arm_or_one_past_their_highest():
+    """Left arm, leader heading north: the arm runs out at compass 220 deg. I am 30 m out along it, facing
+    north. Members of my part at 12 m out (and 5 m off the arm: only the distance along it counts) and at
+    20 m are nearer the apex; one at 29 m is abreast (within the 2 m margin), one at 50 m further out, one
+    of the right part at 5 m not of my arm. Two ahead: rank 3; the one at 20 m saying place 7: rank 8; the
+    one at 12 m saying 7, with the one at 20 m between us: rank 9."""
+    arm = NORTH + math.radians(130.0)
+    u, n = np.array([math.cos(arm), math.sin(arm)]), np.array([-math.sin(arm), math.cos(arm)])
+    me = 30.0 * u
+
+    def seen(i, s_m, off_m=0.0):
+        d = s_m * u + off_m * n - me
+        return i, float(np.hypot(*d)), math.atan2(d[1], d[0]) - NORTH
+
+    members = [seen(1, 12.0, 5.0), seen(2, 20.0), seen(3, 29.0), seen(4, 50.0), seen(6, 5.0)]
+
+    def rank(place_of_2, place_of_1=-1):
+        said = [replace(member(i, role=RIGHT if i == 6 else LEFT), place={1: place_of_1, 2: place_of_2}.get(i, -1))
+                for i in (1, 2, 3, 4, 6)]
+        nb = join_seen_and_heard(frame(NORTH, members, said))
+        return arm_rank(nb, LEFT, -me[0], -me[1], NORTH, arm, 2.0)
+
+    assert rank(-1) == 3
+    assert rank(7) == 8
+    assert rank(1) == 3
+    assert rank(-1, 7) == 9
+
+
+def test_a_lower_rank_waits_while_the_apex_is_in_my_blind_zone():
+    """Rank 9 remembered, 3 counted now: with the apex in view I take 3 at once; with it behind me (those
+    nearer it out of sight) I keep 9 until the lower count has held place_settle_s (100 ticks)."""
+    mem = _evolve(initial_memory(5, False, 0), {"rank": 9, "rank_ticks": 0})
+    assert _held_rank(3, True, mem, P) == (3, 0)
+    assert _held_rank(12, False, mem, P) == (12, 0)
+    assert _held_rank(3, False, mem, P) == (9, 1)
+    assert _held_rank(3, False, _evolve(mem, {"rank_ticks": 98}), P) == (9, 99)
+    assert _held_rank(3, False, _evolve(mem, {"rank_ticks": 99}), P) == (3, 0)

@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from agent.transport import client_config
-from deploy.launcher import free_port
+from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
 from world.engine import run_inproc
 from world.monitor import tracer
@@ -75,9 +75,10 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
     p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
                           "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env)
-    # wait until the swarm is up and ticking (the world writes trail only at the end, so watch processes)
-    assert wait_until(lambda: len(pids_with(run_id)) >= 33, 60), "swarm did not start"
-    time.sleep(3.0)
+    # wait until the swarm is ticking: its world's status file says so (33 processes up was not enough: on a
+    # busy machine the robots were still coming alive 3 s later, and an interrupted start has no summary)
+    assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 1.0, 90), "swarm did not start"
+    assert len(pids_with(run_id)) >= 33
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr

@@ -68,6 +68,23 @@ def test_obstacles_forms_for_most_seeds_without_contacts():
     assert all(r["formed_at_s"] >= r["settled_at_s"] for r in ok)  # re-formed after the obstacles
 
 
+def test_ranked_forms_obstacles_with_each_rank_one_past_its_targets():
+    """`ranked`: a follower's place is its rank along its arm, counted from where the members it sees are,
+    not from the targets; once the V stands the two agree: each rank is one past its target's (the leader
+    0), and each arm's ranks are 1, 2, ... with none twice."""
+    last = {}
+    summary, _ = run_inproc(load_scenario("obstacles").with_variant("ranked"), 0,
+                            on_tick=lambda state, table, *rest: last.update(batch=table.batch, leader=state.leader))
+    assert summary["success"] and summary["contacts"] == 0, summary
+    b, leader = last["batch"], last["leader"]
+    assert b.place[leader] == 0
+    followers = [i for i in range(len(b.place)) if i != leader]
+    assert all(b.place[i] == b.place[b.target_id[i]] + 1 for i in followers), (b.place, b.target_id)
+    for role in set(b.role[followers]):
+        arm = sorted(b.place[i] for i in followers if b.role[i] == role)
+        assert arm == list(range(1, len(arm) + 1)), arm
+
+
 def test_same_seed_same_run_other_seed_other_run():
     s = load_scenario("obstacles")
     a, _ = run_inproc(s, 3, duration_s=40.0)
