@@ -81,8 +81,7 @@ class Memory:
     slot_frame_rad: float = NAN  # the compass heading slots are placed in: the leader heading, turned rate-limited
     place: int = -1  # hops to the leader along the targets, from my target's broadcast ("rank": my rank); -1 unknown
     place_ticks: int = 0  # how long it has been the same
-    rank: int = 0  # far_goal "rank": my place were my arm sorted along it (arm_rank); 0 none
-    rank_ticks: int = 0  # how long a lower count has held (members behind me drop into my blind zone)
+    rank_ticks: int = 0  # far_goal "rank": how long a lower count has held (those nearer the apex out of sight)
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -379,13 +378,14 @@ def arm_rank(nb: Neighbours, role: int, leader_dx_m: float, leader_dy_m: float, 
 
 
 def _held_rank(count: int, apex_in_view: bool, mem: Memory, p: ControllerParams) -> tuple[int, int]:
-    """(rank, rank_ticks): a higher count at once, and a lower one while the apex is in my field of view;
-    with the apex in my blind zone (turned back along my arm) those nearer it are out of sight too, and
-    a lower count is taken only once it has held place_settle_s. Held whatever the heading, one robot's
-    passing another left both high, and each robot behind them in turn: the arms grew a third too long."""
-    if count >= mem.rank or apex_in_view or (mem.rank_ticks + 1) * p.dt_s >= p.place_settle_s:
+    """(rank, rank_ticks), the rank held as mem.place: a higher count at once, and a lower one while the apex
+    is in my field of view; with the apex in my blind zone (turned back along my arm) those nearer it are out
+    of sight too, and a lower count is taken only once it has held place_settle_s. Held whatever the heading,
+    one robot's passing another left both high, and each robot behind them in turn: the arms grew a third
+    too long."""
+    if count >= mem.place or apex_in_view or (mem.rank_ticks + 1) * p.dt_s >= p.place_settle_s:
         return count, 0
-    return mem.rank, mem.rank_ticks + 1
+    return mem.place, mem.rank_ticks + 1
 
 
 def _steer(heading_error_rad: float, speed_mps: float, p: ControllerParams) -> tuple[float, float]:
@@ -728,20 +728,18 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         return _lead(obs, mem, inbox, p)
 
     inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
-    # my place in my arm: one past my target's, if it is of my arm or the leader (a chain through a member
-    # of the other part, or one without a part, is no arm)
-    place = (int(nb.place[target]) + 1 if target is not None and nb.place[target] >= 0
-             and nb.role[target] in (role, LEADER) else -1)
-    rank, rank_ticks = mem.rank, mem.rank_ticks
-    if p.far_goal == "rank":  # the place I broadcast is my rank
-        if role in (LEFT, RIGHT) and math.isfinite(ldx) and math.isfinite(frame):
-            arm = math.atan2(*arm_link(p.desired_bearing_rad(role), frame, p)[::-1])
-            apex_in_view = abs(wrap_angle(math.atan2(ldy, ldx) - obs.heading_rad)) <= 0.5 * p.fov_rad
-            rank, rank_ticks = _held_rank(arm_rank(nb, role, ldx, ldy, obs.heading_rad, arm, p.rank_margin_m),
-                                          apex_in_view, mem, p)
-        place = rank if rank > 0 else -1
+    place, rank_ticks = mem.place, mem.rank_ticks
+    if p.far_goal != "rank":
+        # my place in my arm: one past my target's, if it is of my arm or the leader (a chain through a member
+        # of the other part, or one without a part, is no arm)
+        place = (int(nb.place[target]) + 1 if target is not None and nb.place[target] >= 0
+                 and nb.role[target] in (role, LEADER) else -1)
+    elif role in (LEFT, RIGHT) and math.isfinite(ldx) and math.isfinite(frame):  # my place is my rank
+        arm = math.atan2(*arm_link(p.desired_bearing_rad(role), frame, p)[::-1])
+        apex_in_view = abs(wrap_angle(math.atan2(ldy, ldx) - obs.heading_rad)) <= 0.5 * p.fov_rad
+        place, rank_ticks = _held_rank(arm_rank(nb, role, ldx, ldy, obs.heading_rad, arm, p.rank_margin_m),
+                                       apex_in_view, mem, p)
     mem = _evolve(mem, {
-        "rank": rank,
         "rank_ticks": rank_ticks,
         "place": place,
         "place_ticks": mem.place_ticks + 1 if place == mem.place else 0,
@@ -794,10 +792,10 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             known = math.isfinite(ldx) and math.isfinite(frame)
             if p.far_goal == "place" and mem.place > 0 and mem.place_ticks * p.dt_s >= p.place_settle_s and known:
                 slot = _placed_slot(ldx, ldy, mem.place, desired_phi, frame, obs.heading_rad, p)
-            elif p.far_goal == "rank" and mem.rank > 0 and known:
+            elif p.far_goal == "rank" and mem.place > 0 and known:
                 # near the point, the slot behind my target: two robots of one rank (or a gap) would each hold
                 # a point not behind its target, and a robot in its slot counts its rank right
-                ranked = _placed_slot(ldx, ldy, mem.rank, desired_phi, frame, obs.heading_rad, p)
+                ranked = _placed_slot(ldx, ldy, mem.place, desired_phi, frame, obs.heading_rad, p)
                 slot = ranked if math.hypot(*ranked) > p.place_reach_m else slot
             bearing = math.atan2(slot[1], slot[0])
             speed = min(p.v_max_mps, float(nb.v_mps[target]) + p.k_l_per_s * math.hypot(*slot))

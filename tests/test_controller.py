@@ -554,7 +554,7 @@ def test_a_rank_counts_the_members_of_my_part_nearer_the_apex_along_my_arm_or_on
 def test_a_lower_rank_waits_while_the_apex_is_in_my_blind_zone():
     """Rank 9 remembered, 3 counted now: with the apex in view I take 3 at once; with it behind me (those
     nearer it out of sight) I keep 9 until the lower count has held place_settle_s (100 ticks)."""
-    mem = _evolve(initial_memory(5, False, 0), {"rank": 9, "rank_ticks": 0})
+    mem = _evolve(initial_memory(5, False, 0), {"place": 9, "rank_ticks": 0})
     assert _held_rank(3, True, mem, P) == (3, 0)
     assert _held_rank(12, False, mem, P) == (12, 0)
     assert _held_rank(3, False, mem, P) == (9, 1)
