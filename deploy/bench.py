@@ -29,11 +29,11 @@ def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started
     run_id = f"bench-{mode}-{scenario}-{port}"
     code, summary = launch(scenario, load_scenario(scenario).robots, 0, mode, f"tcp/127.0.0.1:{port}",
                            run_id, None, duration, record=False, runs_dir=runs_dir, plot=False, on_started=on_started)
-    if summary is None:
+    if "error" in summary:
         log = Path(runs_dir) / run_id / "processes.log"  # in a temporary folder: show its end before it goes
         tail = log.read_text(errors="replace").splitlines()[-15:] if log.exists() else []
-        raise RuntimeError(f"bench run of {scenario} ({mode}) produced no summary (exit code {code}); "
-                           "the end of its processes.log:\n" + "\n".join(tail))
+        raise RuntimeError(f"bench run of {scenario} ({mode}) ended before tick 0: {summary['error']} "
+                           f"(exit code {code}); the end of its processes.log:\n" + "\n".join(tail))
     return summary
 
 
@@ -204,8 +204,8 @@ def bench_logger(seconds: float = 30.0, log=print) -> dict:
         log(f"large, {seconds:g} s realtime at 10 Hz, 201 robot processes, with the logger ...")
         code, s = launch("large", 201, 0, "realtime", f"tcp/127.0.0.1:{port}", f"bench-logger-{port}", None,
                          seconds, record=True, runs_dir=tmp, plot=False, on_started=sample)
-        if s is None:
-            raise RuntimeError(f"bench logger run produced no summary (exit code {code})")
+        if "error" in s:
+            raise RuntimeError(f"bench logger run ended before tick 0: {s['error']} (exit code {code})")
         size = (Path(tmp) / f"bench-logger-{port}" / "run.rrd").stat().st_size
         return {
             "logger_cpu_share_of_one_core": probe.get("cpu_share_of_one_core"),

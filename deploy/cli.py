@@ -110,8 +110,11 @@ def cmd_run(args) -> int:
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              "--variant", args.variant,
                                              *(("--trace", str(args.trace)) if args.trace else ())])
-    if summary is None:
-        print("vform: the run produced no summary", file=sys.stderr)
+    if "error" in summary:  # no tick was run: no formation summary to show, but --json still gets its object
+        print(f"vform: {summary['error']}; {summary['processes_left']} of {summary['processes_started']} processes "
+              f"left; see {summary['run_dir']}", file=sys.stderr)
+        if args.json:
+            print(json.dumps(summary))
         return code or 3
     print(json.dumps(summary) if args.json else format_summary(summary))
     if summary.get("processes_left"):

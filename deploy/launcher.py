@@ -153,7 +153,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
-           faults: list[Fault] = (), keep_going: bool = False) -> tuple[int, dict | None]:
+           faults: list[Fault] = (), keep_going: bool = False) -> tuple[int, dict]:
     check_port_free(listen)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
@@ -238,12 +238,16 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     ws = run_dir / "world-summary.json"
     if ws.exists():
         summary = json.loads(ws.read_text())
-        summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
-                       robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
-                                         and p.returncode not in (0, 4, -15)})
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-        if plot and (run_dir / "trail.npz").exists():
-            _plot(run_dir, scenario, radius)
+    else:  # ended before tick 0 (Ctrl-C during start-up, a world that failed): still say so, and what was reaped
+        why = "interrupted before tick 0" if code == EXIT_INTERRUPTED else "the world wrote no summary"
+        summary = {"scenario": scenario, "seed": seed, "robots": robots, "mode": mode, "success": False,
+                   "formed_at_s": None, "sim_time_s": 0.0, "interrupted": code == EXIT_INTERRUPTED, "error": why}
+    summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
+                   robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
+                                     and p.returncode not in (0, 4, -15)})
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    if plot and ws.exists() and (run_dir / "trail.npz").exists():
+        _plot(run_dir, scenario, radius)
     return code, summary
 
 

@@ -4,6 +4,7 @@ import numpy as np
 
 from agent.wire import Broadcast, Command, pack_broadcast, pack_command
 from world.inbox import Inbox
+from world.step import BroadcastTable
 
 ROOT = "vform/t"
 
@@ -30,11 +31,31 @@ def test_answered_since_needs_both_messages_of_this_tick_and_reports_each_robot_
     assert inbox.answered(5, np.ones(4, bool)).tolist() == [True, True, False, False]
 
 
-def test_a_place_no_chain_of_these_robots_can_have_is_rejected():
-    """A place is hops to the leader along the targets: -1 (unknown) up to n - 1. Any other is garbage."""
+def test_a_place_below_unknown_is_rejected_and_one_past_the_last_is_relayed_as_the_last():
+    """A place is -1 (unknown) up to n - 1. Below -1 is garbage; n or more (a rank counted from stale sightings)
+    is kept and counted, and the table relays it as n - 1, as the in-process engine's table does."""
     inbox = Inbox(4, ROOT, 2.0, 1.0, quiet=True)
     for rid, place in ((0, 3), (1, 4), (2, -2)):
         b = Broadcast(rid, 0.0, 1, 0.0, 1, 1.0, 0.0, 3, -1, place=place)
         inbox.raw.append(("bcast", f"{ROOT}/agent/{rid}/bcast", pack_broadcast(5, b, 100 + rid), 0.0))
     inbox.drain(5)
-    assert sorted(inbox.bcast) == [0] and inbox.bad["malformed_bcast"] == 2
+    assert sorted(inbox.bcast) == [0, 1] and inbox.bad["malformed_bcast"] == 1 and inbox.bad["clipped_bcast"] == 1
+    table = BroadcastTable(4)
+    for rid in (0, 1):
+        table.put(inbox.bcast[rid][1])
+    assert table.batch.place[:2].tolist() == [3, 3]
+
+
+def test_a_rejected_message_claims_no_id_and_a_second_process_is_refused_once_one_holds_it():
+    """Garbage queued before tick 0 (a future tick, here) from process 7 must not take robot 1's id from the
+    real robot, whose tick-0 answer comes after it; once the real one holds the id, process 7 is refused."""
+    inbox = Inbox(4, ROOT, 2.0, 1.0, quiet=True)
+    key = f"{ROOT}/agent/1/cmd"
+    inbox.raw.append(("cmd", key, pack_command(Command(10**9, 1.0, 0.0), 7), 0.0))
+    _send(inbox, 1, 0)  # the real robot 1, instance 101
+    inbox.drain(0)
+    assert inbox.bad["future_tick"] == 1 and inbox.bad["duplicate_id"] == 0
+    assert inbox.answered_since(0) == {1} and inbox.instance[1] == 101
+    inbox.raw.append(("cmd", key, pack_command(Command(0, 2.0, 0.0), 7), 0.0))
+    inbox.drain(0)
+    assert inbox.bad["duplicate_id"] == 1 and inbox.cmd[1][0].v_mps == 1.0

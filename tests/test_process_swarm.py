@@ -87,6 +87,25 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
     assert wait_until(lambda: not pids_with(run_id), 5)
 
 
+def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_path):
+    port = free_port()
+    run_id = f"up{port}"
+    p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+                          "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env)
+    # the world is up and a few of the 31 robots are starting: none has reached tick 0 with all 31 yet
+    assert wait_until(lambda: len(pids_with(run_id)) >= 4, 60), "the swarm did not start"
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    s = json.loads(stdout)
+    assert s["interrupted"] and s["error"] == "interrupted before tick 0" and s["sim_time_s"] == 0.0
+    assert s["processes_left"] == 0 and s["processes_started"] >= 4
+    assert "interrupted before tick 0" in stderr
+    assert json.loads((tmp_path / run_id / "summary.json").read_text()) == s
+    assert wait_until(lambda: not pids_with(run_id), 5)
+
+
 def test_robot_without_world_exits_with_a_clear_message(env):
     port = free_port()
     t0 = time.monotonic()
@@ -133,7 +152,8 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     ep = f"tcp/127.0.0.1:{port}"
     summary_path = tmp_path / "summary.json"
     procs = [subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--seed", "3", "--duration", "40",
-                               "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path), "--quiet"],
+                               "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path), "--quiet",
+                               "--status-out", str(tmp_path / "status.json")],
                               env=env, stderr=subprocess.PIPE, text=True)]
     procs += [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
                                env=env, stderr=subprocess.DEVNULL) for i in range(7)]
@@ -144,7 +164,9 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     keys += [f"{root}/agent/x/cmd", f"{root}/world/state", f"{root}/agent/3"]
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
-            time.sleep(1.0)
+            # garbage while the run goes on: the well-formed claim on robot 2 below, sent before the real robot 2
+            # first answers, would rightly take the id (on a busy machine the robots took over 1 s to come up)
+            assert wait_until(lambda: sim_status(tmp_path / "status.json")[0] > 0, 90), "the run did not start"
             tok = z.liveliness().declare_token(f"{root}/alive/abc")
             deadline = time.monotonic() + 120
             while procs[0].poll() is None and time.monotonic() < deadline:

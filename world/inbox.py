@@ -51,12 +51,14 @@ class Inbox:
             except WireError as exc:
                 self.count(f"malformed_{kind}", f"{key}: {exc}")
 
-    def _claim(self, rid: int, instance: int, key: str) -> bool:
-        known = self.instance.setdefault(rid, instance)
-        if known != instance:
+    def _other_claims(self, rid: int, instance: int, key: str) -> bool:
+        """A message from another process than the one that holds this id. An id is held by the first process
+        whose message is accepted (`_accept`): a rejected one, say garbage sent before tick 0, claims nothing."""
+        known = self.instance.get(rid)
+        if known is not None and known != instance:
             self.count("duplicate_id", f"{key}: a second process claims robot {rid}")
-            return False
-        return True
+            return True
+        return False
 
     def release(self, rid: int) -> None:
         """A robot died: a new process may take its id."""
@@ -66,7 +68,7 @@ class Inbox:
 
     def _cmd(self, rid: int, payload: bytes, tick: int, arrival: float) -> None:
         cmd, instance = unpack_command(payload)
-        if not self._claim(rid, instance, f"agent/{rid}/cmd"):
+        if self._other_claims(rid, instance, f"agent/{rid}/cmd"):
             return
         if cmd.tick > tick:
             self.count("future_tick", f"agent/{rid}/cmd tick {cmd.tick} > {tick}")
@@ -80,11 +82,12 @@ class Inbox:
             self.count("clipped_cmd", f"agent/{rid}/cmd v={cmd.v_mps} omega={cmd.omega_radps}")
             cmd = Command(cmd.tick, v, w)
         self.cmd[rid] = (cmd, arrival)
+        self.instance[rid] = instance
         self.touched.add(rid)
 
     def _bcast(self, rid: int, payload: bytes, tick: int) -> None:
         btick, b, instance = unpack_broadcast(payload)
-        if not self._claim(rid, instance, f"agent/{rid}/bcast"):
+        if self._other_claims(rid, instance, f"agent/{rid}/bcast"):
             return
         if b.sender_id != rid:
             self.count("id_mismatch", f"agent/{rid}/bcast claims sender {b.sender_id}")
@@ -98,10 +101,13 @@ class Inbox:
         if not (math.isfinite(b.heading_rad) and math.isfinite(b.v_mps) and math.isfinite(b.omega_radps)):
             self.count("malformed_bcast", f"agent/{rid}/bcast not finite")
             return
-        if not -1 <= b.place < self.n:  # hops to the leader along the targets (-1 unknown): fewer than the robots
+        if b.place < -1:  # a place along the arm, -1 unknown
             self.count("malformed_bcast", f"agent/{rid}/bcast place {b.place}")
             return
+        if b.place >= self.n:  # relayed as n - 1 (world.step.BroadcastTable.put), as in-process
+            self.count("clipped_bcast", f"agent/{rid}/bcast place {b.place} >= {self.n} robots")
         self.bcast[rid] = (btick, b)
+        self.instance[rid] = instance
         self.touched.add(rid)
 
     def _has_answered(self, i: int, tick: int) -> bool:

@@ -110,6 +110,9 @@ class BroadcastTable:
         i = b.sender_id
         for name in BROADCAST_FIELDS:
             getattr(self.batch, name)[i] = getattr(b, name)
+        # a place is relayed as at most n - 1 (a rank counted from stale sightings could pass it), in-process and
+        # over Zenoh alike: the world process's inbox counts such broadcasts (clipped_bcast) and keeps them
+        self.batch.place[i] = min(b.place, len(self.has) - 1)
         self.has[i] = True
 
     def forget(self, i: int) -> None:
