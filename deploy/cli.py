@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from world.progress import add_trace_option
@@ -76,13 +77,19 @@ def cmd_sim(args) -> int:
     hooks = [recorder.on_tick] if recorder else []
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
+    interrupted = []  # Ctrl-C or SIGTERM ends the run at the tick: the summary, plot and recording so far are kept
+    old = {sig: signal.signal(sig, lambda signum, frame: interrupted.append(signum))
+           for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         summary, monitor = run_inproc(
             s, args.seed, args.duration,
             progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
             on_tick=(lambda *a: [h(*a) for h in hooks]) if hooks else None,
+            stop=lambda: bool(interrupted),
         )
     finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
         bar.close()
         if recorder:
             recorder.close()
@@ -91,6 +98,10 @@ def cmd_sim(args) -> int:
 
         plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles, targets=monitor.final_targets)
     print(json.dumps(summary) if args.json else format_summary(summary))
+    if summary["interrupted"]:
+        print(f"vform: interrupted at t = {summary['sim_time_s']:g} s: the summary is of the run so far",
+              file=sys.stderr)
+        return 130
     return 0
 
 

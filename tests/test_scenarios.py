@@ -3,6 +3,7 @@
 import json
 import math
 import re
+import signal
 import subprocess
 import textwrap
 from pathlib import Path
@@ -202,6 +203,22 @@ def test_sim_trace_says_who_is_in_slot_every_so_often_and_keeps_stdout_clean(vfo
     bad = subprocess.run([*vform, "sim", "obstacles", "--trace", "-1"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert bad.returncode != 0 and "--trace" in bad.stderr
+
+
+def test_sim_ctrl_c_ends_at_the_tick_and_keeps_the_summary_and_plot_so_far(vform, env, tmp_path):
+    plot = tmp_path / "so-far.png"
+    p = subprocess.Popen([*vform, "sim", "turn", "--seed", "1", "--trace", "1", "--json", "--plot", str(plot)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    for line in p.stderr:  # the trace's line at t = 2 s: the run is under way
+        if line.split()[:2] == ["t", "2.0"]:
+            break
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    obj = json.loads(stdout)
+    assert obj["interrupted"] and 2.0 <= obj["sim_time_s"] < 800 and not obj["success"]
+    assert len(obj["final_poses"]) == 31 and "interrupted at t = " in stderr
+    assert plot.stat().st_size > 0
 
 
 def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):

@@ -22,8 +22,10 @@ def run_inproc(
     progress: Callable[[RunMonitor, object], None] | None = None,
     on_tick: Callable | None = None,
     faults: tuple[Fault, ...] = (),
+    stop: Callable[[], bool] | None = None,
 ) -> tuple[dict, RunMonitor]:
-    """Run a scenario to its end (final formation or time limit, or duration_s); returns (summary, monitor).
+    """Run a scenario to its end (final formation or time limit, or duration_s, or a tick at which stop()
+    says so: then the summary so far has interrupted true); returns (summary, monitor).
 
     faults are applied as the world process would see them: a killed or stopped robot is
     dead from that tick (its body stays, per the scenario), a respawned one starts afresh.
@@ -41,6 +43,7 @@ def run_inproc(
     v = np.zeros(cfg.n)
     w = np.zeros(cfg.n)
     steps = 0
+    interrupted = False
     t0 = time.perf_counter()
     while True:
         formed = monitor.tracker.first_formed_s is not None
@@ -64,10 +67,12 @@ def run_inproc(
             on_tick(state, table, v, w, monitor)
         if progress is not None and state.tick % 50 == 0:
             progress(monitor, state)
-        if done or (duration_s is not None and state.time_s >= duration_s - 1e-9):
+        interrupted = stop is not None and stop()
+        if done or interrupted or (duration_s is not None and state.time_s >= duration_s - 1e-9):
             break
         state = advance(state, v, w, cfg)
     summary = monitor.summary(state, table, "inproc", time.perf_counter() - t0, steps)
+    summary["interrupted"] = interrupted
     if faults:
         summary["faults"] = fired
     return summary, monitor
