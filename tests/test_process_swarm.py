@@ -69,12 +69,17 @@ def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):
         assert (run_dir / name).stat().st_size > 0
 
 
-def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
+def _start_turn(vform, env, tmp_path, prefix: str) -> tuple[subprocess.Popen, str]:
     port = free_port()
-    run_id = f"int{port}"
+    run_id = f"{prefix}{port}"
     p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
                           "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env)
+    return p, run_id
+
+
+def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
+    p, run_id = _start_turn(vform, env, tmp_path, "int")
     # wait until the swarm is ticking: its world's status file says so (33 processes up was not enough: on a
     # busy machine the robots were still coming alive 3 s later, and an interrupted start has no summary)
     assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 1.0, 90), "swarm did not start"
@@ -88,11 +93,7 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
 
 
 def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_path):
-    port = free_port()
-    run_id = f"up{port}"
-    p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                          "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=env)
+    p, run_id = _start_turn(vform, env, tmp_path, "up")
     # the world is up and a few of the 31 robots are starting: none has reached tick 0 with all 31 yet
     assert wait_until(lambda: len(pids_with(run_id)) >= 4, 60), "the swarm did not start"
     p.send_signal(signal.SIGINT)

@@ -53,7 +53,7 @@ class Inbox:
 
     def _other_claims(self, rid: int, instance: int, key: str) -> bool:
         """A message from another process than the one that holds this id. An id is held by the first process
-        whose message is accepted (`_accept`): a rejected one, say garbage sent before tick 0, claims nothing."""
+        whose message _cmd or _bcast accepts: a rejected one, say garbage sent before tick 0, claims nothing."""
         known = self.instance.get(rid)
         if known is not None and known != instance:
             self.count("duplicate_id", f"{key}: a second process claims robot {rid}")
