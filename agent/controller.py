@@ -729,12 +729,13 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
 
     inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
     place, rank_ticks = mem.place, mem.rank_ticks
+    known = math.isfinite(ldx) and math.isfinite(frame)  # where the leader is, and the frame its arms lie in
     if p.far_goal != "rank":
         # my place in my arm: one past my target's, if it is of my arm or the leader (a chain through a member
         # of the other part, or one without a part, is no arm)
         place = (int(nb.place[target]) + 1 if target is not None and nb.place[target] >= 0
                  and nb.role[target] in (role, LEADER) else -1)
-    elif role in (LEFT, RIGHT) and math.isfinite(ldx) and math.isfinite(frame):  # my place is my rank
+    elif role in (LEFT, RIGHT) and known:  # my place is my rank
         arm = math.atan2(*arm_link(p.desired_bearing_rad(role), frame, p)[::-1])
         apex_in_view = abs(wrap_angle(math.atan2(ldy, ldx) - obs.heading_rad)) <= 0.5 * p.fov_rad
         place, rank_ticks = _held_rank(arm_rank(nb, role, ldx, ldy, obs.heading_rad, arm, p.rank_margin_m),
@@ -789,7 +790,6 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         if slot is not None and math.hypot(*slot) > p.capture_range_m:
             # far from the slot: Eq. (11) is a local law; with large errors its omega saturates and the
             # robot orbits on the spot. Head for the slot point instead, faster the further it is.
-            known = math.isfinite(ldx) and math.isfinite(frame)
             if p.far_goal == "place" and mem.place > 0 and mem.place_ticks * p.dt_s >= p.place_settle_s and known:
                 slot = _placed_slot(ldx, ldy, mem.place, desired_phi, frame, obs.heading_rad, p)
             elif p.far_goal == "rank" and mem.place > 0 and known:

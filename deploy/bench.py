@@ -32,7 +32,7 @@ def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started
     if "error" in summary:
         log = Path(runs_dir) / run_id / "processes.log"  # in a temporary folder: show its end before it goes
         tail = log.read_text(errors="replace").splitlines()[-15:] if log.exists() else []
-        raise RuntimeError(f"bench run of {scenario} ({mode}) ended before tick 0: {summary['error']} "
+        raise RuntimeError(f"bench run of {scenario} ({mode}) ended with no summary: {summary['error']} "
                            f"(exit code {code}); the end of its processes.log:\n" + "\n".join(tail))
     return summary
 
@@ -205,7 +205,7 @@ def bench_logger(seconds: float = 30.0, log=print) -> dict:
         code, s = launch("large", 201, 0, "realtime", f"tcp/127.0.0.1:{port}", f"bench-logger-{port}", None,
                          seconds, record=True, runs_dir=tmp, plot=False, on_started=sample)
         if "error" in s:
-            raise RuntimeError(f"bench logger run ended before tick 0: {s['error']} (exit code {code})")
+            raise RuntimeError(f"bench logger run ended with no summary: {s['error']} (exit code {code})")
         size = (Path(tmp) / f"bench-logger-{port}" / "run.rrd").stat().st_size
         return {
             "logger_cpu_share_of_one_core": probe.get("cpu_share_of_one_core"),

@@ -121,7 +121,7 @@ def cmd_run(args) -> int:
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              "--variant", args.variant,
                                              *(("--trace", str(args.trace)) if args.trace else ())])
-    if "error" in summary:  # no tick was run: no formation summary to show, but --json still gets its object
+    if "error" in summary:  # the world wrote no summary (stopped before tick 0, or failed): --json still gets one
         print(f"vform: {summary['error']}; {summary['processes_left']} of {summary['processes_started']} processes "
               f"left; see {summary['run_dir']}", file=sys.stderr)
         if args.json:
