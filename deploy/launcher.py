@@ -238,10 +238,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     ws = run_dir / "world-summary.json"
     if ws.exists():
         summary = json.loads(ws.read_text())
-    else:  # ended before tick 0 (Ctrl-C during start-up, a world that failed): still say so, and what was reaped
-        why = "interrupted before tick 0" if code == EXIT_INTERRUPTED else "the world wrote no summary"
-        summary = {"scenario": scenario, "seed": seed, "robots": robots, "mode": mode, "success": False,
-                   "formed_at_s": None, "sim_time_s": 0.0, "interrupted": code == EXIT_INTERRUPTED, "error": why}
+    else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
+        summary = _fallback_summary(scenario, seed, robots, mode, code, status)
     summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
                    robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
                                      and p.returncode not in (0, 4, -15)})
@@ -249,6 +247,21 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     if plot and ws.exists() and (run_dir / "trail.npz").exists():
         _plot(run_dir, scenario, radius)
     return code, summary
+
+
+def _fallback_summary(scenario: str, seed: int, robots: int, mode: str, code: int, status: Path) -> dict:
+    """The summary of a run whose world wrote none: how far it got is in the world's status file (none
+    before tick 0)."""
+    time_s = sim_status(status)[0]
+    if code == EXIT_INTERRUPTED and time_s < 0:
+        why = "interrupted before tick 0"
+    elif time_s < 0:
+        why = "the world wrote no summary (it stopped before tick 0)"
+    else:
+        why = f"the world wrote no summary (it stopped at t = {time_s:.1f} s)"
+    return {"scenario": scenario, "seed": seed, "robots": robots, "mode": mode, "success": False,
+            "formed_at_s": None, "sim_time_s": max(0.0, time_s),
+            "interrupted": code == EXIT_INTERRUPTED, "error": why}
 
 
 def _plot(run_dir: Path, scenario: str, radius: float | None) -> None:

@@ -107,6 +107,22 @@ def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_pat
     assert wait_until(lambda: not pids_with(run_id), 5)
 
 
+def test_a_world_that_dies_mid_run_ends_the_run_with_its_sim_time_and_nothing_left(vform, env, tmp_path):
+    p, run_id = _start_turn(vform, env, tmp_path, "wk")
+    status = tmp_path / run_id / "status.json"
+    assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "swarm did not start"
+    world_pid = json.loads((tmp_path / run_id / "pids.json").read_text())["pids"]["world"]
+    os.kill(world_pid, signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 3, stderr
+    s = json.loads(stdout)
+    last_s = sim_status(status)[0]  # the world's last word: it rewrites the file every tick
+    assert s["sim_time_s"] == last_s >= 2.0 and f"it stopped at t = {last_s:.1f} s" in s["error"]
+    assert not s["success"] and not s["interrupted"] and s["processes_left"] == 0
+    assert "the world process failed" in stderr
+    assert wait_until(lambda: not pids_with(run_id), 5)
+
+
 def test_robot_without_world_exits_with_a_clear_message(env):
     port = free_port()
     t0 = time.monotonic()
