@@ -99,7 +99,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
     bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
                                        congestion_control=zenoh.CongestionControl.BLOCK)
-    token = session.liveliness().declare_token(k["alive"].format(id=robot_id))
+    token = session.liveliness().declare_token(k["alive"].format(id=robot_id, instance=instance))
     last_frame = None  # the watchdog arms at the first frame: before it the wheels have never turned
     stopped_wheels = False
     bad_frames = 0

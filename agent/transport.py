@@ -18,8 +18,10 @@ def keys(run_id: str) -> dict[str, str]:
         "bcast": root + "/agent/{id}/bcast",
         "cmd_all": root + "/agent/*/cmd",
         "bcast_all": root + "/agent/*/bcast",
-        "alive": root + "/alive/{id}",
-        "alive_all": root + "/alive/*",
+        # a robot's token names its process instance: which process holds an id is settled when it declares
+        # the token, and a second process declaring the same id cannot keep a dead robot alive
+        "alive": root + "/alive/{id}/{instance}",
+        "alive_all": root + "/alive/**",
         "world_alive": root + "/alive/world",
         "logger_alive": root + "/alive/logger",
         "state": root + "/world/state",
@@ -51,9 +53,19 @@ def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = 
 
 
 def id_from_key(key: str, run_root: str) -> int | None:
-    """The robot id in vform/<run>/agent/<id>/... or alive/<id>; None if not a number."""
+    """The robot id in vform/<run>/agent/<id>/...; None if not a number."""
     rest = key[len(run_root) + 1:].split("/")
     try:
         return int(rest[1])
     except (IndexError, ValueError):
+        return None
+
+
+def token_of(key: str, run_root: str) -> tuple[int, int] | None:
+    """(robot id, process instance) of a robot's liveliness token vform/<run>/alive/<id>/<instance>; None for
+    any other key (the world's, the logger's, or garbage)."""
+    rest = key[len(run_root) + 1:].split("/")
+    try:
+        return (int(rest[1]), int(rest[2])) if len(rest) == 3 and rest[0] == "alive" else None
+    except ValueError:
         return None

@@ -9,6 +9,14 @@ from world.step import BroadcastTable
 ROOT = "vform/t"
 
 
+def _inbox(n: int) -> Inbox:
+    """An inbox whose robots 0..n-1 hold their tokens, as instances 100 + id."""
+    inbox = Inbox(n, ROOT, 2.0, 1.0, quiet=True)
+    for rid in range(n):
+        inbox.claim(rid, 100 + rid)
+    return inbox
+
+
 def _send(inbox: Inbox, rid: int, tick: int, cmd: bool = True, bcast: bool = True) -> None:
     if cmd:
         inbox.raw.append(("cmd", f"{ROOT}/agent/{rid}/cmd", pack_command(Command(tick, 1.0, 0.0), 100 + rid), 0.0))
@@ -18,7 +26,7 @@ def _send(inbox: Inbox, rid: int, tick: int, cmd: bool = True, bcast: bool = Tru
 
 
 def test_answered_since_needs_both_messages_of_this_tick_and_reports_each_robot_once():
-    inbox = Inbox(4, ROOT, 2.0, 1.0, quiet=True)
+    inbox = _inbox(4)
     _send(inbox, 0, 5)
     _send(inbox, 1, 5, bcast=False)  # command only: not yet
     _send(inbox, 2, 4)  # last tick's answer
@@ -34,7 +42,7 @@ def test_answered_since_needs_both_messages_of_this_tick_and_reports_each_robot_
 def test_a_place_below_unknown_is_rejected_and_one_past_the_last_is_relayed_as_the_last():
     """A place is -1 (unknown) up to n - 1. Below -1 is garbage; n or more (a rank counted from stale sightings)
     is kept and counted, and the table relays it as n - 1, as the in-process engine's table does."""
-    inbox = Inbox(4, ROOT, 2.0, 1.0, quiet=True)
+    inbox = _inbox(4)
     for rid, place in ((0, 3), (1, 4), (2, -2)):
         b = Broadcast(rid, 0.0, 1, 0.0, 1, 1.0, 0.0, 3, -1, place=place)
         inbox.raw.append(("bcast", f"{ROOT}/agent/{rid}/bcast", pack_broadcast(5, b, 100 + rid), 0.0))
@@ -46,16 +54,20 @@ def test_a_place_below_unknown_is_rejected_and_one_past_the_last_is_relayed_as_t
     assert table.batch.place[:2].tolist() == [3, 3]
 
 
-def test_a_rejected_message_claims_no_id_and_a_second_process_is_refused_once_one_holds_it():
-    """Garbage queued before tick 0 (a future tick, here) from process 7 must not take robot 1's id from the
-    real robot, whose tick-0 answer comes after it; once the real one holds the id, process 7 is refused."""
+def test_only_the_process_holding_an_ids_token_is_heard_and_a_released_id_is_nobodys():
+    """An id is held by the process whose liveliness token the world took for it (instance 101 for robot 1):
+    a message from another process (7) is refused as a second claimant, one for an id nobody holds as
+    tokenless, and once robot 1 is released (its token gone) even its own late messages are refused."""
     inbox = Inbox(4, ROOT, 2.0, 1.0, quiet=True)
+    inbox.claim(1, 101)
     key = f"{ROOT}/agent/1/cmd"
-    inbox.raw.append(("cmd", key, pack_command(Command(10**9, 1.0, 0.0), 7), 0.0))
-    _send(inbox, 1, 0)  # the real robot 1, instance 101
-    inbox.drain(0)
-    assert inbox.bad["future_tick"] == 1 and inbox.bad["duplicate_id"] == 0
-    assert inbox.answered_since(0) == {1} and inbox.instance[1] == 101
     inbox.raw.append(("cmd", key, pack_command(Command(0, 2.0, 0.0), 7), 0.0))
+    _send(inbox, 1, 0)  # the real robot 1, instance 101
+    _send(inbox, 2, 0)  # robot 2: no process holds its token
     inbox.drain(0)
-    assert inbox.bad["duplicate_id"] == 1 and inbox.cmd[1][0].v_mps == 1.0
+    assert inbox.bad["duplicate_id"] == 1 and inbox.bad["no_token"] == 2
+    assert inbox.answered_since(0) == {1} and inbox.cmd[1][0].v_mps == 1.0
+    inbox.release(1)
+    _send(inbox, 1, 1)
+    inbox.drain(1)
+    assert inbox.bad["no_token"] == 4 and inbox.answered_since(1) == set() and 1 not in inbox.cmd

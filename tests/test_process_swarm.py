@@ -12,7 +12,8 @@ import msgpack
 import pytest
 import zenoh
 
-from agent.transport import client_config
+from agent.transport import client_config, keys
+from agent.wire import Command, pack_command
 from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
 from world.engine import run_inproc
@@ -181,8 +182,7 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     keys += [f"{root}/agent/x/cmd", f"{root}/world/state", f"{root}/agent/3"]
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
-            # garbage while the run goes on: the well-formed claim on robot 2 below, sent before the real robot 2
-            # first answers, would rightly take the id (on a busy machine the robots took over 1 s to come up)
+            # garbage while the run goes on (on a busy machine the robots took over 1 s to come up)
             assert wait_until(lambda: sim_status(tmp_path / "status.json")[0] > 0, 90), "the run did not start"
             tok = z.liveliness().declare_token(f"{root}/alive/abc")
             deadline = time.monotonic() + 120
@@ -210,6 +210,43 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
         assert bad.get(kind, 0) > 0, bad
     assert sum(bad.values()) > 1000
     assert not pids_with(run_id)
+
+
+def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_alive_once_killed(vform, env, tmp_path):
+    """Zenoh reports a token key gone only when its last token is: a second process declaring robot 3's token
+    (and sending for it) hid robot 3's death, and the lockstep world waited for it every tick. The id belongs
+    to the process whose token came first, and goes with that token."""
+    port = free_port()
+    run_id = f"im{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    p = subprocess.Popen([*vform, "run", "turn", "--listen", ep, "--run-id", run_id, "--runs-dir", str(tmp_path),
+                          "--json", "--no-record", "--keep-going", "--duration", "25"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        status = tmp_path / run_id / "status.json"
+        assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "swarm did not start"
+        k = keys(run_id)
+        with zenoh.open(client_config([ep])) as z:
+            tok = z.liveliness().declare_token(k["alive"].format(id=3, instance=12345))
+            for tick in range(20):
+                z.put(k["cmd"].format(id=3), pack_command(Command(tick, 2.0, 0.0), 12345))
+            time.sleep(1.0)
+            robot3 = json.loads((tmp_path / run_id / "pids.json").read_text())["pids"]["robot-3"]
+            os.kill(robot3, signal.SIGKILL)
+            stdout, stderr = p.communicate(timeout=150)
+            tok.undeclare()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0, stderr
+    s = json.loads(stdout)
+    texts = [text for _, _, text in s["events"]]
+    assert texts.count("robot 3 died (liveliness token gone)") == 1 and "robot 3 rejoined" not in texts
+    assert s["alive"] == 30
+    assert s["bad_messages"]["duplicate_id"] >= 21  # its token and its commands
+    assert s["missed_ticks"] <= 5 and s["processes_left"] == 0
+    assert wait_until(lambda: not pids_with(run_id), 5)
 
 
 def test_world_killed_robots_stop_and_exit(env):

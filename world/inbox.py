@@ -24,7 +24,7 @@ class Inbox:
         self.raw: deque = deque()  # (kind, key, payload, arrival_s)
         self.bad: Counter = Counter()
         self.quiet = quiet
-        self.instance: dict[int, int] = {}
+        self.instance: dict[int, int] = {}  # robot id -> the process instance holding its token
         self.cmd: dict[int, tuple[Command, float]] = {}  # latest per robot, with arrival time
         self.bcast: dict[int, tuple[int, Broadcast]] = {}
         self.touched: set[int] = set()  # robots with a message accepted since answered_since last looked
@@ -51,24 +51,32 @@ class Inbox:
             except WireError as exc:
                 self.count(f"malformed_{kind}", f"{key}: {exc}")
 
-    def _other_claims(self, rid: int, instance: int, key: str) -> bool:
-        """A message from another process than the one that holds this id. An id is held by the first process
-        whose message _cmd or _bcast accepts: a rejected one, say garbage sent before tick 0, claims nothing."""
+    def claim(self, rid: int, instance: int) -> None:
+        """The process instance that declared robot rid's liveliness token while the id was free: from now on
+        the only one whose messages for rid are taken."""
+        self.instance[rid] = instance
+
+    def _not_holder(self, rid: int, instance: int, key: str) -> bool:
+        """A message from another process than the one holding this id by its liveliness token (or for an id
+        no token holds): refused and counted."""
         known = self.instance.get(rid)
-        if known is not None and known != instance:
+        if known is None:
+            self.count("no_token", f"{key}: no process holds robot {rid}'s liveliness token")
+            return True
+        if known != instance:
             self.count("duplicate_id", f"{key}: a second process claims robot {rid}")
             return True
         return False
 
     def release(self, rid: int) -> None:
-        """A robot died: a new process may take its id."""
+        """A robot died: the next process to declare its token takes its id."""
         self.instance.pop(rid, None)
         self.cmd.pop(rid, None)
         self.bcast.pop(rid, None)
 
     def _cmd(self, rid: int, payload: bytes, tick: int, arrival: float) -> None:
         cmd, instance = unpack_command(payload)
-        if self._other_claims(rid, instance, f"agent/{rid}/cmd"):
+        if self._not_holder(rid, instance, f"agent/{rid}/cmd"):
             return
         if cmd.tick > tick:
             self.count("future_tick", f"agent/{rid}/cmd tick {cmd.tick} > {tick}")
@@ -82,12 +90,11 @@ class Inbox:
             self.count("clipped_cmd", f"agent/{rid}/cmd v={cmd.v_mps} omega={cmd.omega_radps}")
             cmd = Command(cmd.tick, v, w)
         self.cmd[rid] = (cmd, arrival)
-        self.instance[rid] = instance
         self.touched.add(rid)
 
     def _bcast(self, rid: int, payload: bytes, tick: int) -> None:
         btick, b, instance = unpack_broadcast(payload)
-        if self._other_claims(rid, instance, f"agent/{rid}/bcast"):
+        if self._not_holder(rid, instance, f"agent/{rid}/bcast"):
             return
         if b.sender_id != rid:
             self.count("id_mismatch", f"agent/{rid}/bcast claims sender {b.sender_id}")
@@ -107,7 +114,6 @@ class Inbox:
         if b.place >= self.n:  # relayed as n - 1 (world.step.BroadcastTable.put), as in-process
             self.count("clipped_bcast", f"agent/{rid}/bcast place {b.place} >= {self.n} robots")
         self.bcast[rid] = (btick, b)
-        self.instance[rid] = instance
         self.touched.add(rid)
 
     def _has_answered(self, i: int, tick: int) -> bool:

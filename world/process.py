@@ -17,7 +17,7 @@ import zenoh
 
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, id_from_key, keys, router_config
+from agent.transport import DEFAULT_ENDPOINT, keys, router_config, token_of
 from agent.wire import pack, pack_observation
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
@@ -87,7 +87,8 @@ class World:
         self.wake = threading.Event()
         self.inbox = Inbox(self.n, self.k["root"], s.params.v_max_mps, s.params.omega_max_radps, quiet)
         self.tokens: set[int] = set()
-        self.lively: deque = deque()  # (up, id) liveliness changes from the Zenoh thread
+        self.lively: deque = deque()  # (up, id, instance) robot token changes from the Zenoh thread
+        self.changes: deque = deque()  # (up, id): robots come alive or gone, by the token holding their id
         self.session = zenoh.open(router_config(listen))
         self.missed_ticks = 0
         self.logger_up = False
@@ -113,9 +114,9 @@ class World:
             self.logger_up = sample.kind == zenoh.SampleKind.PUT
             self.wake.set()
             return
-        rid = id_from_key(key, self.k["root"])
-        if rid is not None:
-            self.lively.append((sample.kind == zenoh.SampleKind.PUT, rid))
+        token = token_of(key, self.k["root"])
+        if token is not None:
+            self.lively.append((sample.kind == zenoh.SampleKind.PUT, *token))
             self.wake.set()
 
     def open(self) -> None:
@@ -142,13 +143,32 @@ class World:
             pass
         self.session.close()
 
-    def _liveliness(self) -> list[tuple[bool, int]]:
-        changes = []
+    def _take_tokens(self) -> None:
+        """Robot token changes into robot changes (self.changes), in the order they came: an id is held by
+        the process that declared its token while the id was free, and the robot is gone when that token
+        goes. A token declared for a held id is a second claimant, counted and never promoted: it would keep
+        a dead robot alive (Zenoh reports a key gone only when its last token is)."""
         while self.lively:
-            up, rid = self.lively.popleft()
-            if 0 <= rid < self.n:
-                (self.tokens.add if up else self.tokens.discard)(rid)
-                changes.append((up, rid))
+            up, rid, instance = self.lively.popleft()
+            if not 0 <= rid < self.n:
+                continue
+            holder = self.inbox.instance.get(rid)
+            if up and holder is None:
+                self.inbox.claim(rid, instance)
+                self.changes.append((True, rid))
+            elif up and holder != instance:
+                self.inbox.count("duplicate_id", f"alive/{rid}: a second process declares robot {rid}'s token")
+            elif not up and holder == instance:
+                self.inbox.release(rid)
+                self.changes.append((False, rid))
+
+    def _liveliness(self) -> list[tuple[bool, int]]:
+        self._take_tokens()
+        changes = []
+        while self.changes:
+            up, rid = self.changes.popleft()
+            (self.tokens.add if up else self.tokens.discard)(rid)
+            changes.append((up, rid))
         return changes
 
     def wait_for_robots(self, timeout_s: float, logger: bool = False) -> list:
@@ -192,10 +212,9 @@ class World:
                     if apply_fault(kind, i, state, table, monitor):
                         self.inbox.release(i)
             for up, rid in self._liveliness():
-                if not up and state.alive[rid]:
+                if not up and state.alive[rid]:  # its id already released (_take_tokens)
                     state.alive[rid] = False
                     table.forget(rid)
-                    self.inbox.release(rid)
                     monitor.event(state.time_s, "died", f"robot {rid} died (liveliness token gone)")
                 elif up and not state.alive[rid]:
                     state.alive[rid] = True
@@ -257,15 +276,15 @@ class World:
         todo = set(robots) if kind == "respawn" else set(was_up)  # a robot already gone is done
         deadline, others = time.monotonic() + self.fault_timeout_s, []
         while todo and not self.stop.is_set():
-            while self.lively:
-                up, rid = self.lively.popleft()
+            self._take_tokens()
+            while self.changes:
+                up, rid = self.changes.popleft()
                 if rid not in todo:
                     others.append((up, rid))  # for the tick's own liveliness pass
                     continue
                 (self.tokens.add if up else self.tokens.discard)(rid)
                 if not up:
                     went.add(rid)
-                    self.inbox.release(rid)  # the next process with this id is not a second claimant
                 back = up and (rid not in was_up or rid in went)  # a respawned robot's new token
                 if back if kind == "respawn" else not up:
                     todo.discard(rid)
@@ -275,15 +294,16 @@ class World:
                 break
             self.wake.wait(0.05)
             self.wake.clear()
-        self.lively.extendleft(reversed(others))
+        self.changes.extendleft(reversed(others))
 
     def _collect_lockstep(self, tick: int, live: np.ndarray) -> None:
         """Wait for every live robot's tick-k command and broadcast (a robot that misses the timeout holds v = 0)."""
         deadline = time.perf_counter() + self.tick_timeout_s
         waiting = set(np.flatnonzero(live).tolist())
         while not self.stop.is_set():
+            self._take_tokens()
             self.inbox.drain(tick)
-            for up, rid in list(self.lively):  # a robot dying mid-tick is not waited for
+            for up, rid in list(self.changes):  # a robot dying mid-tick is not waited for
                 if not up:
                     waiting.discard(rid)
             waiting -= self.inbox.answered_since(tick)
