@@ -12,8 +12,11 @@ LAWS = ("solved", "paper")
 SEARCHES = ("scan_dash", "spiral", "drifting", "paper")
 
 # Named variants of the algorithm: parameter overrides on top of each scenario's own (docs/algorithm.md).
-# The default is the best measured (docs/results.jsonl); "classic" is the default until the twelfth session.
-CLASSIC = {"catchup_predict_s": 60.0, "catchup_speed_factor": 1.6, "rendezvous": "apex", "search": "scan_dash"}
+# The default is the best measured (docs/results.jsonl): "ranked" since the sixteenth session, "chained" before
+# it; "classic" is the default until the twelfth session.
+CHAINED = {"far_goal": "target", "leader_vector_motion": False}
+CLASSIC = {"catchup_predict_s": 60.0, "catchup_speed_factor": 1.6, "rendezvous": "apex", "search": "scan_dash",
+           **CHAINED}
 VARIANTS = {
     "default": {},
     # a robot catching up reckons the leader on for 60 s and drives at 1.6 times its speed, for its slot
@@ -37,11 +40,14 @@ VARIANTS = {
     # a robot takes the part fewer of the members it sees or hears have taken (not in the paper, whose
     # Section 5.2 names the uneven V as a weakness): in `obstacles` the one-sided Vs formed 20 s late
     "even": {"role_rule": "even"},
+    # the default until the sixteenth session: a follower out of its slot heads for the slot behind its target
+    # (the arm straightens from the apex one robot at a time)
+    "chained": CHAINED,
     # a follower out of its slot heads for the point its place in the arm puts it at, not for the slot
     # behind its target: a bent arm closes in at once
     "placed": {"far_goal": "place", "leader_vector_motion": True},
-    # ...or for the point its rank among the members of its part it sees puts it at (sorted by how near
-    # the apex they are along the arm), known from the start's crowd on
+    # the default's: ...or for the point its rank among the members of its part it sees puts it at (sorted by
+    # how near the apex they are along the arm), known from the start's crowd on
     "ranked": {"far_goal": "rank", "leader_vector_motion": True},
     # the old default (until b728540): the leader goes round members in its way as round obstacles,
     # however sharp the turn (the default yields to them instead: docs/algorithm.md item 11)
@@ -112,12 +118,12 @@ class ControllerParams:
     # where a follower out of its slot heads: "target" (its slot behind its target) or "place" (the point
     # its place in the arm puts it at from the leader, by the leader vector) or "rank" (the point of its rank
     # along its arm, counted from the members in sight; docs/algorithm.md item 3)
-    far_goal: str = "target"
+    far_goal: str = "rank"
     place_settle_s: float = 10.0  # "place": only once my place has held this long ("rank": a lower one)
     place_reach_m: float = 12.0  # "rank": the point is headed for only while further than this
     rank_margin_m: float = 2.0  # "rank": a member counts as nearer the apex than I by at least this
     # a member's leader vector taken with its motion and the leader's over the tick since it was sent
-    leader_vector_motion: bool = False
+    leader_vector_motion: bool = True
     omega_feedforward: float = 1.0  # weight of the target's broadcast omega_l in Eq. (11)
     # the part of a robot that cannot see the leader: "copy" the nearest member's with a part (DESIGN
     # 3.5), or "track": the side of the leader's track the relayed leader vector puts it on; or for any

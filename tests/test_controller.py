@@ -117,7 +117,8 @@ def test_a_chasing_robot_reckons_the_leader_on_for_good_and_drives_at_v_max():
         "last_v_mps": 0.0, "stale_ticks": 1000})
     cmd, _, new = decide(frame(NORTH, [], []), mem, CLASSIC)
     assert new.leader_dy_m == 300.0 and cmd.v_mps == pytest.approx(1.6)
-    assert replace(CLASSIC, **variant_overrides("chasing")) == replace(P, rendezvous="apex", search="scan_dash")
+    assert replace(CLASSIC, **variant_overrides("chasing")) == replace(P, rendezvous="apex", search="scan_dash",
+                                                                     **variant_overrides("chained"))
     cmd, _, new = decide(frame(NORTH, [], []), mem, P)
     assert math.isclose(new.leader_dy_m, 300.0 + P.leader_speed_mps * P.dt_s) and cmd.v_mps == P.v_max_mps
 

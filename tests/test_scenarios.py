@@ -69,12 +69,12 @@ def test_obstacles_forms_for_most_seeds_without_contacts():
     assert all(r["formed_at_s"] >= r["settled_at_s"] for r in ok)  # re-formed after the obstacles
 
 
-def test_ranked_forms_obstacles_with_each_rank_one_past_its_targets():
-    """`ranked`: a follower's place is its rank along its arm, counted from where the members it sees are,
-    not from the targets; once the V stands the two agree: each rank is one past its target's (the leader
-    0), and each arm's ranks are 1, 2, ... with none twice."""
+def test_the_default_forms_obstacles_with_each_rank_one_past_its_targets():
+    """By default (`ranked`) a follower's place is its rank along its arm, counted from where the members it
+    sees are, not from the targets; once the V stands the two agree: each rank is one past its target's (the
+    leader 0), and each arm's ranks are 1, 2, ... with none twice."""
     last = {}
-    summary, _ = run_inproc(load_scenario("obstacles").with_variant("ranked"), 0,
+    summary, _ = run_inproc(load_scenario("obstacles"), 0,
                             on_tick=lambda state, table, *rest: last.update(batch=table.batch, leader=state.leader))
     assert summary["success"] and summary["contacts"] == 0, summary
     b, leader = last["batch"], last["leader"]
@@ -167,6 +167,11 @@ def test_variants_joined_by_plus_apply_together_and_clash_by_name():
     classic_chasing = load_scenario("turn").with_variant("classic+chasing").params
     assert classic_chasing.catchup_predict_s == math.inf and classic_chasing.rendezvous == "apex"
     assert load_scenario("turn").with_variant("paper+spiral").params.search == "spiral"
+    # the stored runs' names: ranked is the default, chained the default before it, and classic is chained too
+    turn = load_scenario("turn")
+    assert turn.with_variant("ranked").params == turn.params
+    assert {turn.with_variant(v).params.far_goal for v in ("chained", "classic", "paper")} == {"target"}
+    assert turn.with_variant("classic+ranked").params.far_goal == "rank"
     with pytest.raises(ScenarioError, match="'classic' is a base"):
         load_scenario("turn").with_variant("chasing+classic")
     with pytest.raises(ScenarioError, match="'nope'"):
