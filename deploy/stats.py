@@ -93,12 +93,36 @@ def _meaning(path: Path) -> bytes:
     return ast.dump(tree).encode()
 
 
-def code_fingerprint() -> str:
-    """A short hash of what decides a run's outcome: the controller, the world and the scenario files.
-    Stored with every result, so a resumed sweep can tell runs measured with other code."""
-    root = Path(__file__).resolve().parent.parent
+OUTCOME_PACKAGES = ("agent", "world")
+
+
+def outcome_sources(root: Path) -> list[Path]:
+    """The modules of agent/ and world/ that the in-process engine (world/engine.py, which runs every sweep)
+    imports, directly or not, and the scenario files. Transport and process code (the robot and world
+    processes, the inbox) cannot change an in-process run, so it is left out."""
+    todo, seen = [root / "world" / "engine.py"], set()
+    while todo:
+        f = todo.pop()
+        if f in seen or not f.exists():
+            continue
+        seen.add(f)
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = ([node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level
+                     else [a.name for a in node.names] if isinstance(node, ast.Import) else [])
+            for name in names:
+                parts = name.split(".")
+                if parts[0] in OUTCOME_PACKAGES and len(parts) > 1:
+                    todo.append(root.joinpath(*parts[:-1], parts[-1] + ".py"))
+    return sorted([*seen, *root.glob("world/scenarios/*.toml")])
+
+
+def code_fingerprint(root: Path | None = None) -> str:
+    """A short hash of what decides a run's outcome (outcome_sources: the controller, the world's step and
+    metrics, the scenario files). Stored with every result, so a resumed sweep can tell runs measured
+    with other code."""
+    root = root or Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for f in sorted([*root.glob("agent/*.py"), *root.glob("world/*.py"), *root.glob("world/scenarios/*.toml")]):
+    for f in outcome_sources(root):
         h.update(f.relative_to(root).as_posix().encode() + b"\0" + _meaning(f) + b"\0")
     return h.hexdigest()[:12]
 
@@ -144,7 +168,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     other = sum(1 for j in jobs if job_key(*j) in done and done[job_key(*j)].get("code") != code)
     if other:
         print(f"vform stats: {other} of the finished runs in {results_path} were measured with other code "
-              f"(agent/, world/ or the scenarios changed since); they are used as they are. "
+              f"(the controller, the world's engine or the scenarios changed since); they are used as they are. "
               f"Give a new --results file to measure them again", file=sys.stderr)
     if not run:
         if todo:

@@ -155,6 +155,28 @@ def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
     assert _meaning(t1) == _meaning(t2)
 
 
+def test_the_fingerprint_covers_what_the_engine_imports_and_not_the_process_code(tmp_path):
+    """A tree where the engine imports a step module that imports the wire types: changing either changes the
+    fingerprint, changing the world process (which no in-process run imports) does not."""
+    from deploy.stats import code_fingerprint, outcome_sources
+
+    for pkg in ("agent", "world", "world/scenarios"):
+        (tmp_path / pkg).mkdir()
+    files = {"world/engine.py": "from world.step import advance\nimport numpy as np\n",
+             "world/step.py": "import agent.wire\n\ndef advance():\n    return 1\n",
+             "agent/wire.py": "X = 1\n", "world/process.py": "from world.engine import run\n",
+             "world/scenarios/a.toml": "robots = 7\n"}
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    assert [p.relative_to(tmp_path).as_posix() for p in outcome_sources(tmp_path)] == [
+        "agent/wire.py", "world/engine.py", "world/scenarios/a.toml", "world/step.py"]
+    before = code_fingerprint(tmp_path)
+    (tmp_path / "world/process.py").write_text("from world.engine import run\nY = 2\n")
+    assert code_fingerprint(tmp_path) == before
+    (tmp_path / "agent/wire.py").write_text("X = 2\n")
+    assert code_fingerprint(tmp_path) != before
+
+
 def test_the_table_sums_why_the_failed_runs_failed():
     """Two failed runs' out-of-slot reasons are summed (the run that formed is left out). Runs from
     before results recorded them are left out, and the table says so."""
