@@ -107,10 +107,13 @@ def outcome_sources(root: Path) -> list[Path]:
             continue
         seen.add(f)
         for node in ast.walk(ast.parse(f.read_text())):
-            names = ([node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level
-                     else [a.name for a in node.names] if isinstance(node, ast.Import) else [])
-            for name in names:
-                parts = name.split(".")
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for parts in (name.split(".") for name in names):
                 if parts[0] in OUTCOME_PACKAGES and len(parts) > 1:
                     todo.append(root.joinpath(*parts[:-1], parts[-1] + ".py"))
     return sorted([*seen, *root.glob("world/scenarios/*.toml")])
