@@ -7,6 +7,10 @@ import json
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# lockstep: how long the world waits for a live robot's command. Only a robot whose process is up but
+# stuck meets it (a dead or SIGSTOPped one loses its token with its lease), so a long wait costs a normal
+# run nothing and keeps a slow machine's run the in-process one
+TICK_TIMEOUT_S = 10.0
 
 
 def keys(run_id: str) -> dict[str, str]:

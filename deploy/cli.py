@@ -119,7 +119,7 @@ def cmd_run(args) -> int:
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
-                                             "--variant", args.variant,
+                                             "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
     if "error" in summary:  # the world wrote no summary (stopped before tick 0, or failed): --json still gets one
         print(f"vform: {summary['error']}; {summary['processes_left']} of {summary['processes_started']} processes "
@@ -283,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
 
-    from agent.transport import DEFAULT_ENDPOINT
+    from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
     p.add_argument("scenario", help="built-in name or path to a .toml file")
@@ -293,6 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT, help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--tick-timeout", type=float, default=TICK_TIMEOUT_S, metavar="S",
+                   help="lockstep: seconds the world waits for a live robot's command before holding it still "
+                   f"(default {TICK_TIMEOUT_S:g}; missed ticks are counted in the summary)")
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")

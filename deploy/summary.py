@@ -22,7 +22,7 @@ def format_summary(s: dict) -> str:
         f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",
     ]
-    for key in ("processes_started", "processes_left", "bad_messages", "run_dir"):
+    for key in ("processes_started", "processes_left", "missed_ticks", "bad_messages", "run_dir"):
         if key in s:
             lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")
     return "\n".join(lines)

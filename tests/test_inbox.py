@@ -71,3 +71,19 @@ def test_only_the_process_holding_an_ids_token_is_heard_and_a_released_id_is_nob
     _send(inbox, 1, 1)
     inbox.drain(1)
     assert inbox.bad["no_token"] == 4 and inbox.answered_since(1) == set() and 1 not in inbox.cmd
+
+
+def test_a_watchdog_stop_keeps_this_ticks_answer_and_replaces_an_older_one():
+    """A robot that answered tick 5 and then heard nothing for its watchdog period sends a stop (tick -1):
+    the world stalled, not the robot, so the tick-5 answer stands; a stop after an older answer is held."""
+    from agent.process import STOP
+
+    inbox = _inbox(2)
+    _send(inbox, 0, 5)
+    _send(inbox, 1, 4)
+    for rid in (0, 1):
+        inbox.raw.append(("cmd", f"{ROOT}/agent/{rid}/cmd", pack_command(STOP, 100 + rid), 0.0))
+    inbox.drain(5)
+    assert inbox.cmd[0][0] == Command(5, 1.0, 0.0)
+    assert inbox.cmd[1][0] == STOP
+    assert inbox.answered(5, np.ones(2, bool)).tolist() == [True, False] and not inbox.bad

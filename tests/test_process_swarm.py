@@ -204,12 +204,71 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     assert sent > 2000
     s = json.loads(summary_path.read_text())
     ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0)
-    assert s["final_poses"] == ref["final_poses"]  # the garbage changed nothing
+    assert s["missed_ticks"] == 0 and s["final_poses"] == ref["final_poses"]  # the garbage changed nothing
     bad = s["bad_messages"]
     for kind in ("malformed_cmd", "malformed_bcast", "unknown_id", "duplicate_id"):
         assert bad.get(kind, 0) > 0, bad
     assert sum(bad.values()) > 1000
     assert not pids_with(run_id)
+
+
+def test_a_world_stalled_past_the_robots_watchdog_still_runs_the_in_process_run(env, tmp_path):
+    """A lockstep world that stalls (here SIGSTOPped; on a loaded machine, starved) while holding a tick's
+    answers: the robots' watchdogs stop their wheels, and that stop must not replace the answers it holds.
+    (It did: the CI's fuzz run, on a slow machine, ended one tick behind.)"""
+    port = free_port()
+    run_id = f"ws{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    summary_path, status = tmp_path / "summary.json", tmp_path / "status.json"
+    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--seed", "3", "--duration", "12",
+                              "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path), "--quiet",
+                              "--status-out", str(status)], env=env, stderr=subprocess.PIPE, text=True)
+    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id,
+                                "--watchdog", "0.2"], env=env, stderr=subprocess.PIPE, text=True) for i in range(7)]
+    try:
+        for stall_at_s in (3.0, 6.0, 9.0):
+            assert wait_until(lambda t=stall_at_s: sim_status(status)[0] >= t, 90), "the run did not get there"
+            world.send_signal(signal.SIGSTOP)
+            time.sleep(0.8)  # past the 0.2 s watchdog, inside the 2 s lease
+            world.send_signal(signal.SIGCONT)
+        assert world.wait(timeout=90) == 0, world.stderr.read()
+        logs = [r.communicate(timeout=30)[1] for r in robots]
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert sum("wheels stopped" in log for log in logs) >= 1, logs  # the case happened
+    s = json.loads(summary_path.read_text())
+    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=12.0)
+    assert s["final_poses"] == ref["final_poses"] and s["missed_ticks"] == 0
+
+
+def test_a_robot_that_misses_the_tick_timeout_is_held_still_and_the_world_says_so(env, tmp_path):
+    port = free_port()
+    run_id = f"mt{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    summary_path, status = tmp_path / "summary.json", tmp_path / "status.json"
+    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--duration", "6", "--tick-timeout", "0.4",
+                              "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path),
+                              "--status-out", str(status)], env=env, stderr=subprocess.PIPE, text=True)
+    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
+                               env=env, stderr=subprocess.DEVNULL) for i in range(7)]
+    try:
+        assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "the run did not start"
+        robots[4].send_signal(signal.SIGSTOP)
+        time.sleep(1.0)  # inside its 2 s lease: alive, but silent
+        robots[4].send_signal(signal.SIGCONT)
+        _, err = world.communicate(timeout=90)
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert world.returncode == 0, err
+    s = json.loads(summary_path.read_text())
+    assert s["missed_ticks"] >= 1 and s["alive"] == 7
+    assert "sent no command within 0.4 s and are held still" in err, err  # once, naming the first ones
 
 
 def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_alive_once_killed(vform, env, tmp_path):

@@ -84,6 +84,11 @@ class Inbox:
         if 0 <= cmd.tick < tick and rid in self.cmd and self.cmd[rid][0].tick >= cmd.tick:
             self.count("stale_tick", f"agent/{rid}/cmd tick {cmd.tick} < {tick}")
             return
+        if cmd.tick < 0 and rid in self.cmd and self.cmd[rid][0].tick == tick:
+            # a watchdog stop sent while the world stalled after this robot answered the tick: the robot
+            # is waiting for the next frame, and its answer stands (in lockstep, losing it holds the robot
+            # still a tick the in-process run moves it)
+            return
         v = min(max(cmd.v_mps, 0.0), self.v_max)
         w = min(max(cmd.omega_radps, -self.omega_max), self.omega_max)
         if v != cmd.v_mps or w != cmd.omega_radps:

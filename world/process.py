@@ -17,7 +17,7 @@ import zenoh
 
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, keys, router_config, token_of
+from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
 from agent.wire import pack, pack_observation
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
@@ -310,6 +310,11 @@ class World:
             if not waiting:
                 return
             if time.perf_counter() > deadline:
+                if not self.missed_ticks and not self.quiet:
+                    print(f"world: tick {tick}: robots {sorted(waiting)} sent no command within "
+                          f"{self.tick_timeout_s:g} s and are held still, so this run no longer follows the "
+                          "in-process one (--tick-timeout waits longer) [further misses are counted]",
+                          file=sys.stderr, flush=True)
                 self.missed_ticks += len(waiting)
                 return
             self.wake.wait(0.05)
@@ -346,8 +351,9 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--run-id", default="default")
     ap.add_argument("--wait-robots", type=float, default=60.0, help="seconds to wait for every robot before tick 0")
     ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
-    ap.add_argument("--tick-timeout", type=float, default=2.0,
-                    help="lockstep: seconds to wait for a robot's command before holding it still")
+    ap.add_argument("--tick-timeout", type=float, default=TICK_TIMEOUT_S,
+                    help="lockstep: seconds to wait for a live robot's command before holding it still "
+                    f"(default {TICK_TIMEOUT_S:g}; a dead robot is not waited for: its token goes with its lease)")
     ap.add_argument("--summary-out", help="write the JSON summary to this file")
     ap.add_argument("--run-past-formation", action="store_true",
                     help="do not stop at the final formation (for fault experiments): run to the limit or duration")
