@@ -19,6 +19,7 @@ import time
 
 import zenoh
 
+from agent.argtypes import positive_seconds
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
 from agent.profiling import profiled
@@ -186,10 +187,11 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT})")
     ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
-    ap.add_argument("--wait-world", type=float, default=10.0, help="seconds to wait for the world (default 10)")
-    ap.add_argument("--watchdog", type=float, default=1.0,
+    ap.add_argument("--wait-world", type=positive_seconds, default=10.0,
+                    help="seconds to wait for the world (default 10)")
+    ap.add_argument("--watchdog", type=positive_seconds, default=1.0,
                     help="stop the wheels after this many seconds without a sensor frame (default 1)")
-    ap.add_argument("--world-timeout", type=float, default=5.0,
+    ap.add_argument("--world-timeout", type=positive_seconds, default=5.0,
                     help="exit after this many seconds without a sensor frame once running (default 5)")
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")

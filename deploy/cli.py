@@ -7,6 +7,7 @@ import json
 import signal
 import sys
 
+from agent.argtypes import non_negative_int, positive_int, positive_seconds
 from world.progress import add_trace_option
 from world.scenario import ScenarioError, builtin_names, describe, load_scenario
 
@@ -65,8 +66,6 @@ def cmd_sim(args) -> int:
     from world.progress import Progress
 
     s = _scenario(args)
-    if args.duration is not None and not args.duration > 0:
-        raise ScenarioError(f"--duration must be > 0 (got {args.duration})")
     total = args.duration or s.time_limit_s
     bar = Progress(f"{s.name} seed {args.seed}", total)
     recorder = None
@@ -272,9 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "sim", "run a scenario in-process (no transport) and print a summary")
     p.add_argument("scenario", help="built-in name (see 'vform scenarios') or path to a .toml file")
-    p.add_argument("--seed", type=int, default=0, help="random seed for the start layout and robots (default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="random seed for the start layout and robots (default 0)")
     p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
-    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
@@ -287,13 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
     p.add_argument("scenario", help="built-in name or path to a .toml file")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
-    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT, help=f"router endpoint (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--tick-timeout", type=float, default=TICK_TIMEOUT_S, metavar="S",
+    p.add_argument("--tick-timeout", type=positive_seconds, default=TICK_TIMEOUT_S, metavar="S",
                    help="lockstep: seconds the world waits for a live robot's command before holding it still "
                    f"(default {TICK_TIMEOUT_S:g}; missed ticks are counted in the summary)")
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
@@ -318,11 +318,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "stats", "many seeds in parallel, resumable, tabulated beside the paper's Table 1")
     p.add_argument("scenario", nargs="*", help="scenarios to run (or use --paper)")
     p.add_argument("--paper", action="store_true", help="the paper's Table 1 layout with its run counts")
-    p.add_argument("--seeds", type=int, default=10, help="runs per scenario and radius (default 10)")
-    p.add_argument("--seed-start", type=int, default=0)
+    p.add_argument("--seeds", type=positive_int, default=10, help="runs per scenario and radius (default 10)")
+    p.add_argument("--seed-start", type=non_negative_int, default=0)
     p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
     _variant_option(p, repeatable=True)
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
     p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")

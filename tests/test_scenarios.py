@@ -282,3 +282,34 @@ def test_docs_scenarios_names_every_key_a_file_may_hold():
             | sc._CIRCLE_KEYS | sc._RECT_KEYS | sc.CHANNEL_KEYS | sc._CONTROLLER_MAY_BE_INF | set(sc._CONTROLLER_DEG))
     missing = sorted(k for k in keys if f"`{k}`" not in text and f"[{k}]" not in text and f"[[{k}]]" not in text)
     assert not missing, f"docs/scenarios.md does not name {missing}"
+
+
+@pytest.mark.parametrize("parser, argv, option", [
+    ("deploy.cli", ["sim", "obstacles", "--duration", "-5"], "--duration"),
+    ("deploy.cli", ["run", "obstacles", "--duration", "nan"], "--duration"),
+    ("deploy.cli", ["run", "obstacles", "--tick-timeout", "0"], "--tick-timeout"),
+    ("world.process", ["obstacles", "--wait-robots", "-1"], "--wait-robots"),
+    ("agent.process", ["--id", "1", "--watchdog", "inf"], "--watchdog"),
+])
+def test_a_time_that_is_not_a_positive_number_of_seconds_is_refused_naming_the_option(parser, argv, option, capsys):
+    _assert_refused(parser, argv, f"argument {option}: must be > 0 seconds", capsys)
+
+
+@pytest.mark.parametrize("parser, argv, message", [
+    ("deploy.cli", ["sim", "obstacles", "--seed", "-1"], "argument --seed: must be >= 0"),
+    ("world.process", ["obstacles", "--seed", "-3"], "argument --seed: must be >= 0"),
+    ("deploy.cli", ["stats", "obstacles", "--seeds", "0"], "argument --seeds: must be >= 1"),
+    ("deploy.cli", ["stats", "obstacles", "--seed-start", "-1"], "argument --seed-start: must be >= 0"),
+    ("deploy.cli", ["stats", "obstacles", "--workers", "0"], "argument --workers: must be >= 1"),
+    ("deploy.cli", ["run", "obstacles", "--seed", "x"], "argument --seed: not an integer: 'x'"),
+])
+def test_a_seed_or_count_out_of_range_is_refused_naming_the_option(parser, argv, message, capsys):
+    _assert_refused(parser, argv, message, capsys)
+
+
+def _assert_refused(parser: str, argv: list[str], message: str, capsys) -> None:
+    import importlib
+
+    with pytest.raises(SystemExit) as exc:
+        importlib.import_module(parser).build_parser().parse_args(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from agent.argtypes import non_negative_int, positive_seconds
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
@@ -340,18 +341,19 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description="The world process of a vformation run: embedded Zenoh "
                                  "router, physics, field-of-view-limited sensing and broadcast relay.")
     ap.add_argument("scenario", help="built-in scenario name or path to a .toml file")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=non_negative_int, default=0)
     ap.add_argument("--radius", type=float, help="override the sensing radius R in metres")
-    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    ap.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
                     help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
     ap.add_argument("--variant", default="default", help="named algorithm variant (agent.params.VARIANTS)")
     ap.add_argument("--mode", choices=MODES, default="lockstep")
     ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
     ap.add_argument("--run-id", default="default")
-    ap.add_argument("--wait-robots", type=float, default=60.0, help="seconds to wait for every robot before tick 0")
+    ap.add_argument("--wait-robots", type=positive_seconds, default=60.0,
+                    help="seconds to wait for every robot before tick 0")
     ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
-    ap.add_argument("--tick-timeout", type=float, default=TICK_TIMEOUT_S,
+    ap.add_argument("--tick-timeout", type=positive_seconds, default=TICK_TIMEOUT_S,
                     help="lockstep: seconds to wait for a live robot's command before holding it still "
                     f"(default {TICK_TIMEOUT_S:g}; a dead robot is not waited for: its token goes with its lease)")
     ap.add_argument("--summary-out", help="write the JSON summary to this file")

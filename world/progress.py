@@ -3,25 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 
-
-def _positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
-    return value
+from agent.argtypes import positive_seconds
 
 
 def add_trace_option(parser: argparse.ArgumentParser) -> None:
     """--trace S, as `vform sim`, `vform run` and the world process take it (world.monitor.tracer)."""
-    parser.add_argument("--trace", type=_positive_seconds, metavar="S",
+    parser.add_argument("--trace", type=positive_seconds, metavar="S",
                         help="every S simulated seconds, write to stderr who is in slot and why the others are not")
 
 
