@@ -124,9 +124,11 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
             bad_frames += bad
             if obs is None:
                 quiet_s = time.monotonic() - last_frame if last_frame is not None else 0.0
-                if quiet_s > world_timeout_s:
-                    # a SIGKILLed world takes its router with it: no liveliness DELETE can reach us
-                    log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s): wheels stopped, exiting")
+                if quiet_s > world_timeout_s and not list(session.info.routers_zid()):
+                    # a SIGKILLed world takes its router with it: no liveliness DELETE can reach us. While a
+                    # router is there, a silent world is waiting (a lockstep tick held for a stuck robot)
+                    log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s, no router): "
+                        "wheels stopped, exiting")
                     code = EXIT_WORLD_GONE
                     break
                 if quiet_s > watchdog_s and not stopped_wheels:
@@ -192,7 +194,8 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     ap.add_argument("--watchdog", type=positive_seconds, default=1.0,
                     help="stop the wheels after this many seconds without a sensor frame (default 1)")
     ap.add_argument("--world-timeout", type=positive_seconds, default=5.0,
-                    help="exit after this many seconds without a sensor frame once running (default 5)")
+                    help="exit after this many seconds without a sensor frame once running, if no router is "
+                    "connected either (default 5; a world that is there but silent is waited for)")
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
     return ap

@@ -271,6 +271,39 @@ def test_a_robot_that_misses_the_tick_timeout_is_held_still_and_the_world_says_s
     assert "sent no command within 0.4 s and are held still" in err, err  # once, naming the first ones
 
 
+def test_robots_wait_for_a_world_that_waits_longer_than_their_world_timeout(env, tmp_path):
+    """The world holds a tick for a robot that is up but silent (here a bare token for robot 6) longer than
+    the robots' 5 s world timeout: the world is alive, so they wait and the run goes on without robot 6."""
+    port = free_port()
+    run_id = f"wl{port}"
+    ep = f"tcp/127.0.0.1:{port}"
+    k = keys(run_id)
+    status = tmp_path / "status.json"
+    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--duration", "3", "--tick-timeout", "30",
+                              "--listen", ep, "--run-id", run_id, "--status-out", str(status), "--quiet", "--json"],
+                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
+                               env=env, stderr=subprocess.PIPE, text=True) for i in range(6)]
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
+            silent = z.liveliness().declare_token(k["alive"].format(id=6, instance=777))
+            assert wait_until(lambda: status.exists(), 90), "the run did not start"
+            time.sleep(7.0)  # tick 0 held past the robots' 5 s world timeout
+            silent.undeclare()
+        out, err = world.communicate(timeout=90)
+        logs = [r.communicate(timeout=30)[1] for r in robots]
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert world.returncode == 0, err
+    s = json.loads(out)
+    assert s["alive"] == 6 and s["sim_time_s"] == 3.0, s
+    assert not any("world gone (" in log for log in logs), logs  # only the end of the run: "world gone:"
+    assert all(r.returncode == 4 for r in robots), logs  # each left when the world ended the run
+
+
 def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_alive_once_killed(vform, env, tmp_path):
     """Zenoh reports a token key gone only when its last token is: a second process declaring robot 3's token
     (and sending for it) hid robot 3's death, and the lockstep world waited for it every tick. The id belongs
