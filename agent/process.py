@@ -102,6 +102,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                                        congestion_control=zenoh.CongestionControl.BLOCK)
     token = session.liveliness().declare_token(k["alive"].format(id=robot_id, instance=instance))
     last_frame = None  # the watchdog arms at the first frame: before it the wheels have never turned
+    last_heard = time.monotonic()  # the world answered the setup query: the world timeout counts from here
     stopped_wheels = False
     bad_frames = 0
     skipped_frames = 0
@@ -123,21 +124,22 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 log(robot_id, f"ignored a bad sensor frame: {error} [further ones are counted, not shown]")
             bad_frames += bad
             if obs is None:
-                quiet_s = time.monotonic() - last_frame if last_frame is not None else 0.0
-                if quiet_s > world_timeout_s and not list(session.info.routers_zid()):
-                    # a SIGKILLed world takes its router with it: no liveliness DELETE can reach us. While a
-                    # router is there, a silent world is waiting (a lockstep tick held for a stuck robot)
+                now = time.monotonic()
+                if now - last_heard > world_timeout_s and not list(session.info.routers_zid()):
+                    # a SIGKILLed world takes its router with it, and its token's end may never reach us (it
+                    # died before tick 0). While a router is there a silent world is waiting: for the other
+                    # robots before tick 0, or a lockstep tick held for a stuck robot
                     log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s, no router): "
                         "wheels stopped, exiting")
                     code = EXIT_WORLD_GONE
                     break
-                if quiet_s > watchdog_s and not stopped_wheels:
+                if last_frame is not None and now - last_frame > watchdog_s and not stopped_wheels:
                     stopped_wheels = True  # no frames: stop the wheels (the world holds v = 0)
                     cmd_pub.put(pack_command(STOP, instance))
                     log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
                 continue
             last_tick = obs.tick
-            last_frame = time.monotonic()
+            last_frame = last_heard = time.monotonic()
             stopped_wheels = False
             cmd, bc, memory = decide(obs, memory, params)
             bc_pub.put(pack_broadcast(obs.tick, bc, instance))

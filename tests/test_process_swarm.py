@@ -12,7 +12,7 @@ import msgpack
 import pytest
 import zenoh
 
-from agent.transport import client_config, keys
+from agent.transport import client_config, keys, token_of
 from agent.wire import Command, pack_command
 from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
@@ -28,6 +28,29 @@ def _run(vform, env, tmp_path, *args, timeout=300):
            "--runs-dir", str(tmp_path), "--json"]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     return out, run_id
+
+
+def _endpoint(prefix: str) -> tuple[str, str]:
+    """(run id, endpoint) on a free loopback port."""
+    port = free_port()
+    return f"{prefix}{port}", f"tcp/127.0.0.1:{port}"
+
+
+def _world(env, ep: str, run_id: str, *args: str, **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "world", *args, "--listen", ep, "--run-id", run_id],
+                            env=env, text=True, **popen)
+
+
+def _robots(env, ep: str, run_id: str, n: int, *args: str, stderr=subprocess.PIPE) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id,
+                              *args], env=env, stderr=stderr, text=True) for i in range(n)]
+
+
+def _reap(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(timeout=10)
 
 
 def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
@@ -165,16 +188,11 @@ def _garbage(rng: random.Random) -> bytes:
 def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     """Thousands of malformed messages on every key: the run completes exactly as a clean one,
     and the garbage is counted per kind."""
-    port = free_port()
-    run_id = f"fz{port}"
-    ep = f"tcp/127.0.0.1:{port}"
+    run_id, ep = _endpoint("fz")
     summary_path = tmp_path / "summary.json"
-    procs = [subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--seed", "3", "--duration", "40",
-                               "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path), "--quiet",
-                               "--status-out", str(tmp_path / "status.json")],
-                              env=env, stderr=subprocess.PIPE, text=True)]
-    procs += [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
-                               env=env, stderr=subprocess.DEVNULL) for i in range(7)]
+    procs = [_world(env, ep, run_id, "obstacles", "--seed", "3", "--duration", "40", "--summary-out", str(summary_path),
+                    "--quiet", "--status-out", str(tmp_path / "status.json"), stderr=subprocess.PIPE)]
+    procs += _robots(env, ep, run_id, 7, stderr=subprocess.DEVNULL)
     rng = random.Random(1)
     sent = 0
     root = f"vform/{run_id}"
@@ -197,10 +215,7 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
             tok.undeclare()
         assert procs[0].wait(timeout=60) == 0, procs[0].stderr.read()
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
+        _reap(procs)
     assert sent > 2000
     s = json.loads(summary_path.read_text())
     ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0)
@@ -216,15 +231,11 @@ def test_a_world_stalled_past_the_robots_watchdog_still_runs_the_in_process_run(
     """A lockstep world that stalls (here SIGSTOPped; on a loaded machine, starved) while holding a tick's
     answers: the robots' watchdogs stop their wheels, and that stop must not replace the answers it holds.
     (It did: the CI's fuzz run, on a slow machine, ended one tick behind.)"""
-    port = free_port()
-    run_id = f"ws{port}"
-    ep = f"tcp/127.0.0.1:{port}"
+    run_id, ep = _endpoint("ws")
     summary_path, status = tmp_path / "summary.json", tmp_path / "status.json"
-    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--seed", "3", "--duration", "12",
-                              "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path), "--quiet",
-                              "--status-out", str(status)], env=env, stderr=subprocess.PIPE, text=True)
-    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id,
-                                "--watchdog", "0.2"], env=env, stderr=subprocess.PIPE, text=True) for i in range(7)]
+    world = _world(env, ep, run_id, "obstacles", "--seed", "3", "--duration", "12", "--summary-out", str(summary_path),
+                   "--quiet", "--status-out", str(status), stderr=subprocess.PIPE)
+    robots = _robots(env, ep, run_id, 7, "--watchdog", "0.2")
     try:
         for stall_at_s in (3.0, 6.0, 9.0):
             assert wait_until(lambda t=stall_at_s: sim_status(status)[0] >= t, 90), "the run did not get there"
@@ -234,10 +245,7 @@ def test_a_world_stalled_past_the_robots_watchdog_still_runs_the_in_process_run(
         assert world.wait(timeout=90) == 0, world.stderr.read()
         logs = [r.communicate(timeout=30)[1] for r in robots]
     finally:
-        for p in (world, *robots):
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
+        _reap((world, *robots))
     assert sum("wheels stopped" in log for log in logs) >= 1, logs  # the case happened
     s = json.loads(summary_path.read_text())
     ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=12.0)
@@ -245,15 +253,11 @@ def test_a_world_stalled_past_the_robots_watchdog_still_runs_the_in_process_run(
 
 
 def test_a_robot_that_misses_the_tick_timeout_is_held_still_and_the_world_says_so(env, tmp_path):
-    port = free_port()
-    run_id = f"mt{port}"
-    ep = f"tcp/127.0.0.1:{port}"
+    run_id, ep = _endpoint("mt")
     summary_path, status = tmp_path / "summary.json", tmp_path / "status.json"
-    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--duration", "6", "--tick-timeout", "0.4",
-                              "--listen", ep, "--run-id", run_id, "--summary-out", str(summary_path),
-                              "--status-out", str(status)], env=env, stderr=subprocess.PIPE, text=True)
-    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
-                               env=env, stderr=subprocess.DEVNULL) for i in range(7)]
+    world = _world(env, ep, run_id, "obstacles", "--duration", "6", "--tick-timeout", "0.4", "--summary-out",
+                   str(summary_path), "--status-out", str(status), stderr=subprocess.PIPE)
+    robots = _robots(env, ep, run_id, 7, stderr=subprocess.DEVNULL)
     try:
         assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "the run did not start"
         robots[4].send_signal(signal.SIGSTOP)
@@ -261,10 +265,7 @@ def test_a_robot_that_misses_the_tick_timeout_is_held_still_and_the_world_says_s
         robots[4].send_signal(signal.SIGCONT)
         _, err = world.communicate(timeout=90)
     finally:
-        for p in (world, *robots):
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
+        _reap((world, *robots))
     assert world.returncode == 0, err
     s = json.loads(summary_path.read_text())
     assert s["missed_ticks"] >= 1 and s["alive"] == 7
@@ -274,16 +275,12 @@ def test_a_robot_that_misses_the_tick_timeout_is_held_still_and_the_world_says_s
 def test_robots_wait_for_a_world_that_waits_longer_than_their_world_timeout(env, tmp_path):
     """The world holds a tick for a robot that is up but silent (here a bare token for robot 6) longer than
     the robots' 5 s world timeout: the world is alive, so they wait and the run goes on without robot 6."""
-    port = free_port()
-    run_id = f"wl{port}"
-    ep = f"tcp/127.0.0.1:{port}"
+    run_id, ep = _endpoint("wl")
     k = keys(run_id)
     status = tmp_path / "status.json"
-    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--duration", "3", "--tick-timeout", "30",
-                              "--listen", ep, "--run-id", run_id, "--status-out", str(status), "--quiet", "--json"],
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
-                               env=env, stderr=subprocess.PIPE, text=True) for i in range(6)]
+    world = _world(env, ep, run_id, "obstacles", "--duration", "3", "--tick-timeout", "30", "--status-out",
+                   str(status), "--quiet", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    robots = _robots(env, ep, run_id, 6)
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
             silent = z.liveliness().declare_token(k["alive"].format(id=6, instance=777))
@@ -293,10 +290,7 @@ def test_robots_wait_for_a_world_that_waits_longer_than_their_world_timeout(env,
         out, err = world.communicate(timeout=90)
         logs = [r.communicate(timeout=30)[1] for r in robots]
     finally:
-        for p in (world, *robots):
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
+        _reap((world, *robots))
     assert world.returncode == 0, err
     s = json.loads(out)
     assert s["alive"] == 6 and s["sim_time_s"] == 3.0, s
@@ -341,16 +335,45 @@ def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_ali
     assert wait_until(lambda: not pids_with(run_id), 5)
 
 
-def test_world_killed_robots_stop_and_exit(env):
-    port = free_port()
-    run_id = f"wd{port}"
-    ep = f"tcp/127.0.0.1:{port}"
-    world = subprocess.Popen([sys.executable, "-m", "world", "turn", "--listen", ep, "--run-id", run_id, "--quiet"],
-                             env=env, stderr=subprocess.DEVNULL)
-    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
-                               env=env, stderr=subprocess.PIPE, text=True) for i in range(31)]
+def test_a_robot_whose_world_died_right_after_answering_its_setup_leaves(env):
+    """A world that answers a robot's setup query and is gone before the robot looks for its liveliness token
+    (here a bare router serving world/scenario, with no token, then closed): no token's end and no frame
+    will ever come, and the robot still leaves once its router is gone (it waited for ever before)."""
+    from agent.transport import router_config
+    from world.process import scenario_reply
+
+    run_id, ep = _endpoint("wr")
+    k = keys(run_id)
+    reply = scenario_reply(load_scenario("obstacles"), 0, run_id)
+    router = zenoh.open(router_config([ep]))
     try:
-        time.sleep(8.0)
+        served = router.declare_queryable(k["scenario"], lambda q: q.reply(q.key_expr, reply))
+        robot = _robots(env, ep, run_id, 1, "--world-timeout", "2")[0]
+        assert wait_until(lambda: robot_tokens(router, run_id) == 1, 60), "the robot did not come up"
+        served.undeclare()
+    finally:
+        router.close()
+    try:
+        assert robot.wait(timeout=30) == 4, robot.stderr.read()
+        assert "world gone (no sensor frame for 2 s, no router)" in robot.stderr.read()
+    finally:
+        _reap([robot])
+
+
+def robot_tokens(z, run_id: str) -> int:
+    """How many robot liveliness tokens of this run z can see."""
+    k = keys(run_id)
+    return sum(token_of(str(r.ok.key_expr), k["root"]) is not None
+               for r in z.liveliness().get(k["alive_all"], timeout=2.0) if r.ok)
+
+
+def test_world_killed_robots_stop_and_exit(env, tmp_path):
+    run_id, ep = _endpoint("wd")
+    status = tmp_path / "status.json"
+    world = _world(env, ep, run_id, "turn", "--quiet", "--status-out", str(status), stderr=subprocess.DEVNULL)
+    robots = _robots(env, ep, run_id, 31)
+    try:
+        assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "the run did not start"  # all 31 running
         os.kill(world.pid, signal.SIGKILL)
         world.wait(timeout=10)
         t0 = time.monotonic()
@@ -360,10 +383,7 @@ def test_world_killed_robots_stop_and_exit(env):
         assert all(r.returncode == 4 for r in robots), [r.returncode for r in robots]
         assert "world gone" in robots[0].stderr.read()
     finally:
-        for p in (world, *robots):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        _reap((world, *robots))
 
 
 def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
