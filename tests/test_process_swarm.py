@@ -272,28 +272,27 @@ def test_a_robot_that_misses_the_tick_timeout_is_held_still_and_the_world_says_s
     assert "sent no command within 0.4 s and are held still" in err, err  # once, naming the first ones
 
 
-def test_robots_wait_for_a_world_that_waits_longer_than_their_world_timeout(env, tmp_path):
+def test_robots_wait_for_a_world_that_waits_longer_than_their_world_timeout(env):
     """The world holds a tick for a robot that is up but silent (here a bare token for robot 6) longer than
     the robots' 5 s world timeout: the world is alive, so they wait and the run goes on without robot 6."""
     run_id, ep = _endpoint("wl")
     k = keys(run_id)
-    status = tmp_path / "status.json"
-    world = _world(env, ep, run_id, "obstacles", "--duration", "3", "--tick-timeout", "30", "--status-out",
-                   str(status), "--quiet", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    world = _world(env, ep, run_id, "obstacles", "--duration", "3", "--tick-timeout", "30", "--quiet", "--json",
+                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     robots = _robots(env, ep, run_id, 6)
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
             silent = z.liveliness().declare_token(k["alive"].format(id=6, instance=777))
-            assert wait_until(lambda: status.exists(), 90), "the run did not start"
-            time.sleep(7.0)  # tick 0 held past the robots' 5 s world timeout
-            silent.undeclare()
+            assert wait_until(lambda: robot_tokens(z, run_id) >= 6, 90), "the robots did not come up"
+            time.sleep(8.0)  # tick 0 goes out once robots 0-5 are up too, and is held past their 5 s world timeout
+            silent.undeclare()  # robot 6 is gone: the world stops waiting (a 30 s timeout would be a missed tick)
         out, err = world.communicate(timeout=90)
         logs = [r.communicate(timeout=30)[1] for r in robots]
     finally:
         _reap((world, *robots))
     assert world.returncode == 0, err
     s = json.loads(out)
-    assert s["alive"] == 6 and s["sim_time_s"] == 3.0, s
+    assert s["alive"] == 6 and s["sim_time_s"] == 3.0 and s["missed_ticks"] == 0, s
     assert not any("world gone (" in log for log in logs), logs  # only the end of the run: "world gone:"
     assert all(r.returncode == 4 for r in robots), logs  # each left when the world ended the run
 
