@@ -46,6 +46,13 @@ def _robots(env, ep: str, run_id: str, n: int, *args: str, stderr=subprocess.PIP
                               *args], env=env, stderr=stderr, text=True) for i in range(n)]
 
 
+def _robot_tokens(z, run_id: str) -> int:
+    """How many robot liveliness tokens of this run z can see."""
+    k = keys(run_id)
+    return sum(token_of(str(r.ok.key_expr), k["root"]) is not None
+               for r in z.liveliness().get(k["alive_all"], timeout=2.0) if r.ok)
+
+
 def _reap(procs) -> None:
     for p in procs:
         if p.poll() is None:
@@ -283,7 +290,7 @@ def test_robots_wait_for_a_world_that_waits_longer_than_their_world_timeout(env)
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
             silent = z.liveliness().declare_token(k["alive"].format(id=6, instance=777))
-            assert wait_until(lambda: robot_tokens(z, run_id) >= 6, 90), "the robots did not come up"
+            assert wait_until(lambda: _robot_tokens(z, run_id) >= 6, 90), "the robots did not come up"
             time.sleep(8.0)  # tick 0 goes out once robots 0-5 are up too, and is held past their 5 s world timeout
             silent.undeclare()  # robot 6 is gone: the world stops waiting (a 30 s timeout would be a missed tick)
         out, err = world.communicate(timeout=90)
@@ -348,7 +355,7 @@ def test_a_robot_whose_world_died_right_after_answering_its_setup_leaves(env):
     try:
         served = router.declare_queryable(k["scenario"], lambda q: q.reply(q.key_expr, reply))
         robot = _robots(env, ep, run_id, 1, "--world-timeout", "2")[0]
-        assert wait_until(lambda: robot_tokens(router, run_id) == 1, 60), "the robot did not come up"
+        assert wait_until(lambda: _robot_tokens(router, run_id) == 1, 60), "the robot did not come up"
         served.undeclare()
     finally:
         router.close()
@@ -357,13 +364,6 @@ def test_a_robot_whose_world_died_right_after_answering_its_setup_leaves(env):
         assert "world gone (no sensor frame for 2 s, no router)" in robot.stderr.read()
     finally:
         _reap([robot])
-
-
-def robot_tokens(z, run_id: str) -> int:
-    """How many robot liveliness tokens of this run z can see."""
-    k = keys(run_id)
-    return sum(token_of(str(r.ok.key_expr), k["root"]) is not None
-               for r in z.liveliness().get(k["alive_all"], timeout=2.0) if r.ok)
 
 
 def test_world_killed_robots_stop_and_exit(env, tmp_path):
