@@ -126,7 +126,8 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
 def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_path):
     p, run_id = _start_turn(vform, env, tmp_path, "up")
     # the world is up and a few of the 31 robots are starting: none has reached tick 0 with all 31 yet
-    assert wait_until(lambda: len(pids_with(run_id)) >= 4, 60), "the swarm did not start"
+    # (the launcher's own command line names the run too: only its children count)
+    assert wait_until(lambda: len(set(pids_with(run_id)) - {p.pid}) >= 4, 60), "the swarm did not start"
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr
