@@ -90,7 +90,9 @@ def _nz(mask: np.ndarray) -> np.ndarray:
 
 def _same_ids(a: np.ndarray, b: np.ndarray) -> bool:
     """The same ids in the same order (np.array_equal, without its checks: it runs twice a tick)."""
-    return len(a) == len(b) and bool((a == b).all())
+    if a.dtype == b.dtype:
+        return a.tobytes() == b.tobytes()  # a C comparison, no temporary array
+    return len(a) == len(b) and bool(np.logical_and.reduce(a == b))
 
 
 def initial_memory(robot_id: int, is_leader: bool, seed: int) -> Memory:
@@ -131,15 +133,17 @@ class Neighbours:
     leader_dx_m: np.ndarray
     leader_dy_m: np.ndarray
     place: np.ndarray
+    lead: np.ndarray  # indices of the members whose role is LEADER (asked several times a tick)
+    informed: np.ndarray  # leader_age_ticks >= 0: they know the leader heading
 
 
 def _member_of(values: np.ndarray, pool: np.ndarray) -> np.ndarray:
-    """np.isin for ids (values >= 0; the pool may hold -1 = none) by a lookup table: isin sorts."""
+    """np.isin for ids, by a set: isin sorts, and for the few dozen ids a robot sees a set's lookups
+    cost less than the numpy calls of a lookup table or a sort."""
     if len(values) == 0 or len(pool) == 0:
         return np.zeros(len(values), bool)
-    table = np.zeros(max(int(values.max()), int(pool.max())) + 1, bool)
-    table[pool[pool >= 0]] = True
-    return table[values]
+    pool_set = set(pool.tolist())
+    return np.array([v in pool_set for v in values.tolist()], bool)
 
 
 def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
@@ -153,7 +157,8 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
     inbox = obs.inbox
     if keep_ticks <= 0:
         return inbox, ()
-    older = tuple(e for e in mem.heard if 0 < obs.tick - e[0] <= keep_ticks)
+    tick = obs.tick
+    older = tuple([e for e in mem.heard if 0 < tick - e[0] <= keep_ticks])
     ring = ((obs.tick, inbox), *older)
     seen = obs.seen_id
     if not older or _same_ids(inbox.sender_id, seen):
@@ -174,13 +179,17 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
     return BroadcastBatch(**{n: np.concatenate([getattr(b, n) for b in parts]) for n in BROADCAST_FIELDS}), ring
 
 
+_HEARD_FIELDS = ("heading_rad", "role", "leader_heading_rad", "leader_age_ticks", "v_mps", "omega_radps", "state",
+                 "target_id", "leader_dx_m", "leader_dy_m", "place")
+
+
 def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -> Neighbours:
     inbox = obs.inbox if inbox is None else inbox
     if len(inbox) == 0 or len(obs.seen_id) == 0:
         seen = np.zeros(0, dtype=np.int64)
         heard = seen
     elif _same_ids(inbox.sender_id, obs.seen_id):
-        seen = heard = slice(None)  # the usual frame: everyone seen was heard, in the same order
+        seen = heard = None  # the usual frame: everyone seen was heard, in the same order
     else:
         order = np.argsort(inbox.sender_id, kind="stable")
         ids_sorted = inbox.sender_id[order]
@@ -188,27 +197,23 @@ def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -
         ok = ids_sorted[pos] == obs.seen_id
         seen = _nz(ok)
         heard = order[pos[ok]]
-    return Neighbours(
-        id=obs.seen_id[seen],
-        range_m=obs.seen_range_m[seen],
-        bearing_rad=obs.seen_bearing_rad[seen],
-        heading_rad=inbox.heading_rad[heard],
-        role=inbox.role[heard],
-        leader_heading_rad=inbox.leader_heading_rad[heard],
-        leader_age_ticks=inbox.leader_age_ticks[heard],
-        v_mps=inbox.v_mps[heard],
-        omega_radps=inbox.omega_radps[heard],
-        state=inbox.state[heard],
-        target_id=inbox.target_id[heard],
-        leader_dx_m=inbox.leader_dx_m[heard],
-        leader_dy_m=inbox.leader_dy_m[heard],
-        place=inbox.place[heard],
-    )
+    nb = object.__new__(Neighbours)  # filled in directly, as _evolve does: this runs every tick
+    d = nb.__dict__
+    if seen is None:  # the arrays themselves: nothing in here writes to them
+        d.update(id=obs.seen_id, range_m=obs.seen_range_m, bearing_rad=obs.seen_bearing_rad)
+        d.update(inbox.__dict__)
+        del d["sender_id"]  # the seen ids are nb.id
+    else:
+        d.update(id=obs.seen_id[seen], range_m=obs.seen_range_m[seen], bearing_rad=obs.seen_bearing_rad[seen])
+        d.update({n: getattr(inbox, n)[heard] for n in _HEARD_FIELDS})
+    d["lead"] = (d["role"] == LEADER).nonzero()[0]
+    d["informed"] = d["leader_age_ticks"] >= 0
+    return nb
 
 
 def fsm_input(rangers_m: np.ndarray, seen_count: int, safe_distance_m: float) -> int:
     """Eq. (6): I2 (something inside d_s) has priority, then I1 (nobody visible), else I3."""
-    if len(rangers_m) and float(np.min(rangers_m)) < safe_distance_m:
+    if len(rangers_m) and float(rangers_m.min()) < safe_distance_m:
         return I2_TOO_CLOSE
     if seen_count == 0:
         return I1_NOBODY
@@ -218,9 +223,9 @@ def fsm_input(rangers_m: np.ndarray, seen_count: int, safe_distance_m: float) ->
 def relay_leader_heading(mem: Memory, nb: Neighbours, max_age_ticks: int) -> tuple[float, int]:
     """DESIGN 3.4: take the freshest heard leader heading, one tick older; forget it past max age."""
     heading, age = mem.leader_heading_rad, (mem.leader_age_ticks + 1 if mem.leader_age_ticks >= 0 else -1)
-    known = _nz((nb.leader_age_ticks >= 0) & np.isfinite(nb.leader_heading_rad))
+    known = _nz(nb.informed & np.isfinite(nb.leader_heading_rad))
     if len(known):
-        k = known[np.argmin(nb.leader_age_ticks[known])]
+        k = known[nb.leader_age_ticks[known].argmin()]
         cand = int(nb.leader_age_ticks[k]) + 1
         if age < 0 or cand < age:
             heading, age = float(nb.leader_heading_rad[k]), cand
@@ -233,14 +238,14 @@ def choose_role(role: int, own_heading_rad: float, nb: Neighbours) -> int:
     """DESIGN 3.5: from the leader's bearing minus heading error, else copy the nearest; kept once taken."""
     if role != NO_ROLE:
         return role
-    lead = _nz(nb.role == LEADER)
+    lead = nb.lead
     if len(lead):
         k = lead[0]
         side = wrap_angle(nb.bearing_rad[k] - (nb.heading_rad[k] - own_heading_rad))
         return LEFT if side < 0 else RIGHT
     sided = _nz((nb.role == LEFT) | (nb.role == RIGHT))
     if len(sided):
-        return int(nb.role[sided[np.argmin(nb.range_m[sided])]])
+        return int(nb.role[sided[nb.range_m[sided].argmin()]])
     return NO_ROLE
 
 
@@ -272,7 +277,7 @@ def choose_target(
         return None
     forward = nb.range_m * np.cos(nb.bearing_rad + own_heading_rad - leader_heading_rad)
     ahead = forward > ahead_margin_m
-    lead = _nz(nb.role == LEADER)
+    lead = nb.lead
     if len(lead):
         # the arms trail the apex: a member in front of the leader is nobody's target
         ahead &= forward < forward[lead[0]] - ahead_margin_m
@@ -284,12 +289,12 @@ def choose_target(
         if len(same) and not taken.all():
             same = same[~taken]
         if len(same):
-            return int(same[np.argmin(nb.range_m[same])])
+            return int(same[nb.range_m[same].argmin()])
     if len(lead):
         return int(lead[0])
-    informed = _nz(ahead & (nb.leader_age_ticks >= 0))
+    informed = _nz(ahead & nb.informed)
     if len(informed):
-        return int(informed[np.argmin(nb.range_m[informed])])
+        return int(informed[nb.range_m[informed].argmin()])
     return None
 
 
@@ -366,15 +371,17 @@ def arm_rank(nb: Neighbours, role: int, leader_dx_m: float, leader_dy_m: float, 
     pair abreast, who give the same). Unlike the place along the targets it is known from the start's crowd
     on. The margin keeps two robots abreast from each counting the other ahead: their places would climb
     without end."""
-    same = nb.role == role
+    same = (nb.role == role).nonzero()[0]
     ux, uy = math.cos(arm_rad), math.sin(arm_rad)
     a = nb.bearing_rad[same] + own_heading_rad
     mine = -(leader_dx_m * ux + leader_dy_m * uy)
     out = mine + nb.range_m[same] * (np.cos(a) * ux + np.sin(a) * uy)
-    ahead = out < mine - margin_m
-    nearest_me_first = np.argsort(-out[ahead], kind="stable")
-    relayed = nb.place[same][ahead][nearest_me_first] + np.arange(len(nearest_me_first))
-    return 1 + max(len(relayed), int(relayed.max()) if len(relayed) else 0)
+    ahead = (out < mine - margin_m).nonzero()[0]
+    if not len(ahead):
+        return 1
+    nearest_me_first = ahead[np.argsort(-out[ahead], kind="stable")]
+    relayed = nb.place[same[nearest_me_first]] + np.arange(len(ahead))
+    return 1 + max(len(relayed), int(relayed.max()))
 
 
 def _held_rank(count: int, apex_in_view: bool, mem: Memory, p: ControllerParams) -> tuple[int, int]:
@@ -590,9 +597,9 @@ def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
     is fewest relay hops from the leader (its range and bearing plus its own vector: the leader
     itself says 0), else my last estimate dead-reckoned, else any member's vector."""
     known = np.isfinite(nb.leader_dx_m)
-    fresh = _nz(known & (nb.leader_age_ticks >= 0))
+    fresh = _nz(known & nb.informed)
     if len(fresh):
-        k = int(fresh[np.argmin(nb.leader_age_ticks[fresh])])
+        k = int(fresh[nb.leader_age_ticks[fresh].argmin()])
     elif math.isfinite(mem.leader_dx_m) and math.isfinite(ref):
         # the leader is assumed to go on straight only for a while: it may have turned since
         step = p.leader_speed_mps * p.dt_s if mem.stale_ticks * p.dt_s < p.catchup_predict_s else 0.0
@@ -600,7 +607,7 @@ def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
         return (mem.leader_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
                 mem.leader_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
     elif known.any():
-        k = int(_nz(known)[np.argmin(nb.range_m[known])])
+        k = int(_nz(known)[nb.range_m[known].argmin()])
     else:
         return NAN, NAN
     a = float(nb.bearing_rad[k]) + obs.heading_rad
@@ -677,7 +684,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     mem = _evolve(mem, {"heard": heard})
     nb = join_seen_and_heard(obs, inbox)
     if mem.is_leader:
-        if mem.side_role != NO_ROLE and np.any((nb.role == LEADER) & (nb.id < mem.robot_id)):
+        if mem.side_role != NO_ROLE and len(nb.lead) and int(nb.id[nb.lead].min()) < mem.robot_id:
             # two heirs claimed: the one that sees a leader with a lower id steps down
             mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False,
                                 "leader_silent_ticks": 0, "route_heading_rad": NAN})
@@ -693,7 +700,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     ldx, ldy = _leader_estimate(obs, mem, nb, ref, p)
     role = choose_role(mem.role, obs.heading_rad, nb)
     if (p.role_rule == "track" and mem.role == NO_ROLE and informed and math.isfinite(ldx)
-            and not np.any(nb.role == LEADER)):
+            and not len(nb.lead)):
         role = side_of_track(ldx, ldy, lh)
     if p.role_rule == "even" and mem.role == NO_ROLE:
         role = even_part(role, nb)
@@ -713,12 +720,12 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         front = _nz(sided & (np.abs(nb.bearing_rad) < 0.5 * math.pi))
         pool = front if len(front) else _nz(sided)
         if len(pool):
-            target = int(pool[np.argmin(nb.range_m[pool])])
+            target = int(pool[nb.range_m[pool].argmin()])
 
     # leader succession: the heir that has not heard the leader for succession_s takes over its route,
     # once the relayed leader heading has expired too: a leader merely out of the heir's sight (say
     # behind an obstacle) is still heard of through the others, and a dead one's heading ages out
-    silent = 0 if np.any(nb.role == LEADER) else mem.leader_silent_ticks + 1
+    silent = 0 if len(nb.lead) else mem.leader_silent_ticks + 1
     heir = bool(nb.role[target] == LEADER) if target is not None else mem.heir
     if (heir and not informed and role in (LEFT, RIGHT) and silent * p.dt_s >= p.succession_s
             and math.isfinite(ref)):
@@ -778,7 +785,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         else:
             # searching: turn away from what is near rather than slide along it (a lost robot that
             # met a wall followed it the length of the arena)
-            desired = float(wrap_angle(p.ranger_centers_rad[int(np.argmin(obs.rangers_m))] + math.pi))
+            desired = float(wrap_angle(p.ranger_centers_rad[int(obs.rangers_m.argmin())] + math.pi))
         v, omega, upd, _ = _avoid(obs, mem, desired, p.v_max_mps, p)
     else:
         state = S3_FORM

@@ -13,7 +13,7 @@ def wrap_angle(angle_rad):
     """Wrap to (-pi, pi]; works on floats and numpy arrays."""
     if isinstance(angle_rad, np.ndarray):
         return math.pi - np.mod(math.pi - angle_rad, TWO_PI)
-    return math.pi - (math.pi - angle_rad) % TWO_PI
+    return math.pi - (math.pi - float(angle_rad)) % TWO_PI  # float: numpy scalar arithmetic is slow, not different
 
 
 def bearing_rad(from_xy, from_heading_rad: float, to_xy) -> float:

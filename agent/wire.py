@@ -53,7 +53,8 @@ class Broadcast:
 
 
 BROADCAST_FIELDS = tuple(f.name for f in fields(Broadcast))
-_INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id", "place")
+INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id", "place")
+FLOAT_FIELDS = tuple(n for n in BROADCAST_FIELDS if n not in INT_FIELDS)
 _NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m")  # nan = unknown; never infinite
 
 
@@ -76,7 +77,7 @@ class BroadcastBatch:
 
     @staticmethod
     def empty() -> BroadcastBatch:
-        return BroadcastBatch(**{n: np.zeros(0, np.int64 if n in _INT_FIELDS else float) for n in BROADCAST_FIELDS})
+        return BroadcastBatch(**{n: np.zeros(0, np.int64 if n in INT_FIELDS else float) for n in BROADCAST_FIELDS})
 
     @staticmethod
     def from_broadcasts(items: list[Broadcast]) -> BroadcastBatch:
@@ -84,10 +85,20 @@ class BroadcastBatch:
             return BroadcastBatch.empty()
         return BroadcastBatch(
             **{
-                n: np.array([getattr(b, n) for b in items], dtype=np.int64 if n in _INT_FIELDS else float)
+                n: np.array([getattr(b, n) for b in items], dtype=np.int64 if n in INT_FIELDS else float)
                 for n in BROADCAST_FIELDS
             }
         )
+
+    @staticmethod
+    def from_blocks(ints: np.ndarray, floats: np.ndarray) -> BroadcastBatch:
+        """Over an int64 and a float64 block of shape (fields, n), rows in INT_FIELDS and FLOAT_FIELDS order:
+        the fields are row views, no copy. One fancy index of each block takes several senders' broadcasts,
+        where a batch of separate arrays needs one per field."""
+        new = object.__new__(BroadcastBatch)  # filled in directly, as take() is
+        new.__dict__.update(zip(INT_FIELDS, ints, strict=True))
+        new.__dict__.update(zip(FLOAT_FIELDS, floats, strict=True))
+        return new
 
     def __len__(self) -> int:
         return len(self.sender_id)
@@ -174,7 +185,7 @@ def pack_broadcast(tick: int, b: Broadcast, instance: int) -> bytes:
     return pack({"tick": tick, "instance": instance, **broadcast_to_dict(b)})
 
 
-_FIELD_KINDS = tuple((n, n in _INT_FIELDS, n not in _NAN_FIELDS) for n in BROADCAST_FIELDS)
+_FIELD_KINDS = tuple((n, n in INT_FIELDS, n not in _NAN_FIELDS) for n in BROADCAST_FIELDS)
 
 
 def broadcast_from_dict(obj: dict, what: str = "bcast") -> Broadcast:
@@ -204,8 +215,7 @@ def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast, int]:
             _number(obj, "instance", "bcast", integer=True))
 
 
-_FLOAT_FIELDS = tuple(n for n in BROADCAST_FIELDS if n not in _INT_FIELDS)
-_FINITE_COLUMNS = [i for i, n in enumerate(_FLOAT_FIELDS) if n not in _NAN_FIELDS]
+_FINITE_COLUMNS = [i for i, n in enumerate(FLOAT_FIELDS) if n not in _NAN_FIELDS]
 
 
 def _block(columns: list[np.ndarray], integer: bool) -> bytes:
@@ -232,8 +242,8 @@ def pack_observation(o: Observation) -> bytes:
             "heading_rad": o.heading_rad,
             "seen_id": _block([o.seen_id], True),
             "seen": _block([o.seen_range_m, o.seen_bearing_rad], False),
-            "inbox_int": _block([getattr(ib, n) for n in _INT_FIELDS], True),
-            "inbox_float": _block([getattr(ib, n) for n in _FLOAT_FIELDS], False),
+            "inbox_int": _block([getattr(ib, n) for n in INT_FIELDS], True),
+            "inbox_float": _block([getattr(ib, n) for n in FLOAT_FIELDS], False),
             "rangers_m": _block([o.rangers_m], False),
         }
     )
@@ -244,8 +254,8 @@ def unpack_observation(payload: bytes) -> Observation:
     try:
         seen_id = _unblock(obj["seen_id"], 1, True, "seen_id")[0]
         seen = _unblock(obj["seen"], 2, False, "seen")
-        ints = _unblock(obj["inbox_int"], len(_INT_FIELDS), True, "inbox_int")
-        floats = _unblock(obj["inbox_float"], len(_FLOAT_FIELDS), False, "inbox_float")
+        ints = _unblock(obj["inbox_int"], len(INT_FIELDS), True, "inbox_int")
+        floats = _unblock(obj["inbox_float"], len(FLOAT_FIELDS), False, "inbox_float")
         rangers = _unblock(obj["rangers_m"], 1, False, "rangers_m")[0]
         tick, time_s, heading = obj["tick"], float(obj["time_s"]), float(obj["heading_rad"])
     except KeyError as exc:
@@ -262,5 +272,5 @@ def unpack_observation(payload: bytes) -> Observation:
         raise WireError("sense: a value is not finite")
     if len(rangers) == 0 or (seen[0] < 0).any():
         raise WireError("sense: no rangers, or a negative range")
-    inbox = BroadcastBatch(**dict(zip(_INT_FIELDS, ints, strict=True)), **dict(zip(_FLOAT_FIELDS, floats, strict=True)))
+    inbox = BroadcastBatch.from_blocks(ints, floats)
     return Observation(tick, time_s, heading, seen_id, seen[0], seen[1], inbox, rangers)

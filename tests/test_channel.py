@@ -90,3 +90,38 @@ def test_lockstep_equals_inprocess_with_channel_faults(vform, env, tmp_path):
     clean, _ = run_inproc(load_scenario("obstacles"), 2, duration_s=30.0)
     assert json.loads(out.stdout)["final_poses"] == ref["final_poses"]
     assert ref["final_poses"] != clean["final_poses"]  # the faults did something
+
+
+def test_a_ticks_broadcasts_put_at_once_are_those_put_one_at_a_time_and_every_inbox_holds_its_senders():
+    """put_all writes the table a column at a time: it must leave what one put per robot leaves (a place past
+    n - 1 relayed as n - 1, an unknown leader vector as NaN), and each robot's inbox (one fancy index of the
+    table's blocks) must hold exactly the broadcasts of the members it sees, field for field."""
+    rng = np.random.default_rng(3)
+    n = 60  # _crowd's
+    said = [Broadcast(i, float(rng.uniform(-3, 3)), int(rng.integers(0, 4)), float(rng.uniform(-3, 3)),
+                      int(rng.integers(-1, 9)), float(rng.uniform(0, 2)), float(rng.uniform(-1, 1)),
+                      int(rng.integers(1, 4)), int(rng.integers(-1, n)),
+                      math.nan if i % 3 else float(rng.normal()), math.nan if i % 3 else float(rng.normal()),
+                      int(rng.integers(-1, 2 * n)))
+            for i in rng.permutation(n)[:45]]
+    one, at_once = BroadcastTable(n), BroadcastTable(n)
+    for b in said:
+        one.put(b)
+    at_once.put_all(said)
+    for name, column in one.batch.__dict__.items():
+        assert np.array_equal(column, getattr(at_once.batch, name), equal_nan=True), name
+    assert np.array_equal(one.has, at_once.has) and at_once.has.sum() == 45
+    assert at_once.batch.place.max() == n - 1
+    state, _, cfg = _crowd([])
+    frames = sense(state, at_once, cfg, channel_generator(0))
+    by_id = {b.sender_id: b for b in said}
+    checked = 0
+    for o in frames.values():
+        assert set(o.inbox.sender_id.tolist()) == set(o.seen_id.tolist()) & set(by_id)
+        for k, sender in enumerate(o.inbox.sender_id.tolist()):
+            b = by_id[sender]
+            for name in ("heading_rad", "role", "leader_age_ticks", "v_mps", "state", "target_id", "leader_dx_m"):
+                got, want = getattr(o.inbox, name)[k], getattr(b, name)
+                assert got == want or (math.isnan(got) and math.isnan(want)), name
+            checked += 1
+    assert checked > 100

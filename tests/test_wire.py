@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from agent.wire import (
+    BROADCAST_FIELDS,
     Broadcast,
     BroadcastBatch,
     Command,
@@ -22,7 +23,8 @@ from agent.wire import (
 
 
 def _obs():
-    b = [Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, place=4), Broadcast(7, -2.0, 2, math.nan, -1, 0.5, 0.0, 1, -1)]
+    b = [Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, 4.5, -6.25, place=4),
+         Broadcast(7, -2.0, 2, math.nan, -1, 0.5, 0.0, 1, -1)]
     return Observation(12, 1.2, 0.3, np.array([3, 7]), np.array([5.5, 12.25]), np.array([0.1, -3.0]),
                        BroadcastBatch.from_broadcasts(b), np.linspace(1, 10, 9))
 
@@ -32,9 +34,8 @@ def test_observation_round_trip_is_exact():
     back = unpack_observation(pack_observation(o))
     assert back.tick == 12 and back.heading_rad == 0.3
     for a, b in ((o.seen_id, back.seen_id), (o.seen_range_m, back.seen_range_m), (o.rangers_m, back.rangers_m),
-                 (o.inbox.heading_rad, back.inbox.heading_rad), (o.inbox.role, back.inbox.role),
-                 (o.inbox.place, back.inbox.place)):
-        assert np.array_equal(a, b) and a.dtype.kind == b.dtype.kind
+                 *((getattr(o.inbox, n), getattr(back.inbox, n)) for n in BROADCAST_FIELDS)):  # every field, in place
+        assert np.array_equal(a, b, equal_nan=True) and a.dtype.kind == b.dtype.kind
     assert math.isnan(back.inbox.leader_heading_rad[1])  # unknown leader heading travels as NaN
 
 

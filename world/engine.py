@@ -56,10 +56,12 @@ def run_inproc(
         frames = sense(state, table, cfg, channel_rng)
         v[:] = 0.0
         w[:] = 0.0
-        for i, obs in frames.items():
+        said = []
+        for i, obs in frames.items():  # each robot decides on its frame: the order does not matter
             cmd, bc, memory[i] = decide(obs, memory[i], p)
             v[i], w[i] = cmd.v_mps, cmd.omega_radps
-            table.put(bc)
+            said.append(bc)
+        table.put_all(said)
         table.keep(cfg.channel.broadcast_delay_ticks)
         steps += len(frames)
         done = monitor.observe(state, table)

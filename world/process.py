@@ -232,13 +232,15 @@ class World:
                 self._collect_realtime(state.tick, live, next_tick, sent)
             v[:] = 0.0
             w[:] = 0.0
-            for i in np.flatnonzero(state.alive):
-                c = self.inbox.cmd.get(int(i))
+            said = []
+            for i in np.flatnonzero(state.alive).tolist():
+                c = self.inbox.cmd.get(i)
                 if c is not None and (self.mode == "realtime" or c[0].tick == state.tick):
                     v[i], w[i] = c[0].v_mps, c[0].omega_radps
-                b = self.inbox.bcast.get(int(i))
+                b = self.inbox.bcast.get(i)
                 if b is not None:
-                    table.put(b[1])
+                    said.append(b[1])
+            table.put_all(said)
             table.keep(cfg.channel.broadcast_delay_ticks)
             steps += len(frames)
             done = monitor.observe(state, table)

@@ -9,7 +9,7 @@ import numpy as np
 
 from agent.geometry import wrap_angle
 from agent.params import ControllerParams
-from agent.wire import BROADCAST_FIELDS, Broadcast, BroadcastBatch, Observation
+from agent.wire import FLOAT_FIELDS, INT_FIELDS, Broadcast, BroadcastBatch, Observation
 from world.physics import move
 from world.scenario import ChannelFaults, Scenario, initial_poses
 from world.sensing import rangers, relative_geometry, visibility
@@ -81,8 +81,10 @@ class BroadcastTable:
     """The latest broadcast of every robot, as arrays indexed by robot id."""
 
     def __init__(self, n: int):
-        empty = BroadcastBatch.empty()
-        self.batch = BroadcastBatch(**{name: np.zeros(n, getattr(empty, name).dtype) for name in BROADCAST_FIELDS})
+        # two blocks, a row per field: a robot's inbox is one fancy index of each (sense), not one per field
+        self.ints = np.zeros((len(INT_FIELDS), n), np.int64)
+        self.floats = np.zeros((len(FLOAT_FIELDS), n))
+        self.batch = BroadcastBatch.from_blocks(self.ints, self.floats)  # row views of the blocks
         self.batch.sender_id[:] = np.arange(n)
         self.batch.target_id[:] = -1
         self.batch.leader_age_ticks[:] = -1
@@ -92,28 +94,35 @@ class BroadcastTable:
         self.has = np.zeros(n, bool)
         self._history: deque = deque()
 
-    def relayed(self, delay_ticks: int) -> tuple[BroadcastBatch, np.ndarray]:
-        """The broadcasts as the channel delivers them: delay_ticks old (keep() stores one per tick)."""
+    def relayed(self, delay_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(int block, float block, has) of the broadcasts as the channel delivers them: delay_ticks old
+        (keep() stores one per tick)."""
         if delay_ticks <= 0 or not self._history:
-            return self.batch, self.has
+            return self.ints, self.floats, self.has
         return self._history[0]
 
     def keep(self, delay_ticks: int) -> None:
         """Store this tick's broadcasts for a delayed relay."""
         if delay_ticks > 0:
-            self._history.append((BroadcastBatch(**{n: getattr(self.batch, n).copy() for n in BROADCAST_FIELDS}),
-                                  self.has.copy()))
+            self._history.append((self.ints.copy(), self.floats.copy(), self.has.copy()))
             while len(self._history) > delay_ticks + 1:  # D ticks later than the undelayed relay
                 self._history.popleft()
 
     def put(self, b: Broadcast) -> None:
-        i = b.sender_id
-        for name in BROADCAST_FIELDS:
-            getattr(self.batch, name)[i] = getattr(b, name)
+        self.put_all([b])
+
+    def put_all(self, bcs: list[Broadcast]) -> None:
+        """A tick's broadcasts, one column at a time (one robot's at a time, 12 fields each, was an eighth
+        of a 201-robot tick in-process)."""
+        if not bcs:
+            return
+        ids = [b.sender_id for b in bcs]
+        for name, column in self.batch.__dict__.items():
+            column[ids] = [getattr(b, name) for b in bcs]
         # a place is relayed as at most n - 1 (a rank counted from stale sightings could pass it), in-process and
         # over Zenoh alike: the world process's inbox counts such broadcasts (clipped_bcast) and keeps them
-        self.batch.place[i] = min(b.place, len(self.has) - 1)
-        self.has[i] = True
+        np.minimum(self.batch.place, len(self.has) - 1, out=self.batch.place)
+        self.has[ids] = True
 
     def forget(self, i: int) -> None:
         self.has[i] = False
@@ -132,7 +141,7 @@ def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
     rng_m = rangers(pose[live], pose[body_idx, :2], np.full(len(body_idx), cfg.body_radius_m), cfg.obstacles,
                     cfg.ranger_centers_rad, cfg.ranger_width_rad, cfg.ranger_max_m, self_row)
     ch = cfg.channel
-    batch, has = table.relayed(ch.broadcast_delay_ticks)
+    ints, floats, has = table.relayed(ch.broadcast_delay_ticks)
     heard = vis & has[None, :]
     sensed_dist, sensed_bearing, heading = dist, bearing, pose[:, 2]
     if ch.active and rng is not None:
@@ -151,6 +160,7 @@ def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
     everyone_heard = np.array_equal(heard, vis)  # the usual tick: no loss, everybody has broadcast
     for row, i in enumerate(live):
         seen = vis[i].nonzero()[0]
+        heard_ids = seen if everyone_heard else heard[i].nonzero()[0]
         out[int(i)] = Observation(
             tick=state.tick,
             time_s=state.time_s,
@@ -158,7 +168,7 @@ def sense(state: WorldState, table: BroadcastTable, cfg: WorldConfig,
             seen_id=seen,
             seen_range_m=np.maximum(sensed_dist[i, seen], 0.0),
             seen_bearing_rad=sensed_bearing[i, seen],
-            inbox=batch.take(seen if everyone_heard else heard[i].nonzero()[0]),
+            inbox=BroadcastBatch.from_blocks(ints[:, heard_ids], floats[:, heard_ids]),
             rangers_m=rng_m[row],
         )
     return out
