@@ -150,6 +150,23 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
     print(f"vform: t={f.time_s:g} s: {f.kind} robot {f.robot}", file=sys.stderr, flush=True)
 
 
+def compile_bytecode(dirs: list[str] | None = None) -> None:
+    """Write the bytecode of what the processes import (the agent, world and viz packages), before they start:
+    a process only reads it, and with PYTHONDONTWRITEBYTECODE set (as on this machine and in CI) or a tree just
+    edited each of 201 robots compiled the controller from source, 0.1 s of CPU of the 0.44 s its start-up
+    took (python -X importtime)."""
+    import compileall
+
+    if dirs is None:
+        import agent
+        import viz
+        import world
+
+        dirs = [pkg.__path__[0] for pkg in (agent, world, viz)]
+    for d in dirs:
+        compileall.compile_dir(d, quiet=2)  # unchanged files are only checked; unwritable ones skipped
+
+
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
@@ -198,6 +215,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     try:
         if record:
             world_args.append("--wait-logger")
+        compile_bytecode()
         world = swarm.spawn("world", world_args, inherit_stderr=True)
         if record:
             swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,

@@ -408,3 +408,31 @@ def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
     cli.close()
     srv.close()
     check_port_free(f"tcp/127.0.0.1:{port}")
+
+
+def test_the_launcher_leaves_fresh_bytecode_for_the_processes_it_starts(tmp_path):
+    """Robot processes read bytecode and, with PYTHONDONTWRITEBYTECODE, never write it: the launcher writes it
+    for the packages they import, and writes it again for a source edited since."""
+    import importlib.util
+    from pathlib import Path
+
+    import agent.controller
+    from deploy.launcher import compile_bytecode
+
+    def compiled_mtime(src: Path) -> int | None:  # the source mtime a .pyc was compiled from (PEP 552 header)
+        pyc = Path(importlib.util.cache_from_source(str(src)))
+        return int.from_bytes(pyc.read_bytes()[8:12], "little") if pyc.exists() else None
+
+    mod = tmp_path / "pkg" / "mod.py"
+    mod.parent.mkdir()
+    mod.write_text("X = 1\n")
+    os.utime(mod, (1_000_000_000, 1_000_000_000))
+    compile_bytecode([str(mod.parent)])
+    assert compiled_mtime(mod) == 1_000_000_000
+    mod.write_text("X = 2\n")
+    os.utime(mod, (1_000_000_100, 1_000_000_100))
+    compile_bytecode([str(mod.parent)])
+    assert compiled_mtime(mod) == 1_000_000_100
+    compile_bytecode()
+    src = Path(agent.controller.__file__)
+    assert compiled_mtime(src) == int(src.stat().st_mtime)
