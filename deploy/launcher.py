@@ -153,8 +153,8 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
 def compile_bytecode(dirs: list[str] | None = None) -> None:
     """Write the bytecode of what the processes import (the agent, world and viz packages), before they start:
     a process only reads it, and with PYTHONDONTWRITEBYTECODE set (as on this machine and in CI) or a tree just
-    edited each of 201 robots compiled the controller from source, 0.1 s of CPU of the 0.44 s its start-up
-    took (python -X importtime)."""
+    edited each of 201 robots compiled the controller from source: about 0.05 s of the 0.4 s of CPU its
+    start-up takes (`/usr/bin/time python -c "import agent.process"` with and without agent/__pycache__)."""
     import compileall
 
     if dirs is None:
