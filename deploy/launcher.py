@@ -21,6 +21,7 @@ EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
 # two cores, the router must keep up with every link's keep-alives or it drops live robots (the lease in
 # agent/transport.py)
 ROBOT_NICE = 10
+LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write the last ticks
 _PR_SET_PDEATHSIG = 1
 
 
@@ -93,6 +94,15 @@ class Swarm:
         tmp = self.run_dir / "pids.json.tmp"
         tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": self.run_dir.name, "pids": pids}))
         tmp.replace(self.run_dir / "pids.json")
+
+    def wait_exit(self, name: str, timeout_s: float) -> None:
+        """Give one process up to timeout_s to end on its own."""
+        p = self.procs.get(name)
+        if p is not None:
+            try:
+                p.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                pass
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -248,6 +258,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             print(f"vform: the world process failed (exit code {rc}); see {run_dir / 'processes.log'}",
                   file=sys.stderr)
     finally:
+        if (run_dir / "world-summary.json").exists():
+            # the world ran and ended: the logger ends once it has written the last ticks (SIGTERMed at once,
+            # it dropped those still queued)
+            swarm.wait_exit("logger", LOGGER_FINISH_S)
         swarm.stop_all()
         left = len(swarm.alive())
         swarm.close()

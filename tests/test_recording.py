@@ -1,6 +1,7 @@
 """Recordings: written, read back with Rerun's own reader, recomputed, cut short."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -8,7 +9,7 @@ import time
 
 import pytest
 
-from deploy.launcher import free_port
+from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
 from tests.test_scenarios import STRAIGHT
 from viz.report import read_recording, report
@@ -61,6 +62,42 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
     for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s"):
         assert r[key] == summary[key], key
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
+
+
+def test_a_logger_behind_when_the_world_ends_still_records_every_tick(vform, env, tmp_path):
+    """The launcher SIGTERMed the logger the moment the world ended, and the logger dropped what it had not
+    written yet (a fresh clone's `make test` lost the last ticks this way). Here the logger is stopped
+    (SIGSTOP) mid-run, so it is behind when the world ends, and let go after: every tick must be there."""
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port = free_port()
+    run_dir = tmp_path / "behind"
+    cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "behind",
+           "--runs-dir", str(tmp_path), "--json"]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    logger = None
+    try:
+        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 3.0, 120), "the run did not start"
+        logger = json.loads((run_dir / "pids.json").read_text())["pids"]["logger"]
+        os.kill(logger, signal.SIGSTOP)
+        assert wait_until(lambda: (run_dir / "world-summary.json").exists(), 120), "the world did not end"
+        time.sleep(1.0)  # the launcher has seen the world end
+        os.kill(logger, signal.SIGCONT)
+        out, err = run.communicate(timeout=120)
+    finally:
+        if logger is not None:
+            try:
+                os.kill(logger, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, err
+    summary = json.loads(out)
+    r = report(str(run_dir / "run.rrd"))
+    assert r["ticks"] == summary["ticks"] + 1 and r["success"] == summary["success"] is True
+    assert r["formed_at_s"] == summary["formed_at_s"]
 
 
 def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):

@@ -17,6 +17,7 @@ from agent.transport import DEFAULT_ENDPOINT, client_config, keys
 from viz.rerun_log import RunLog
 
 FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
+WORLD_GONE_GRACE_S = 0.5
 
 
 def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
@@ -48,12 +49,20 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
                 time.sleep(0.2)
         last_flush = time.monotonic()
         bad = 0
-        while not stop.is_set():
+        quiet_since = None  # since the world's token went, with nothing new
+        while True:
             if not queue:
+                now = time.monotonic()
+                if stop.is_set():
+                    break  # after what had arrived: a run's last ticks are not lost to Ctrl-C or the launcher
                 if world_gone.is_set():
-                    break
+                    # its last states may still be on their way (its token's end can overtake them)
+                    quiet_since = quiet_since or now
+                    if now - quiet_since > WORLD_GONE_GRACE_S:
+                        break
                 time.sleep(0.005)
                 continue
+            quiet_since = None
             while queue:
                 try:
                     log.tick(msgpack.unpackb(queue.popleft(), raw=False))
