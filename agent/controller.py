@@ -179,8 +179,7 @@ def remember_broadcasts(obs: Observation, mem: Memory, keep_ticks: int
     return BroadcastBatch(**{n: np.concatenate([getattr(b, n) for b in parts]) for n in BROADCAST_FIELDS}), ring
 
 
-_HEARD_FIELDS = ("heading_rad", "role", "leader_heading_rad", "leader_age_ticks", "v_mps", "omega_radps", "state",
-                 "target_id", "leader_dx_m", "leader_dy_m", "place")
+_HEARD_FIELDS = tuple(n for n in BROADCAST_FIELDS if n != "sender_id")  # the seen ids are nb.id
 
 
 def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -> Neighbours:
@@ -198,14 +197,13 @@ def join_seen_and_heard(obs: Observation, inbox: BroadcastBatch | None = None) -
         seen = _nz(ok)
         heard = order[pos[ok]]
     nb = object.__new__(Neighbours)  # filled in directly, as _evolve does: this runs every tick
-    d = nb.__dict__
+    d, ib = nb.__dict__, inbox.__dict__
     if seen is None:  # the arrays themselves: nothing in here writes to them
         d.update(id=obs.seen_id, range_m=obs.seen_range_m, bearing_rad=obs.seen_bearing_rad)
-        d.update(inbox.__dict__)
-        del d["sender_id"]  # the seen ids are nb.id
+        d.update({n: ib[n] for n in _HEARD_FIELDS})
     else:
         d.update(id=obs.seen_id[seen], range_m=obs.seen_range_m[seen], bearing_rad=obs.seen_bearing_rad[seen])
-        d.update({n: getattr(inbox, n)[heard] for n in _HEARD_FIELDS})
+        d.update({n: ib[n][heard] for n in _HEARD_FIELDS})
     d["lead"] = (d["role"] == LEADER).nonzero()[0]
     d["informed"] = d["leader_age_ticks"] >= 0
     return nb
