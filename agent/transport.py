@@ -40,6 +40,10 @@ def _base(mode: str, lease_ms: int) -> zenoh.Config:
     # short lease: a hung (SIGSTOPped) peer is noticed in 2-3 s, not ten. At 1 s, with 201 robots starting on
     # two cores, keep-alives came late and the router dropped live robots: half the launches failed
     c.insert_json5("transport/link/tx/lease", str(lease_ms))
+    # no shared memory: payloads here are plain bytes over TCP, and with it on every session linked to another
+    # starts two watchdog threads that cost an idle robot 3.2 ms of CPU a second (0.4 ms without): 201 robots
+    # spent half a core on them
+    c.insert_json5("transport/shared_memory/enabled", "false")
     return c
 
 

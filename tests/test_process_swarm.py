@@ -436,3 +436,34 @@ def test_the_launcher_leaves_fresh_bytecode_for_the_processes_it_starts(tmp_path
     compile_bytecode()
     src = Path(agent.controller.__file__)
     assert compiled_mtime(src) == int(src.stat().st_mtime)
+
+
+def test_a_robot_session_receiving_large_frames_starts_no_shared_memory_watchdogs():
+    """Zenoh (shared memory on by default) moves payloads over 3 KB (R = 100 m sensor frames are ~10 KB)
+    through shared memory, and that starts two watchdog threads in the receiving process, which kept 201 idle
+    robots busy for half a core. A fresh process links the world's and a robot's session configs, sends the
+    robot 10 KB frames, and lists its threads."""
+    port = free_port()
+    code = f"""
+import os, time, zenoh
+from agent.transport import client_config, router_config
+world = zenoh.open(router_config(["tcp/127.0.0.1:{port}"]))
+robot = zenoh.open(client_config(["tcp/127.0.0.1:{port}"]))
+got = []
+sub = robot.declare_subscriber("t/sense", lambda s: got.append(1))
+pub = world.declare_publisher("t/sense")
+deadline = time.monotonic() + 20
+while len(got) < 5 and time.monotonic() < deadline:
+    pub.put(bytes(10_000))
+    time.sleep(0.05)
+time.sleep(1.0)  # the watchdogs start a moment after the first frame
+print(len(got) >= 5, sorted(open(f"/proc/self/task/{{t}}/comm").read().strip() for t in os.listdir("/proc/self/task")))
+robot.close()
+world.close()
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    delivered, threads = out.stdout.split(" ", 1)
+    assert delivered == "True", out.stdout
+    assert "rx-0" in threads  # the listing is of Zenoh's threads
+    assert "Watchdog" not in threads, threads
