@@ -27,6 +27,7 @@ from agent.transport import DEFAULT_ENDPOINT, client_config, keys
 from agent.wire import Command, WireError, pack_broadcast, pack_command, unpack_observation
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
+WAKE = object()  # put in the frame queue by the signal handler: the loop blocked on its next frame sees the stop
 EXIT_OK, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 3, 4, 2
 
 
@@ -34,10 +35,12 @@ def log(robot_id: int, msg: str) -> None:
     print(f"robot {robot_id}: {msg}", file=sys.stderr, flush=True)
 
 
-def fetch_setup(session, scenario_key: str, robot_id: int, wait_s: float) -> dict:
-    """Ask the world's queryable for parameters; retried until wait_s runs out."""
+def fetch_setup(session, scenario_key: str, wait_s: float, stop: threading.Event) -> dict | None:
+    """Ask the world's queryable for parameters; retried until wait_s runs out (None once stop is set)."""
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline:
+        if stop.is_set():
+            return None
         for reply in session.get(scenario_key, timeout=1.0):
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_bytes())
@@ -49,9 +52,11 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         world_timeout_s: float = 5.0, rejoin: bool = False) -> int:
     k = keys(run_id)
     stop = threading.Event()
+    frames: queue.SimpleQueue = queue.SimpleQueue()  # in C: 0.8 us a frame against queue.Queue 3.5 us
 
     def on_signal(signum, frame):
         stop.set()
+        frames.put(WAKE)  # SimpleQueue.put is reentrant, safe in a signal handler
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -61,15 +66,17 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({exc})")
         return EXIT_NO_WORLD
     try:
-        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, rejoin)
+        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, frames, rejoin)
     finally:
         session.close()
 
 
 def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,
-          stop: threading.Event, rejoin: bool = False) -> int:
+          stop: threading.Event, frames: queue.SimpleQueue, rejoin: bool = False) -> int:
     try:
-        setup = fetch_setup(session, k["scenario"], robot_id, wait_world_s)
+        setup = fetch_setup(session, k["scenario"], wait_world_s, stop)
+        if setup is None:
+            return EXIT_OK
         params = params_from_dict(setup["params"])
         if not 0 <= robot_id < int(setup["robots"]):
             log(robot_id, f"id out of range: this run has robots 0..{int(setup['robots']) - 1}")
@@ -81,7 +88,6 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         log(robot_id, f"unusable scenario reply: {exc}")
         return EXIT_BAD_SETUP
 
-    frames: queue.SimpleQueue = queue.SimpleQueue()  # in C: 0.8 us a frame against queue.Queue 3.5 us
     world_gone = threading.Event()
 
     def on_frame(sample):  # Zenoh thread: no Zenoh calls, no blocking
@@ -110,9 +116,10 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     code = EXIT_OK
     try:
         while not stop.is_set():
-            # a frame wakes it at once; the timeout only paces the watchdog checks, and with 200 robot
-            # processes on two cores their idle wake-ups add up (profiled: 13 per frame when ticks were slow)
-            batch = _drain(frames, timeout_s=min(0.25, watchdog_s / 4))
+            batch = _drain(frames, _wait_s(time.monotonic(), last_frame, stopped_wheels, watchdog_s,
+                                           world_timeout_s))
+            if stop.is_set():
+                break
             if None in batch or world_gone.is_set():
                 cmd_pub.put(pack_command(STOP, instance))
                 log(robot_id, "world gone: wheels stopped, exiting")
@@ -153,6 +160,18 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         sub.undeclare()
         world_sub.undeclare()
     return code
+
+
+def _wait_s(now: float, last_frame: float | None, stopped_wheels: bool, watchdog_s: float,
+            world_timeout_s: float) -> float:
+    """How long to block for the next frame: until the watchdog falls due, and no longer than a fifth of the
+    world timeout (to look for a silent world's router). A frame, the world's end or a signal wakes it sooner,
+    so with 200 robot processes on two cores no robot wakes for nothing while a tick is slow (one that woke
+    every 0.25 s was profiled waking 5 times a frame)."""
+    wait_s = world_timeout_s / 5
+    if last_frame is not None and not stopped_wheels:
+        wait_s = min(wait_s, last_frame + watchdog_s - now + 0.001)  # just past: the check is strict
+    return max(wait_s, 0.001)
 
 
 def _drain(frames: queue.SimpleQueue, timeout_s: float) -> list:

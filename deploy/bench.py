@@ -123,6 +123,9 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
                     lambda: _launch("large", "realtime", realtime_s, tmp, on_started=sample))
         if rt:
             out["realtime_late_command_fraction"] = rt["late_command_fraction"]
+            # below 1x the world itself falls behind (its tick takes longer than dt) and looks for each tick's
+            # commands late: the misses above are then counted against a late clock
+            out["realtime_clock_factor"] = round(rt["sim_time_s"] / rt["wall_time_s"], 2)
             out["realtime_latency_p50_ms"] = rt["latency_p50_ms"]
             out["realtime_latency_p99_ms"] = rt["latency_p99_ms"]
             out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
@@ -155,6 +158,8 @@ def format_bench(b: dict) -> str:
              fmt=lambda f: f"that CPU alone allows at most {f}x real time on {os.cpu_count()} cores"), ""),
         ("realtime 10 Hz, 201 processes: commands that miss their tick",
          val("realtime_late_command_fraction", fmt=lambda f: f"{100 * f:.2f} %"), "", "<= 1 %"),
+        ("realtime 10 Hz: the world's clock, simulated / wall seconds",
+         val("realtime_clock_factor", fmt="{:.2f}x".format), "", "1x"),
         ("realtime 10 Hz: sense-to-command latency p50 / p99",
          val("realtime_latency_p50_ms", "realtime_latency_p99_ms", fmt=lambda a, c: f"{a:.1f} / {c:.1f} ms"),
          "", "p99 <= 20 ms"),

@@ -19,7 +19,9 @@ from world.scenario import ScenarioError
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
 # Robots run at a lower CPU priority than the world (the router) and the logger: while 201 robots start on
 # two cores, the router must keep up with every link's keep-alives or it drops live robots (the lease in
-# agent/transport.py)
+# agent/transport.py). Children stay in the launcher's session: a session of its own is an autogroup of its
+# own, against which nice does nothing. In realtime robots run SCHED_IDLE: at nice 19 the world's thread still
+# waited for a core 63 % of the time while hundreds of robot threads woke, and its 10 Hz clock ran at half speed
 ROBOT_NICE = 10
 LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write the last ticks
 _PR_SET_PDEATHSIG = 1
@@ -67,26 +69,33 @@ def free_port(host: str = "127.0.0.1") -> int:
 class Swarm:
     """The child processes of one run."""
 
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, robots_idle: bool = False):
         self.run_dir = run_dir
+        self.robots_idle = robots_idle  # robots run SCHED_IDLE: only on CPU time the world leaves
         self.procs: dict[str, subprocess.Popen] = {}
         self.log = open(run_dir / "processes.log", "ab")
         self.started = 0
 
-    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0) -> subprocess.Popen:
+    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0,
+              idle: bool = False) -> subprocess.Popen:
         def before_exec():
             die_with_parent()
             if nice:
                 os.nice(nice)
+            if idle:
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
         p = subprocess.Popen(
             [sys.executable, *argv], stdin=subprocess.DEVNULL, stdout=self.log,
-            stderr=None if inherit_stderr else self.log, start_new_session=True, preexec_fn=before_exec,
+            stderr=None if inherit_stderr else self.log, process_group=0, preexec_fn=before_exec,  # see ROBOT_NICE
         )
         self.procs[name] = p
         self.started += 1
         self._write_pids()
         return p
+
+    def spawn_robot(self, name: str, argv: list[str]) -> subprocess.Popen:
+        return self.spawn(name, argv, nice=ROBOT_NICE, idle=self.robots_idle)
 
     def _write_pids(self) -> None:
         """runs/<run_id>/pids.json: what `vform kill` signals (it checks each pid's command line first)."""
@@ -150,7 +159,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
                 p.kill()
                 p.wait()
             swarm.procs[f"{name}-until-{f.time_s:g}s"] = p  # still reaped and reported
-        swarm.spawn(name, [*robot_args(f.robot), "--rejoin"], nice=ROBOT_NICE)
+        swarm.spawn_robot(name, [*robot_args(f.robot), "--rejoin"])
     elif p is None or p.poll() is not None:
         print(f"vform: fault {f.kind} {f.robot}@{f.time_s:g}: robot {f.robot} is not running", file=sys.stderr)
         return
@@ -185,7 +194,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
-    swarm = Swarm(run_dir)
+    swarm = Swarm(run_dir, robots_idle=mode == "realtime")
     interrupted = []
 
     def on_signal(signum, frame):
@@ -234,7 +243,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         for i in range(robots):
             if interrupted or world.poll() is not None:
                 break
-            swarm.spawn(f"robot-{i}", robot_args(i), nice=ROBOT_NICE)
+            swarm.spawn_robot(f"robot-{i}", robot_args(i))
         if on_started is not None:
             on_started(swarm)
         handled = 0

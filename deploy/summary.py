@@ -22,6 +22,9 @@ def format_summary(s: dict) -> str:
         f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",
     ]
+    if "late_command_fraction" in s:  # realtime: the robots that could not keep up with the world's clock
+        lines.append(f"  late commands  {100 * s['late_command_fraction']:.1f} % missed their tick; sense to command "
+                     f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")
     for key in ("processes_started", "processes_left", "missed_ticks", "bad_messages", "run_dir"):
         if key in s:
             lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")

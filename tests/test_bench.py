@@ -32,7 +32,8 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
                   "robots": 31 if scenario == "turn" else 201, "wall_time_s": 4.0}
         if scenario == "turn":
             return {**common, "final_poses": ref["final_poses"]}
-        return {**common, "late_command_fraction": 0.25, "latency_p50_ms": 30.0, "latency_p99_ms": 90.0}
+        return {**common, "late_command_fraction": 0.25, "latency_p50_ms": 30.0, "latency_p99_ms": 90.0,
+                "sim_time_s": 3.0}
 
     from world.engine import run_inproc
     from world.scenario import load_scenario
@@ -46,4 +47,4 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
     text = bench.format_bench(b)
     assert "real-time factor" in text and "FAILED: large lockstep" in text
     assert " failed " in [ln for ln in text.splitlines() if "real-time factor" in ln][0]
-    assert "25.00 %" in text and "30.0 / 90.0 ms" in text
+    assert "25.00 %" in text and "30.0 / 90.0 ms" in text and "0.75x" in text  # 3 s simulated in 4 s

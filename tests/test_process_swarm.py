@@ -467,3 +467,57 @@ world.close()
     assert delivered == "True", out.stdout
     assert "rx-0" in threads  # the listing is of Zenoh's threads
     assert "Watchdog" not in threads, threads
+
+
+def test_a_robot_waits_for_its_next_frame_until_the_watchdog_falls_due():
+    from agent.process import _wait_s
+
+    # before the first frame, and with the wheels already stopped: a fifth of the 5 s world timeout
+    assert _wait_s(100.0, None, False, 1.0, 5.0) == 1.0
+    assert _wait_s(100.0, 99.0, True, 1.0, 5.0) == 1.0
+    # 0.3 s after a frame, watchdog 1 s: just past the 0.7 s left
+    assert _wait_s(100.3, 100.0, False, 1.0, 5.0) == pytest.approx(0.701)
+    # a long watchdog: the world timeout's fifth paces it; past due: at once (a millisecond)
+    assert _wait_s(100.0, 99.0, False, 60.0, 5.0) == 1.0
+    assert _wait_s(102.0, 100.0, False, 1.0, 5.0) == 0.001
+
+
+def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):
+    """With a 60 s world timeout a waiting robot wakes by itself every 12 s; SIGTERM still ends it at once
+    (the handler wakes its frame queue). Here the world waits for the other six robots of obstacles."""
+    run_id, ep = _endpoint("ws")
+    world = _world(env, ep, run_id, "obstacles", "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    robot = _robots(env, ep, run_id, 1, "--world-timeout", "60")[0]
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
+            assert wait_until(lambda: _robot_tokens(z, run_id) == 1, 60), "the robot did not come up"
+        time.sleep(1.0)  # in its wait for a frame
+        t0 = time.monotonic()
+        robot.send_signal(signal.SIGTERM)
+        code = robot.wait(timeout=30)
+        took_s = time.monotonic() - t0
+    finally:
+        _reap([world, robot])
+    assert code == 0, robot.stderr.read()
+    assert took_s < 6.0, f"{took_s:.1f} s to answer SIGTERM"
+
+
+def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
+    """Robots at nice 10 (SCHED_IDLE in realtime: the world's clock held 10 Hz only so), each in a process
+    group of its own (Ctrl-C at a terminal reaches the launcher alone) but in the launcher's session: a
+    session of its own is an autogroup of its own, where nice does nothing against the world."""
+    from deploy.launcher import Swarm
+
+    sleeper = ["-c", "import time; time.sleep(60)"]
+    for idle in (False, True):
+        swarm = Swarm(tmp_path, robots_idle=idle)
+        try:
+            world, robot = swarm.spawn("world", sleeper), swarm.spawn_robot("robot-0", sleeper)
+            assert os.getpriority(os.PRIO_PROCESS, world.pid) == 0
+            assert os.sched_getscheduler(robot.pid) == (os.SCHED_IDLE if idle else os.SCHED_OTHER)
+            assert os.getpriority(os.PRIO_PROCESS, robot.pid) == 10
+            for p in (world, robot):
+                assert os.getpgid(p.pid) == p.pid and os.getsid(p.pid) == os.getsid(0)
+        finally:
+            swarm.stop_all()
+            swarm.close()
