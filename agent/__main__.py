@@ -1,5 +1,9 @@
 import sys
 
-from agent.process import main
+from agent.startup import one_blas_thread
+
+one_blas_thread()  # before numpy loads
+
+from agent.process import main  # noqa: E402
 
 sys.exit(main())

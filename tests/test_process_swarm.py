@@ -521,3 +521,22 @@ def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
         finally:
             swarm.stop_all()
             swarm.close()
+
+
+def test_a_robot_process_starts_no_blas_worker_thread(env):
+    """numpy's OpenBLAS starts a worker thread per extra core as it loads (a third of a robot's start-up CPU);
+    python -m agent keeps it to the main thread. Threads of a robot waiting for a world that is not there:
+    Zenoh's have names of their own, the main thread and OpenBLAS's are 'python'."""
+    env = {k: v for k, v in env.items() if k != "OPENBLAS_NUM_THREADS"}
+    robot = _robots(env, f"tcp/127.0.0.1:{free_port()}", "nb", 1, "--wait-world", "20")[0]
+    try:
+        def names():
+            try:
+                return [open(f"/proc/{robot.pid}/task/{t}/comm").read().strip()
+                        for t in os.listdir(f"/proc/{robot.pid}/task")]
+            except OSError:
+                return []
+        assert wait_until(lambda: "net-0" in names(), 15), "its Zenoh session never started"
+        assert names().count("python") == 1, names()
+    finally:
+        _reap([robot])
