@@ -197,7 +197,10 @@ def bench_logger(seconds: float = 30.0, log=print) -> dict:
         def sample(swarm):
             def run():
                 p = swarm.procs["logger"]
-                time.sleep(3.0)
+                status = swarm.run_dir / "status.json"
+                # from the first ticks: the 201 robots take half a minute to start, with the logger idle
+                while sim_status(status)[0] < 1.0 and swarm.procs["world"].poll() is None:
+                    time.sleep(0.2)
                 c0, t0 = _cpu_s(p.pid), time.monotonic()
                 time.sleep(seconds / 2)
                 c1, t1 = _cpu_s(p.pid), time.monotonic()
