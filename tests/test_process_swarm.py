@@ -523,12 +523,15 @@ def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
             swarm.close()
 
 
-def test_a_robot_process_starts_no_blas_worker_thread(env):
+@pytest.mark.parametrize("how", ["python -m agent", "vform agent"])
+def test_a_robot_process_starts_no_blas_worker_thread(env, vform, how):
     """numpy's OpenBLAS starts a worker thread per extra core as it loads (a third of a robot's start-up CPU);
-    python -m agent keeps it to the main thread. Threads of a robot waiting for a world that is not there:
-    Zenoh's have names of their own, the main thread and OpenBLAS's are 'python'."""
+    a robot keeps it to the main thread. Threads of a robot waiting for a world that is not there: Zenoh's
+    have names of their own, OpenBLAS's has the main thread's."""
     env = {k: v for k, v in env.items() if k != "OPENBLAS_NUM_THREADS"}
-    robot = _robots(env, f"tcp/127.0.0.1:{free_port()}", "nb", 1, "--wait-world", "20")[0]
+    start = [sys.executable, "-m", "agent"] if how == "python -m agent" else [*vform, "agent", "--"]
+    robot = subprocess.Popen([*start, "--id", "0", "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait-world",
+                              "20"], env=env, stderr=subprocess.DEVNULL)
     try:
         def names():
             try:
@@ -537,6 +540,7 @@ def test_a_robot_process_starts_no_blas_worker_thread(env):
             except OSError:
                 return []
         assert wait_until(lambda: "net-0" in names(), 15), "its Zenoh session never started"
-        assert names().count("python") == 1, names()
+        main = open(f"/proc/{robot.pid}/comm").read().strip()  # 'python', or 'vform'
+        assert names().count(main) == 1, names()
     finally:
         _reap([robot])
