@@ -20,11 +20,12 @@ import time
 import zenoh
 
 from agent.argtypes import positive_seconds
+from agent.codec import WireError, pack_broadcast, pack_command, unpack_observation
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys
-from agent.wire import Command, WireError, pack_broadcast, pack_command, unpack_observation
+from agent.wire import Command
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
 WAKE = object()  # put in the frame queue by the signal handler: the loop blocked on its next frame sees the stop

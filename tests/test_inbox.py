@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from agent.wire import Broadcast, Command, pack_broadcast, pack_command
+from agent.codec import pack_broadcast, pack_command
+from agent.wire import Broadcast, Command
 from world.inbox import Inbox
 from world.step import BroadcastTable
 

@@ -12,8 +12,9 @@ import msgpack
 import pytest
 import zenoh
 
+from agent.codec import pack_command
 from agent.transport import client_config, keys, token_of
-from agent.wire import Command, pack_command
+from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
 from world.engine import run_inproc

@@ -6,12 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from agent.wire import (
-    BROADCAST_FIELDS,
-    Broadcast,
-    BroadcastBatch,
-    Command,
-    Observation,
+from agent.codec import (
     WireError,
     pack_broadcast,
     pack_command,
@@ -20,6 +15,7 @@ from agent.wire import (
     unpack_command,
     unpack_observation,
 )
+from agent.wire import BROADCAST_FIELDS, FLOAT_FIELDS, INT_FIELDS, Broadcast, BroadcastBatch, Command, Observation
 
 
 def _obs():
@@ -37,6 +33,20 @@ def test_observation_round_trip_is_exact():
                  *((getattr(o.inbox, n), getattr(back.inbox, n)) for n in BROADCAST_FIELDS)):  # every field, in place
         assert np.array_equal(a, b, equal_nan=True) and a.dtype.kind == b.dtype.kind
     assert math.isnan(back.inbox.leader_heading_rad[1])  # unknown leader heading travels as NaN
+
+
+def test_an_inbox_taken_from_the_worlds_blocks_round_trips_field_for_field():
+    """As sense builds it: each inbox row a strided view of one fancy index of the int and float blocks."""
+    rng = np.random.default_rng(3)
+    ints, floats = rng.integers(-1, 200, (len(INT_FIELDS), 30)), rng.normal(size=(len(FLOAT_FIELDS), 30))
+    idx = np.array([29, 2, 17, 5])
+    o = Observation(1, 0.1, 0.0, idx, np.ones(4), np.zeros(4), BroadcastBatch.from_blocks(ints[:, idx], floats[:, idx]),
+                    np.ones(9))
+    back = unpack_observation(pack_observation(o)).inbox
+    for row, n in enumerate(INT_FIELDS):
+        assert np.array_equal(getattr(back, n), ints[row, idx]), n
+    for row, n in enumerate(FLOAT_FIELDS):
+        assert np.array_equal(getattr(back, n), floats[row, idx]), n
 
 
 def test_command_and_broadcast_round_trip():

@@ -8,8 +8,9 @@ from collections import Counter, deque
 
 import numpy as np
 
+from agent.codec import WireError, unpack_broadcast, unpack_command
 from agent.transport import id_from_key
-from agent.wire import Broadcast, Command, WireError, unpack_broadcast, unpack_command
+from agent.wire import Broadcast, Command
 
 
 class Inbox:

@@ -16,10 +16,10 @@ import numpy as np
 import zenoh
 
 from agent.argtypes import non_negative_int, positive_seconds
+from agent.codec import pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
-from agent.wire import pack, pack_observation
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
