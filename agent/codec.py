@@ -31,7 +31,6 @@ class WireError(ValueError):
     """A message that cannot be used; the text names the field."""
 
 
-
 def pack(obj: dict) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
