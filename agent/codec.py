@@ -118,66 +118,66 @@ def unpack_broadcast(payload: bytes) -> tuple[int, Broadcast, int]:
             _number(obj, "instance", "bcast", integer=True))
 
 
-_FINITE_COLUMNS = [i for i, n in enumerate(FLOAT_FIELDS) if n not in _NAN_FIELDS]
-
-
-def _block(columns: list[np.ndarray], integer: bool) -> bytes:
-    """Aligned arrays as one field-major block of raw little-endian 8-byte values."""
-    dtype = "<i8" if integer else "<f8"
-    if len(columns) == 1:
-        return np.asarray(columns[0], dtype=dtype).tobytes()
-    # one copy of all rows: an inbox's rows are strided views (sense takes them by a fancy index of a block), and
-    # a tobytes of each made packing twice as slow (np.stack too)
-    return np.concatenate(columns, dtype=dtype, casting="unsafe").tobytes()
-
-
-def _unblock(b, fields: int, integer: bool, what: str) -> np.ndarray:
-    """(fields, n) array over a _block's bytes (no copy: rows are contiguous, read-only views)."""
-    if not isinstance(b, bytes) or len(b) % (8 * fields):
-        raise WireError(f"sense: field {what!r} must be bytes of {fields} x n 8-byte values")
-    return np.frombuffer(b, dtype="<i8" if integer else "<f8").reshape(fields, -1)
+# a frame's floats: seen ranges, seen bearings, rangers, then the inbox's rows, those that must be finite first and
+# those where NaN means unknown last, so that two reductions over two slices check every value
+_INBOX_FLOAT_WIRE = (*(n for n in FLOAT_FIELDS if n not in _NAN_FIELDS), *_NAN_FIELDS)
+_TO_FIELD_ORDER = np.array([_INBOX_FLOAT_WIRE.index(n) for n in FLOAT_FIELDS])
+_INBOX_FINITE_ROWS = len(FLOAT_FIELDS) - len(_NAN_FIELDS)
+_NI, _NF = len(INT_FIELDS), len(FLOAT_FIELDS)
 
 
 def pack_observation(o: Observation) -> bytes:
-    """Arrays travel as raw little-endian bytes, one block per type: exact, no Python object per value,
-    and few arrays to decode (a robot process spent a third of its time decoding 15 of them)."""
-    ib = o.inbox
+    """All numbers in two blocks of raw little-endian 8-byte values, one per type, each made by one
+    concatenate: exact, no Python object per value, two buffers to decode and check (a robot process spent
+    a third of its time decoding 15 arrays, and later more than a quarter checking and viewing five)."""
+    ib = o.inbox.__dict__
     return pack(
         {
             "tick": o.tick,
             "time_s": o.time_s,
             "heading_rad": o.heading_rad,
-            "seen_id": _block([o.seen_id], True),
-            "seen": _block([o.seen_range_m, o.seen_bearing_rad], False),
-            "inbox_int": _block([getattr(ib, n) for n in INT_FIELDS], True),
-            "inbox_float": _block([getattr(ib, n) for n in FLOAT_FIELDS], False),
-            "rangers_m": _block([o.rangers_m], False),
+            "seen": len(o.seen_id),
+            "heard": len(o.inbox),
+            "ints": np.concatenate([o.seen_id, *(ib[n] for n in INT_FIELDS)], dtype="<i8", casting="unsafe").tobytes(),
+            "floats": np.concatenate([o.seen_range_m, o.seen_bearing_rad, o.rangers_m,
+                                      *(ib[n] for n in _INBOX_FLOAT_WIRE)], dtype="<f8").tobytes(),
         }
     )
+
+
+def _count(obj: dict, key: str) -> int:
+    val = obj[key]
+    if type(val) is not int or not 0 <= val < 2**31:
+        raise WireError(f"sense: field {key!r} must be a count")
+    return val
 
 
 def unpack_observation(payload: bytes) -> Observation:
     obj = _unpack_map(payload, "sense")
     try:
-        seen_id = _unblock(obj["seen_id"], 1, True, "seen_id")[0]
-        seen = _unblock(obj["seen"], 2, False, "seen")
-        ints = _unblock(obj["inbox_int"], len(INT_FIELDS), True, "inbox_int")
-        floats = _unblock(obj["inbox_float"], len(FLOAT_FIELDS), False, "inbox_float")
-        rangers = _unblock(obj["rangers_m"], 1, False, "rangers_m")[0]
+        n, m = _count(obj, "seen"), _count(obj, "heard")
+        ints, floats = obj["ints"], obj["floats"]
         tick, time_s, heading = obj["tick"], float(obj["time_s"]), float(obj["heading_rad"])
     except KeyError as exc:
         raise WireError(f"sense: missing field {exc}") from None
+    except WireError:
+        raise
     except (TypeError, ValueError) as exc:
         raise WireError(f"sense: malformed frame ({type(exc).__name__})") from None
-    if isinstance(tick, bool) or not isinstance(tick, int):
+    if type(tick) is not int:
         raise WireError("sense: field 'tick' must be an integer")
-    if len(seen_id) != seen.shape[1] or ints.shape[1] != floats.shape[1]:
-        raise WireError("sense: seen or inbox arrays differ in length")
-    if not (math.isfinite(time_s) and math.isfinite(heading) and np.isfinite(seen).all()
-            and np.isfinite(rangers).all() and not np.isinf(floats).any()
-            and not np.isnan(floats[_FINITE_COLUMNS]).any()):
+    if type(ints) is not bytes or type(floats) is not bytes or len(floats) % 8:
+        raise WireError("sense: fields 'ints' and 'floats' must be bytes of 8-byte values")
+    r = len(floats) // 8 - 2 * n - _NF * m  # rangers
+    if len(ints) != 8 * (n + _NI * m) or r < 1:
+        raise WireError(f"sense: 'ints' or 'floats' do not hold {n} seen, {m} heard and the rangers")
+    i = np.frombuffer(ints, "<i8")
+    f = np.frombuffer(floats, "<f8")
+    finite_end = 2 * n + r + _INBOX_FINITE_ROWS * m
+    if not (math.isfinite(time_s) and math.isfinite(heading) and np.isfinite(f[:finite_end]).all()
+            and not np.isinf(f[finite_end:]).any()):
         raise WireError("sense: a value is not finite")
-    if len(rangers) == 0 or (seen[0] < 0).any():
-        raise WireError("sense: no rangers, or a negative range")
-    inbox = BroadcastBatch.from_blocks(ints, floats)
-    return Observation(tick, time_s, heading, seen_id, seen[0], seen[1], inbox, rangers)
+    if n and f[:n].min() < 0:
+        raise WireError("sense: a negative range")
+    inbox = BroadcastBatch.from_blocks(i[n:].reshape(_NI, m), f[2 * n + r:].reshape(_NF, m)[_TO_FIELD_ORDER])
+    return Observation(tick, time_s, heading, i[:n], f[:n], f[n:2 * n], inbox, f[2 * n:2 * n + r])

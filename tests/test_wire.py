@@ -63,12 +63,24 @@ def test_an_infinite_leader_vector_is_rejected_by_name():
     b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, math.inf, 0.0)
     with pytest.raises(WireError, match="'leader_dx_m' is infinite"):
         unpack_broadcast(pack_broadcast(7, b, 42))
-    good = msgpack.unpackb(pack_observation(_obs()), raw=False)
-    floats = np.frombuffer(good["inbox_float"]).reshape(6, 2).copy()
-    floats[-1, 1] = -math.inf  # leader_dy_m may be NaN (unknown), never infinite
-    good["inbox_float"] = floats.tobytes()
+    o = _obs()
+    o.inbox.leader_dy_m[1] = -math.inf  # leader_dy_m may be NaN (unknown), never infinite
     with pytest.raises(WireError, match="not finite"):
-        unpack_observation(msgpack.packb(good, use_bin_type=True))
+        unpack_observation(pack_observation(o))
+
+
+@pytest.mark.parametrize("field", FLOAT_FIELDS)
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_every_inbox_float_is_checked_where_it_travels(field, value):
+    """The frame checks its floats by slices: each inbox field must land in the slice its rule is checked
+    on (NaN means unknown only for the leader's heading and vector; nothing may be infinite)."""
+    o = _obs()
+    getattr(o.inbox, field)[0] = value
+    if math.isnan(value) and field in ("leader_heading_rad", "leader_dx_m", "leader_dy_m"):
+        assert math.isnan(getattr(unpack_observation(pack_observation(o)).inbox, field)[0])
+    else:
+        with pytest.raises(WireError, match="not finite"):
+            unpack_observation(pack_observation(o))
 
 
 @pytest.mark.parametrize("payload,needle", [
@@ -86,18 +98,23 @@ def test_bad_commands_name_the_problem(payload, needle):
 
 def test_bad_sense_frames_are_rejected():
     good = msgpack.unpackb(pack_observation(_obs()), raw=False)
-    for mutate in (
-        lambda d: d.pop("seen"),
-        lambda d: d.__setitem__("rangers_m", b"\x00" * 7),
-        lambda d: d.__setitem__("inbox_float", b"\x00" * 48),  # inbox arrays differ in length
-        lambda d: d.__setitem__("seen", b"\x00" * 24),  # not a whole number of (range, bearing) pairs
-        lambda d: d.__setitem__("tick", 1.5),
-        lambda d: d.__setitem__("heading_rad", float("inf")),
-        lambda d: d.__setitem__("rangers_m", np.array([math.nan] * 9).tobytes()),
-        lambda d: d.__setitem__("rangers_m", b""),
+    nan_range = _obs()
+    nan_range.seen_range_m[1] = math.nan
+    for mutate, needle in (
+        (lambda d: d.pop("floats"), "missing field 'floats'"),
+        (lambda d: d.__setitem__("floats", d["floats"][:-3]), "8-byte values"),
+        (lambda d: d.__setitem__("floats", d["floats"][:-8 * 9]), "the rangers"),  # no rangers
+        (lambda d: d.__setitem__("ints", d["ints"][:-8]), "the rangers"),  # an inbox row short
+        (lambda d: d.__setitem__("heard", 3), "the rangers"),
+        (lambda d: d.__setitem__("seen", -1), "'seen' must be a count"),
+        (lambda d: d.__setitem__("ints", [1, 2]), "must be bytes"),
+        (lambda d: d.__setitem__("tick", 1.5), "'tick' must be an integer"),
+        (lambda d: d.__setitem__("heading_rad", float("inf")), "not finite"),
+        (lambda d: d.__setitem__("floats", msgpack.unpackb(pack_observation(nan_range))["floats"]), "not finite"),
+        (lambda d: d.__setitem__("floats", np.r_[-1.0, np.frombuffer(d["floats"])[1:]].tobytes()), "negative"),
     ):
         d = msgpack.unpackb(pack_observation(_obs()), raw=False)
         mutate(d)
-        with pytest.raises(WireError):
+        with pytest.raises(WireError, match=needle):
             unpack_observation(msgpack.packb(d, use_bin_type=True))
     assert unpack_observation(msgpack.packb(good, use_bin_type=True)).tick == 12
