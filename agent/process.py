@@ -24,7 +24,7 @@ from agent.codec import WireError, pack_broadcast, pack_command, unpack_observat
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, client_config, keys
+from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys
 from agent.wire import Command
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
@@ -226,5 +226,6 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("RUST_LOG", "error")
+    os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world,
                                 args.watchdog, args.world_timeout, args.rejoin), f"robot-{args.id}")

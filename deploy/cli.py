@@ -8,11 +8,14 @@ import signal
 import sys
 
 from agent.argtypes import non_negative_int, positive_int, positive_seconds
-from world.progress import add_trace_option
-from world.scenario import ScenarioError, builtin_names, describe, load_scenario
+
+# world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
+# neither world, viz nor rerun (as `python -m agent`)
 
 
 def _scenario(args) -> object:
+    from world.scenario import load_scenario
+
     s = load_scenario(args.scenario)
     if getattr(args, "radius", None) is not None:
         s = s.with_radius(args.radius)
@@ -47,7 +50,7 @@ def _variant_option(p: argparse.ArgumentParser, repeatable: bool = False) -> Non
 
 
 def cmd_scenarios(args) -> int:
-    from world.scenario import builtin_text, controller_toml
+    from world.scenario import builtin_names, builtin_text, controller_toml, describe, load_scenario
 
     if args.show:
         sys.stdout.write(builtin_text(args.show))
@@ -108,6 +111,7 @@ def cmd_run(args) -> int:
     from deploy.launcher import launch
     from deploy.summary import format_summary
     from world.faults import parse_faults
+    from world.scenario import ScenarioError
 
     s = _scenario(args)
     faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn)
@@ -159,6 +163,7 @@ def cmd_stats(args) -> int:
 
     from deploy.stats import PAPER_RUNS, Condition, markdown, run_all, table
     from world.faults import parse_faults
+    from world.scenario import ScenarioError, load_scenario
 
     if args.paper:
         specs = [(s, r, n) for s, r, n in PAPER_RUNS]
@@ -258,6 +263,8 @@ def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from world.progress import add_trace_option
+
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -382,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'
         return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
+    from world.scenario import ScenarioError
+
     args = build_parser().parse_args(argv)
     if getattr(args, "variant", "x") is None:
         args.variant = ["default"]

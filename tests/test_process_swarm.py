@@ -525,11 +525,25 @@ def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
 
 
 @pytest.mark.parametrize("how", ["python -m agent", "vform agent"])
-def test_a_robot_process_starts_no_blas_worker_thread(env, vform, how):
+def test_a_robot_process_imports_neither_world_viz_nor_rerun(env, vform, how):
+    """Python lists every import on stderr under PYTHONPROFILEIMPORTTIME; a robot with no world to reach has
+    made them all by the time it gives up. `vform agent` imported world/ through the command line's module."""
+    start = [sys.executable, "-m", "agent"] if how == "python -m agent" else [*vform, "agent", "--"]
+    out = subprocess.run([*start, "--id", "0", "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait-world", "1"],
+                         env={**env, "PYTHONPROFILEIMPORTTIME": "1"}, capture_output=True, text=True, timeout=60)
+    mods = [ln.rsplit("|", 1)[1].strip() for ln in out.stderr.splitlines() if ln.startswith("import time:")]
+    assert "agent.process" in mods and "zenoh" in mods, out.stderr[-2000:]
+    assert not [m for m in mods if m.split(".")[0] in ("world", "viz", "rerun", "matplotlib")]
+    assert out.returncode == 3 and "no world reachable" in out.stderr
+
+
+@pytest.mark.parametrize("how", ["python -m agent", "vform agent"])
+def test_a_robot_process_runs_one_zenoh_worker_and_no_blas_worker(env, vform, how):
     """numpy's OpenBLAS starts a worker thread per extra core as it loads (a third of a robot's start-up CPU);
-    a robot keeps it to the main thread. Threads of a robot waiting for a world that is not there: Zenoh's
-    have names of their own, OpenBLAS's has the main thread's."""
-    env = {k: v for k, v in env.items() if k != "OPENBLAS_NUM_THREADS"}
+    a robot keeps it to the main thread. Zenoh's runtimes are handed over to one (app-0: rx, tx, acc and net
+    threads are not started). Threads of a robot waiting for a world that is not there: Zenoh's have names of
+    their own, OpenBLAS's has the main thread's."""
+    env = {k: v for k, v in env.items() if k not in ("OPENBLAS_NUM_THREADS", "ZENOH_RUNTIME")}
     start = [sys.executable, "-m", "agent"] if how == "python -m agent" else [*vform, "agent", "--"]
     robot = subprocess.Popen([*start, "--id", "0", "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait-world",
                               "20"], env=env, stderr=subprocess.DEVNULL)
@@ -540,8 +554,10 @@ def test_a_robot_process_starts_no_blas_worker_thread(env, vform, how):
                         for t in os.listdir(f"/proc/{robot.pid}/task")]
             except OSError:
                 return []
-        assert wait_until(lambda: "net-0" in names(), 15), "its Zenoh session never started"
+        assert wait_until(lambda: "app-0" in names(), 15), "its Zenoh session never started"
+        time.sleep(1.0)  # it keeps trying to connect: any other runtime would have started by now
         main = open(f"/proc/{robot.pid}/comm").read().strip()  # 'python', or 'vform'
         assert names().count(main) == 1, names()
+        assert not [t for t in names() if t.split("-")[0] in ("rx", "tx", "acc", "net")], names()
     finally:
         _reap([robot])
