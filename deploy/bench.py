@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import os
+import socket
 import statistics
+import subprocess
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-from deploy.launcher import free_port, launch, sim_status
+from deploy.launcher import Swarm, free_port, launch, sim_status
 from world.engine import run_inproc
 from world.scenario import load_scenario
 
@@ -55,6 +58,43 @@ def _cpu_probe(probe: dict):
     return hook
 
 
+def _wait_listening(port: int, proc, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError(f"the floor's router did not listen on port {port} within {timeout_s:g} s")
+
+
+def transport_floor(robots: int, rounds: int, runs_dir: str) -> dict:
+    """deploy/floor.py: lockstep rounds of a router and `robots` echo processes that compute nothing, started
+    as a run starts its robots (nice, in the launcher's session); their figures, and the processes left."""
+    run_dir = Path(runs_dir) / f"floor-{robots}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    out, port = run_dir / "floor.json", free_port()
+    listen = f"tcp/127.0.0.1:{port}"
+    swarm = Swarm(run_dir)
+    try:
+        world = swarm.spawn("world", ["-m", "deploy.floor", "world", "--robots", str(robots), "--rounds", str(rounds),
+                                      "--listen", listen, "--out", str(out)])
+        _wait_listening(port, world, 30.0)
+        for i in range(robots):
+            swarm.spawn_robot(f"robot-{i}", ["-m", "deploy.floor", "robot", "--id", str(i), "--connect", listen])
+        world.wait(timeout=120.0 + 5.0 * rounds + 30.0)  # its own waits: for the robots, then per round
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        swarm.stop_all()
+        left = len(swarm.alive())
+        swarm.close()
+    if not out.exists():
+        tail = (run_dir / "processes.log").read_text(errors="replace").splitlines()[-10:]
+        raise RuntimeError("the transport floor run gave no figures; the end of its processes.log:\n" + "\n".join(tail))
+    return {**json.loads(out.read_text()), "processes_left": left}
+
+
 def cpu_per_tick(probe: dict, dt_s: float, cores: int) -> dict:
     """CPU ms per tick of each robot process and of the world between the probe's first and last samples,
     and the real-time factor that CPU alone allows in lockstep: the world's share runs alone, the robots'
@@ -79,22 +119,25 @@ def _stage(out: dict, name: str, log, fn):
         return None
 
 
+FLOOR_ROBOTS, FLOOR_ROUNDS = 201, 100
+
+
 def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print) -> dict:
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        log(f"[1/4] turn, {turn_s:g} s simulated, in-process ...")
+        log(f"[1/5] turn, {turn_s:g} s simulated, in-process ...")
         t0 = time.perf_counter()
         ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=turn_s)
         inproc_wall = time.perf_counter() - t0
         out["turn_inproc_wall_s"] = round(inproc_wall, 2)
-        log(f"[2/4] turn, {turn_s:g} s simulated, 31 robot processes over Zenoh, lockstep ...")
+        log(f"[2/5] turn, {turn_s:g} s simulated, 31 robot processes over Zenoh, lockstep ...")
         zen = _stage(out, "turn lockstep", log, lambda: _launch("turn", "lockstep", turn_s, tmp))
         if zen:
             out["turn_zenoh_wall_s"] = round(zen["wall_time_s"], 2)
             out["turn_zenoh_over_inproc"] = round(zen["wall_time_s"] / inproc_wall, 2)
             out["turn_identical_final_poses"] = zen["final_poses"] == ref["final_poses"]
 
-        log(f"[3/4] large, {large_s:g} s simulated, 201 robot processes, lockstep ...")
+        log(f"[3/5] large, {large_s:g} s simulated, 201 robot processes, lockstep ...")
         probe: dict = {}
         lock = _stage(out, "large lockstep", log,
                       lambda: _launch("large", "lockstep", large_s, tmp, on_started=_cpu_probe(probe)))
@@ -105,7 +148,7 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
                             cpu_per_tick(probe, lock["dt_s"], os.cpu_count() or 1).items()})
             out["large_robots_up_s"] = lock.get("robots_up_s")
 
-        log(f"[4/4] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz, sampling PSS ...")
+        log(f"[4/5] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz, sampling PSS ...")
         samples: list[float] = []
 
         def sample(swarm):
@@ -131,8 +174,14 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
             out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
             out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
             out["robot_pss_samples"] = len(samples)
+        log(f"[5/5] the transport alone: a router, {FLOOR_ROBOTS} echo processes, {FLOOR_ROUNDS} lockstep rounds ...")
+        floor = _stage(out, "transport floor", log, lambda: transport_floor(FLOOR_ROBOTS, FLOOR_ROUNDS, tmp))
+        if floor:
+            dt_s = load_scenario("large").params.dt_s
+            out["floor_realtime_factor"] = round(floor["rounds_per_s"] * dt_s, 2)
+            out["floor_missed_rounds"] = floor["missed_rounds"]
         runs = (zen, lock, rt)
-        out["processes_left"] = sum(r["processes_left"] for r in runs if r)
+        out["processes_left"] = sum(r["processes_left"] for r in (*runs, floor) if r)
         # a robot the world lost mid-run (say its link dropped) makes every later tick cheaper: the figures
         # above mean something only with the whole swarm alive to the end
         out["alive_at_end"] = [f"{r['alive']}/{r['robots']}" if r else "failed" for r in runs]
@@ -156,6 +205,9 @@ def format_bench(b: dict) -> str:
              fmt=lambda r, w: f"{r} / {w} ms"),
          val("large_lockstep_cpu_bound_realtime_factor",
              fmt=lambda f: f"that CPU alone allows at most {f}x real time on {os.cpu_count()} cores"), ""),
+        ("  the transport alone: 201 echo processes, no controller, no world",
+         val("floor_realtime_factor", fmt="{:.2f}x".format),
+         val("floor_missed_rounds", fmt="the most lockstep can reach here; {} rounds missed".format), ""),
         ("realtime 10 Hz, 201 processes: commands that miss their tick",
          val("realtime_late_command_fraction", fmt=lambda f: f"{100 * f:.2f} %"), "", "<= 1 %"),
         ("realtime 10 Hz: the world's clock, simulated / wall seconds",

@@ -38,8 +38,12 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
     from world.engine import run_inproc
     from world.scenario import load_scenario
 
+    def fake_floor(robots, rounds, runs_dir):
+        return {"robots": robots, "rounds": rounds, "rounds_per_s": 12.5, "missed_rounds": 0, "processes_left": 0}
+
     ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=1.0)
     monkeypatch.setattr(bench, "_launch", fake_launch)
+    monkeypatch.setattr(bench, "transport_floor", fake_floor)
     b = bench.bench_transport(turn_s=1.0, large_s=1.0, realtime_s=1.0, log=lambda m: None)
     assert b["turn_identical_final_poses"] and b["realtime_latency_p99_ms"] == 90.0
     assert "large_lockstep_realtime_factor" not in b and "exit code 3" in b["failed"]["large lockstep"]
@@ -48,3 +52,15 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
     assert "real-time factor" in text and "FAILED: large lockstep" in text
     assert " failed " in [ln for ln in text.splitlines() if "real-time factor" in ln][0]
     assert "25.00 %" in text and "30.0 / 90.0 ms" in text and "0.75x" in text  # 3 s simulated in 4 s
+    assert b["floor_realtime_factor"] == 1.25 and "1.25x" in text  # 12.5 rounds a second at dt = 0.1 s
+
+
+def test_the_transport_floor_runs_its_rounds_and_leaves_no_process(tmp_path):
+    """A small version of the bench's last stage: a router and 3 echo processes, real ones."""
+    from deploy.bench import transport_floor
+    from tests.procs import pids_with
+
+    got = transport_floor(3, 20, str(tmp_path))
+    assert got["robots"] == 3 and got["rounds"] == 20 and got["missed_rounds"] == 0
+    assert got["rounds_per_s"] > 0 and got["processes_left"] == 0
+    assert not pids_with("deploy.floor")  # no echo robot or router outlives it
