@@ -1,4 +1,4 @@
-"""The world's inbox: which robots have answered a lockstep tick, looking at each message once."""
+"""The world's inbox: which robots have answered a lockstep tick, looking at each message once; the lockstep wait."""
 
 import numpy as np
 
@@ -88,3 +88,57 @@ def test_a_watchdog_stop_keeps_this_ticks_answer_and_replaces_an_older_one():
     assert inbox.cmd[0][0] == Command(5, 1.0, 0.0)
     assert inbox.cmd[1][0] == STOP
     assert inbox.answered(5, np.ones(2, bool)).tolist() == [True, False] and not inbox.bad
+
+
+class _Sample:
+    """What the callback reads of a Zenoh sample: its key and payload bytes."""
+
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr, self.payload, self._bytes = key, self, payload
+
+    def to_bytes(self) -> bytes:
+        return self._bytes
+
+
+def _world_shell(n: int):
+    """The world's lockstep wait and message callback around a real inbox, without its Zenoh session."""
+    import threading
+    from collections import deque
+
+    from world.process import World
+
+    w = World.__new__(World)
+    w.inbox, w.wake, w.stop, w.wake_at = _inbox(n), threading.Event(), threading.Event(), 1
+    w.lively, w.changes, w.tokens = deque(), deque(), set()
+    w.tick_timeout_s, w.missed_ticks, w.quiet = 5.0, 0, True
+    return w
+
+
+def test_the_lockstep_wait_wakes_for_half_the_owed_messages_then_resets():
+    import threading
+    import time
+
+    w = _world_shell(4)
+    cb = w._on_msg("cmd")
+
+    def sample(rid):
+        return _Sample(f"{ROOT}/agent/{rid}/cmd", pack_command(Command(7, 1.0, 0.0), 100 + rid))
+
+    done = threading.Thread(target=w._collect_lockstep, args=(7, np.ones(4, bool)))
+    done.start()
+    deadline = time.monotonic() + 5
+    while w.wake_at != 4 and time.monotonic() < deadline:  # four robots owe 8 messages: wake at 4 queued
+        time.sleep(0.01)
+    assert w.wake_at == 4
+    w.wake.clear()
+    for rid in range(3):
+        cb(sample(rid))
+    assert not w.wake.is_set()  # 3 queued: the world thread sleeps on
+    cb(sample(3))
+    assert w.wake.is_set()
+    for rid in range(4):  # the broadcasts complete every answer
+        _send(w.inbox, rid, 7, cmd=False)
+    w.wake.set()
+    done.join(5)
+    assert not done.is_alive() and w.missed_ticks == 0
+    assert w.wake_at == 1  # outside a lockstep wait every message wakes it
