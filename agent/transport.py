@@ -34,9 +34,10 @@ def keys(run_id: str) -> dict[str, str]:
 
 
 # For a robot: Zenoh's five runtimes (rx with two workers, tx, acc, net, app) handed over to app, one worker
-# thread. With 201 bare echo processes on 2 cores (deploy/floor.py) a frame-and-reply round cost each 0.31 ms of
-# CPU against 0.37 (3 threads against 7, a third fewer context switches); a robot starts with a little more
-# (median of 20: 0.32 s against 0.28 s). Set through ZENOH_RUNTIME, read when the process's first session opens.
+# thread (a robot has 5 threads instead of 9). With 201 bare echo processes on 2 cores (deploy/floor.py) a
+# frame-and-reply round cost each 0.31 ms of CPU against 0.37, with a third fewer context switches; a robot takes a
+# little more to start (median of 20: 0.32 s against 0.28 s). Set through ZENOH_RUNTIME, read when the process's
+# first session opens.
 ONE_ZENOH_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
