@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import statistics
 import subprocess
 import tempfile
@@ -58,28 +57,16 @@ def _cpu_probe(probe: dict):
     return hook
 
 
-def _wait_listening(port: int, proc, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"the floor's router did not listen on port {port} within {timeout_s:g} s")
-
-
 def transport_floor(robots: int, rounds: int, runs_dir: str) -> dict:
     """deploy/floor.py: lockstep rounds of a router and `robots` echo processes that compute nothing, started
     as a run starts its robots (nice, in the launcher's session); their figures, and the processes left."""
     run_dir = Path(runs_dir) / f"floor-{robots}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    out, port = run_dir / "floor.json", free_port()
-    listen = f"tcp/127.0.0.1:{port}"
+    out, listen = run_dir / "floor.json", f"tcp/127.0.0.1:{free_port()}"
     swarm = Swarm(run_dir)
-    try:
+    try:  # the echo robots wait for the router to listen, as a run's robots do (their connect timeout)
         world = swarm.spawn("world", ["-m", "deploy.floor", "world", "--robots", str(robots), "--rounds", str(rounds),
                                       "--listen", listen, "--out", str(out)])
-        _wait_listening(port, world, 30.0)
         for i in range(robots):
             swarm.spawn_robot(f"robot-{i}", ["-m", "deploy.floor", "robot", "--id", str(i), "--connect", listen])
         world.wait(timeout=120.0 + 5.0 * rounds + 30.0)  # its own waits: for the robots, then per round
