@@ -133,6 +133,13 @@ def cmd_run(args) -> int:
     print(json.dumps(summary) if args.json else format_summary(summary))
     if summary.get("processes_left"):
         print(f"vform: warning: {summary['processes_left']} processes outlived the run", file=sys.stderr)
+    if "recorded_ticks" in summary and summary["recorded_ticks"] is None:
+        print(f"vform: warning: the logger gave no account of its recording (it died?); see "
+              f"{summary['run_dir']}/processes.log", file=sys.stderr)
+    elif summary.get("recording_missing"):
+        gaps = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in summary["recording_missing"])
+        print(f"vform: warning: the recording lacks ticks {gaps} (the logger fell behind, hung or died; "
+              f"see {summary['run_dir']}/processes.log)", file=sys.stderr)
     return code
 
 

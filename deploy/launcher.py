@@ -238,7 +238,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world = swarm.spawn("world", world_args, inherit_stderr=True)
         if record:
             swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
-                                   "--save", str(run_dir / "run.rrd")])
+                                   "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json")])
         print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
         for i in range(robots):
             if interrupted or world.poll() is not None:
@@ -281,6 +281,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         summary = json.loads(ws.read_text())
     else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
         summary = _fallback_summary(scenario, seed, robots, mode, code, status)
+    if record and ws.exists():
+        summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
     summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
                    robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
                                      and p.returncode not in (0, 4, -15)})
@@ -288,6 +290,29 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     if plot and ws.exists() and (run_dir / "trail.npz").exists():
         _plot(run_dir, scenario, radius)
     return code, summary
+
+
+def missing_ticks(ranges: list[list[int]], last_tick: int) -> list[list[int]]:
+    """The [first, last] runs of ticks 0..last_tick not among the recorded runs (sorted, as the logger writes them)."""
+    out, nxt = [], 0
+    for a, b in ranges:
+        if a > nxt:
+            out.append([nxt, min(a - 1, last_tick)])
+        nxt = max(nxt, b + 1)
+    if nxt <= last_tick:
+        out.append([nxt, last_tick])
+    return out
+
+
+def recording_account(path: Path, last_tick: int) -> dict:
+    """What the recording holds of ticks 0..last_tick, from the logger's account (none if it did not finish).
+    A logger hung longer than the router's lease is dropped by its own session on waking, with what was queued
+    for it: the run is fine, its recording is not, and the summary must say so."""
+    try:
+        acc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {"recorded_ticks": None, "recording_missing": None}
+    return {"recorded_ticks": acc["ticks"], "recording_missing": missing_ticks(acc["ranges"], last_tick)}
 
 
 def _fallback_summary(scenario: str, seed: int, robots: int, mode: str, code: int, status: Path) -> dict:

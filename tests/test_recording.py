@@ -64,24 +64,22 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
 
 
-def test_a_logger_behind_when_the_world_ends_still_records_every_tick(vform, env, tmp_path):
-    """The launcher SIGTERMed the logger the moment the world ended, and the logger dropped what it had not
-    written yet (a fresh clone's `make test` lost the last ticks this way). Here the logger is stopped
-    (SIGSTOP) mid-run, so it is behind when the world ends, and let go after: every tick must be there."""
+def _run_with_the_logger_stopped(vform, env, tmp_path, run_id: str, stop_at_s: float, after_end_s: float):
+    """A lockstep run of 5 s whose logger is SIGSTOPped at sim time stop_at_s and let go after_end_s after the
+    world ended; returns the run's summary, its stderr and the recording's report."""
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
-    port = free_port()
-    run_dir = tmp_path / "behind"
-    cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "behind",
-           "--runs-dir", str(tmp_path), "--json"]
+    run_dir = tmp_path / run_id
+    cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id,
+           "--runs-dir", str(tmp_path), "--duration", "5", "--json"]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     logger = None
     try:
-        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 3.0, 120), "the run did not start"
+        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= stop_at_s, 120), "the run did not start"
         logger = json.loads((run_dir / "pids.json").read_text())["pids"]["logger"]
         os.kill(logger, signal.SIGSTOP)
         assert wait_until(lambda: (run_dir / "world-summary.json").exists(), 120), "the world did not end"
-        time.sleep(1.0)  # the launcher has seen the world end
+        time.sleep(after_end_s)
         os.kill(logger, signal.SIGCONT)
         out, err = run.communicate(timeout=120)
     finally:
@@ -94,10 +92,30 @@ def test_a_logger_behind_when_the_world_ends_still_records_every_tick(vform, env
             run.kill()
             run.wait()
     assert run.returncode == 0, err
-    summary = json.loads(out)
-    r = report(str(run_dir / "run.rrd"))
-    assert r["ticks"] == summary["ticks"] + 1 and r["success"] == summary["success"] is True
-    assert r["formed_at_s"] == summary["formed_at_s"]
+    return json.loads(out), err, report(str(run_dir / "run.rrd"))
+
+
+def test_a_logger_behind_when_the_world_ends_still_records_every_tick(vform, env, tmp_path):
+    """The launcher SIGTERMed the logger the moment the world ended, and the logger dropped what it had not
+    written yet (a fresh clone's `make test` lost the last ticks this way). Here the logger is stopped for the
+    run's last second, so it is behind when the world ends, and let go after (inside the 2 s lease: a logger
+    hung longer is the next test): every tick must be there."""
+    summary, err, r = _run_with_the_logger_stopped(vform, env, tmp_path, "behind", 4.0, 0.3)
+    assert summary["ticks"] == 50
+    assert r["ticks"] == summary["ticks"] + 1 == summary["recorded_ticks"], err
+    assert summary["recording_missing"] == [] and "lacks ticks" not in err
+    assert r["formed_at_s"] == summary["formed_at_s"] and r["sim_time_s"] == summary["sim_time_s"]
+
+
+def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
+    """A logger hung past the router's lease (2 s) when the world ends: on waking, its session gives up on the
+    link and what was queued for it (CI lost ticks 35-127 this way on a loaded machine). The run is fine; its
+    summary and stderr must say exactly which ticks the recording lacks."""
+    summary, err, r = _run_with_the_logger_stopped(vform, env, tmp_path, "hung", 2.0, 2.5)
+    assert summary["recorded_ticks"] == r["ticks"] and summary["processes_left"] == 0
+    lost = sum(b - a + 1 for a, b in summary["recording_missing"])
+    assert r["ticks"] + lost == summary["ticks"] + 1
+    assert ("lacks ticks" in err) == (lost > 0)
 
 
 def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):

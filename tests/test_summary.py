@@ -1,6 +1,10 @@
 """The human-readable run summary."""
 
+import json
+
+from deploy.launcher import missing_ticks, recording_account
 from deploy.summary import format_summary
+from viz.logger import tick_ranges
 from world.engine import run_inproc
 from world.scenario import load_scenario
 
@@ -10,3 +14,18 @@ def test_a_realtime_summary_says_how_many_commands_missed_their_tick():
     assert "late commands" not in format_summary(s)  # in-process: no clock to miss
     s.update(mode="realtime", late_command_fraction=0.9933, latency_p50_ms=45.3, latency_p99_ms=87.5)
     assert "late commands  99.3 % missed their tick; sense to command p50 45 ms, p99 88 ms" in format_summary(s)
+
+
+def test_the_ticks_a_recording_lacks_from_the_loggers_account(tmp_path):
+    assert tick_ranges([5, 0, 1, 2, 6, 6]) == [[0, 2], [5, 6]]
+    assert missing_ticks([[0, 2], [5, 6]], 9) == [[3, 4], [7, 9]]
+    assert missing_ticks([[0, 9]], 9) == [] and missing_ticks([], 3) == [[0, 3]]
+    assert missing_ticks([[2, 3]], 3) == [[0, 1]]
+    acc = tmp_path / "recorded.json"
+    acc.write_text(json.dumps({"ticks": 5, "ranges": tick_ranges([0, 1, 2, 5, 6])}))
+    assert recording_account(acc, 6) == {"recorded_ticks": 5, "recording_missing": [[3, 4]]}
+    # no account: the logger died before writing it; nothing is claimed about what the file holds
+    assert recording_account(tmp_path / "none.json", 6) == {"recorded_ticks": None, "recording_missing": None}
+    s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=1.0)
+    s.update(recording_account(acc, s["ticks"]))
+    assert "recorded       5 of 11 ticks" in format_summary(s)

@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import msgpack
 import zenoh
@@ -20,7 +21,18 @@ FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
 WORLD_GONE_GRACE_S = 0.5
 
 
-def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
+def tick_ranges(ticks: list[int]) -> list[list[int]]:
+    """The ticks recorded, as [first, last] runs of consecutive ticks: [0, 1, 2, 5, 6] -> [[0, 2], [5, 6]]."""
+    out: list[list[int]] = []
+    for k in sorted(set(ticks)):
+        if out and k == out[-1][1] + 1:
+            out[-1][1] = k
+        else:
+            out.append([k, k])
+    return out
+
+
+def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
@@ -31,6 +43,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
         print(f"logger: no world reachable at {', '.join(connect)}: {exc}", file=sys.stderr)
         return 3
     log = RunLog("vformation", run_id, save)
+    recorded: list[int] = []
     queue: deque = deque()
     world_gone = threading.Event()
     try:
@@ -65,7 +78,9 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
             quiet_since = None
             while queue:
                 try:
-                    log.tick(msgpack.unpackb(queue.popleft(), raw=False))
+                    msg = msgpack.unpackb(queue.popleft(), raw=False)
+                    log.tick(msg)
+                    recorded.append(int(msg["tick"]))
                 except (ValueError, KeyError, TypeError) as exc:
                     bad += 1
                     if bad == 1:
@@ -79,6 +94,8 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float) -> int:
     finally:
         log.close()
         session.close()
+        if account:  # which ticks are in the recording, for the launcher to compare with the world's
+            Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded)}))
     return 0
 
 
@@ -88,5 +105,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run-id", default="default")
     ap.add_argument("--save", required=True, metavar="FILE.rrd")
     ap.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the world")
+    ap.add_argument("--account", metavar="FILE.json", help="at the end, write which ticks the recording holds")
     args = ap.parse_args(argv)
-    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait)
+    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account)
