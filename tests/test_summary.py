@@ -1,10 +1,12 @@
 """The human-readable run summary."""
 
 import json
+import time
 
 from deploy.launcher import missing_ticks, recording_account
 from deploy.summary import format_summary
 from viz.logger import tick_ranges
+from world import progress
 from world.engine import run_inproc
 from world.scenario import load_scenario
 
@@ -29,3 +31,21 @@ def test_the_ticks_a_recording_lacks_from_the_loggers_account(tmp_path):
     s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=1.0)
     s.update(recording_account(acc, s["ticks"]))
     assert "recorded       5 of 11 ticks" in format_summary(s)
+
+
+def test_progress_on_no_terminal_is_a_plain_line_each_period(capsys, monkeypatch):
+    monkeypatch.setattr(progress, "PLAIN_EVERY_S", 0.05)
+    bar = progress.Progress("large seed 0", 2400.0, enabled=False)
+    bar.update(1.0, "in slot 3/200")  # the first period has not passed
+    time.sleep(0.06)
+    bar.update(540.0, "in slot 150/200")
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "\r" not in err and "\x1b" not in err
+    assert err.startswith("large seed 0: t = 540.0/2400 s simulated, ") and err.endswith("in slot 150/200\n")
+    quiet = progress.Progress("q", 10.0, enabled=False, plain=False)
+    tty = progress.Progress("t", 10.0, enabled=True)
+    time.sleep(0.06)
+    quiet.update(5.0)
+    tty.update(5.0)
+    err = capsys.readouterr().err
+    assert "q:" not in err and "t: t =" not in err and err.startswith("\rt [")

@@ -418,7 +418,7 @@ def _main(argv: list[str] | None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
-                   enabled=sys.stderr.isatty() and not args.quiet)
+                   enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
     world.run_past_formation = args.run_past_formation
     world.faults = faults if args.mode == "lockstep" else []

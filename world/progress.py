@@ -1,4 +1,5 @@
-"""One-line progress on stderr, only when it is a terminal; and the --trace option that writes above it."""
+"""Progress on stderr: a redrawn line on a terminal, a plain line every half minute elsewhere (a log file, CI);
+and the --trace option that writes above it."""
 
 from __future__ import annotations
 
@@ -15,16 +16,26 @@ def add_trace_option(parser: argparse.ArgumentParser) -> None:
                         help="every S simulated seconds, write to stderr who is in slot and why the others are not")
 
 
+PLAIN_EVERY_S = 30.0  # wall seconds between the lines written where stderr is no terminal
+
+
 class Progress:
-    def __init__(self, label: str, total_s: float, enabled: bool | None = None):
+    def __init__(self, label: str, total_s: float, enabled: bool | None = None, plain: bool = True):
         self.label = label
         self.total_s = total_s
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.plain = plain and not self.enabled  # a run of twenty minutes is not silent in a log
         self.t0 = time.perf_counter()
         self._last = 0.0
+        self._last_plain = self.t0
 
     def update(self, sim_time_s: float, extra: str = "") -> None:
         now = time.perf_counter()
+        if self.plain and now - self._last_plain >= PLAIN_EVERY_S:
+            self._last_plain = now
+            sys.stderr.write(f"{self.label}: t = {sim_time_s:.1f}/{self.total_s:.0f} s simulated, "
+                             f"{now - self.t0:.0f} s wall, {extra}\n")
+            sys.stderr.flush()
         if not self.enabled or now - self._last < 0.2:
             return
         self._last = now
