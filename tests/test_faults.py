@@ -24,7 +24,7 @@ FIVE = textwrap.dedent("""
 """)
 
 
-def _run(vform, env, tmp_path, scenario, *args, timeout=240):
+def _run(vform, env, tmp_path, scenario, *args, timeout=240, stderr: list | None = None):
     port = free_port()
     run_id = f"f{port}"
     out = subprocess.run([*vform, "run", scenario, "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
@@ -32,6 +32,8 @@ def _run(vform, env, tmp_path, scenario, *args, timeout=240):
                          capture_output=True, text=True, env=env, timeout=timeout)
     assert out.returncode == 0, out.stderr
     assert not pids_with(run_id)
+    if stderr is not None:
+        stderr.append(out.stderr)
     return json.loads(out.stdout)
 
 
@@ -88,7 +90,9 @@ def test_a_sigstopped_robot_in_lockstep_is_dead_from_the_tick_it_was_due(vform, 
 
 
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
-    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10")
+    err: list[str] = []
+    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10", stderr=err)
+    assert "missed their tick" not in err[0]  # one hung robot of seven is no overloaded machine
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
     assert len(died) == 1 and "robot 2" in died[0]["text"]
     assert 3.0 <= died[0]["time_s"] <= 6.5  # realtime: sim time is wall time; lease 2 s

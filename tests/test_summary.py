@@ -1,13 +1,16 @@
-"""The human-readable run summary."""
+"""What a run tells its user: the summary, its progress, the account of its recording, its warnings."""
 
 import json
 import time
+
+import pytest
 
 from deploy.launcher import missing_ticks, recording_account
 from deploy.summary import format_summary
 from viz.logger import tick_ranges
 from world import progress
 from world.engine import run_inproc
+from world.process import LateWindow
 from world.scenario import load_scenario
 
 
@@ -49,3 +52,10 @@ def test_progress_on_no_terminal_is_a_plain_line_each_period(capsys, monkeypatch
     tty.update(5.0)
     err = capsys.readouterr().err
     assert "q:" not in err and "t: t =" not in err and err.startswith("\rt [")
+
+
+def test_a_realtime_window_gives_its_late_fraction_at_its_end():
+    w = LateWindow(ticks=3)
+    assert w.add(7, 7) is None and w.add(7, 7) is None
+    assert w.add(0, 6) == pytest.approx(14 / 20)  # dead robots are not expected
+    assert [w.add(0, 7), w.add(1, 7), w.add(0, 0)] == [None, None, pytest.approx(1 / 14)]  # a fresh window

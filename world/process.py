@@ -30,6 +30,26 @@ from world.step import BroadcastTable, WorldConfig, advance, channel_generator, 
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_ROBOTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 MODES = ("lockstep", "realtime")
+OVERLOAD_WINDOW_TICKS = 100  # realtime: the late fraction is judged over this many ticks (10 s at dt = 0.1 s)
+OVERLOAD_LATE_FRACTION = 0.5
+
+
+class LateWindow:
+    """Realtime: the fraction of commands that missed their tick, over windows of OVERLOAD_WINDOW_TICKS ticks.
+    A machine that cannot keep the swarm at its clock gives a run whose robots act on frames a tick or more
+    old: it shows the machine, not the controller (201 robots here: 98.5 % late, 24 contacts, never formed)."""
+
+    def __init__(self, ticks: int = OVERLOAD_WINDOW_TICKS):
+        self.ticks, self.n, self.late, self.expected = ticks, 0, 0, 0
+
+    def add(self, late: int, expected: int) -> float | None:
+        """One tick's counts; at the end of each window its late fraction, else None."""
+        self.n, self.late, self.expected = self.n + 1, self.late + late, self.expected + expected
+        if self.n < self.ticks:
+            return None
+        frac = self.late / max(1, self.expected)
+        self.n = self.late = self.expected = 0
+        return frac
 
 
 def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
@@ -99,6 +119,8 @@ class World:
         self.latency_ms: list[float] = []
         self.late_cmds = 0
         self.expected_cmds = 0
+        self.late_window = LateWindow()
+        self.overload_warned = False
         self.faults: list = []  # lockstep: the schedule the clock holds for (the launcher carries it out)
         self.fault_timeout_s = 30.0
         self.requests = 0
@@ -348,8 +370,16 @@ class World:
             self.wake.clear()
         self.inbox.drain(tick)
         answered = self.inbox.answered(tick, live)
-        self.expected_cmds += int(live.sum())
-        self.late_cmds += int((~answered)[live].sum())
+        late, expected = int((~answered)[live].sum()), int(live.sum())
+        self.expected_cmds += expected
+        self.late_cmds += late
+        frac = self.late_window.add(late, expected)
+        if frac is not None and frac > OVERLOAD_LATE_FRACTION and not self.overload_warned and not self.quiet:
+            self.overload_warned = True
+            print(f"world: realtime: {100 * frac:.0f} % of the commands of the last {OVERLOAD_WINDOW_TICKS} ticks "
+                  f"missed their tick: this machine does not keep {self.n} robots at {1 / self.cfg.dt_s:g} Hz, so "
+                  "they act on old frames and the run shows the machine's load as much as the controller "
+                  "(--mode lockstep runs the same swarm deterministically)", file=sys.stderr, flush=True)
         for i in np.flatnonzero(answered):
             self.latency_ms.append((self.inbox.cmd[int(i)][1] - sent) * 1000.0)
 
