@@ -24,7 +24,6 @@ EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
 # waited for a core 63 % of the time while hundreds of robot threads woke, and its 10 Hz clock ran at half speed
 ROBOT_NICE = 10
 LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write the last ticks
-
 _PR_SET_PDEATHSIG = 1
 
 

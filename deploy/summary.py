@@ -26,8 +26,9 @@ def format_summary(s: dict) -> str:
         lines.append(f"  late commands  {100 * s['late_command_fraction']:.1f} % missed their tick; sense to command "
                      f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")
     if "recorded_ticks" in s:
-        lines.append(f"  recorded       {s['recorded_ticks'] if s['recorded_ticks'] is not None else 'no account of'} "
-                     f"of {s['ticks'] + 1} ticks")
+        n = s["recorded_ticks"]
+        lines.append(f"  recorded       {n} of {s['ticks'] + 1} ticks" if n is not None else
+                     "  recorded       ? (the logger gave no account)")
     for key in ("processes_started", "processes_left", "missed_ticks", "bad_messages", "run_dir"):
         if key in s:
             lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")

@@ -34,6 +34,8 @@ def test_the_ticks_a_recording_lacks_from_the_loggers_account(tmp_path):
     s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=1.0)
     s.update(recording_account(acc, s["ticks"]))
     assert "recorded       5 of 11 ticks" in format_summary(s)
+    s.update(recording_account(tmp_path / "none.json", s["ticks"]))
+    assert "recorded       ? (the logger gave no account)" in format_summary(s)
 
 
 def test_progress_on_no_terminal_is_a_plain_line_each_period(capsys, monkeypatch):
