@@ -118,6 +118,26 @@ def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
     assert ("lacks ticks" in err) == (lost > 0)
 
 
+def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, env, tmp_path):
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    run_dir = tmp_path / "died"
+    cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", "died",
+           "--runs-dir", str(tmp_path), "--duration", "5", "--json"]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 2.0, 120), "the run did not start"
+        os.kill(json.loads((run_dir / "pids.json").read_text())["pids"]["logger"], signal.SIGKILL)
+        out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    summary = json.loads(out)
+    assert run.returncode == 0 and summary["ticks"] == 50 and summary["processes_left"] == 0
+    assert summary["recorded_ticks"] is None and "the logger gave no account of its recording" in err
+
+
 def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):
     port = free_port()
     run_id = f"cut{port}"
