@@ -138,6 +138,53 @@ def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, en
     assert summary["recorded_ticks"] is None and "the logger gave no account of its recording" in err
 
 
+def test_a_logger_hung_as_the_world_starts_ends_by_itself_with_the_scenario_in_its_file(env, tmp_path):
+    """The world starts its clock once the logger's token is up. A logger SIGSTOPped the moment its token
+    showed, past the 2 s lease (its link drops on waking): it declared the token before asking for the
+    scenario, so its file could hold ticks and no scenario (`vform report` refuses it); and it never heard the
+    world go (it had not asked for the world's token's history), so it waited for ever."""
+    import threading
+
+    import zenoh
+
+    from agent.transport import client_config, keys
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    ep, run_id, rrd = f"tcp/127.0.0.1:{free_port()}", "early", tmp_path / "early.rrd"
+    world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--listen", ep, "--run-id", run_id,
+                              "--wait-logger", "--duration", "3", "--quiet"], env=env, stderr=subprocess.DEVNULL)
+    procs = [world]
+    session = None
+    try:
+        session = zenoh.open(client_config([ep]))
+        up = threading.Event()
+        sub = session.liveliness().declare_subscriber(keys(run_id)["logger_alive"], lambda s: up.set())
+        logger = subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", run_id, "--save",
+                                   str(rrd)], env=env, stderr=subprocess.DEVNULL)
+        procs.append(logger)
+        assert up.wait(60), "the logger's token did not show"
+        logger.send_signal(signal.SIGSTOP)
+        procs += [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id",
+                                    run_id], env=env, stderr=subprocess.DEVNULL) for i in range(3)]
+        time.sleep(3.0)  # past the 2 s lease
+        logger.send_signal(signal.SIGCONT)
+        for p in procs:
+            p.wait(timeout=60)  # the logger too: it ends once the world is gone from its view
+        sub.undeclare()
+    finally:
+        if session is not None:
+            session.close()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.kill()
+                p.wait()
+    chunks, _, _ = read_recording(str(rrd))
+    assert "/world/scenario" in _entities(chunks)
+    assert not pids_with(run_id)
+
+
 def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):
     port = free_port()
     run_id = f"cut{port}"

@@ -48,9 +48,10 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     world_gone = threading.Event()
     try:
         sub = session.declare_subscriber(k["state"], lambda s: queue.append(s.payload.to_bytes()))
+        # with history: a token this session knows of is deleted when its link drops, and a logger whose link
+        # dropped (hung past the lease) ends instead of waiting for a world it can no longer hear
         wsub = session.liveliness().declare_subscriber(
-            k["world_alive"], lambda s: world_gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
-        token = session.liveliness().declare_token(k["logger_alive"])  # the world may wait for this
+            k["world_alive"], lambda s: world_gone.set() if s.kind == zenoh.SampleKind.DELETE else None, history=True)
         got_static = False
         deadline = time.monotonic() + wait_s
         while not got_static and time.monotonic() < deadline and not stop.is_set():
@@ -60,6 +61,9 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                     got_static = True
             if not got_static:
                 time.sleep(0.2)
+        # the world may wait for this before tick 0: declared once the scenario is in the file (declared before,
+        # a logger stopped early in the run left a recording with ticks but no scenario, which report refuses)
+        token = session.liveliness().declare_token(k["logger_alive"])
         last_flush = time.monotonic()
         bad = 0
         quiet_since = None  # since the world's token went, with nothing new
