@@ -1,7 +1,6 @@
 """What a run tells its user: the summary, its progress, the account of its recording, its warnings."""
 
 import json
-import time
 
 import pytest
 
@@ -39,17 +38,20 @@ def test_the_ticks_a_recording_lacks_from_the_loggers_account(tmp_path):
 
 
 def test_progress_on_no_terminal_is_a_plain_line_each_period(capsys, monkeypatch):
-    monkeypatch.setattr(progress, "PLAIN_EVERY_S", 0.05)
+    now = [100.0]
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: now[0])
     bar = progress.Progress("large seed 0", 2400.0, enabled=False)
-    bar.update(1.0, "in slot 3/200")  # the first period has not passed
-    time.sleep(0.06)
+    now[0] = 137.0
+    bar.start()  # the world's robots are up, 37 s later: its wall time counts from here
+    now[0] = 140.0
+    bar.update(1.0, "in slot 3/200")  # less than a period since
+    now[0] = 137.0 + progress.PLAIN_EVERY_S
     bar.update(540.0, "in slot 150/200")
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "\r" not in err and "\x1b" not in err
-    assert err.startswith("large seed 0: t = 540.0/2400 s simulated, ") and err.endswith("in slot 150/200\n")
+    assert err == f"large seed 0: t = 540.0/2400 s simulated, {progress.PLAIN_EVERY_S:.0f} s wall, in slot 150/200\n"
     quiet = progress.Progress("q", 10.0, enabled=False, plain=False)
     tty = progress.Progress("t", 10.0, enabled=True)
-    time.sleep(0.06)
+    now[0] += 2 * progress.PLAIN_EVERY_S
     quiet.update(5.0)
     tty.update(5.0)
     err = capsys.readouterr().err

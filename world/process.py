@@ -464,6 +464,7 @@ def _main(argv: list[str] | None) -> int:
             return EXIT_NO_ROBOTS
         if world.stop.is_set():
             return EXIT_INTERRUPTED
+        bar.start()
         summary = world.run(args.duration, lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/"
                                                                              f"{m.last.followers}"),
                             on_tick=tracer(args.trace, s.params.dt_s, bar.note) if args.trace else None)

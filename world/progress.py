@@ -29,6 +29,10 @@ class Progress:
         self._last = 0.0
         self._last_plain = self.t0
 
+    def start(self) -> None:
+        """Count wall time from now (the world: from tick 0, after its robots came up, as its summary does)."""
+        self.t0 = self._last_plain = time.perf_counter()
+
     def update(self, sim_time_s: float, extra: str = "") -> None:
         now = time.perf_counter()
         if self.plain and now - self._last_plain >= PLAIN_EVERY_S:
