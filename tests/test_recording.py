@@ -64,9 +64,9 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
 
 
-def _run_with_the_logger_stopped(vform, env, tmp_path, run_id: str, stop_at_s: float, after_end_s: float):
-    """A lockstep run of 5 s whose logger is SIGSTOPped at sim time stop_at_s and let go after_end_s after the
-    world ended; returns the run's summary, its stderr and the recording's report."""
+def _run_doing_to_the_logger(vform, env, tmp_path, run_id: str, at_s: float, act):
+    """A lockstep run of 5 s; at sim time at_s, act(logger_pid, run_dir) is done to its logger. Returns the run's
+    summary and its stderr."""
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
     run_dir = tmp_path / run_id
@@ -75,12 +75,9 @@ def _run_with_the_logger_stopped(vform, env, tmp_path, run_id: str, stop_at_s: f
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     logger = None
     try:
-        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= stop_at_s, 120), "the run did not start"
+        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= at_s, 120), "the run did not start"
         logger = json.loads((run_dir / "pids.json").read_text())["pids"]["logger"]
-        os.kill(logger, signal.SIGSTOP)
-        assert wait_until(lambda: (run_dir / "world-summary.json").exists(), 120), "the world did not end"
-        time.sleep(after_end_s)
-        os.kill(logger, signal.SIGCONT)
+        act(logger, run_dir)
         out, err = run.communicate(timeout=120)
     finally:
         if logger is not None:
@@ -92,7 +89,20 @@ def _run_with_the_logger_stopped(vform, env, tmp_path, run_id: str, stop_at_s: f
             run.kill()
             run.wait()
     assert run.returncode == 0, err
-    return json.loads(out), err, report(str(run_dir / "run.rrd"))
+    return json.loads(out), err
+
+
+def _run_with_the_logger_stopped(vform, env, tmp_path, run_id: str, stop_at_s: float, after_end_s: float):
+    """The logger SIGSTOPped at sim time stop_at_s and let go after_end_s after the world ended; returns the
+    run's summary, its stderr and the recording's report."""
+    def stop_then_go(logger, run_dir):
+        os.kill(logger, signal.SIGSTOP)
+        assert wait_until(lambda: (run_dir / "world-summary.json").exists(), 120), "the world did not end"
+        time.sleep(after_end_s)
+        os.kill(logger, signal.SIGCONT)
+
+    summary, err = _run_doing_to_the_logger(vform, env, tmp_path, run_id, stop_at_s, stop_then_go)
+    return summary, err, report(str(tmp_path / run_id / "run.rrd"))
 
 
 def test_a_logger_behind_when_the_world_ends_still_records_every_tick(vform, env, tmp_path):
@@ -119,22 +129,9 @@ def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
 
 
 def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, env, tmp_path):
-    scen = tmp_path / "straight.toml"
-    scen.write_text(STRAIGHT)
-    run_dir = tmp_path / "died"
-    cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", "died",
-           "--runs-dir", str(tmp_path), "--duration", "5", "--json"]
-    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 2.0, 120), "the run did not start"
-        os.kill(json.loads((run_dir / "pids.json").read_text())["pids"]["logger"], signal.SIGKILL)
-        out, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-    summary = json.loads(out)
-    assert run.returncode == 0 and summary["ticks"] == 50 and summary["processes_left"] == 0
+    summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "died", 2.0,
+                                            lambda logger, run_dir: os.kill(logger, signal.SIGKILL))
+    assert summary["ticks"] == 50 and summary["processes_left"] == 0
     assert summary["recorded_ticks"] is None and "the logger gave no account of its recording" in err
 
 

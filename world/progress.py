@@ -25,9 +25,8 @@ class Progress:
         self.total_s = total_s
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.plain = plain and not self.enabled  # a run of twenty minutes is not silent in a log
-        self.t0 = time.perf_counter()
         self._last = 0.0
-        self._last_plain = self.t0
+        self.start()
 
     def start(self) -> None:
         """Count wall time from now (the world: from tick 0, after its robots came up, as its summary does)."""
