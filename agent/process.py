@@ -26,10 +26,13 @@ from agent.params import params_from_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys
 from agent.wire import Command
+from agent.world_link import WorldLink
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
 WAKE = object()  # put in the frame queue by the signal handler: the loop blocked on its next frame sees the stop
 EXIT_OK, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 3, 4, 2
+# a world's token can go a moment before its end notice comes: a link lost this long is said to be
+LOST_SAY_S = 0.5
 
 
 def log(robot_id: int, msg: str) -> None:
@@ -89,20 +92,24 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         log(robot_id, f"unusable scenario reply: {exc}")
         return EXIT_BAD_SETUP
 
-    world_gone = threading.Event()
+    link = WorldLink()
 
     def on_frame(sample):  # Zenoh thread: no Zenoh calls, no blocking
         frames.put(sample.payload.to_bytes())
 
     def on_world_liveliness(sample):
-        if sample.kind == zenoh.SampleKind.DELETE:
-            world_gone.set()
-            frames.put(None)
+        link.token(sample.kind == zenoh.SampleKind.PUT, time.monotonic())
+        frames.put(None)  # wakes the loop
+
+    def on_world_end(sample):
+        link.end(sample.payload.to_bytes())
+        frames.put(None)
 
     # a robot restarted mid-run joins as a follower, whatever its id (as in-process): the swarm has a leader
     memory = initial_memory(robot_id, robot_id == int(setup["leader"]) and not rejoin, int(setup["seed"]))
     instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
     sub = session.declare_subscriber(k["sense"].format(id=robot_id), on_frame)
+    end_sub = session.declare_subscriber(k["end"], on_world_end)
     world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
     cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
     bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
@@ -111,6 +118,9 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     last_frame = None  # the watchdog arms at the first frame: before it the wheels have never turned
     last_heard = time.monotonic()  # the world answered the setup query: the world timeout counts from here
     stopped_wheels = False
+    dropped = False  # the world's token went without its end notice
+    out_of_reach = False  # and that has been said
+    no_router_since = None
     bad_frames = 0
     skipped_frames = 0
     last_tick = -1
@@ -121,11 +131,28 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                                            world_timeout_s))
             if stop.is_set():
                 break
-            if None in batch or world_gone.is_set():
+            if link.ended:
                 cmd_pub.put(pack_command(STOP, instance))
-                log(robot_id, "world gone: wheels stopped, exiting")
+                log(robot_id, "the world ended: wheels stopped, exiting")
                 code = EXIT_WORLD_GONE
                 break
+            now = time.monotonic()
+            if link.lost_for(now) > world_timeout_s:
+                log(robot_id, f"world gone (its token went without its end notice, and it was not back within "
+                    f"{world_timeout_s:g} s): exiting")
+                code = EXIT_WORLD_GONE
+                break
+            if link.lost_since is not None:
+                if not out_of_reach and link.lost_for(now) > LOST_SAY_S:
+                    out_of_reach = True
+                    log(robot_id, f"lost the world's link (the network, or the world died): waiting up to "
+                        f"{world_timeout_s:g} s for it")
+                dropped = True
+            elif dropped:
+                dropped = out_of_reach = False
+                log(robot_id, "the link to the world dropped (this robot hung past its lease, or the network) "
+                    "and is back: rejoining")
+            batch = [b for b in batch if b is not None]
             obs, bad, error = _newest_valid(batch, last_tick)
             skipped_frames += max(0, len(batch) - 1 - bad)
             if bad and not bad_frames:
@@ -133,10 +160,15 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
             bad_frames += bad
             if obs is None:
                 now = time.monotonic()
-                if now - last_heard > world_timeout_s and not list(session.info.routers_zid()):
+                routed = bool(list(session.info.routers_zid()))
+                no_router_since = None if routed else no_router_since or now
+                if (now - last_heard > world_timeout_s and not routed
+                        and now - no_router_since > world_timeout_s):
                     # a SIGKILLed world takes its router with it, and its token's end may never reach us (it
                     # died before tick 0). While a router is there a silent world is waiting: for the other
-                    # robots before tick 0, or a lockstep tick held for a stuck robot
+                    # robots before tick 0, or a lockstep tick held for a stuck robot. The router's absence
+                    # counts from when it was first missed: a robot let go after a long hang finds its link
+                    # gone, and Zenoh brings it back within milliseconds
                     log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s, no router): "
                         "wheels stopped, exiting")
                     code = EXIT_WORLD_GONE
@@ -160,6 +192,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         token.undeclare()
         sub.undeclare()
         world_sub.undeclare()
+        end_sub.undeclare()
     return code
 
 
@@ -176,7 +209,7 @@ def _wait_s(now: float, last_frame: float | None, stopped_wheels: bool, watchdog
 
 
 def _drain(frames: queue.SimpleQueue, timeout_s: float) -> list:
-    """Everything waiting (None marks the world's end), blocking up to timeout_s for the first."""
+    """Everything waiting (None marks news of the world's token or end), blocking up to timeout_s for the first."""
     try:
         batch = [frames.get(timeout=timeout_s)]
     except queue.Empty:

@@ -30,6 +30,7 @@ def keys(run_id: str) -> dict[str, str]:
         "logger_alive": root + "/alive/logger",
         "state": root + "/world/state",
         "scenario": root + "/world/scenario",
+        "end": root + "/world/end",  # the world's last word before its token goes (agent/world_link.py)
     }
 
 

@@ -114,7 +114,7 @@ def cmd_run(args) -> int:
     from world.scenario import ScenarioError
 
     s = _scenario(args)
-    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn)
+    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn, args.cont)
     for f in faults:
         if f.robot >= s.robots:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
@@ -137,9 +137,10 @@ def cmd_run(args) -> int:
         print(f"vform: warning: the logger gave no account of its recording (it died?); see "
               f"{summary['run_dir']}/processes.log", file=sys.stderr)
     elif summary.get("recording_missing"):
-        gaps = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in summary["recording_missing"])
-        print(f"vform: warning: the recording lacks ticks {gaps} (the logger fell behind, hung or died; "
-              f"see {summary['run_dir']}/processes.log)", file=sys.stderr)
+        from viz.ticks import ranges_text
+
+        print(f"vform: warning: the recording lacks ticks {ranges_text(summary['recording_missing'])} (the logger "
+              f"fell behind, hung or died; see {summary['run_dir']}/processes.log)", file=sys.stderr)
     return code
 
 
@@ -240,6 +241,7 @@ def cmd_kill(args) -> int:
 
 def cmd_report(args) -> int:
     from viz.report import ReportError, report
+    from viz.ticks import ranges_text
 
     try:
         r = report(args.file)
@@ -247,8 +249,11 @@ def cmd_report(args) -> int:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
     if r["cut_short"]:
-        print(f"vform: warning: {args.file} was cut short; read up to tick {r['ticks'] - 1} "
+        print(f"vform: warning: {args.file} was cut short; read up to tick {r['last_tick']} "
               f"({r['sim_time_s']:.1f} s)", file=sys.stderr)
+    if r["missing_ticks"]:
+        print(f"vform: warning: {args.file} lacks ticks {ranges_text(r['missing_ticks'])} (its logger lost them); "
+              "the formation is judged across the gap", file=sys.stderr)
     if args.json:
         print(json.dumps(r))
     else:
@@ -319,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SIGKILL K random followers at sim time T (seeded by --seed)")
     p.add_argument("--kill-leader", type=float, metavar="T", help="SIGKILL the leader at sim time T")
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
+    p.add_argument("--cont", action="append", default=[], metavar="ID@T",
+                   help="SIGCONT robot ID, stopped earlier: it rejoins with the memory it had (past the 2 s lease, "
+                        "its link dropped and Zenoh brings it back)")
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
                    help="start robot ID again at sim time T (killing it first if it runs); it rejoins as a "
                         "follower. Lockstep holds the clock at each fault until it is done")

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json
 from world.scenario import ScenarioError
 
@@ -176,7 +177,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
         print(f"vform: fault {f.kind} {f.robot}@{f.time_s:g}: robot {f.robot} is not running", file=sys.stderr)
         return
     else:
-        os.kill(p.pid, signal.SIGKILL if f.kind == "kill" else signal.SIGSTOP)
+        os.kill(p.pid, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[f.kind])
     fired.append({"kind": f.kind, "robot": f.robot, "time_s": f.time_s})
     print(f"vform: t={f.time_s:g} s: {f.kind} robot {f.robot}", file=sys.stderr, flush=True)
 
@@ -302,18 +303,6 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     if plot and ws.exists() and (run_dir / "trail.npz").exists():
         _plot(run_dir, scenario, radius)
     return code, summary
-
-
-def missing_ticks(ranges: list[list[int]], last_tick: int) -> list[list[int]]:
-    """The [first, last] runs of ticks 0..last_tick not among the recorded runs (sorted, as the logger writes them)."""
-    out, nxt = [], 0
-    for a, b in ranges:
-        if a > nxt:
-            out.append([nxt, min(a - 1, last_tick)])
-        nxt = max(nxt, b + 1)
-    if nxt <= last_tick:
-        out.append([nxt, last_tick])
-    return out
 
 
 def recording_account(path: Path, last_tick: int) -> dict:

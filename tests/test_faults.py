@@ -4,9 +4,12 @@ import json
 import subprocess
 import textwrap
 
+import pytest
+
 from deploy.launcher import free_port
 from tests.procs import pids_with, wait_until
 from world.faults import parse_faults
+from world.scenario import ScenarioError
 
 FIVE = textwrap.dedent("""
     [scenario]
@@ -89,6 +92,30 @@ def test_a_sigstopped_robot_in_lockstep_is_dead_from_the_tick_it_was_due(vform, 
     assert s["final_poses"] == ref["final_poses"] and s["alive"] == 6 and s["disturbances"][0]["time_s"] == 3.0
 
 
+def test_a_hung_robot_let_go_rejoins_with_its_memory_as_in_process(vform, env, tmp_path):
+    """Robot 2 SIGSTOPped at 3 s and SIGCONTed at 8 s, past the 2 s lease: its link dropped, and on waking it took
+    the world's token going with it for the world's end and exited. Zenoh brings the link back; the robot goes
+    on with the memory it had, and the run is the in-process one, where a continued robot does the same."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    s = _run(vform, env, tmp_path, "obstacles", "--stop", "2@3", "--cont", "2@8", "--duration", "15")
+    ref, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=15,
+                        faults=tuple(parse_faults(stop=["2@3"], cont=["2@8"])))
+    assert [(d["kind"], d["time_s"]) for d in s["disturbances"]] == [("died", 3.0), ("rejoined", 8.0)]
+    assert s["final_poses"] == ref["final_poses"] and s["alive"] == ref["alive"] == 7
+    assert s["missed_ticks"] == 0 and s["robot_exit_codes"] == {}
+    assert "and is back: rejoining" in (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
+
+
+def test_a_hung_robot_let_go_in_realtime_rejoins(vform, env, tmp_path):
+    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--cont", "2@7",
+             "--duration", "12")
+    kinds = [d["kind"] for d in s["disturbances"]]
+    assert kinds == ["died", "rejoined"] and s["alive"] == 7, s["disturbances"]
+    assert s["disturbances"][1]["time_s"] >= 7.0 and s["robot_exit_codes"] == {}
+
+
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     err: list[str] = []
     s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10", stderr=err)
@@ -101,6 +128,11 @@ def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
 
 def test_fault_specs_are_checked(vform, env, tmp_path):
     assert [f.kind for f in parse_faults(kill=["2@5"], kill_leader=7, stop=["1@1"])] == ["stop", "kill", "kill"]
+    assert [f.kind for f in parse_faults(stop=["1@1", "1@9"], cont=["1@4", "1@12"])] == ["stop", "cont"] * 2
+    for bad in ({"cont": ["1@4"]}, {"stop": ["1@5"], "cont": ["1@4"]}, {"stop": ["1@1"], "kill": ["1@2"],
+                                                                      "cont": ["1@4"]}):
+        with pytest.raises(ScenarioError, match="--cont 1@4: robot 1 is not stopped then"):
+            parse_faults(**bad)
     out = subprocess.run([*vform, "run", "obstacles", "--kill", "3at5"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "--kill '3at5'" in out.stderr

@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import uuid
 
 import pytest
@@ -41,13 +42,13 @@ def two_hosts():
         for ns in (a, b):
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         pytest.skip(f"cannot create network namespaces here: {exc.stderr.decode().strip()}")
-    yield a, b
+    yield a, b, f"vb{tag}"
     for ns in (a, b):
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
 def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts):
-    a, b = two_hosts
+    a, b, _ = two_hosts
     run_id = f"mh{uuid.uuid4().hex[:6]}"
     summary = tmp_path / "summary.json"
     world = subprocess.Popen(["ip", "netns", "exec", a, sys.executable, "-m", "world", "obstacles", "--seed", "2",
@@ -70,4 +71,45 @@ def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts
 
     ref, _ = run_inproc(load_scenario("obstacles"), 2, duration_s=20.0)
     assert json.loads(summary.read_text())["final_poses"] == ref["final_poses"]
+    assert not pids_with(run_id)
+
+
+def test_robots_cut_off_by_the_network_for_longer_than_the_lease_rejoin(env, tmp_path, two_hosts):
+    """Realtime: the robots' host loses its link for 3 s at 4 s of sim time. The world's lease (2 s) runs out
+    and the robots are dead to it; each robot's own session drops its link and the world's token with it.
+    They took that for the world's end and exited; with the link back, Zenoh reconnects them within the
+    robots' 5 s world timeout and every one rejoins."""
+    from deploy.launcher import sim_status
+    from tests.procs import wait_until
+
+    a, b, dev_b = two_hosts
+    run_id = f"mh{uuid.uuid4().hex[:6]}"
+    summary, status = tmp_path / "summary.json", tmp_path / "status.json"
+    world = subprocess.Popen(["ip", "netns", "exec", a, sys.executable, "-m", "world", "obstacles", "--mode",
+                              "realtime", "--duration", "15", "--run-past-formation", "--listen",
+                              "tcp/10.201.0.1:7447", "--run-id", run_id, "--summary-out", str(summary),
+                              "--status-out", str(status), "--quiet"], env=env, stderr=subprocess.PIPE, text=True)
+    robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "agent", "--id", str(i),
+                                "--connect", "tcp/10.201.0.1:7447", "--run-id", run_id], env=env,
+                               stderr=subprocess.PIPE, text=True) for i in range(7)]
+    try:
+        assert wait_until(lambda: sim_status(status)[0] >= 4.0, 120), "the run did not start"
+        sh("ip", "-n", b, "link", "set", dev_b, "down")
+        time.sleep(3.0)
+        sh("ip", "-n", b, "link", "set", dev_b, "up")
+        assert world.wait(timeout=120) == 0, world.stderr.read()
+        logs = [r.communicate(timeout=30)[1] for r in robots]
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    s = json.loads(summary.read_text())
+    def robots_that(kind):  # events are [time, kind, "robot N ..."]
+        return sorted(int(e[2].split()[1]) for e in s["events"] if e[1] == kind)
+
+    assert robots_that("died") == robots_that("rejoined") == list(range(7)), s["events"]
+    assert s["alive"] == 7 and s["sim_time_s"] >= 14.9
+    assert all("and is back: rejoining" in log and "the world ended" in log for log in logs), logs
+    assert [r.returncode for r in robots] == [4] * 7
     assert not pids_with(run_id)

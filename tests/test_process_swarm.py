@@ -483,6 +483,27 @@ def test_a_robot_waits_for_its_next_frame_until_the_watchdog_falls_due():
     assert _wait_s(102.0, 100.0, False, 1.0, 5.0) == 0.001
 
 
+def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
+    from agent.world_link import WorldLink, end_notice
+
+    link = WorldLink()
+    link.token(True, 10.0)
+    link.token(False, 11.0)  # the link dropped
+    assert link.lost_for(13.5) == 2.5 and not link.ended and link.drops == 1
+    link.token(False, 12.0)  # told again: still lost since 11
+    assert link.lost_for(13.5) == 2.5 and link.drops == 1
+    link.token(True, 14.0)  # Zenoh reconnected
+    assert link.lost_for(20.0) == 0.0
+    link.token(False, 21.0)  # the world's own end: its token can come a moment before its notice
+    link.end(end_notice(417))
+    assert link.ended and link.last_tick == 417 and link.lost_for(30.0) == 0.0
+    link.token(False, 31.0)
+    assert link.lost_for(40.0) == 0.0 and link.drops == 2
+    garbled = WorldLink()
+    garbled.end(b"\xff")
+    assert garbled.ended and garbled.last_tick is None
+
+
 def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):
     """With a 60 s world timeout a waiting robot wakes by itself every 12 s; SIGTERM still ends it at once
     (the handler wakes its frame queue). Here the world waits for the other six robots of obstacles."""

@@ -64,14 +64,14 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
 
 
-def _run_doing_to_the_logger(vform, env, tmp_path, run_id: str, at_s: float, act):
-    """A lockstep run of 5 s; at sim time at_s, act(logger_pid, run_dir) is done to its logger. Returns the run's
-    summary and its stderr."""
+def _run_doing_to_the_logger(vform, env, tmp_path, run_id: str, at_s: float, act, *args: str):
+    """A run of 5 s (lockstep, unless args say otherwise); at sim time at_s, act(logger_pid, run_dir) is done to
+    its logger. Returns the run's summary and its stderr."""
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
     run_dir = tmp_path / run_id
     cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id,
-           "--runs-dir", str(tmp_path), "--duration", "5", "--json"]
+           "--runs-dir", str(tmp_path), "--duration", "5", "--json", *args]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     logger = None
     try:
@@ -126,6 +126,29 @@ def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
     lost = sum(b - a + 1 for a, b in summary["recording_missing"])
     assert r["ticks"] + lost == summary["ticks"] + 1
     assert ("lacks ticks" in err) == (lost > 0)
+
+
+def test_a_logger_hung_past_the_lease_mid_run_records_the_rest_of_it(vform, env, tmp_path):
+    """Realtime, 12 s: the logger SIGSTOPped at 2 s for 3.5 s, past the router's 2 s lease, so its link drops and
+    Zenoh brings it back. It took the world's token going with its link for the world's end, and stopped at the
+    next half second without a state: here the world stalls for a second after. It must record the run to its
+    last tick, its account saying what it lacks."""
+    def hang(logger, run_dir):
+        os.kill(logger, signal.SIGSTOP)
+        time.sleep(3.5)
+        os.kill(logger, signal.SIGCONT)
+        time.sleep(1.0)
+        world = json.loads((run_dir / "pids.json").read_text())["pids"]["world"]
+        os.kill(world, signal.SIGSTOP)
+        time.sleep(1.0)  # inside the lease
+        os.kill(world, signal.SIGCONT)
+
+    summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "mid", 2.0, hang,
+                                            "--mode", "realtime", "--duration", "12", "--keep-going")
+    ranges = json.loads((tmp_path / "mid" / "recorded.json").read_text())["ranges"]
+    assert summary["sim_time_s"] >= 9.9 and ranges[-1][1] == summary["ticks"], (ranges, err)
+    assert ranges[0][0] == 0 and summary["recorded_ticks"] == report(str(tmp_path / "mid" / "run.rrd"))["ticks"]
+    assert ("lacks ticks" in err) == bool(summary["recording_missing"])
 
 
 def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, env, tmp_path):

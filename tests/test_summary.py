@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from deploy.launcher import missing_ticks, recording_account
+from deploy.launcher import recording_account
 from deploy.summary import format_summary
-from viz.logger import tick_ranges
+from viz.ticks import missing_ticks, tick_ranges
 from world import progress
 from world.engine import run_inproc
 from world.process import LateWindow

@@ -15,21 +15,13 @@ import msgpack
 import zenoh
 
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys
+from agent.world_link import WorldLink
 from viz.rerun_log import RunLog
+from viz.ticks import tick_ranges
 
 FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
-WORLD_GONE_GRACE_S = 0.5
-
-
-def tick_ranges(ticks: list[int]) -> list[list[int]]:
-    """The ticks recorded, as [first, last] runs of consecutive ticks: [0, 1, 2, 5, 6] -> [[0, 2], [5, 6]]."""
-    out: list[list[int]] = []
-    for k in sorted(set(ticks)):
-        if out and k == out[-1][1] + 1:
-            out[-1][1] = k
-        else:
-            out.append([k, k])
-    return out
+WORLD_GONE_GRACE_S = 0.5  # the world's last states may still be on their way once it has said it ended
+WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is waited for (as a robot does)
 
 
 def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str | None = None) -> int:
@@ -45,13 +37,14 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     log = RunLog("vformation", run_id, save)
     recorded: list[int] = []
     queue: deque = deque()
-    world_gone = threading.Event()
+    link = WorldLink()
     try:
         sub = session.declare_subscriber(k["state"], lambda s: queue.append(s.payload.to_bytes()))
-        # with history: a token this session knows of is deleted when its link drops, and a logger whose link
-        # dropped (hung past the lease) ends instead of waiting for a world it can no longer hear
+        end_sub = session.declare_subscriber(k["end"], lambda s: link.end(s.payload.to_bytes()))
+        # with history: a token this session knows of is deleted when its link drops. A logger whose link dropped
+        # (hung past the lease) gets it back from Zenoh and records on; with the world gone, it ends
         wsub = session.liveliness().declare_subscriber(
-            k["world_alive"], lambda s: world_gone.set() if s.kind == zenoh.SampleKind.DELETE else None, history=True)
+            k["world_alive"], lambda s: link.token(s.kind == zenoh.SampleKind.PUT, time.monotonic()), history=True)
         got_static = False
         deadline = time.monotonic() + wait_s
         while not got_static and time.monotonic() < deadline and not stop.is_set():
@@ -66,17 +59,22 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
         token = session.liveliness().declare_token(k["logger_alive"])
         last_flush = time.monotonic()
         bad = 0
-        quiet_since = None  # since the world's token went, with nothing new
+        quiet_since = None  # since the world said it ended, with nothing new
         while True:
             if not queue:
                 now = time.monotonic()
                 if stop.is_set():
                     break  # after what had arrived: a run's last ticks are not lost to Ctrl-C or the launcher
-                if world_gone.is_set():
-                    # its last states may still be on their way (its token's end can overtake them)
+                if link.ended:
+                    if recorded and recorded[-1] == link.last_tick:
+                        break
                     quiet_since = quiet_since or now
                     if now - quiet_since > WORLD_GONE_GRACE_S:
                         break
+                elif link.lost_for(now) > WORLD_LOST_S:
+                    print(f"logger: the world's token went without its end notice and was not back within "
+                          f"{WORLD_LOST_S:g} s: ending the recording", file=sys.stderr)
+                    break
                 time.sleep(0.005)
                 continue
             quiet_since = None
@@ -95,6 +93,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
         token.undeclare()
         sub.undeclare()
         wsub.undeclare()
+        end_sub.undeclare()
     finally:
         log.close()
         session.close()

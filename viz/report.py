@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 import pyarrow as pa
 
+from viz.ticks import missing_ticks, ranges_text, tick_ranges
 from world.metrics import FormationTracker
 
 
@@ -87,6 +88,9 @@ def report(path: str) -> dict:
     ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: no ticks recorded")
+    missing = missing_ticks(tick_ranges(ticks.tolist()), int(ticks[-1]))
+    if missing:  # the formation is judged across the gap as if it held
+        notes.append(f"lacks ticks {ranges_text(missing)}")
     _, _, contacts = _scalar_series(chunks, "/metrics/contacts")
     _, _, alive = _scalar_series(chunks, "/metrics/alive")
     lt, lxy = _leader_track(chunks)
@@ -105,7 +109,9 @@ def report(path: str) -> dict:
         "scenario": info["scenario"],
         "seed": info["seed"],
         "robots": info["robots"],
-        "ticks": int(ticks[-1]) + 1,
+        "ticks": len(np.unique(ticks)),  # those it holds
+        "last_tick": int(ticks[-1]),
+        "missing_ticks": missing,
         "sim_time_s": round(float(times[-1]), 6),
         "success": formed_at is not None,
         "formed_at_s": formed_at,

@@ -28,7 +28,8 @@ def run_inproc(
     says so: then the summary so far has interrupted true); returns (summary, monitor).
 
     faults are applied as the world process would see them: a killed or stopped robot is
-    dead from that tick (its body stays, per the scenario), a respawned one starts afresh.
+    dead from that tick (its body stays, per the scenario), a respawned one starts afresh, and a continued
+    (stopped) one goes on with the memory it had.
     """
     cfg = WorldConfig.from_scenario(scenario)
     p = scenario.params

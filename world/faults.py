@@ -14,7 +14,7 @@ AT_FORMATION = math.inf  # "@formed": fires at the first formation instead of a 
 
 @dataclass(frozen=True)
 class Fault:
-    kind: str  # kill, stop, respawn, kill_random
+    kind: str  # kill, stop, cont, respawn, kill_random
     time_s: float  # simulated time, or AT_FORMATION
     robot: int = -1  # -1: chosen at random (kill_random)
     count: int = 1
@@ -42,15 +42,26 @@ def _split(spec: str, opt: str) -> tuple[int, float]:
         raise ScenarioError(f"{opt} {spec!r}: expected N@SECONDS or N@formed, e.g. 3@120") from None
 
 
-def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=()) -> list[Fault]:
-    """--kill ID@T, --kill-random K@T, --kill-leader T, --stop ID@T, --respawn ID@T (T may be 'formed')."""
+def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=(), cont=()) -> list[Fault]:
+    """--kill ID@T, --kill-random K@T, --kill-leader T, --stop ID@T, --cont ID@T, --respawn ID@T (T may be
+    'formed'). A --cont must follow a --stop of its robot with no other fault of it between: only a hung
+    robot can go on."""
     faults = [Fault("kill", t, n) for n, t in (_split(s, "--kill") for s in kill)]
     faults += [Fault("stop", t, n) for n, t in (_split(s, "--stop") for s in stop)]
+    faults += [Fault("cont", t, n) for n, t in (_split(s, "--cont") for s in cont)]
     faults += [Fault("respawn", t, n) for n, t in (_split(s, "--respawn") for s in respawn)]
     faults += [Fault("kill_random", t, -1, k) for k, t in (_split(s, "--kill-random") for s in kill_random)]
     if kill_leader is not None:
         faults.append(Fault("kill", _split(f"0@{kill_leader}", "--kill-leader")[1], 0))
-    return sorted(faults, key=lambda f: f.time_s)
+    faults.sort(key=lambda f: f.time_s)
+    for f in faults:
+        if f.kind == "cont":
+            before = [g for g in faults if g.robot == f.robot and g.time_s < f.time_s]
+            if not before or before[-1].kind != "stop":
+                when = "formed" if f.time_s == AT_FORMATION else f"{f.time_s:g}"
+                raise ScenarioError(f"--cont {f.robot}@{when}: robot {f.robot} is not stopped then (a --cont goes "
+                                    f"on from an earlier --stop {f.robot}@T, with no other fault of it between)")
+    return faults
 
 
 def due_faults(pending: list[Fault], time_s: float, formed: bool, alive, pick) -> list[tuple[str, list[int]]]:
@@ -69,10 +80,10 @@ def due_faults(pending: list[Fault], time_s: float, formed: bool, alive, pick) -
 
 def apply_fault(kind: str, robot: int, state: WorldState, table: BroadcastTable, monitor) -> bool:
     """The fault as the world's state sees it, from this tick: a killed or stopped robot is dead (its body
-    stays, per the scenario), a respawned one alive. True if the robot died."""
-    if kind == "respawn":
+    stays, per the scenario), a respawned or continued one alive. True if the robot died."""
+    if kind in ("respawn", "cont"):
         state.alive[robot] = True
-        monitor.event(state.time_s, "rejoined", f"robot {robot} rejoined")
+        monitor.event(state.time_s, "rejoined", f"robot {robot} rejoined ({kind})")
     elif state.alive[robot]:
         state.alive[robot] = False
         table.forget(robot)

@@ -20,6 +20,7 @@ from agent.codec import pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
+from agent.world_link import end_notice
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
@@ -124,6 +125,7 @@ class World:
         self.faults: list = []  # lockstep: the schedule the clock holds for (the launcher carries it out)
         self.fault_timeout_s = 30.0
         self.requests = 0
+        self.last_tick = -1  # the last tick served, for the end notice
 
     # -- Zenoh callbacks: append and wake, nothing else
     def _on_msg(self, kind):
@@ -162,6 +164,10 @@ class World:
 
     def close(self) -> None:
         try:
+            # before the token goes: a client that sees the token go without this lost its link instead (it
+            # waits for the world to come back, and rejoins)
+            self.session.put(self.k["end"], end_notice(self.last_tick),
+                             congestion_control=zenoh.CongestionControl.BLOCK)
             self.token.undeclare()
             for d in self._decls:
                 d.undeclare()
@@ -274,6 +280,7 @@ class World:
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
             self.state_pub.put(pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events])))
+            self.last_tick = state.tick
             if progress is not None and state.tick % 10 == 0:
                 progress(monitor, state)
             if self.status_path is not None:
@@ -296,12 +303,13 @@ class World:
     def _hold_for(self, kind: str, robots: list[int], state, monitor: RunMonitor) -> None:
         """Lockstep: ask for a fault (status file) and hold the clock until the robots' liveliness shows it
         done, so that it takes effect at this very tick, as in-process: a killed or stopped robot's token
-        gone, a respawned one's back (after going, if it was still up)."""
+        gone, a respawned or continued one's back (a respawned one after going, if it was still up)."""
         self.requests += 1
         if self.status_path is not None:
             _write_status(self.status_path, state, monitor, {"seq": self.requests, "kind": kind, "robots": robots})
         was_up, went = set(robots) & self.tokens, set()
-        todo = set(robots) if kind == "respawn" else set(was_up)  # a robot already gone is done
+        returning = kind in ("respawn", "cont")
+        todo = set(robots) if returning else set(was_up)  # a robot already gone is done
         deadline, others = time.monotonic() + self.fault_timeout_s, []
         while todo and not self.stop.is_set():
             self._take_tokens()
@@ -314,7 +322,7 @@ class World:
                 if not up:
                     went.add(rid)
                 back = up and (rid not in was_up or rid in went)  # a respawned robot's new token
-                if back if kind == "respawn" else not up:
+                if back if returning else not up:
                     todo.discard(rid)
             if todo and time.monotonic() > deadline:
                 print(f"world: {kind} of robot(s) {sorted(todo)} at t={state.time_s:g} s not seen within "

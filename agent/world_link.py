@@ -1,0 +1,47 @@
+"""What a client of the world (a robot, the logger) knows of it: there, ended, or out of reach.
+
+The world says that it ends (a notice on world/end) before its token goes. A token gone without that
+notice is a link that dropped: this process was hung past the router's lease, or the network between
+went down, or the world died. Zenoh's client reconnects by itself (its token and subscriptions with it:
+10 ms after a process SIGSTOPped past the lease was let go, measured here), and the world's token comes
+back; a client waits a while for that before it gives the world up. Pure: the Zenoh callbacks feed it.
+"""
+
+from __future__ import annotations
+
+import json
+
+
+def end_notice(last_tick: int) -> bytes:
+    """The world's world/end payload: the last tick it served (-1 if it ended before tick 0)."""
+    return json.dumps({"last_tick": int(last_tick)}).encode()
+
+
+def last_tick_of(payload: bytes) -> int | None:
+    """The last tick a world/end payload names; None for anything else (it still says the world ended)."""
+    try:
+        return int(json.loads(payload)["last_tick"])
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+class WorldLink:
+    def __init__(self) -> None:
+        self.ended = False
+        self.last_tick: int | None = None
+        self.lost_since: float | None = None  # when the world's token went without its end notice
+        self.drops = 0  # how often that happened
+
+    def token(self, up: bool, now: float) -> None:
+        if up:
+            self.lost_since = None
+        elif not self.ended and self.lost_since is None:
+            self.lost_since = now
+            self.drops += 1
+
+    def end(self, payload: bytes) -> None:
+        self.ended, self.last_tick, self.lost_since = True, last_tick_of(payload), None
+
+    def lost_for(self, now: float) -> float:
+        """Seconds out of reach of a world that has not ended; 0 while in reach."""
+        return 0.0 if self.lost_since is None else now - self.lost_since
