@@ -30,3 +30,11 @@ def wait_until(pred, timeout_s: float, step_s: float = 0.1) -> bool:
             return True
         time.sleep(step_s)
     return bool(pred())
+
+
+def pid_alive(pid: int) -> bool:
+    """The process is there and not a zombie (exited, not yet reaped by its parent)."""
+    try:
+        return ") Z " not in Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False

@@ -10,9 +10,10 @@ import time
 import pytest
 
 from deploy.launcher import free_port, sim_status
-from tests.procs import pids_with, wait_until
+from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT
 from viz.report import read_recording, report
+from viz.ticks import ranges_text
 
 
 def _entities(chunks):
@@ -117,22 +118,39 @@ def test_a_logger_behind_when_the_world_ends_still_records_every_tick(vform, env
     assert r["formed_at_s"] == summary["formed_at_s"] and r["sim_time_s"] == summary["sim_time_s"]
 
 
-def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
+def test_a_logger_hung_past_the_lease_at_the_end_fills_in_every_tick(vform, env, tmp_path):
     """A logger hung past the router's lease (2 s) when the world ends: on waking, its session gives up on the
-    link and what was queued for it (CI lost ticks 35-127 this way on a loaded machine). The run is fine; its
-    summary and stderr must say exactly which ticks the recording lacks."""
+    link and what was queued for it (CI lost ticks 35-127 this way on a loaded machine). The world keeps its
+    router up a while for it, and the logger, its link back, fills in what it missed from world/history."""
     summary, err, r = _run_with_the_logger_stopped(vform, env, tmp_path, "hung", 2.0, 2.5)
+    assert summary["recorded_ticks"] == r["ticks"] == summary["ticks"] + 1, err
+    assert summary["recording_missing"] == [] == r["missing_ticks"] and summary["processes_left"] == 0
+    assert r["formed_at_s"] == summary["formed_at_s"] and "lacks ticks" not in err
+
+
+def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
+    """A logger hung past the lease until after the world (which waits 5 s for it) is gone: what it had not had
+    is lost. The run is fine; its summary and stderr must say exactly which ticks the recording lacks."""
+    def stop_past_the_world(logger, run_dir):
+        os.kill(logger, signal.SIGSTOP)
+        world = json.loads((run_dir / "pids.json").read_text())["pids"]["world"]
+        assert wait_until(lambda: not pid_alive(world), 120), "the world did not end"
+        os.kill(logger, signal.SIGCONT)
+
+    summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "lost", 2.0, stop_past_the_world)
+    r = report(str(tmp_path / "lost" / "run.rrd"))
     assert summary["recorded_ticks"] == r["ticks"] and summary["processes_left"] == 0
+    assert summary["recording_missing"] and summary["recording_missing"][-1][1] == summary["ticks"]
     lost = sum(b - a + 1 for a, b in summary["recording_missing"])
     assert r["ticks"] + lost == summary["ticks"] + 1
-    assert ("lacks ticks" in err) == (lost > 0)
+    assert f"lacks ticks {ranges_text(summary['recording_missing'])}" in err
 
 
 def test_a_logger_hung_past_the_lease_mid_run_records_the_rest_of_it(vform, env, tmp_path):
     """Realtime, 12 s: the logger SIGSTOPped at 2 s for 3.5 s, past the router's 2 s lease, so its link drops and
     Zenoh brings it back. It took the world's token going with its link for the world's end, and stopped at the
     next half second without a state: here the world stalls for a second after. It must record the run to its
-    last tick, its account saying what it lacks."""
+    last tick, and fill in its hang's ticks from the world's history."""
     def hang(logger, run_dir):
         os.kill(logger, signal.SIGSTOP)
         time.sleep(3.5)
@@ -145,10 +163,10 @@ def test_a_logger_hung_past_the_lease_mid_run_records_the_rest_of_it(vform, env,
 
     summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "mid", 2.0, hang,
                                             "--mode", "realtime", "--duration", "12", "--keep-going")
-    ranges = json.loads((tmp_path / "mid" / "recorded.json").read_text())["ranges"]
-    assert summary["sim_time_s"] >= 9.9 and ranges[-1][1] == summary["ticks"], (ranges, err)
-    assert ranges[0][0] == 0 and summary["recorded_ticks"] == report(str(tmp_path / "mid" / "run.rrd"))["ticks"]
-    assert ("lacks ticks" in err) == bool(summary["recording_missing"])
+    r = report(str(tmp_path / "mid" / "run.rrd"))
+    assert summary["sim_time_s"] >= 11.9 and r["last_tick"] == summary["ticks"], err
+    assert summary["recorded_ticks"] == r["ticks"] == summary["ticks"] + 1  # the hang's ticks filled in
+    assert summary["recording_missing"] == [] == r["missing_ticks"] and "lacks ticks" not in err
 
 
 def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, env, tmp_path):

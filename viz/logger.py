@@ -17,7 +17,7 @@ import zenoh
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys
 from agent.world_link import WorldLink
 from viz.rerun_log import RunLog
-from viz.ticks import tick_ranges
+from viz.ticks import missing_ticks, tick_ranges
 
 FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
 WORLD_GONE_GRACE_S = 0.5  # the world's last states may still be on their way once it has said it ended
@@ -35,9 +35,37 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
         print(f"logger: no world reachable at {', '.join(connect)}: {exc}", file=sys.stderr)
         return 3
     log = RunLog("vformation", run_id, save)
-    recorded: list[int] = []
+    recorded: set[int] = set()
     queue: deque = deque()
     link = WorldLink()
+    bad = 0
+
+    def record(payload: bytes, late: bool = False) -> int | None:
+        """Log one world/state message; its tick, or None if it was bad or already recorded."""
+        nonlocal bad
+        try:
+            msg = msgpack.unpackb(payload, raw=False)
+            tick = int(msg["tick"])
+            if tick in recorded:
+                return None
+            log.tick(msg, late)
+        except (ValueError, KeyError, TypeError) as exc:
+            bad += 1
+            if bad == 1:
+                print(f"logger: skipped a bad world/state message: {exc}", file=sys.stderr)
+            return None
+        recorded.add(tick)
+        return tick
+
+    def fill(gaps: list[list[int]]) -> None:
+        """Ask the world for the states of the ticks in gaps (it keeps the last few hundred): those a dropped
+        link lost, or that went by while this logger was hung."""
+        for a, b in gaps:
+            for reply in session.get(f"{k['history']}?from={a};to={b}", timeout=5.0,
+                                     consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is not None:
+                    record(reply.ok.payload.to_bytes(), late=True)
+
     try:
         sub = session.declare_subscriber(k["state"], lambda s: queue.append(s.payload.to_bytes()))
         end_sub = session.declare_subscriber(k["end"], lambda s: link.end(s.payload.to_bytes()))
@@ -58,7 +86,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
         # a logger stopped early in the run left a recording with ticks but no scenario, which report refuses)
         token = session.liveliness().declare_token(k["logger_alive"])
         last_flush = time.monotonic()
-        bad = 0
+        newest = -1
         quiet_since = None  # since the world said it ended, with nothing new
         while True:
             if not queue:
@@ -66,7 +94,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                 if stop.is_set():
                     break  # after what had arrived: a run's last ticks are not lost to Ctrl-C or the launcher
                 if link.ended:
-                    if recorded and recorded[-1] == link.last_tick:
+                    if newest == link.last_tick:
                         break
                     quiet_since = quiet_since or now
                     if now - quiet_since > WORLD_GONE_GRACE_S:
@@ -78,18 +106,23 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                 time.sleep(0.005)
                 continue
             quiet_since = None
+            gaps = []
             while queue:
-                try:
-                    msg = msgpack.unpackb(queue.popleft(), raw=False)
-                    log.tick(msg)
-                    recorded.append(int(msg["tick"]))
-                except (ValueError, KeyError, TypeError) as exc:
-                    bad += 1
-                    if bad == 1:
-                        print(f"logger: skipped a bad world/state message: {exc}", file=sys.stderr)
+                tick = record(queue.popleft())
+                if tick is not None and tick > newest:
+                    if tick > newest + 1:
+                        gaps.append([newest + 1, tick - 1])
+                    newest = tick
+            fill(gaps)
             if time.monotonic() - last_flush > FLUSH_EVERY_S:
                 log.rec.flush()
                 last_flush = time.monotonic()
+        if link.ended and link.last_tick is not None:
+            fill(missing_ticks(tick_ranges(recorded), link.last_tick))
+            # the world waits for this (a while) before it closes its router: a logger hung at the run's end
+            # still has it to fill in from
+            session.put(k["logger_done"], json.dumps({"ticks": len(recorded)}).encode(),
+                        congestion_control=zenoh.CongestionControl.BLOCK)
         token.undeclare()
         sub.undeclare()
         wsub.undeclare()

@@ -71,7 +71,9 @@ class RunLog:
         # the whole scenario reply, so that a report can recompute the summary from the file alone
         rec.log("world/scenario", rr.TextDocument(json.dumps(info), media_type="text/plain"), static=True)
 
-    def tick(self, msg: dict) -> None:
+    def tick(self, msg: dict, late: bool = False) -> None:
+        """One world/state message. A late one (a tick filled in after later ones) leaves the trail alone: the
+        trail is drawn from the ticks in the order they came."""
         rec = self.rec
         k, t = int(msg["tick"]), float(msg["time_s"])
         rec.set_time("tick", sequence=k)
@@ -106,7 +108,7 @@ class RunLog:
             rec.log(f"metrics/fsm/{name}", rr.Scalars(float(np.sum((states == code) & alive))))
         for ev in msg.get("events", []):
             rec.log("events", rr.TextLog(f"[{ev[1]}] {ev[2]}", level=rr.TextLogLevel.INFO))
-        if k % TRAIL_EVERY_TICKS == 0:
+        if k % TRAIL_EVERY_TICKS == 0 and not late:
             self.trail.append(pose[:, :2].copy())
             self.trail = self.trail[-TRAIL_POINTS:]
             tr = np.stack(self.trail, axis=1)  # (N, T, 2)

@@ -33,6 +33,8 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_ROBOTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 
 MODES = ("lockstep", "realtime")
 OVERLOAD_WINDOW_TICKS = 100  # realtime: the late fraction is judged over this many ticks (10 s at dt = 0.1 s)
 OVERLOAD_LATE_FRACTION = 0.5
+HISTORY_TICKS = 600  # the world/state messages kept for a logger to fill in from (60 s at dt = 0.1 s)
+LOGGER_WAIT_S = 5.0  # how long a finished world keeps its router up for a logger not yet done
 
 
 class LateWindow:
@@ -126,6 +128,9 @@ class World:
         self.fault_timeout_s = 30.0
         self.requests = 0
         self.last_tick = -1  # the last tick served, for the end notice
+        self.history: deque = deque(maxlen=HISTORY_TICKS)  # (tick, world/state payload), for a logger to fill in
+        self.logger_seen = False
+        self.logger_done = threading.Event()
 
     # -- Zenoh callbacks: append and wake, nothing else
     def _on_msg(self, kind):
@@ -140,12 +145,33 @@ class World:
         key = str(sample.key_expr)
         if key == self.k["logger_alive"]:
             self.logger_up = sample.kind == zenoh.SampleKind.PUT
+            self.logger_seen |= self.logger_up
             self.wake.set()
             return
         token = token_of(key, self.k["root"])
         if token is not None:
             self.lively.append((sample.kind == zenoh.SampleKind.PUT, *token))
             self.wake.set()
+
+    def _on_history(self, query) -> None:
+        """world/history?from=A;to=B: the states of ticks A..B still kept, one reply each, oldest first."""
+        try:
+            first, last = int(query.parameters.get("from")), int(query.parameters.get("to"))
+        except (TypeError, ValueError):
+            return  # no reply: the asker's get ends empty
+        for tick, payload in list(self.history):  # a copy: the world thread appends meanwhile
+            if first <= tick <= last:
+                query.reply(query.key_expr, payload)
+
+    def see_the_logger_off(self, timeout_s: float = LOGGER_WAIT_S) -> None:
+        """Keep the router up after the run until a logger seen in it says it has every tick it could get, for up
+        to timeout_s, saying the end every half second: a logger hung past the lease at the run's end gets its
+        link back (Zenoh reconnects it), hears the end and fills in what it missed from world/history."""
+        deadline = time.monotonic() + timeout_s
+        while self.logger_seen and not self.logger_done.is_set() and time.monotonic() < deadline:
+            self.session.put(self.k["end"], end_notice(self.last_tick),
+                             congestion_control=zenoh.CongestionControl.BLOCK)
+            self.logger_done.wait(0.5)
 
     def open(self) -> None:
         z = self.session
@@ -155,6 +181,8 @@ class World:
             z.declare_subscriber(self.k["bcast_all"], self._on_msg("bcast")),
             z.liveliness().declare_subscriber(self.k["alive_all"], self._on_alive, history=True),
             z.declare_queryable(self.k["scenario"], lambda q: q.reply(q.key_expr, reply)),
+            z.declare_queryable(self.k["history"], self._on_history),
+            z.declare_subscriber(self.k["logger_done"], lambda s: self.logger_done.set()),
         ]
         self.token = z.liveliness().declare_token(self.k["world_alive"])
         self.state_pub = z.declare_publisher(self.k["state"], congestion_control=zenoh.CongestionControl.BLOCK)
@@ -279,7 +307,9 @@ class World:
                 on_tick(state, table, v, w, monitor)
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
-            self.state_pub.put(pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events])))
+            payload = pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events]))
+            self.state_pub.put(payload)
+            self.history.append((state.tick, payload))
             self.last_tick = state.tick
             if progress is not None and state.tick % 10 == 0:
                 progress(monitor, state)
@@ -477,15 +507,18 @@ def _main(argv: list[str] | None) -> int:
                                                                              f"{m.last.followers}"),
                             on_tick=tracer(args.trace, s.params.dt_s, bar.note) if args.trace else None)
         summary["robots_up_s"] = round(robots_up_s, 3)
+        bar.close()
+        if args.summary_out:
+            Path(args.summary_out).write_text(json.dumps(summary, indent=1))
+        if args.trail_out:
+            m = world.monitor
+            np.savez_compressed(args.trail_out, trail=np.array(m.trail), roles=m.final_roles,
+                                targets=m.final_targets, alive=world.final_alive)
+        if not summary["interrupted"]:
+            world.see_the_logger_off()
     finally:
         bar.close()
         world.close()
-    if args.summary_out:
-        Path(args.summary_out).write_text(json.dumps(summary, indent=1))
-    if args.trail_out:
-        m = world.monitor
-        np.savez_compressed(args.trail_out, trail=np.array(m.trail), roles=m.final_roles, targets=m.final_targets,
-                            alive=world.final_alive)
     if args.json:
         print(json.dumps(summary))
     return EXIT_INTERRUPTED if summary["interrupted"] else EXIT_OK

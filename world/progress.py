@@ -58,3 +58,4 @@ class Progress:
         if self.enabled:
             sys.stderr.write("\n")
             sys.stderr.flush()
+            self.enabled = False  # closed once: the world closes it before it waits for its logger, and on any exit
