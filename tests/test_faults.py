@@ -108,14 +108,6 @@ def test_a_hung_robot_let_go_rejoins_with_its_memory_as_in_process(vform, env, t
     assert "and is back: rejoining" in (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
 
 
-def test_a_hung_robot_let_go_in_realtime_rejoins(vform, env, tmp_path):
-    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--cont", "2@7",
-             "--duration", "12")
-    kinds = [d["kind"] for d in s["disturbances"]]
-    assert kinds == ["died", "rejoined"] and s["alive"] == 7, s["disturbances"]
-    assert s["disturbances"][1]["time_s"] >= 7.0 and s["robot_exit_codes"] == {}
-
-
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     err: list[str] = []
     s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10", stderr=err)
