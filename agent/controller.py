@@ -82,6 +82,7 @@ class Memory:
     place: int = -1  # hops to the leader along the targets, from my target's broadcast ("rank": my rank); -1 unknown
     place_ticks: int = 0  # how long it has been the same
     rank_ticks: int = 0  # far_goal "rank": how long a lower count has held (those nearer the apex out of sight)
+    last_tick: int = -1  # the tick of the last frame decided on: a jump says this robot was out of action
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -676,13 +677,27 @@ def _lead(obs: Observation, mem: Memory, inbox: BroadcastBatch, p: ControllerPar
     return Command(obs.tick, v, omega), bc, mem
 
 
+def succession_after_s(p: ControllerParams) -> float:
+    """The soonest an heir takes over from a silent leader: once it has not heard it for succession_s and
+    the leader heading relayed through the swarm has aged out too."""
+    return max(p.succession_s, p.leader_heading_max_age_ticks * p.dt_s)
+
+
 def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """Algorithm 1: one control step of one robot."""
+    out_s = (obs.tick - mem.last_tick) * p.dt_s if mem.last_tick >= 0 else 0.0
     inbox, heard = remember_broadcasts(obs, mem, p.broadcast_memory_ticks)
-    mem = _evolve(mem, {"heard": heard})
+    mem = _evolve(mem, {"heard": heard, "last_tick": obs.tick})
     nb = join_seen_and_heard(obs, inbox)
     if mem.is_leader:
-        if mem.side_role != NO_ROLE and len(nb.lead) and int(nb.id[nb.lead].min()) < mem.robot_id:
+        if out_s > succession_after_s(p):
+            # out of action (hung, or cut off) for longer than an heir waits: the swarm may well have a new leader,
+            # gone on ahead, which cannot see this one in its blind zone behind it. Leading on, the two split the
+            # swarm for good (FIVE, leader hung from 30 s to 60 s: two leaders and none in slot at 200 s); as a
+            # follower it catches up along its route heading. With no successor, an heir takes over soon after.
+            mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False, "leader_silent_ticks": 0,
+                                "last_leader_heading_rad": mem.route_heading_rad, "route_heading_rad": NAN})
+        elif mem.side_role != NO_ROLE and len(nb.lead) and int(nb.id[nb.lead].min()) < mem.robot_id:
             # two heirs claimed: the one that sees a leader with a lower id steps down
             mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False,
                                 "leader_silent_ticks": 0, "route_heading_rad": NAN})

@@ -1,8 +1,9 @@
 """The robot process: a thin Zenoh shell around the pure controller.
 
 It subscribes only to its own sensor frame, publishes its broadcast and command, holds
-a liveliness token, stops its wheels if frames stop for the watchdog period, and exits
-with a clear message when the world is gone. It imports neither world, viz nor rerun.
+a liveliness token, stops its wheels if frames stop for the watchdog period, goes on when
+a dropped link comes back, and exits with a clear message when the world ends or is gone.
+It imports neither world, viz nor rerun.
 """
 
 from __future__ import annotations
@@ -249,8 +250,9 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     ap.add_argument("--watchdog", type=positive_seconds, default=1.0,
                     help="stop the wheels after this many seconds without a sensor frame (default 1)")
     ap.add_argument("--world-timeout", type=positive_seconds, default=5.0,
-                    help="exit after this many seconds without a sensor frame once running, if no router is "
-                    "connected either (default 5; a world that is there but silent is waited for)")
+                    help="how long a world out of reach is waited for: its token gone without its end notice (a "
+                    "dropped link: Zenoh reconnects), or no frame and no router (default 5; a world that is there "
+                    "but silent is waited for)")
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
     return ap

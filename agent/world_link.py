@@ -18,7 +18,7 @@ def end_notice(last_tick: int) -> bytes:
 
 
 def last_tick_of(payload: bytes) -> int | None:
-    """The last tick a world/end payload names; None for anything else (it still says the world ended)."""
+    """The last tick a world/end payload names; None for anything else."""
     try:
         return int(json.loads(payload)["last_tick"])
     except (ValueError, KeyError, TypeError):
@@ -30,17 +30,18 @@ class WorldLink:
         self.ended = False
         self.last_tick: int | None = None
         self.lost_since: float | None = None  # when the world's token went without its end notice
-        self.drops = 0  # how often that happened
 
     def token(self, up: bool, now: float) -> None:
         if up:
             self.lost_since = None
         elif not self.ended and self.lost_since is None:
             self.lost_since = now
-            self.drops += 1
 
     def end(self, payload: bytes) -> None:
-        self.ended, self.last_tick, self.lost_since = True, last_tick_of(payload), None
+        """A world/end message; garbage on the key is no notice (one stray message would end every robot)."""
+        last_tick = last_tick_of(payload)
+        if last_tick is not None:
+            self.ended, self.last_tick, self.lost_since = True, last_tick, None
 
     def lost_for(self, now: float) -> float:
         """Seconds out of reach of a world that has not ended; 0 while in reach."""

@@ -561,3 +561,18 @@ def test_a_lower_rank_waits_while_the_apex_is_in_my_blind_zone():
     assert _held_rank(3, False, mem, P) == (9, 1)
     assert _held_rank(3, False, _evolve(mem, {"rank_ticks": 98}), P) == (9, 99)
     assert _held_rank(3, False, _evolve(mem, {"rank_ticks": 99}), P) == (3, 0)
+
+
+def test_a_leader_out_of_action_longer_than_an_heir_waits_steps_down():
+    """A leader that decides again after a gap in its frames (its process hung, or cut off) past the soonest an
+    heir takes over (max(succession_s, the relay's age limit) = 5 s) follows instead, along its route heading;
+    after a shorter gap it leads on."""
+    from agent.controller import succession_after_s
+
+    assert succession_after_s(P) == 5.0
+    _, bc, mem = decide(frame(NORTH, [], [], tick=100), initial_memory(0, True, 0), P)
+    assert bc.role == LEADER and mem.last_tick == 100
+    _, bc, short = decide(frame(NORTH, [], [], tick=150), mem, P)  # 5 s later: nobody has taken over yet
+    assert bc.role == LEADER and short.is_leader
+    _, bc, long = decide(frame(NORTH, [], [], tick=151), mem, P)  # 5.1 s
+    assert bc.role == NO_ROLE and not long.is_leader and long.last_leader_heading_rad == mem.route_heading_rad

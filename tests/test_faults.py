@@ -162,6 +162,11 @@ def test_inprocess_faults_match_the_process_runs_behaviour():
     r, _ = run_inproc(s, 0, duration_s=200, faults=tuple(parse_faults(kill=["3@40"], respawn=["3@60"])))
     rejoined = [d for d in r["disturbances"] if d["kind"] == "rejoined"]
     assert r["alive"] == 5 and r["in_slot"] == 4 and rejoined[0]["time_to_reform_s"] is not None
+    # the leader hung for 30 s, robot 1 leading from 34.9 s: let go, it follows (leading on, it split the swarm:
+    # two leaders, none in slot)
+    r, _ = run_inproc(s, 0, duration_s=200, faults=tuple(parse_faults(stop=["0@30"], cont=["0@60"])))
+    rejoined = [d for d in r["disturbances"] if d["kind"] == "rejoined"]
+    assert r["leaders"] == 1 and r["leader"] == 1 and r["in_slot"] == 4 and rejoined[0]["time_to_reform_s"]
 
 
 def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):

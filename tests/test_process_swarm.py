@@ -206,7 +206,8 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     sent = 0
     root = f"vform/{run_id}"
     keys = [f"{root}/agent/{i}/{k}" for i in (*range(7), 999) for k in ("cmd", "bcast", "sense")]
-    keys += [f"{root}/agent/x/cmd", f"{root}/world/state", f"{root}/agent/3"]
+    keys += [f"{root}/agent/x/cmd", f"{root}/world/state", f"{root}/agent/3", f"{root}/world/end",
+             f"{root}/world/history", f"{root}/logger/done"]
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
             # garbage while the run goes on (on a busy machine the robots took over 1 s to come up)
@@ -489,19 +490,20 @@ def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
     link = WorldLink()
     link.token(True, 10.0)
     link.token(False, 11.0)  # the link dropped
-    assert link.lost_for(13.5) == 2.5 and not link.ended and link.drops == 1
+    assert link.lost_for(13.5) == 2.5 and not link.ended
     link.token(False, 12.0)  # told again: still lost since 11
-    assert link.lost_for(13.5) == 2.5 and link.drops == 1
+    assert link.lost_for(13.5) == 2.5
     link.token(True, 14.0)  # Zenoh reconnected
     assert link.lost_for(20.0) == 0.0
     link.token(False, 21.0)  # the world's own end: its token can come a moment before its notice
     link.end(end_notice(417))
     assert link.ended and link.last_tick == 417 and link.lost_for(30.0) == 0.0
     link.token(False, 31.0)
-    assert link.lost_for(40.0) == 0.0 and link.drops == 2
+    assert link.lost_for(40.0) == 0.0
     garbled = WorldLink()
-    garbled.end(b"\xff")
-    assert garbled.ended and garbled.last_tick is None
+    for junk in (b"\xff", b"{}", b'{"last_tick": "x"}', b"[1]"):
+        garbled.end(junk)
+    assert not garbled.ended and garbled.last_tick is None
 
 
 def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):

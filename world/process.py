@@ -169,9 +169,11 @@ class World:
         link back (Zenoh reconnects it), hears the end and fills in what it missed from world/history."""
         deadline = time.monotonic() + timeout_s
         while self.logger_seen and not self.logger_done.is_set() and time.monotonic() < deadline:
-            self.session.put(self.k["end"], end_notice(self.last_tick),
-                             congestion_control=zenoh.CongestionControl.BLOCK)
+            self._say_end()
             self.logger_done.wait(0.5)
+
+    def _say_end(self) -> None:
+        self.session.put(self.k["end"], end_notice(self.last_tick), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def open(self) -> None:
         z = self.session
@@ -194,8 +196,7 @@ class World:
         try:
             # before the token goes: a client that sees the token go without this lost its link instead (it
             # waits for the world to come back, and rejoins)
-            self.session.put(self.k["end"], end_notice(self.last_tick),
-                             congestion_control=zenoh.CongestionControl.BLOCK)
+            self._say_end()
             self.token.undeclare()
             for d in self._decls:
                 d.undeclare()
