@@ -68,6 +68,9 @@ def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = 
     c = _base("client", lease_ms)
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("connect/timeout_ms", str(timeout_ms))
+    # a dropped link is retried every second, not with Zenoh's backoff to 4 s: a robot gives a lost world up
+    # --world-timeout (5 s) after its lease ran out, and with the backoff a 6 s network cut lost 3 robots of 7
+    c.insert_json5("connect/retry", "{period_init_ms: 500, period_max_ms: 1000, period_increase_factor: 2}")
     return c
 
 
