@@ -163,6 +163,14 @@ class World:
             if first <= tick <= last:
                 query.reply(query.key_expr, payload)
 
+    def _on_logger_done(self, sample) -> None:
+        """logger/done, {"ticks": N} from the logger; garbage on the key does not end the wait for it."""
+        try:
+            int(json.loads(sample.payload.to_bytes())["ticks"])
+        except (ValueError, KeyError, TypeError):
+            return
+        self.logger_done.set()
+
     def see_the_logger_off(self, timeout_s: float = LOGGER_WAIT_S) -> None:
         """Keep the router up after the run until a logger seen in it says it has every tick it could get, for up
         to timeout_s, saying the end every half second: a logger hung past the lease at the run's end gets its
@@ -184,7 +192,7 @@ class World:
             z.liveliness().declare_subscriber(self.k["alive_all"], self._on_alive, history=True),
             z.declare_queryable(self.k["scenario"], lambda q: q.reply(q.key_expr, reply)),
             z.declare_queryable(self.k["history"], self._on_history),
-            z.declare_subscriber(self.k["logger_done"], lambda s: self.logger_done.set()),
+            z.declare_subscriber(self.k["logger_done"], self._on_logger_done),
         ]
         self.token = z.liveliness().declare_token(self.k["world_alive"])
         self.state_pub = z.declare_publisher(self.k["state"], congestion_control=zenoh.CongestionControl.BLOCK)
