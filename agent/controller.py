@@ -219,9 +219,11 @@ def fsm_input(rangers_m: np.ndarray, seen_count: int, safe_distance_m: float) ->
     return I3_OTHERS
 
 
-def relay_leader_heading(mem: Memory, nb: Neighbours, max_age_ticks: int) -> tuple[float, int]:
-    """DESIGN 3.4: take the freshest heard leader heading, one tick older; forget it past max age."""
-    heading, age = mem.leader_heading_rad, (mem.leader_age_ticks + 1 if mem.leader_age_ticks >= 0 else -1)
+def relay_leader_heading(mem: Memory, nb: Neighbours, max_age_ticks: int, ticks_since: int = 1) -> tuple[float, int]:
+    """DESIGN 3.4: take the freshest heard leader heading, one tick older; forget it past max age. What this robot
+    knew ages by the ticks since its last decision: after a hang it is no fresher than it is (aged by one, it
+    would be passed on as the swarm's freshest)."""
+    heading, age = mem.leader_heading_rad, (mem.leader_age_ticks + ticks_since if mem.leader_age_ticks >= 0 else -1)
     known = _nz(nb.informed & np.isfinite(nb.leader_heading_rad))
     if len(known):
         k = known[nb.leader_age_ticks[known].argmin()]
@@ -685,7 +687,8 @@ def succession_after_s(p: ControllerParams) -> float:
 
 def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """Algorithm 1: one control step of one robot."""
-    out_s = (obs.tick - mem.last_tick) * p.dt_s if mem.last_tick >= 0 else 0.0
+    ticks_since = obs.tick - mem.last_tick if mem.last_tick >= 0 else 1
+    out_s = ticks_since * p.dt_s if mem.last_tick >= 0 else 0.0
     inbox, heard = remember_broadcasts(obs, mem, p.broadcast_memory_ticks)
     mem = _evolve(mem, {"heard": heard, "last_tick": obs.tick})
     nb = join_seen_and_heard(obs, inbox)
@@ -703,7 +706,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
                                 "leader_silent_ticks": 0, "route_heading_rad": NAN})
         else:
             return _lead(obs, mem, inbox, p)
-    lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks)
+    lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks, ticks_since)
     informed = lage >= 0
     stale_ticks = 0 if informed else mem.stale_ticks + 1
 

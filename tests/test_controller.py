@@ -576,3 +576,16 @@ def test_a_leader_out_of_action_longer_than_an_heir_waits_steps_down():
     assert bc.role == LEADER and short.is_leader
     _, bc, long = decide(frame(NORTH, [], [], tick=151), mem, P)  # 5.1 s
     assert bc.role == NO_ROLE and not long.is_leader and long.last_leader_heading_rad == mem.route_heading_rad
+
+
+def test_a_robot_back_from_a_gap_in_its_frames_ages_what_it_knew_by_the_ticks_missed():
+    """Relay age 3 at tick 100; the next frame is tick 130 (hung 3 s): what it knew is 33 ticks old, not 4 (it
+    would be relayed as the freshest heading in sight); past the 50-tick limit it is forgotten."""
+    mem = _evolve(initial_memory(5, False, 0), {"role": LEFT, "leader_heading_rad": NORTH, "leader_age_ticks": 3,
+                                                "last_leader_heading_rad": NORTH, "last_tick": 100})
+    _, bc, _ = decide(frame(NORTH, [], [], tick=101), mem, P)
+    assert bc.leader_age_ticks == 4
+    _, bc, _ = decide(frame(NORTH, [], [], tick=130), mem, P)
+    assert bc.leader_age_ticks == 33 and bc.leader_heading_rad == NORTH
+    _, bc, _ = decide(frame(NORTH, [], [], tick=160), mem, P)
+    assert bc.leader_age_ticks == -1 and math.isnan(bc.leader_heading_rad)
