@@ -12,17 +12,22 @@ from __future__ import annotations
 import json
 
 
-def end_notice(last_tick: int) -> bytes:
-    """The world's world/end payload: the last tick it served (-1 if it ended before tick 0)."""
-    return json.dumps({"last_tick": int(last_tick)}).encode()
+def notice(key: str, value: int) -> bytes:
+    """A one-number JSON notice: world/end {"last_tick": N}, logger/done {"ticks": N}."""
+    return json.dumps({key: int(value)}).encode()
 
 
-def last_tick_of(payload: bytes) -> int | None:
-    """The last tick a world/end payload names; None for anything else."""
+def notice_value(payload: bytes, key: str) -> int | None:
+    """The number a notice gives under key; None for anything else (garbage on the key is no notice)."""
     try:
-        return int(json.loads(payload)["last_tick"])
+        return int(json.loads(payload)[key])
     except (ValueError, KeyError, TypeError):
         return None
+
+
+def end_notice(last_tick: int) -> bytes:
+    """The world's world/end payload: the last tick it served (-1 if it ended before tick 0)."""
+    return notice("last_tick", last_tick)
 
 
 class WorldLink:
@@ -39,7 +44,7 @@ class WorldLink:
 
     def end(self, payload: bytes) -> None:
         """A world/end message; garbage on the key is no notice (one stray message would end every robot)."""
-        last_tick = last_tick_of(payload)
+        last_tick = notice_value(payload, "last_tick")
         if last_tick is not None:
             self.ended, self.last_tick, self.lost_since = True, last_tick, None
 

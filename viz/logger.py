@@ -15,7 +15,7 @@ import msgpack
 import zenoh
 
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys
-from agent.world_link import WorldLink
+from agent.world_link import WorldLink, notice
 from viz.rerun_log import RunLog
 from viz.ticks import missing_ticks, tick_ranges
 
@@ -121,7 +121,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
             fill(missing_ticks(tick_ranges(recorded), link.last_tick))
             # the world waits for this (a while) before it closes its router: a logger hung at the run's end
             # still has it to fill in from
-            session.put(k["logger_done"], json.dumps({"ticks": len(recorded)}).encode(),
+            session.put(k["logger_done"], notice("ticks", len(recorded)),
                         congestion_control=zenoh.CongestionControl.BLOCK)
         token.undeclare()
         sub.undeclare()

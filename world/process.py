@@ -20,7 +20,7 @@ from agent.codec import pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
-from agent.world_link import end_notice
+from agent.world_link import end_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
@@ -165,11 +165,8 @@ class World:
 
     def _on_logger_done(self, sample) -> None:
         """logger/done, {"ticks": N} from the logger; garbage on the key does not end the wait for it."""
-        try:
-            int(json.loads(sample.payload.to_bytes())["ticks"])
-        except (ValueError, KeyError, TypeError):
-            return
-        self.logger_done.set()
+        if notice_value(sample.payload.to_bytes(), "ticks") is not None:
+            self.logger_done.set()
 
     def see_the_logger_off(self, timeout_s: float = LOGGER_WAIT_S) -> None:
         """Keep the router up after the run until a logger seen in it says it has every tick it could get, for up
