@@ -66,13 +66,14 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
 
 
 def _run_doing_to_the_logger(vform, env, tmp_path, run_id: str, at_s: float, act, *args: str):
-    """A run of 5 s (lockstep, unless args say otherwise); at sim time at_s, act(logger_pid, run_dir) is done to
-    its logger. Returns the run's summary and its stderr."""
+    """A run of 5 s, realtime (so that the run is still going when the act is done: in lockstep a fast machine ran
+    straight past at_s, and a logger stopped at the end had everything already), unless args say otherwise; at
+    sim time at_s, act(logger_pid, run_dir) is done to its logger. Returns the run's summary and its stderr."""
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
     run_dir = tmp_path / run_id
     cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id,
-           "--runs-dir", str(tmp_path), "--duration", "5", "--json", *args]
+           "--runs-dir", str(tmp_path), "--mode", "realtime", "--duration", "5", "--json", *args]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     logger = None
     try:
@@ -162,7 +163,7 @@ def test_a_logger_hung_past_the_lease_mid_run_records_the_rest_of_it(vform, env,
         os.kill(world, signal.SIGCONT)
 
     summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "mid", 2.0, hang,
-                                            "--mode", "realtime", "--duration", "12", "--keep-going")
+                                            "--duration", "12", "--keep-going")
     r = report(str(tmp_path / "mid" / "run.rrd"))
     assert summary["sim_time_s"] >= 11.9 and r["last_tick"] == summary["ticks"], err
     assert summary["recorded_ticks"] == r["ticks"] == summary["ticks"] + 1  # the hang's ticks filled in
@@ -171,7 +172,8 @@ def test_a_logger_hung_past_the_lease_mid_run_records_the_rest_of_it(vform, env,
 
 def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, env, tmp_path):
     summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "died", 2.0,
-                                            lambda logger, run_dir: os.kill(logger, signal.SIGKILL))
+                                            lambda logger, run_dir: os.kill(logger, signal.SIGKILL),
+                                            "--mode", "lockstep")  # killed at any time, it gives no account
     assert summary["ticks"] == 50 and summary["processes_left"] == 0
     assert summary["recorded_ticks"] is None and "the logger gave no account of its recording" in err
 
