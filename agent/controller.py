@@ -83,6 +83,9 @@ class Memory:
     place_ticks: int = 0  # how long it has been the same
     rank_ticks: int = 0  # far_goal "rank": how long a lower count has held (those nearer the apex out of sight)
     last_tick: int = -1  # the tick of the last frame decided on: a jump says this robot was out of action
+    # ticks since the decision before this one: 1, unless the robot hung or (realtime) fell behind and skipped
+    # frames. Its last command ran that long (the world holds it), so odometry and rate limits integrate over it
+    step_ticks: int = 1
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -327,11 +330,11 @@ def _turn_toward(heading_rad: float, goal_rad: float, max_step_rad: float) -> fl
     return float(wrap_angle(heading_rad + math.copysign(max_step_rad, step)))
 
 
-def _turn_frame(frame_rad: float, ref: float, p: ControllerParams) -> float:
-    """The slot frame turned toward the leader heading ref by at most slot_frame_rate_radps."""
+def _turn_frame(frame_rad: float, ref: float, p: ControllerParams, step_ticks: int) -> float:
+    """The slot frame turned toward the leader heading ref by at most slot_frame_rate_radps (over step_ticks)."""
     if not (math.isfinite(frame_rad) and math.isfinite(ref)):
         return ref
-    return _turn_toward(frame_rad, ref, p.slot_frame_rate_radps * p.dt_s)
+    return _turn_toward(frame_rad, ref, p.slot_frame_rate_radps * p.dt_s * step_ticks)
 
 
 def _slot_position(nb: Neighbours, k: int, own_heading_rad: float, desired_phi_rad: float,
@@ -603,8 +606,9 @@ def _leader_estimate(obs: Observation, mem: Memory, nb: Neighbours, ref: float,
         k = int(fresh[nb.leader_age_ticks[fresh].argmin()])
     elif math.isfinite(mem.leader_dx_m) and math.isfinite(ref):
         # the leader is assumed to go on straight only for a while: it may have turned since
-        step = p.leader_speed_mps * p.dt_s if mem.stale_ticks * p.dt_s < p.catchup_predict_s else 0.0
-        own = mem.last_v_mps * p.dt_s
+        elapsed_s = mem.step_ticks * p.dt_s
+        step = p.leader_speed_mps * elapsed_s if mem.stale_ticks * p.dt_s < p.catchup_predict_s else 0.0
+        own = mem.last_v_mps * elapsed_s
         return (mem.leader_dx_m + step * math.cos(ref) - own * math.cos(obs.heading_rad),
                 mem.leader_dy_m + step * math.sin(ref) - own * math.sin(obs.heading_rad))
     elif known.any():
@@ -639,12 +643,13 @@ def _yielded_to(obs: Observation, inbox: BroadcastBatch, p: ControllerParams) ->
 def _lead(obs: Observation, mem: Memory, inbox: BroadcastBatch, p: ControllerParams
           ) -> tuple[Command, Broadcast, Memory]:
     """DESIGN 3.9: drive the route (legs by own odometry), avoid like everyone else."""
-    odometry = mem.odometry_m + mem.last_v_mps * p.dt_s
+    elapsed_s = mem.step_ticks * p.dt_s  # its last command ran that long
+    odometry = mem.odometry_m + mem.last_v_mps * elapsed_s
     route_h = mem.route_heading_rad if math.isfinite(mem.route_heading_rad) else p.route_heading_rad
     leg = mem.leg_index
     if leg < len(p.route) and odometry >= p.route[leg].after_m:
         goal = p.route[leg].heading_rad
-        route_h = _turn_toward(route_h, goal, p.route[leg].turn_rate_radps * p.dt_s)
+        route_h = _turn_toward(route_h, goal, p.route[leg].turn_rate_radps * elapsed_s)
         if route_h == goal:
             leg += 1
     err = float(wrap_angle(route_h - obs.heading_rad))
@@ -685,12 +690,32 @@ def succession_after_s(p: ControllerParams) -> float:
     return max(p.succession_s, p.leader_heading_max_age_ticks * p.dt_s)
 
 
+def count_missed_ticks(mem: Memory, missed: int) -> Memory:
+    """The clocks in mem run on by the ticks this robot did not decide on (it hung, or fell behind in realtime
+    and skipped frames): as if it had decided on each and seen nothing new. Times since something was seen or
+    heard grow, holds and legs run down. Counted by decisions, a robot woken from a hang took a relayed
+    heading, a silent leader and a search leg from before it as fresh."""
+    if missed <= 0:
+        return mem
+    return _evolve(mem, {
+        "stale_ticks": mem.stale_ticks + missed,
+        "leader_silent_ticks": mem.leader_silent_ticks + missed,
+        "lost_ticks": mem.lost_ticks + missed,
+        "place_ticks": mem.place_ticks + missed,
+        "rank_ticks": mem.rank_ticks + missed if mem.rank_ticks else 0,  # 0: no lower count being held out
+        "rendezvous_ticks": mem.rendezvous_ticks + missed if mem.rendezvous_ticks else 0,
+        "avoid_side_ticks": max(0, mem.avoid_side_ticks - missed),
+        "search_ticks_left": mem.search_ticks_left - missed if mem.search_ticks_left > 0 else mem.search_ticks_left,
+    })
+
+
 def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command, Broadcast, Memory]:
     """Algorithm 1: one control step of one robot."""
-    ticks_since = obs.tick - mem.last_tick if mem.last_tick >= 0 else 1
+    ticks_since = max(1, obs.tick - mem.last_tick) if mem.last_tick >= 0 else 1
     out_s = ticks_since * p.dt_s if mem.last_tick >= 0 else 0.0
     inbox, heard = remember_broadcasts(obs, mem, p.broadcast_memory_ticks)
-    mem = _evolve(mem, {"heard": heard, "last_tick": obs.tick})
+    mem = _evolve(count_missed_ticks(mem, ticks_since - 1), {"heard": heard, "last_tick": obs.tick,
+                                                             "step_ticks": ticks_since})
     nb = join_seen_and_heard(obs, inbox)
     if mem.is_leader:
         if out_s > succession_after_s(p):
@@ -720,7 +745,7 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         role = side_of_track(ldx, ldy, lh)
     if p.role_rule == "even" and mem.role == NO_ROLE:
         role = even_part(role, nb)
-    frame = _turn_frame(mem.slot_frame_rad, ref, p)
+    frame = _turn_frame(mem.slot_frame_rad, ref, p, ticks_since)
     target = None
     desired_phi = math.pi  # never informed: fall in directly behind
     if math.isfinite(ref):

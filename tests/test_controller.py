@@ -11,12 +11,13 @@ from agent.controller import (
     _evolve,
     _held_rank,
     arm_rank,
+    count_missed_ticks,
     decide,
     initial_memory,
     join_seen_and_heard,
     remember_broadcasts,
 )
-from agent.params import ControllerParams, check_params, variant_overrides
+from agent.params import ControllerParams, RouteLeg, check_params, variant_overrides
 from agent.wire import (
     LEADER,
     LEFT,
@@ -589,3 +590,35 @@ def test_a_robot_back_from_a_gap_in_its_frames_ages_what_it_knew_by_the_ticks_mi
     assert bc.leader_age_ticks == 33 and bc.leader_heading_rad == NORTH
     _, bc, _ = decide(frame(NORTH, [], [], tick=160), mem, P)
     assert bc.leader_age_ticks == -1 and math.isnan(bc.leader_heading_rad)
+
+
+def test_a_leader_that_skipped_frames_counts_the_ticks_its_last_command_ran():
+    """Realtime, a robot behind skips to the newest frame; the world held its last command meanwhile. A leader at
+    0.5 m/s deciding at ticks 100 and 104 went 0.2 m (it counted 0.05: one tick), and its route heading, past the
+    leg's mark, turns 0.1 rad/s x 0.4 s = 0.04 rad."""
+    p = replace(P, route=(RouteLeg(after_m=10.0, heading_rad=math.pi, turn_rate_radps=0.1),))
+    mem = _evolve(initial_memory(0, True, 0), {"last_tick": 100, "last_v_mps": 0.5, "odometry_m": 20.0,
+                                               "route_heading_rad": NORTH})
+    _, _, one = decide(frame(NORTH, [], [], tick=101), mem, p)
+    _, _, four = decide(frame(NORTH, [], [], tick=104), mem, p)
+    assert one.odometry_m == pytest.approx(20.05) and four.odometry_m == pytest.approx(20.2)
+    assert (one.route_heading_rad, four.route_heading_rad) == pytest.approx((NORTH + 0.01, NORTH + 0.04))
+    assert four.step_ticks == 4 and one.step_ticks == 1
+
+
+def test_a_robot_back_from_a_gap_runs_its_clocks_on_by_the_ticks_missed():
+    """count_missed_ticks by hand, then through decide: a follower that last heard a leader 10 ticks before a 45-tick
+    hang has not heard it for 55 ticks (counted by decisions: 11), and the relayed heading it had, 5 s old,
+    is as stale as if it had decided on every tick."""
+    mem = _evolve(initial_memory(5, False, 0), {"stale_ticks": 3, "leader_silent_ticks": 10, "lost_ticks": 0,
+                                                "place_ticks": 7, "rank_ticks": 0, "rendezvous_ticks": 2,
+                                                "avoid_side_ticks": 5, "search_ticks_left": 4})
+    aged = count_missed_ticks(mem, 44)
+    assert (aged.stale_ticks, aged.leader_silent_ticks, aged.lost_ticks, aged.place_ticks) == (47, 54, 44, 51)
+    assert (aged.rank_ticks, aged.rendezvous_ticks, aged.avoid_side_ticks, aged.search_ticks_left) == (0, 46, 0, -40)
+    assert count_missed_ticks(mem, 0) is mem
+    mem = _evolve(mem, {"role": LEFT, "last_tick": 100, "last_leader_heading_rad": NORTH})
+    _, _, next_tick = decide(frame(NORTH, [], [], tick=101), mem, P)
+    _, _, woken = decide(frame(NORTH, [], [], tick=145), mem, P)
+    assert (next_tick.leader_silent_ticks, next_tick.stale_ticks) == (11, 4)
+    assert (woken.leader_silent_ticks, woken.stale_ticks, woken.lost_ticks) == (55, 48, 45)
