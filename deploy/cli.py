@@ -26,6 +26,8 @@ def _scenario(args) -> object:
     return s
 
 
+HANG_HELP = ("the leader hung (SIGSTOP) at T (seconds or 'formed') and let go (SIGCONT) S seconds later, "
+             "e.g. formed:30")
 CHANNEL_HELP = ("channel fault KEY=VALUE (repeatable): broadcast_loss (fraction), broadcast_delay_ticks, "
                 "range_noise_frac, bearing_noise_deg, heading_noise_deg, ranger_noise_m")
 
@@ -114,7 +116,8 @@ def cmd_run(args) -> int:
     from world.scenario import ScenarioError
 
     s = _scenario(args)
-    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn, args.cont)
+    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn, args.cont,
+                          args.hang_leader)
     for f in faults:
         if f.robot >= s.robots:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
@@ -170,7 +173,6 @@ def cmd_stats(args) -> int:
     from pathlib import Path
 
     from deploy.stats import PAPER_RUNS, Condition, markdown, run_all, table
-    from world.faults import parse_faults
     from world.scenario import ScenarioError, load_scenario
 
     if args.paper:
@@ -184,8 +186,8 @@ def cmd_stats(args) -> int:
         sc = load_scenario(s)
         if r is not None:
             sc.with_radius(r)
-    cond = Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel))
-    parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader)  # fail early on a bad spec
+    cond = Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel), args.hang_leader)
+    cond.faults()  # fail early on a bad spec
     if cond.channel:
         load_scenario(specs[0][0]).with_channel(list(cond.channel))
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in args.variant
@@ -327,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cont", action="append", default=[], metavar="ID@T",
                    help="SIGCONT robot ID, stopped earlier: it rejoins with the memory it had (past the 2 s lease, "
                         "its link dropped and Zenoh brings it back)")
+    p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
     p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
                    help="start robot ID again at sim time T (killing it first if it runs); it rejoins as a "
                         "follower. Lockstep holds the clock at each fault until it is done")
@@ -348,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
     p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")
+    p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
     p.add_argument("--table-only", action="store_true",

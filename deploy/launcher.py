@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from viz.ticks import missing_ticks
-from world.faults import Fault, faults_to_json
+from world.faults import Fault, faults_to_json, take_due
 from world.scenario import ScenarioError
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
@@ -270,8 +270,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                         for i in request["robots"]:
                             _fire(Fault(request["kind"], now, int(i)), swarm, robots, rng, robot_args, fired)
                     continue
-                while pending and pending[0].due(now, formed):
-                    _fire(pending.pop(0), swarm, robots, rng, robot_args, fired)
+                while (f := take_due(pending, now, formed)) is not None:
+                    _fire(f, swarm, robots, rng, robot_args, fired)
         rc = world.returncode
         if interrupted or rc == 130:
             code = EXIT_INTERRUPTED

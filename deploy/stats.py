@@ -41,13 +41,24 @@ class Condition:
     kill_random: tuple[str, ...] = ()
     kill_leader: str | None = None
     channel: tuple[str, ...] = ()
+    hang_leader: str | None = None  # T:S
 
     @property
     def label(self) -> str:
         parts = [f"kill-random {k}" for k in self.kill_random]
         parts += [f"kill-leader @{self.kill_leader}"] if self.kill_leader is not None else []
+        if self.hang_leader is not None:
+            when, _, hold = self.hang_leader.partition(":")
+            parts.append(f"hang-leader @{when} for {hold} s")
         parts += list(self.channel)
         return ", ".join(parts) or "none"
+
+    def faults(self) -> tuple:
+        """The fault schedule of each run (raises ScenarioError on a bad spec)."""
+        from world.faults import parse_faults
+
+        return tuple(parse_faults(kill_random=self.kill_random, kill_leader=self.kill_leader,
+                                  hang_leader=self.hang_leader))
 
 
 def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> str:
@@ -56,7 +67,6 @@ def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: 
 
 def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> dict:
     from world.engine import run_inproc
-    from world.faults import parse_faults
     from world.scenario import load_scenario
 
     s = load_scenario(scenario)
@@ -65,13 +75,13 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
     if cond.channel:
         s = s.with_channel(list(cond.channel))
     s = s.with_variant(variant)
-    faults = tuple(parse_faults(kill_random=cond.kill_random, kill_leader=cond.kill_leader))
-    summary, _ = run_inproc(s, seed, faults=faults)
+    summary, _ = run_inproc(s, seed, faults=cond.faults())
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
             "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot",
             "out_of_slot", "start_apart")
     out = {k: summary[k] for k in keep}
-    reform = [d["time_to_reform_s"] for d in summary.get("disturbances", []) if d["kind"] == "died"]
+    # re-formed after each robot lost, and after each one back (a hung one let go)
+    reform = [d["time_to_reform_s"] for d in summary.get("disturbances", []) if d["kind"] in ("died", "rejoined")]
     out.update(variant=variant, condition=cond.label, key=job_key(scenario, radius, variant, seed, cond),
                reformed=bool(reform) and all(t is not None for t in reform),
                time_to_reform_s=max(reform) if reform and all(t is not None for t in reform) else None)
@@ -232,7 +242,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond), []).append(r)
     rows = []
     for (scen, radius, variant, robots, cond), rs in groups.items():
-        faulted = bool(cond.kill_random or cond.kill_leader)
+        faulted = bool(cond.kill_random or cond.kill_leader or cond.hang_leader)
         # with kills, success means: re-formed after every kill (the formed window after it held)
         ok = [r for r in rs if (r.get("reformed") if faulted else r["success"])]
         reform = [r["time_to_reform_s"] for r in rs if r.get("reformed")]
@@ -282,7 +292,7 @@ def _why_failed(row: dict) -> str:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| scenario | robots | R (m) | variant | faults | runs | success (95 % CI) | mean / median formed (s) "
-            "| re-form after a kill (s) | contacts / run | \\|left − right\\| / run | split starts (of them ok) "
+            "| re-form after the faults (s) | contacts / run | \\|left − right\\| / run | split starts (of them ok) "
             "| failed runs: out of slot at the end | paper: success, mean (runs) |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]

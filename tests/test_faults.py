@@ -8,7 +8,7 @@ import pytest
 
 from deploy.launcher import free_port
 from tests.procs import pids_with, wait_until
-from world.faults import parse_faults
+from world.faults import AT_FORMATION, Fault, due_faults, faults_from_json, faults_to_json, parse_faults
 from world.scenario import ScenarioError
 
 FIVE = textwrap.dedent("""
@@ -109,13 +109,32 @@ def test_a_hung_robot_let_go_rejoins_with_its_memory_as_in_process(vform, env, t
 
 
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
+    """Realtime: the leader hung at 3 s (--hang-leader 3:4) is dead to the world within the 2 s lease, and alive
+    again once let go 4 s after: the launcher schedules the SIGCONT when the SIGSTOP goes."""
     err: list[str] = []
-    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--stop", "2@3", "--duration", "10", stderr=err)
+    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--hang-leader", "3:4", "--duration", "10",
+             stderr=err)
     assert "missed their tick" not in err[0]  # one hung robot of seven is no overloaded machine
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
-    assert len(died) == 1 and "robot 2" in died[0]["text"]
+    assert len(died) == 1 and "robot 0" in died[0]["text"]
     assert 3.0 <= died[0]["time_s"] <= 6.5  # realtime: sim time is wall time; lease 2 s
-    assert s["alive"] == 6 and s["sim_time_s"] >= 9.9
+    (stop, cont) = s["faults"]
+    assert (stop["kind"], cont["kind"]) == ("stop", "cont") and 4.0 <= cont["time_s"] - stop["time_s"] <= 4.5
+    assert [d["kind"] for d in s["disturbances"] if d["kind"] != "leader"] == ["died", "rejoined"]
+    assert s["alive"] == 7 and s["sim_time_s"] >= 9.9
+
+
+def test_a_leader_hung_past_an_heirs_wait_in_lockstep_is_the_in_process_run(vform, env, tmp_path):
+    """--hang-leader 3:6 over real signals: the world schedules the SIGCONT 6 s after the SIGSTOP's tick and holds
+    its clock for both; the leader, out of action past the 5 s an heir waits, steps down on its return."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    s = _run(vform, env, tmp_path, "obstacles", "--hang-leader", "3:6", "--duration", "12")
+    ref, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=12, faults=tuple(parse_faults(hang_leader="3:6")))
+    assert [(f["kind"], f["time_s"]) for f in s["faults"]] == [("stop", 3.0), ("cont", 9.0)]
+    assert s["final_poses"] == ref["final_poses"] and s["disturbances"] == ref["disturbances"]
+    assert s["alive"] == 7 and s["missed_ticks"] == 0
 
 
 def test_fault_specs_are_checked(vform, env, tmp_path):
@@ -125,6 +144,12 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
                                                                       "cont": ["1@4"]}):
         with pytest.raises(ScenarioError, match="--cont 1@4: robot 1 is not stopped then"):
             parse_faults(**bad)
+    assert parse_faults(hang_leader="formed:30") == [Fault("stop", AT_FORMATION, 0, hold_s=30.0)]
+    for bad in ("30", "30:0", "30:-2", "x:5", "30:nan"):
+        with pytest.raises(ScenarioError, match=f"--hang-leader '{bad}': expected T:SECONDS"):
+            parse_faults(hang_leader=bad)
+    with pytest.raises(ScenarioError, match="the leader .robot 0. can have no other fault"):
+        parse_faults(kill_leader=40, hang_leader="30:5")
     out = subprocess.run([*vform, "run", "obstacles", "--kill", "3at5"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "--kill '3at5'" in out.stderr
@@ -167,6 +192,19 @@ def test_inprocess_faults_match_the_process_runs_behaviour():
     r, _ = run_inproc(s, 0, duration_s=200, faults=tuple(parse_faults(stop=["0@30"], cont=["0@60"])))
     rejoined = [d for d in r["disturbances"] if d["kind"] == "rejoined"]
     assert r["leaders"] == 1 and r["leader"] == 1 and r["in_slot"] == 4 and rejoined[0]["time_to_reform_s"]
+    hung, _ = run_inproc(s, 0, duration_s=200, faults=tuple(parse_faults(hang_leader="30:30")))  # the same hang
+    assert hung["final_poses"] == r["final_poses"] and hung["disturbances"] == r["disturbances"]
+
+
+def test_a_hang_is_let_go_its_hold_after_it_fired():
+    """--hang-leader T:S is a stop whose cont is scheduled S after the stop fires: at T, or at the formation. A fault
+    'at formed' fires at the formation even with a timed fault still to come (it waited for all of them: it sorts
+    after every time)."""
+    pending = parse_faults(kill=["3@50"], hang_leader="formed:30")
+    assert due_faults(pending, 41.2, False, [True] * 5, None) == []
+    assert due_faults(pending, 41.3, True, [True] * 5, None) == [("stop", [0])]
+    assert pending == [Fault("kill", 50.0, 3), Fault("cont", 71.3, 0)]
+    assert faults_from_json(faults_to_json(parse_faults(hang_leader="10:2.5")))[0].hold_s == 2.5
 
 
 def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):

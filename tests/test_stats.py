@@ -199,3 +199,22 @@ def test_the_table_sums_why_the_failed_runs_failed():
     del done[job_key(*jobs[0])]["out_of_slot"]
     (r,) = table(jobs, done)
     assert r["failed_out_of_slot"] is None and "| ? |" in markdown([r])
+
+
+def test_a_hang_condition_counts_the_re_formation_after_the_return(tmp_path):
+    """--hang-leader: a run succeeds once the V re-formed after the leader went and again after it came back; the
+    time to re-form is the longer of the two (FIVE: hung at 30 s, back at 60 s)."""
+    from deploy.stats import Condition, job_key, run_job
+    from tests.test_faults import FIVE
+    from world.engine import run_inproc
+    from world.scenario import parse_scenario
+
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    hang = Condition(hang_leader="30:30")
+    assert hang.label == "hang-leader @30 for 30 s" and job_key("five", None, "default", 0, hang).count("hang-leader")
+    r = run_job(str(scen), None, "default", 0, hang)
+    ref, _ = run_inproc(parse_scenario(FIVE, "five.toml"), 0, faults=hang.faults())
+    times = {d["kind"]: d["time_to_reform_s"] for d in ref["disturbances"] if d["kind"] in ("died", "rejoined")}
+    assert set(times) == {"died", "rejoined"} and None not in times.values()
+    assert r["condition"] == hang.label and r["reformed"] and r["time_to_reform_s"] == max(times.values())

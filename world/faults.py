@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -18,6 +19,14 @@ class Fault:
     time_s: float  # simulated time, or AT_FORMATION
     robot: int = -1  # -1: chosen at random (kill_random)
     count: int = 1
+    hold_s: float = 0.0  # a stop with hold_s > 0 is let go (cont) that long after it fires: a hang
+
+    def follow_up(self, fired_at_s: float) -> Fault | None:
+        """The cont that ends a hang, hold_s after the stop fired (at fired_at_s: a stop 'at formed' has no time
+        of its own); None for any other fault."""
+        if self.kind == "stop" and self.hold_s > 0:
+            return Fault("cont", fired_at_s + self.hold_s, self.robot)
+        return None
 
     def due(self, time_s: float, formed: bool) -> bool:
         return formed if self.time_s == AT_FORMATION else time_s >= self.time_s
@@ -42,10 +51,24 @@ def _split(spec: str, opt: str) -> tuple[int, float]:
         raise ScenarioError(f"{opt} {spec!r}: expected N@SECONDS or N@formed, e.g. 3@120") from None
 
 
-def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=(), cont=()) -> list[Fault]:
+def _hang(spec: str) -> Fault:
+    when, sep, hold = str(spec).partition(":")
+    try:
+        t = AT_FORMATION if when == "formed" else float(when)
+        hold_s = float(hold)
+        if not sep or not t >= 0 or not hold_s > 0 or not math.isfinite(hold_s):
+            raise ValueError
+    except ValueError:
+        raise ScenarioError(f"--hang-leader {spec!r}: expected T:SECONDS (T in seconds or 'formed'), e.g. "
+                            "formed:30: the leader hung at T and let go SECONDS later") from None
+    return Fault("stop", t, 0, hold_s=hold_s)
+
+
+def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=(), cont=(),
+                 hang_leader=None) -> list[Fault]:
     """--kill ID@T, --kill-random K@T, --kill-leader T, --stop ID@T, --cont ID@T, --respawn ID@T (T may be
-    'formed'). A --cont must follow a --stop of its robot with no other fault of it between: only a hung
-    robot can go on."""
+    'formed'), --hang-leader T:S (the leader stopped at T and continued S seconds after). A --cont must follow
+    a --stop of its robot with no other fault of it between: only a hung robot can go on."""
     faults = [Fault("kill", t, n) for n, t in (_split(s, "--kill") for s in kill)]
     faults += [Fault("stop", t, n) for n, t in (_split(s, "--stop") for s in stop)]
     faults += [Fault("cont", t, n) for n, t in (_split(s, "--cont") for s in cont)]
@@ -53,6 +76,10 @@ def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=(),
     faults += [Fault("kill_random", t, -1, k) for k, t in (_split(s, "--kill-random") for s in kill_random)]
     if kill_leader is not None:
         faults.append(Fault("kill", _split(f"0@{kill_leader}", "--kill-leader")[1], 0))
+    if hang_leader is not None:
+        if any(f.robot == 0 for f in faults):
+            raise ScenarioError(f"--hang-leader {hang_leader}: the leader (robot 0) can have no other fault with it")
+        faults.append(_hang(hang_leader))
     faults.sort(key=lambda f: f.time_s)
     for f in faults:
         if f.kind == "cont":
@@ -69,13 +96,25 @@ def due_faults(pending: list[Fault], time_s: float, formed: bool, alive, pick) -
     victims drawn from the live followers with pick (one draw per fault, so the engine and the world
     hit the same robots for a seed)."""
     out = []
-    while pending and pending[0].due(time_s, formed):
-        f = pending.pop(0)
+    while (f := take_due(pending, time_s, formed)) is not None:
         if f.kind == "kill_random":
             out.append(("kill", f.victims([i for i in range(1, len(alive)) if alive[i]], pick)))
         else:
             out.append((f.kind, [f.robot]))
     return out
+
+
+def take_due(pending: list[Fault], time_s: float, formed: bool) -> Fault | None:
+    """Take the first fault due now off pending (sorted by time), scheduling what follows it (a hang's cont).
+    Not only the head: a fault 'at formed' sorts after every timed one and is due before those still to come."""
+    for k, f in enumerate(pending):
+        if f.due(time_s, formed):
+            del pending[k]
+            follow = f.follow_up(time_s)
+            if follow is not None:
+                bisect.insort_right(pending, follow, key=lambda g: g.time_s)  # after those due at its time
+            return f
+    return None
 
 
 def apply_fault(kind: str, robot: int, state: WorldState, table: BroadcastTable, monitor) -> bool:
@@ -99,7 +138,7 @@ def faults_to_json(faults) -> str:
 def faults_from_json(text: str) -> list[Fault]:
     """The launcher's schedule as handed to the world (--faults); raises ScenarioError naming what is wrong."""
     try:
-        return sorted((Fault(str(d["kind"]), float(d["time_s"]), int(d["robot"]), int(d["count"]))
-                       for d in json.loads(text)), key=lambda f: f.time_s)
+        return sorted((Fault(str(d["kind"]), float(d["time_s"]), int(d["robot"]), int(d["count"]),
+                             float(d.get("hold_s", 0.0))) for d in json.loads(text)), key=lambda f: f.time_s)
     except (ValueError, KeyError, TypeError) as exc:
         raise ScenarioError(f"--faults: not a fault schedule ({exc})") from None
