@@ -58,11 +58,18 @@ def test_a_follower_started_beyond_any_chain_of_r_links_is_counted_apart():
     assert run_inproc(parse_scenario(chain, "s.toml"), 0, duration_s=1.0)[0]["start_apart"] == 0
 
 
+def _obstacles_summary(seed: int) -> dict:
+    return run_inproc(load_scenario("obstacles"), seed)[0]
+
+
 def test_obstacles_forms_for_most_seeds_without_contacts():
     """Measured rate on seeds 0-5 (see README for the 20-seed figure): at least 4 of 6 form,
-    and every run that forms has zero contacts."""
-    s = load_scenario("obstacles")
-    results = [run_inproc(s, seed)[0] for seed in range(6)]
+    and every run that forms has zero contacts. On both cores: the suite's slowest test, run one at a time."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        results = list(pool.map(_obstacles_summary, range(6)))
     ok = [r for r in results if r["success"]]
     assert len(ok) >= 4, [(r["seed"], r["in_slot"]) for r in results]
     assert all(r["contacts"] == 0 for r in ok)
