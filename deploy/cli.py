@@ -324,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill", action="append", default=[], metavar="ID@T", help="SIGKILL robot ID at sim time T")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="SIGKILL K random followers at sim time T (seeded by --seed)")
-    p.add_argument("--kill-leader", type=float, metavar="T", help="SIGKILL the leader at sim time T")
+    p.add_argument("--kill-leader", metavar="T", help="SIGKILL the leader at sim time T (or 'formed')")
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
     p.add_argument("--cont", action="append", default=[], metavar="ID@T",
                    help="SIGCONT robot ID, stopped earlier: it rejoins with the memory it had (past the 2 s lease, "

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from viz.ticks import missing_ticks
@@ -271,7 +272,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                             _fire(Fault(request["kind"], now, int(i)), swarm, robots, rng, robot_args, fired)
                     continue
                 while (f := take_due(pending, now, formed)) is not None:
-                    _fire(f, swarm, robots, rng, robot_args, fired)
+                    # at the sim time it is carried out (a fault at formed has none of its own: it said inf)
+                    _fire(replace(f, time_s=now), swarm, robots, rng, robot_args, fired)
         rc = world.returncode
         if interrupted or rc == 130:
             code = EXIT_INTERRUPTED

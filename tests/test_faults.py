@@ -144,6 +144,12 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
                                                                       "cont": ["1@4"]}):
         with pytest.raises(ScenarioError, match="--cont 1@4: robot 1 is not stopped then"):
             parse_faults(**bad)
+    for bad in ("3@nan", "3@inf", "3@-1", "-3@4", "3"):  # nan never fired; inf fired at the formation
+        with pytest.raises(ScenarioError, match=f"--kill '{bad}': expected N@SECONDS or N@formed"):
+            parse_faults(kill=[bad])
+    assert parse_faults(kill_leader="formed") == [Fault("kill", AT_FORMATION, 0)]
+    with pytest.raises(ScenarioError, match="--kill-leader 'soon': expected SECONDS or 'formed'"):
+        parse_faults(kill_leader="soon")
     assert parse_faults(hang_leader="formed:30") == [Fault("stop", AT_FORMATION, 0, hold_s=30.0)]
     for bad in ("30", "30:0", "30:-2", "x:5", "30:nan"):
         with pytest.raises(ScenarioError, match=f"--hang-leader '{bad}': expected T:SECONDS"):
@@ -237,3 +243,18 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
     missing = subprocess.run([*vform, "kill", "3", "--runs-dir", str(tmp_path / "none")], capture_output=True,
                              text=True, env=env, timeout=30)
     assert missing.returncode == 2 and "no run is going" in missing.stderr
+
+
+def test_a_realtime_fault_at_formed_fires_at_the_formation_and_says_when(vform, env, tmp_path):
+    """Realtime, three robots that form at 2.7 s, a formation counted once it held 1 s: --kill 2@formed is carried
+    out when the world's status says formed, and the summary gives the sim time it was (it gave inf, the spec's
+    own time)."""
+    from tests.test_scenarios import STRAIGHT
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT.replace("[scenario]\n", "[scenario]\nformed_hold_s = 1.0\n"))
+    s = _run(vform, env, tmp_path, str(scen), "--mode", "realtime", "--kill", "2@formed", "--duration", "7")
+    (kill,) = s["faults"]
+    assert kill["kind"] == "kill" and s["first_formed_at_s"] + 1.0 <= kill["time_s"] < s["first_formed_at_s"] + 2.0
+    died = [d for d in s["disturbances"] if d["kind"] == "died"]
+    assert len(died) == 1 and "robot 2" in died[0]["text"] and s["alive"] == 2

@@ -37,16 +37,26 @@ class Fault:
         return sorted(rng.sample(live, min(self.count, len(live))))
 
 
+def _when(text: str) -> float:
+    """The T of a fault: seconds (finite, not negative: 'nan' never fired, 'inf' fired at the formation) or
+    'formed'; ValueError for anything else."""
+    if text == "formed":
+        return AT_FORMATION
+    t = float(text)
+    if not (math.isfinite(t) and t >= 0):
+        raise ValueError(text)
+    return t
+
+
 def _split(spec: str, opt: str) -> tuple[int, float]:
     a, sep, b = spec.partition("@")
     try:
         if not sep:
             raise ValueError
         n = int(a)
-        t = AT_FORMATION if b == "formed" else float(b)
-        if n < 0 or t < 0:
+        if n < 0:
             raise ValueError
-        return n, t
+        return n, _when(b)
     except ValueError:
         raise ScenarioError(f"{opt} {spec!r}: expected N@SECONDS or N@formed, e.g. 3@120") from None
 
@@ -54,9 +64,8 @@ def _split(spec: str, opt: str) -> tuple[int, float]:
 def _hang(spec: str) -> Fault:
     when, sep, hold = str(spec).partition(":")
     try:
-        t = AT_FORMATION if when == "formed" else float(when)
-        hold_s = float(hold)
-        if not sep or not t >= 0 or not hold_s > 0 or not math.isfinite(hold_s):
+        t, hold_s = _when(when), float(hold)
+        if not sep or not hold_s > 0 or not math.isfinite(hold_s):
             raise ValueError
     except ValueError:
         raise ScenarioError(f"--hang-leader {spec!r}: expected T:SECONDS (T in seconds or 'formed'), e.g. "
@@ -75,7 +84,10 @@ def parse_faults(kill=(), kill_random=(), kill_leader=None, stop=(), respawn=(),
     faults += [Fault("respawn", t, n) for n, t in (_split(s, "--respawn") for s in respawn)]
     faults += [Fault("kill_random", t, -1, k) for k, t in (_split(s, "--kill-random") for s in kill_random)]
     if kill_leader is not None:
-        faults.append(Fault("kill", _split(f"0@{kill_leader}", "--kill-leader")[1], 0))
+        try:
+            faults.append(Fault("kill", _when(str(kill_leader)), 0))
+        except ValueError:
+            raise ScenarioError(f"--kill-leader {str(kill_leader)!r}: expected SECONDS or 'formed'") from None
     if hang_leader is not None:
         if any(f.robot == 0 for f in faults):
             raise ScenarioError(f"--hang-leader {hang_leader}: the leader (robot 0) can have no other fault with it")
