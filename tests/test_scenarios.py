@@ -64,7 +64,8 @@ def _obstacles_summary(seed: int) -> dict:
 
 def test_obstacles_forms_for_most_seeds_without_contacts():
     """Measured rate on seeds 0-5 (see README for the 20-seed figure): at least 4 of 6 form,
-    and every run that forms has zero contacts. On both cores: the suite's slowest test, run one at a time."""
+    and every run that forms has zero contacts. The six runs go on both cores (one after another, this was the
+    suite's slowest test)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 

@@ -212,7 +212,7 @@ def test_a_hang_condition_counts_the_re_formation_after_the_return(tmp_path):
     scen = tmp_path / "five.toml"
     scen.write_text(FIVE)
     hang = Condition(hang_leader="30:30")
-    assert hang.label == "hang-leader @30 for 30 s" and job_key("five", None, "default", 0, hang).count("hang-leader")
+    assert hang.label == "hang-leader @30 for 30 s" and hang.label in job_key("five", None, "default", 0, hang)
     r = run_job(str(scen), None, "default", 0, hang)
     ref, _ = run_inproc(parse_scenario(FIVE, "five.toml"), 0, faults=hang.faults())
     times = {d["kind"]: d["time_to_reform_s"] for d in ref["disturbances"] if d["kind"] in ("died", "rejoined")}
