@@ -106,11 +106,15 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         link.end(sample.payload.to_bytes())
         frames.put(None)
 
+    def on_world_hold(sample):
+        link.hold(sample.payload.to_bytes())
+
     # a robot restarted mid-run joins as a follower, whatever its id (as in-process): the swarm has a leader
     memory = initial_memory(robot_id, robot_id == int(setup["leader"]) and not rejoin, int(setup["seed"]))
     instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
     sub = session.declare_subscriber(k["sense"].format(id=robot_id), on_frame)
     end_sub = session.declare_subscriber(k["end"], on_world_end)
+    hold_sub = session.declare_subscriber(k["hold"], on_world_hold)
     world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
     cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
     bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
@@ -177,7 +181,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 if last_frame is not None and now - last_frame > watchdog_s and not stopped_wheels:
                     stopped_wheels = True  # no frames: stop the wheels (the world holds v = 0)
                     cmd_pub.put(pack_command(STOP, instance))
-                    log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
+                    if not link.holds_after(last_tick):  # a lockstep hold is no fault of the frames: not said
+                        log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
                 continue
             last_tick = obs.tick
             last_frame = last_heard = time.monotonic()
@@ -194,6 +199,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         sub.undeclare()
         world_sub.undeclare()
         end_sub.undeclare()
+        hold_sub.undeclare()
     return code
 
 

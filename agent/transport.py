@@ -31,6 +31,7 @@ def keys(run_id: str) -> dict[str, str]:
         "state": root + "/world/state",
         "scenario": root + "/world/scenario",
         "end": root + "/world/end",  # the world's last word before its token goes (agent/world_link.py)
+        "hold": root + "/world/hold",  # lockstep: the world holds its clock after this tick (a fault, a late robot)
         "history": root + "/world/history",  # queryable: ?from=A;to=B, the world/state of those ticks it keeps
         "logger_done": root + "/logger/done",  # the logger has every tick it could get: the world may close
     }

@@ -30,11 +30,27 @@ def end_notice(last_tick: int) -> bytes:
     return notice("last_tick", last_tick)
 
 
+def hold_notice(served_tick: int) -> bytes:
+    """The world's world/hold payload: it holds its clock (lockstep) with the frames of served_tick the last out."""
+    return notice("tick", served_tick)
+
+
 class WorldLink:
     def __init__(self) -> None:
         self.ended = False
         self.last_tick: int | None = None
         self.lost_since: float | None = None  # when the world's token went without its end notice
+        self.held_tick: int | None = None  # the world said it holds its clock after this tick's frames
+
+    def hold(self, payload: bytes) -> None:
+        """A world/hold message; garbage on the key is no notice."""
+        tick = notice_value(payload, "tick")
+        if tick is not None:
+            self.held_tick = tick
+
+    def holds_after(self, tick: int) -> bool:
+        """The world holds its clock with this tick's frames the last it served: frames stop, and nothing moves."""
+        return self.held_tick == tick
 
     def token(self, up: bool, now: float) -> None:
         if up:

@@ -105,7 +105,10 @@ def test_a_hung_robot_let_go_rejoins_with_its_memory_as_in_process(vform, env, t
     assert [(d["kind"], d["time_s"]) for d in s["disturbances"]] == [("died", 3.0), ("rejoined", 8.0)]
     assert s["final_poses"] == ref["final_poses"] and s["alive"] == ref["alive"] == 7
     assert s["missed_ticks"] == 0 and s["robot_exit_codes"] == {}
-    assert "and is back: rejoining" in (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
+    log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
+    assert "and is back: rejoining" in log
+    # the clock held about 2 s for the stop, said on world/hold: the others' watchdog stopped their wheels unsaid
+    assert "no sensor frame" not in log, log
 
 
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):

@@ -207,7 +207,7 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     root = f"vform/{run_id}"
     keys = [f"{root}/agent/{i}/{k}" for i in (*range(7), 999) for k in ("cmd", "bcast", "sense")]
     keys += [f"{root}/agent/x/cmd", f"{root}/world/state", f"{root}/agent/3", f"{root}/world/end",
-             f"{root}/world/history", f"{root}/logger/done"]
+             f"{root}/world/hold", f"{root}/world/history", f"{root}/logger/done"]
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
             # garbage while the run goes on (on a busy machine the robots took over 1 s to come up)
@@ -485,7 +485,7 @@ def test_a_robot_waits_for_its_next_frame_until_the_watchdog_falls_due():
 
 
 def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
-    from agent.world_link import WorldLink, end_notice
+    from agent.world_link import WorldLink, end_notice, hold_notice
 
     link = WorldLink()
     link.token(True, 10.0)
@@ -503,7 +503,10 @@ def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
     garbled = WorldLink()
     for junk in (b"\xff", b"{}", b'{"last_tick": "x"}', b"[1]"):
         garbled.end(junk)
-    assert not garbled.ended and garbled.last_tick is None
+        garbled.hold(junk)
+    assert not garbled.ended and garbled.last_tick is None and not garbled.holds_after(-1)
+    link.hold(hold_notice(41))  # the world holds its clock with tick 41's frames out
+    assert link.holds_after(41) and not link.holds_after(42)
 
 
 def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):

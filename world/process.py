@@ -20,7 +20,7 @@ from agent.codec import pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
-from agent.world_link import end_notice, notice_value
+from agent.world_link import end_notice, hold_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
@@ -35,6 +35,7 @@ OVERLOAD_WINDOW_TICKS = 100  # realtime: the late fraction is judged over this m
 OVERLOAD_LATE_FRACTION = 0.5
 HISTORY_TICKS = 600  # the world/state messages kept for a logger to fill in from (60 s at dt = 0.1 s)
 LOGGER_WAIT_S = 5.0  # how long a finished world keeps its router up for a logger not yet done
+HOLD_SAY_S = 0.5  # lockstep: a wait for the robots' answers this long is said on world/hold (their watchdog is 1 s)
 
 
 class LateWindow:
@@ -176,6 +177,9 @@ class World:
         while self.logger_seen and not self.logger_done.is_set() and time.monotonic() < deadline:
             self._say_end()
             self.logger_done.wait(0.5)
+
+    def _say_hold(self, served_tick: int) -> None:
+        self.session.put(self.k["hold"], hold_notice(served_tick), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _say_end(self) -> None:
         self.session.put(self.k["end"], end_notice(self.last_tick), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -341,6 +345,7 @@ class World:
         done, so that it takes effect at this very tick, as in-process: a killed or stopped robot's token
         gone, a respawned or continued one's back (a respawned one after going, if it was still up)."""
         self.requests += 1
+        self._say_hold(state.tick - 1)  # this tick's frames are not out yet
         if self.status_path is not None:
             _write_status(self.status_path, state, monitor, {"seq": self.requests, "kind": kind, "robots": robots})
         was_up, went = set(robots) & self.tokens, set()
@@ -378,6 +383,7 @@ class World:
             self.wake_at = 1
 
     def _wait_answers(self, tick: int, waiting: set[int], deadline: float) -> None:
+        say_hold_at = time.perf_counter() + HOLD_SAY_S
         while not self.stop.is_set():
             self._take_tokens()
             self.inbox.drain(tick)
@@ -387,6 +393,9 @@ class World:
             waiting -= self.inbox.answered_since(tick)
             if not waiting:
                 return
+            if say_hold_at is not None and time.perf_counter() > say_hold_at:
+                say_hold_at = None
+                self._say_hold(tick)  # the robots that answered hear no frame until the late ones do
             if time.perf_counter() > deadline:
                 if not self.missed_ticks and not self.quiet:
                     print(f"world: tick {tick}: robots {sorted(waiting)} sent no command within "
