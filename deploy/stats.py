@@ -242,8 +242,8 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond), []).append(r)
     rows = []
     for (scen, radius, variant, robots, cond), rs in groups.items():
-        faulted = bool(cond.kill_random or cond.kill_leader or cond.hang_leader)
-        # with kills, success means: re-formed after every kill (the formed window after it held)
+        faulted = bool(cond.faults())
+        # with faults, success means: re-formed after every one (the formed window after it held)
         ok = [r for r in rs if (r.get("reformed") if faulted else r["success"])]
         reform = [r["time_to_reform_s"] for r in rs if r.get("reformed")]
         times = [r["formed_at_s"] for r in ok if r["formed_at_s"] is not None]
