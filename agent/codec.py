@@ -24,7 +24,7 @@ from agent.wire import (
     Observation,
 )
 
-_NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m")  # nan = unknown; never infinite
+_NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m", "route_m")  # nan = unknown; never infinite
 
 
 class WireError(ValueError):

@@ -61,6 +61,11 @@ class Memory:
     odometry_m: float = 0.0  # leader: distance travelled, drives the route
     route_heading_rad: float = NAN
     leg_index: int = 0
+    # follower: the leader's odometry and leg as last heard from it, the odometry carried on by this robot's own
+    # progress along the leader heading while it is not heard; an heir takes the route on from there (nan, -1:
+    # never heard)
+    route_m: float = NAN
+    route_leg: int = -1
     target_id: int = NO_TARGET
     last_v_mps: float = 0.0
     # vector (compass frame) from this robot to the leader: chained through the members in sight
@@ -137,6 +142,8 @@ class Neighbours:
     leader_dx_m: np.ndarray
     leader_dy_m: np.ndarray
     place: np.ndarray
+    route_m: np.ndarray
+    route_leg: np.ndarray
     lead: np.ndarray  # indices of the members whose role is LEADER (asked several times a tick)
     informed: np.ndarray  # leader_age_ticks >= 0: they know the leader heading
 
@@ -680,8 +687,24 @@ def _lead(obs: Observation, mem: Memory, inbox: BroadcastBatch, p: ControllerPar
     v, omega = _clip(v, omega, p)
     mem = _evolve(mem, {**upd, "state": state, "odometry_m": odometry, "route_heading_rad": route_h,
                         "leg_index": leg, "last_v_mps": v})
-    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET, 0.0, 0.0, 0)
+    bc = Broadcast(mem.robot_id, obs.heading_rad, LEADER, route_h, 0, v, omega, state, NO_TARGET, 0.0, 0.0, 0,
+                   odometry, leg)
     return Command(obs.tick, v, omega), bc, mem
+
+
+def route_heard(mem: Memory, nb: Neighbours, heading_rad: float, ref_rad: float, p: ControllerParams
+                ) -> tuple[float, int]:
+    """(odometry m, leg) of the leader's route as this follower knows it: the leader's word when it is heard (the
+    lowest id, as when two heirs claimed), else what it knew carried on by its own progress along the leader
+    heading since (a robot searching in circles has not moved the swarm on)."""
+    if len(nb.lead):
+        k = nb.lead[nb.id[nb.lead].argmin()] if len(nb.lead) > 1 else nb.lead[0]
+        if math.isfinite(nb.route_m[k]) and nb.route_leg[k] >= 0:
+            return float(nb.route_m[k]), int(nb.route_leg[k])
+    if not math.isfinite(mem.route_m):
+        return NAN, -1
+    along = math.cos(heading_rad - ref_rad) if math.isfinite(ref_rad) else 1.0
+    return mem.route_m + mem.last_v_mps * mem.step_ticks * p.dt_s * along, mem.route_leg
 
 
 def succession_after_s(p: ControllerParams) -> float:
@@ -724,11 +747,13 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
             # swarm for good (FIVE, leader hung from 30 s to 60 s: two leaders and none in slot at 200 s); as a
             # follower it catches up along its route heading. With no successor, an heir takes over soon after.
             mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False, "leader_silent_ticks": 0,
-                                "last_leader_heading_rad": mem.route_heading_rad, "route_heading_rad": NAN})
+                                "last_leader_heading_rad": mem.route_heading_rad, "route_heading_rad": NAN,
+                                "route_m": mem.odometry_m, "route_leg": mem.leg_index})
         elif mem.side_role != NO_ROLE and len(nb.lead) and int(nb.id[nb.lead].min()) < mem.robot_id:
             # two heirs claimed: the one that sees a leader with a lower id steps down
             mem = _evolve(mem, {"is_leader": False, "role": mem.side_role, "heir": False,
-                                "leader_silent_ticks": 0, "route_heading_rad": NAN})
+                                "leader_silent_ticks": 0, "route_heading_rad": NAN,
+                                "route_m": mem.odometry_m, "route_leg": mem.leg_index})
         else:
             return _lead(obs, mem, inbox, p)
     lh, lage = relay_leader_heading(mem, nb, p.leader_heading_max_age_ticks, ticks_since)
@@ -770,10 +795,15 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
     heir = bool(nb.role[target] == LEADER) if target is not None else mem.heir
     if (heir and not informed and role in (LEFT, RIGHT) and silent * p.dt_s >= p.succession_s
             and math.isfinite(ref)):
+        # it carries the route on from where it reckons the leader was on it (_lead adds this step's progress);
+        # with a fresh route (the legs skipped) a `turn` swarm whose leader died before the turn never turned
+        known = mem.route_leg >= 0 and math.isfinite(mem.route_m)
         mem = _evolve(mem, {"is_leader": True, "side_role": role, "role": LEADER, "heir": False,
-                            "route_heading_rad": ref, "leg_index": len(p.route), "odometry_m": 0.0,
+                            "route_heading_rad": ref, "leg_index": mem.route_leg if known else len(p.route),
+                            "odometry_m": mem.route_m if known else 0.0,
                             "leader_silent_ticks": 0, "target_id": NO_TARGET})
         return _lead(obs, mem, inbox, p)
+    route_m, route_leg = route_heard(mem, nb, obs.heading_rad, ref, p)
 
     inp = fsm_input(_without_target(obs, nb, target, p), len(obs.seen_id), p.safe_distance_m)
     place, rank_ticks = mem.place, mem.rank_ticks
@@ -805,6 +835,8 @@ def decide(obs: Observation, mem: Memory, p: ControllerParams) -> tuple[Command,
         "leader_silent_ticks": silent,
         "target_id": int(nb.id[target]) if target is not None else NO_TARGET,
         "slot_frame_rad": frame,
+        "route_m": route_m,
+        "route_leg": route_leg,
     })
     if (target is not None or informed) and mem.search_leg:  # found: a later search spirals from there
         mem = _evolve(mem, {"search_leg": 0, "search_ticks_left": 0, "search_heading_rad": NAN})

@@ -41,10 +41,14 @@ class Broadcast:
     leader_dx_m: float = math.nan
     leader_dy_m: float = math.nan
     place: int = -1  # hops to the leader along the targets (the leader 0, its followers 1); -1 unknown
+    # a leader's progress along its route (its odometry, and the leg under way), so that an heir carries the route
+    # on: nan and -1 from followers and when unknown
+    route_m: float = math.nan
+    route_leg: int = -1
 
 
 BROADCAST_FIELDS = tuple(f.name for f in fields(Broadcast))
-INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id", "place")
+INT_FIELDS = ("sender_id", "role", "leader_age_ticks", "state", "target_id", "place", "route_leg")
 FLOAT_FIELDS = tuple(n for n in BROADCAST_FIELDS if n not in INT_FIELDS)
 
 
@@ -64,6 +68,8 @@ class BroadcastBatch:
     leader_dx_m: np.ndarray
     leader_dy_m: np.ndarray
     place: np.ndarray
+    route_m: np.ndarray
+    route_leg: np.ndarray
 
     @staticmethod
     def empty() -> BroadcastBatch:

@@ -622,3 +622,31 @@ def test_a_robot_back_from_a_gap_runs_its_clocks_on_by_the_ticks_missed():
     _, _, woken = decide(frame(NORTH, [], [], tick=145), mem, P)
     assert (next_tick.leader_silent_ticks, next_tick.stale_ticks) == (11, 4)
     assert (woken.leader_silent_ticks, woken.stale_ticks, woken.lost_ticks) == (55, 48, 45)
+
+
+def test_an_heir_carries_the_leaders_route_on_from_its_last_word():
+    """Route: after 90 m turn to west at 0.1 rad/s. The leader says how far along it is; a follower that hears it
+    keeps that, and while the leader is unheard carries it on by its own progress along the leader heading (1 m/s
+    for 0.1 s at 60 deg off it: 0.05 m). An heir that takes over at 95 m, past the mark, turns west (started
+    afresh, the legs skipped, a swarm whose leader died before the turn never turned)."""
+    p = replace(P, route=(RouteLeg(after_m=90.0, heading_rad=math.pi, turn_rate_radps=0.1),))
+    leader = _evolve(initial_memory(0, True, 0), {"odometry_m": 30.0, "last_v_mps": 1.0, "route_heading_rad": NORTH})
+    _, bc, _ = decide(frame(NORTH, [], []), leader, p)
+    assert (bc.route_m, bc.route_leg) == (pytest.approx(30.1), 0)
+    said = Broadcast(0, NORTH, LEADER, NORTH, 0, 1.0, 0.0, S3_FORM, NO_TARGET, 0.0, 0.0, 0, 88.0, 0)
+    follower = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    _, bc, heard = decide(frame(NORTH, [(0, 6.0, 0.7)], [said]), follower, p)
+    assert (heard.route_m, heard.route_leg) == (88.0, 0)
+    assert math.isnan(bc.route_m) and bc.route_leg == -1  # a follower does not pass it on
+    _, _, on = decide(frame(NORTH - math.pi / 3, [], [], tick=1), _evolve(heard, {"last_v_mps": 1.0}), p)
+    assert (on.route_m, on.route_leg) == (pytest.approx(88.05), 0)
+
+    heir = _evolve(initial_memory(5, False, 0), {"role": LEFT, "heir": True, "leader_silent_ticks": 100,
+                                                  "last_leader_heading_rad": NORTH, "last_v_mps": 1.0,
+                                                  "route_m": 95.0, "route_leg": 0})
+    _, bc, mem = decide(frame(NORTH, [(1, 7.0, 2.0)], [member(1, age=-1)]), heir, p)
+    assert mem.is_leader and (bc.route_m, bc.route_leg) == (pytest.approx(95.1), 0)
+    assert bc.leader_heading_rad == pytest.approx(NORTH + 0.01)  # turning west
+    never = _evolve(heir, {"route_m": math.nan, "route_leg": -1})  # it never heard the route: straight on
+    _, bc, mem = decide(frame(NORTH, [(1, 7.0, 2.0)], [member(1, age=-1)]), never, p)
+    assert mem.is_leader and bc.route_leg == 1 and bc.leader_heading_rad == NORTH

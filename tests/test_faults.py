@@ -1,6 +1,7 @@
 """Fault injection with real signals to real robot processes."""
 
 import json
+import math
 import subprocess
 import textwrap
 
@@ -167,17 +168,38 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
     assert out.returncode == 2 and "robots 0..6" in out.stderr
 
 
-def test_leader_killed_exactly_one_successor_and_the_v_re_forms(vform, env, tmp_path):
-    scen = tmp_path / "five.toml"
-    scen.write_text(FIVE)
-    s = _run(vform, env, tmp_path, str(scen), "--kill-leader", "40", "--duration", "150")
+# FIVE with a route: after 90 m the leader turns west at 0.1 rad/s (a quarter turn takes 15.7 s)
+FIVE_TURN = FIVE.replace("time_limit_s = 200.0", "time_limit_s = 250.0") + textwrap.dedent("""
+    [[leader.route]]
+    after_m = 90.0
+    heading_deg = 180.0
+    turn_rate_radps = 0.1
+""")
+
+
+def test_leader_killed_exactly_one_successor_carries_the_route_on_and_the_v_re_forms(vform, env, tmp_path):
+    """Killed at 40 m, before the turn: the heir takes its route on from its reckoning of the leader's odometry, and
+    the swarm turns west near the 90 m mark (an heir that started the route afresh never turned). Over Zenoh the
+    route travels in the leader's broadcast: the run is the in-process one."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    scen = tmp_path / "five-turn.toml"
+    scen.write_text(FIVE_TURN)
+    s = _run(vform, env, tmp_path, str(scen), "--kill-leader", "40", "--duration", "250")
     assert s["faults"] == [{"kind": "kill", "robot": 0, "time_s": 40.0}]
     assert s["leaders"] == 1 and s["leader"] != 0  # exactly one new leader, not the dead one
     changes = [d for d in s["disturbances"] if d["kind"] == "leader"]
     assert len(changes) == 1 and 40.0 < changes[0]["time_s"] < 50.0
     died = [d for d in s["disturbances"] if d["kind"] == "died"][0]
     assert died["reformed_at_s"] is not None and died["time_to_reform_s"] < 60.0
-    assert s["in_slot"] == 3
+    assert s["in_slot"] == 3  # in a V again after the turn
+    poses = {p[0]: p[1:] for p in s["final_poses"]}
+    x, y, heading = poses[s["leader"]]
+    assert abs(heading - math.pi) < 0.05  # heading west
+    assert 85.0 < y < 105.0  # it turned near the 90 m mark (its slot was 4 m behind the leader)
+    ref, _ = run_inproc(load_scenario(str(scen)), 0, duration_s=250, faults=tuple(parse_faults(kill_leader=40)))
+    assert s["final_poses"] == ref["final_poses"] and s["formed_at_s"] == ref["formed_at_s"]
 
 
 def test_inprocess_faults_match_the_process_runs_behaviour():

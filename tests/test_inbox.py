@@ -42,13 +42,14 @@ def test_answered_since_needs_both_messages_of_this_tick_and_reports_each_robot_
 
 def test_a_place_below_unknown_is_rejected_and_one_past_the_last_is_relayed_as_the_last():
     """A place is -1 (unknown) up to n - 1. Below -1 is garbage; n or more (a rank counted from stale sightings)
-    is kept and counted, and the table relays it as n - 1, as the in-process engine's table does."""
+    is kept and counted, and the table relays it as n - 1, as the in-process engine's table does. A route leg
+    below -1 is garbage too."""
     inbox = _inbox(4)
-    for rid, place in ((0, 3), (1, 4), (2, -2)):
-        b = Broadcast(rid, 0.0, 1, 0.0, 1, 1.0, 0.0, 3, -1, place=place)
+    for rid, place, leg in ((0, 3, 0), (1, 4, -1), (2, -2, -1), (3, 1, -2)):
+        b = Broadcast(rid, 0.0, 1, 0.0, 1, 1.0, 0.0, 3, -1, place=place, route_leg=leg)
         inbox.raw.append(("bcast", f"{ROOT}/agent/{rid}/bcast", pack_broadcast(5, b, 100 + rid), 0.0))
     inbox.drain(5)
-    assert sorted(inbox.bcast) == [0, 1] and inbox.bad["malformed_bcast"] == 1 and inbox.bad["clipped_bcast"] == 1
+    assert sorted(inbox.bcast) == [0, 1] and inbox.bad["malformed_bcast"] == 2 and inbox.bad["clipped_bcast"] == 1
     table = BroadcastTable(4)
     for rid in (0, 1):
         table.put(inbox.bcast[rid][1])

@@ -19,7 +19,7 @@ from agent.wire import BROADCAST_FIELDS, FLOAT_FIELDS, INT_FIELDS, Broadcast, Br
 
 
 def _obs():
-    b = [Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, 4.5, -6.25, place=4),
+    b = [Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, 4.5, -6.25, place=4, route_m=30.5, route_leg=0),
          Broadcast(7, -2.0, 2, math.nan, -1, 0.5, 0.0, 1, -1)]
     return Observation(12, 1.2, 0.3, np.array([3, 7]), np.array([5.5, 12.25]), np.array([0.1, -3.0]),
                        BroadcastBatch.from_broadcasts(b), np.linspace(1, 10, 9))
@@ -52,11 +52,12 @@ def test_an_inbox_taken_from_the_worlds_blocks_round_trips_field_for_field():
 def test_command_and_broadcast_round_trip():
     cmd, inst = unpack_command(pack_command(Command(5, 1.25, -0.5), 99))
     assert cmd == Command(5, 1.25, -0.5) and inst == 99
-    b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, 4.5, -12.0, 2)
+    b = Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0, 4.5, -12.0, 2, 612.25, 1)
     tick, back, inst = unpack_broadcast(pack_broadcast(7, b, 42))
     assert (tick, back, inst) == (7, b, 42)
     _, back, _ = unpack_broadcast(pack_broadcast(7, Broadcast(3, 0.1, 1, 1.5, 2, 1.0, -0.2, 3, 0), 42))
     assert math.isnan(back.leader_dx_m) and math.isnan(back.leader_dy_m)  # unknown leader vector: NaN
+    assert math.isnan(back.route_m) and back.route_leg == -1  # a follower's: no route
 
 
 def test_an_infinite_leader_vector_is_rejected_by_name():
@@ -73,10 +74,10 @@ def test_an_infinite_leader_vector_is_rejected_by_name():
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
 def test_every_inbox_float_is_checked_where_it_travels(field, value):
     """The frame checks its floats by slices: each inbox field must land in the slice its rule is checked
-    on (NaN means unknown only for the leader's heading and vector; nothing may be infinite)."""
+    on (NaN means unknown only for the leader's heading, vector and route; nothing may be infinite)."""
     o = _obs()
     getattr(o.inbox, field)[0] = value
-    if math.isnan(value) and field in ("leader_heading_rad", "leader_dx_m", "leader_dy_m"):
+    if math.isnan(value) and field in ("leader_heading_rad", "leader_dx_m", "leader_dy_m", "route_m"):
         assert math.isnan(getattr(unpack_observation(pack_observation(o)).inbox, field)[0])
     else:
         with pytest.raises(WireError, match="not finite"):

@@ -114,8 +114,8 @@ class Inbox:
         if not (math.isfinite(b.heading_rad) and math.isfinite(b.v_mps) and math.isfinite(b.omega_radps)):
             self.count("malformed_bcast", f"agent/{rid}/bcast not finite")
             return
-        if b.place < -1:  # a place along the arm, -1 unknown
-            self.count("malformed_bcast", f"agent/{rid}/bcast place {b.place}")
+        if b.place < -1 or b.route_leg < -1:  # a place along the arm and a leg of the route, -1 unknown
+            self.count("malformed_bcast", f"agent/{rid}/bcast place {b.place} route_leg {b.route_leg}")
             return
         if b.place >= self.n:  # relayed as n - 1 (world.step.BroadcastTable.put), as in-process
             self.count("clipped_bcast", f"agent/{rid}/bcast place {b.place} >= {self.n} robots")

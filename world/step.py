@@ -89,6 +89,8 @@ class BroadcastTable:
         self.batch.target_id[:] = -1
         self.batch.leader_age_ticks[:] = -1
         self.batch.place[:] = -1
+        self.batch.route_leg[:] = -1
+        self.batch.route_m[:] = np.nan
         self.batch.leader_dx_m[:] = np.nan
         self.batch.leader_dy_m[:] = np.nan
         self.has = np.zeros(n, bool)
