@@ -33,6 +33,19 @@ def heard_fields(table: BroadcastTable) -> tuple[np.ndarray, np.ndarray, np.ndar
             np.where(table.has, table.batch.target_id, -1))
 
 
+ROUTE_END_TOLERANCE_RAD = math.radians(10.0)
+
+
+def on_the_last_leg(heading_rad: float, scenario: Scenario) -> bool:
+    """The leader heads along its route's last leg (within 10 deg), or the route has no legs: a swarm counts as
+    settled only once it has made its turns. By distance alone, one whose new leader never turned was counted
+    formed on the straight in `turn`."""
+    route = scenario.params.route
+    if not route:
+        return True
+    return abs(math.remainder(heading_rad - route[-1].heading_rad, math.tau)) <= ROUTE_END_TOLERANCE_RAD
+
+
 def current_leader(state: WorldState, table: BroadcastTable) -> int:
     """The live robot that says it leads, lowest id first (after a succession there may briefly be two);
     the scenario's leader until anyone has spoken."""
@@ -84,9 +97,12 @@ class RunMonitor:
             self.trail.append(state.pose.copy())
             self.series.append((state.time_s, smp.max_abs_el_frac, smp.max_abs_ephi_rad, smp.in_slot,
                                 int(state.alive.sum())))
-        settled = self.leader_travel_m >= s.settle_after_leader_m
+        settled = self.tracker.settle_time_s is not None or (
+            self.leader_travel_m >= s.settle_after_leader_m and on_the_last_leg(float(state.pose[lead, 2]), s))
         if settled and self.tracker.settle_time_s is None and s.settle_after_leader_m > 0:
-            self.event(state.time_s, "settled", f"disturbances over (leader travelled {self.leader_travel_m:.0f} m)")
+            turned = ", on its route's last leg" if s.params.route else ""
+            self.event(state.time_s, "settled",
+                       f"disturbances over (leader travelled {self.leader_travel_m:.0f} m{turned})")
         final = self.tracker.update(state.time_s, smp.ok, settled)
         t = self.tracker
         if t.windows and t.windows[-1] == t.run_start_s and not self._formed_announced:
