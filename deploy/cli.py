@@ -64,6 +64,19 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def _faults(args, s) -> list:
+    """The run's fault schedule from the fault options, each robot id checked against the scenario's."""
+    from world.faults import parse_faults
+    from world.scenario import ScenarioError
+
+    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn, args.cont,
+                          args.hang_leader)
+    for f in faults:
+        if f.robot >= s.robots:
+            raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
+    return faults
+
+
 def cmd_sim(args) -> int:
     from deploy.summary import format_summary
     from world.engine import run_inproc
@@ -71,6 +84,7 @@ def cmd_sim(args) -> int:
     from world.progress import Progress
 
     s = _scenario(args)
+    faults = _faults(args, s)
     total = args.duration or s.time_limit_s
     bar = Progress(f"{s.name} seed {args.seed}", total)
     recorder = None
@@ -89,6 +103,7 @@ def cmd_sim(args) -> int:
             s, args.seed, args.duration,
             progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
             on_tick=(lambda *a: [h(*a) for h in hooks]) if hooks else None,
+            faults=tuple(faults),
             stop=lambda: bool(interrupted),
         )
     finally:
@@ -112,15 +127,9 @@ def cmd_sim(args) -> int:
 def cmd_run(args) -> int:
     from deploy.launcher import launch
     from deploy.summary import format_summary
-    from world.faults import parse_faults
-    from world.scenario import ScenarioError
 
     s = _scenario(args)
-    faults = parse_faults(args.kill, args.kill_random, args.kill_leader, args.stop, args.respawn, args.cont,
-                          args.hang_leader)
-    for f in faults:
-        if f.robot >= s.robots:
-            raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
+    faults = _faults(args, s)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going,
@@ -276,6 +285,26 @@ def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=text, description=text)
 
 
+def _fault_options(p: argparse.ArgumentParser, processes: bool) -> None:
+    """The fault options of vform run (signals to the robot processes) and vform sim (the same faults in-process:
+    a killed robot's body stays, a stopped one stands still, a continued one goes on with its memory). T is sim
+    time in seconds, or 'formed': at the first formation."""
+    kill, stop, cont = ("SIGKILL", "SIGSTOP", "SIGCONT") if processes else ("kill", "stop", "continue")
+    p.add_argument("--kill", action="append", default=[], metavar="ID@T", help=f"{kill} robot ID at sim time T")
+    p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
+                   help=f"{kill} K random followers at sim time T (seeded by --seed)")
+    p.add_argument("--kill-leader", metavar="T", help=f"{kill} the leader at sim time T (or 'formed')")
+    p.add_argument("--stop", action="append", default=[], metavar="ID@T", help=f"{stop} robot ID (a hung robot)")
+    p.add_argument("--cont", action="append", default=[], metavar="ID@T",
+                   help=f"{cont} robot ID, stopped earlier: it rejoins with the memory it had"
+                        + (" (past the 2 s lease, its link dropped and Zenoh brings it back)" if processes else ""))
+    p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
+    p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
+                   help="start robot ID again at sim time T (killing it first if it runs); it rejoins as a "
+                        "follower" + (". Lockstep holds the clock at each fault until it is done" if processes else
+                                      ", with a fresh memory"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     from world.progress import add_trace_option
 
@@ -300,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
+    _fault_options(p, processes=False)
     add_trace_option(p)
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
@@ -321,18 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
-    p.add_argument("--kill", action="append", default=[], metavar="ID@T", help="SIGKILL robot ID at sim time T")
-    p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
-                   help="SIGKILL K random followers at sim time T (seeded by --seed)")
-    p.add_argument("--kill-leader", metavar="T", help="SIGKILL the leader at sim time T (or 'formed')")
-    p.add_argument("--stop", action="append", default=[], metavar="ID@T", help="SIGSTOP robot ID (a hung robot)")
-    p.add_argument("--cont", action="append", default=[], metavar="ID@T",
-                   help="SIGCONT robot ID, stopped earlier: it rejoins with the memory it had (past the 2 s lease, "
-                        "its link dropped and Zenoh brings it back)")
-    p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
-    p.add_argument("--respawn", action="append", default=[], metavar="ID@T",
-                   help="start robot ID again at sim time T (killing it first if it runs); it rejoins as a "
-                        "follower. Lockstep holds the clock at each fault until it is done")
+    _fault_options(p, processes=True)
     add_trace_option(p)
     p.add_argument("--keep-going", action="store_true",
                    help="run on past the formation to --duration or the time limit (to kill robots with vform kill)")

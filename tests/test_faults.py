@@ -163,9 +163,32 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
     out = subprocess.run([*vform, "run", "obstacles", "--kill", "3at5"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "--kill '3at5'" in out.stderr
-    out = subprocess.run([*vform, "run", "obstacles", "--kill", "9@5"], capture_output=True, text=True, env=env,
-                         timeout=60)
-    assert out.returncode == 2 and "robots 0..6" in out.stderr
+    for cmd in ("run", "sim"):
+        out = subprocess.run([*vform, cmd, "obstacles", "--kill", "9@5"], capture_output=True, text=True, env=env,
+                             timeout=60)
+        assert out.returncode == 2 and "robots 0..6" in out.stderr, cmd
+
+
+def test_vform_sim_takes_the_fault_options_and_runs_them_in_process(vform, env, tmp_path):
+    """vform sim --kill-leader / --hang-leader / --stop / --cont: the engine's faults, the summary vform run gives
+    (the faults fired, the disturbances), and the plot of the run."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    scen = tmp_path / "five-turn.toml"
+    scen.write_text(FIVE_TURN)
+    plot = tmp_path / "kill.png"
+    out = subprocess.run([*vform, "sim", str(scen), "--kill-leader", "40", "--stop", "3@50", "--cont", "3@55",
+                          "--duration", "120", "--json", "--plot", str(plot)],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert [(f["kind"], f["robot"], f["time_s"]) for f in s["faults"]] == [("kill", 0, 40.0), ("stop", 3, 50.0),
+                                                                          ("cont", 3, 55.0)]
+    assert [d["kind"] for d in s["disturbances"]] == ["died", "leader", "died", "rejoined"]
+    ref, _ = run_inproc(load_scenario(str(scen)), 0, duration_s=120,
+                        faults=tuple(parse_faults(kill_leader=40, stop=["3@50"], cont=["3@55"])))
+    assert s["final_poses"] == ref["final_poses"] and plot.stat().st_size > 10_000
 
 
 # FIVE with a route: after 90 m the leader turns west at 0.1 rad/s (a quarter turn takes 15.7 s)
