@@ -22,6 +22,10 @@ def format_summary(s: dict) -> str:
         f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",
     ]
+    for i, d in enumerate(s.get("disturbances") or ()):  # kills, hangs, new leaders: when, and the re-formation
+        after = ("not re-formed" if d.get("time_to_reform_s") is None
+                 else f"re-formed after {d['time_to_reform_s']:.1f} s")
+        lines.append(f"  {'disturbances' if i == 0 else '':<14} {d['time_s']:.1f} s {d['text']}: {after}")
     if "late_command_fraction" in s:  # realtime: the robots that could not keep up with the world's clock
         lines.append(f"  late commands  {100 * s['late_command_fraction']:.1f} % missed their tick; sense to command "
                      f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")

@@ -63,3 +63,14 @@ def test_a_realtime_window_gives_its_late_fraction_at_its_end():
     assert w.add(7, 7) is None and w.add(7, 7) is None
     assert w.add(0, 6) == pytest.approx(14 / 20)  # dead robots are not expected
     assert [w.add(0, 7), w.add(1, 7), w.add(0, 0)] == [None, None, pytest.approx(1 / 14)]  # a fresh window
+
+
+def test_a_summary_lists_the_runs_disturbances_with_their_re_formation():
+    s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=1.0)
+    assert "disturbances   " not in format_summary(s)
+    s["disturbances"] = [{"kind": "died", "time_s": 40.0, "text": "robot 0 died (kill)", "time_to_reform_s": 25.7},
+                         {"kind": "leader", "time_s": 44.9, "text": "robot 1 leads now (was 0)",
+                          "time_to_reform_s": None}]
+    text = format_summary(s)
+    assert "  disturbances   40.0 s robot 0 died (kill): re-formed after 25.7 s\n" in text
+    assert "\n                 44.9 s robot 1 leads now (was 0): not re-formed" in text
