@@ -27,6 +27,11 @@ from agent.wire import (
 _NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m", "route_m")  # nan = unknown; never infinite
 
 
+# the message layout: the broadcast's fields as sense frames carry them. The world's setup reply names it, and a robot
+# of another vformation version (another layout) refuses to run rather than have every broadcast it sends rejected
+WIRE_LAYOUT = f"bcast ints {','.join(INT_FIELDS)}; floats {','.join(FLOAT_FIELDS)}"
+
+
 class WireError(ValueError):
     """A message that cannot be used; the text names the field."""
 

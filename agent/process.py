@@ -21,7 +21,7 @@ import time
 import zenoh
 
 from agent.argtypes import positive_seconds
-from agent.codec import WireError, pack_broadcast, pack_command, unpack_observation
+from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_observation
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
 from agent.profiling import profiled
@@ -82,6 +82,10 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         setup = fetch_setup(session, k["scenario"], wait_world_s, stop)
         if setup is None:
             return EXIT_OK
+        if setup.get("wire") != WIRE_LAYOUT:
+            log(robot_id, f"the world's messages are laid out otherwise ({setup.get('wire') or 'not said'}; this "
+                f"robot's: {WIRE_LAYOUT}): run one vformation version on every machine")
+            return EXIT_BAD_SETUP
         params = params_from_dict(setup["params"])
         if not 0 <= robot_id < int(setup["robots"]):
             log(robot_id, f"id out of range: this run has robots 0..{int(setup['robots']) - 1}")

@@ -344,6 +344,35 @@ def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_ali
     assert wait_until(lambda: not pids_with(run_id), 5)
 
 
+def test_a_robot_refuses_a_world_of_another_message_layout_or_an_id_it_has_not(env):
+    """Another vformation version on one machine of a run (a broadcast field more or less): the robot says so and
+    exits 2 at setup, rather than run with every broadcast it sends refused. An id past the run's robots: exit 2."""
+    from agent.transport import router_config
+    from world.process import scenario_reply
+
+    run_id, ep = _endpoint("wv")
+    k = keys(run_id)
+    good = json.loads(scenario_reply(load_scenario("obstacles"), 0, run_id))
+    old = json.dumps({**good, "wire": good["wire"].replace(",route_leg", "")}).encode()
+    router = zenoh.open(router_config([ep]))
+    try:
+        served = router.declare_queryable(k["scenario"], lambda q: q.reply(q.key_expr, old))
+        robot = _robots(env, ep, run_id, 1)[0]
+        assert robot.wait(timeout=60) == 2
+        err = robot.stderr.read()
+        assert "the world's messages are laid out otherwise" in err and "run one vformation version" in err, err
+        served.undeclare()
+        served = router.declare_queryable(k["scenario"], lambda q: q.reply(q.key_expr, json.dumps(good).encode()))
+        robot = subprocess.Popen([sys.executable, "-m", "agent", "--id", "7", "--connect", ep, "--run-id", run_id],
+                                 env=env, stderr=subprocess.PIPE, text=True)
+        assert robot.wait(timeout=60) == 2
+        assert "id out of range: this run has robots 0..6" in robot.stderr.read()
+        served.undeclare()
+    finally:
+        router.close()
+        _reap([robot])
+
+
 def test_a_robot_whose_world_died_right_after_answering_its_setup_leaves(env):
     """A world that answers a robot's setup query and is gone before the robot looks for its liveliness token
     (here a bare router serving world/scenario, with no token, then closed): no token's end and no frame

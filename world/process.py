@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from agent.argtypes import non_negative_int, positive_seconds
-from agent.codec import pack, pack_observation
+from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
@@ -70,7 +70,7 @@ def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
         "arena": {"x_m": s.arena_x_m, "y_m": s.arena_y_m} if s.arena_x_m else None,
         "obstacles": obstacles, "params": params_to_dict(s.params),
         "time_limit_s": s.time_limit_s, "settle_after_leader_m": s.settle_after_leader_m,
-        "formed_hold_s": s.formed_hold_s,
+        "formed_hold_s": s.formed_hold_s, "wire": WIRE_LAYOUT,
     }).encode()
 
 
