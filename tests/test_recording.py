@@ -11,7 +11,7 @@ import pytest
 
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
-from tests.test_scenarios import STRAIGHT
+from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
 from viz.report import read_recording, report
 from viz.ticks import ranges_text
 
@@ -49,9 +49,12 @@ def test_inprocess_recording_read_back_entity_by_entity(vform, env, tmp_path):
     assert len(circles) == 3 and len(rects.column("Boxes2D:half_sizes").to_pylist()[0]) == 3 + 4  # + 4 walls
 
 
-def test_report_equals_the_runs_own_summary(vform, env, tmp_path):
+@pytest.mark.parametrize("text", [STRAIGHT, STRAIGHT_TURN], ids=["straight", "with-a-turn"])
+def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
+    """With a turn, the run is settled once the leader heads west (at 56.4 s), not at its 10 m: the report takes
+    the world's metrics/settled (by the distance alone it said formed at 10.1 s where the run said 168.9 s)."""
     scen = tmp_path / "straight.toml"
-    scen.write_text(STRAIGHT)
+    scen.write_text(text)
     port = free_port()
     out = subprocess.run([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "rep",
                           "--runs-dir", str(tmp_path), "--json"], capture_output=True, text=True, env=env,

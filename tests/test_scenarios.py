@@ -34,14 +34,17 @@ STRAIGHT = textwrap.dedent("""
 """)
 
 
+# STRAIGHT settled after 10 m, and with a turn west after 40 m (a quarter turn at 0.1 rad/s, 1 m/s: within 10 deg of
+# west 14 s into it)
+STRAIGHT_SETTLED = STRAIGHT.replace("time_limit_s = 90.0", "time_limit_s = 250.0\nsettle_after_leader_m = 10.0")
+STRAIGHT_TURN = STRAIGHT_SETTLED + "[[leader.route]]\nafter_m = 40.0\nheading_deg = 180.0\nturn_rate_radps = 0.1\n"
+
+
 def test_a_swarm_on_a_route_is_settled_only_once_its_leader_heads_along_the_last_leg():
-    """STRAIGHT, settled after 10 m, with a turn west after 40 m (a quarter turn at 0.1 rad/s, 1 m/s: within 10 deg
-    of west 14 s into it). It forms within 30 s; the run counts the formation only after the turn, not at 10 m (the V
-    swings round in about 110 s: its slots turn at most 0.01 rad/s)."""
-    route = "[[leader.route]]\nafter_m = 40.0\nheading_deg = 180.0\nturn_rate_radps = 0.1\n"
-    straight = STRAIGHT.replace("time_limit_s = 90.0", "time_limit_s = 250.0\nsettle_after_leader_m = 10.0")
-    plain, _ = run_inproc(parse_scenario(straight, "straight.toml"), seed=0)
-    turning, _ = run_inproc(parse_scenario(straight + route, "straight.toml"), seed=0)
+    """STRAIGHT_TURN forms within 30 s; the run counts the formation only after the turn, not at 10 m (the V swings
+    round in about 110 s: its slots turn at most 0.01 rad/s)."""
+    plain, _ = run_inproc(parse_scenario(STRAIGHT_SETTLED, "straight.toml"), seed=0)
+    turning, _ = run_inproc(parse_scenario(STRAIGHT_TURN, "straight.toml"), seed=0)
     assert plain["success"] and plain["settled_at_s"] < 15.0 and plain["formed_at_s"] < 30.0
     assert turning["success"] and 53.0 < turning["settled_at_s"] < 60.0
     assert turning["formed_at_s"] >= turning["settled_at_s"] and turning["first_formed_at_s"] < 30.0

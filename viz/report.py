@@ -50,6 +50,23 @@ def _leader_track(chunks) -> tuple[np.ndarray, np.ndarray]:
     return t[order], np.concatenate(xy)[order]
 
 
+def _settled_by_tick(chunks, info: dict, notes: list[str]):
+    """tick -> whether the scenario's disturbances were over: as the world judged it (metrics/settled: the leaders'
+    distance, and on a route the last leg's heading), or, in a recording from before the twenty-fourth session, by
+    robot 0's distance travelled alone (which misjudges a run whose leader died, or one on a route)."""
+    st, _, flag = _scalar_series(chunks, "/metrics/settled")
+    if len(st):
+        first = st[flag > 0.5]
+        since = int(first[0]) if len(first) else None
+        return lambda k: since is not None and k >= since
+    if info.get("params", {}).get("route"):
+        notes.append("no metrics/settled (an older recording): settled by the distance travelled alone")
+    lt, lxy = _leader_track(chunks)
+    travel = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(lxy, axis=0).T))]) if len(lxy) else np.zeros(0)
+    travel_at = dict(zip(lt.tolist(), travel.tolist(), strict=True))
+    return lambda k: travel_at.get(k, 0.0) >= float(info["settle_after_leader_m"])
+
+
 def read_recording(path: str) -> tuple[list, bool, list[str]]:
     """All chunks of a recording; cut_short is True when the file has no proper end."""
     from rerun.chunk import RrdReader
@@ -93,14 +110,11 @@ def report(path: str) -> dict:
         notes.append(f"lacks ticks {ranges_text(missing)}")
     _, _, contacts = _scalar_series(chunks, "/metrics/contacts")
     _, _, alive = _scalar_series(chunks, "/metrics/alive")
-    lt, lxy = _leader_track(chunks)
-    travel = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(lxy, axis=0).T))]) if len(lxy) else np.zeros(0)
-    travel_at = dict(zip(lt.tolist(), travel.tolist(), strict=True))
+    settled_at = _settled_by_tick(chunks, info, notes)
     tracker = FormationTracker(float(info["formed_hold_s"]))
     formed_at = None
     for k, t, ok in zip(ticks.tolist(), times.tolist(), formed.tolist(), strict=True):
-        settled = travel_at.get(k, 0.0) >= float(info["settle_after_leader_m"])
-        final = tracker.update(t, ok > 0.5, settled)
+        final = tracker.update(t, ok > 0.5, settled_at(k))
         if final is not None:
             formed_at = final
             break

@@ -98,6 +98,8 @@ class RunLog:
         rec.log("metrics/alive", rr.Scalars(float(alive.sum())))
         rec.log("metrics/contacts", rr.Scalars(float(msg["contacts"])))
         rec.log("metrics/formed", rr.Scalars(1.0 if msg["formed"] else 0.0))
+        if "settled" in msg:  # the scenario's disturbances over (vform report's window starts no sooner)
+            rec.log("metrics/settled", rr.Scalars(1.0 if msg["settled"] else 0.0))
         for name, key, scale in (("e_l_over_l_d", "max_abs_el_frac", 1.0), ("e_phi_deg", "max_abs_ephi_rad",
                                                                                180 / math.pi)):
             val = msg[key]

@@ -86,7 +86,7 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
         "contacts": state.contacts, "leader": current_leader(state, table),
         "in_slot": smp.in_slot, "followers": smp.followers,
         "max_abs_el_frac": smp.max_abs_el_frac, "max_abs_ephi_rad": smp.max_abs_ephi_rad,
-        "formed": smp.ok, "events": new_events,
+        "formed": smp.ok, "settled": monitor.tracker.settle_time_s is not None, "events": new_events,
     }
 
 
