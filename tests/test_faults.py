@@ -9,6 +9,7 @@ import pytest
 
 from deploy.launcher import free_port
 from tests.procs import pids_with, wait_until
+from tests.test_scenarios import turn_west
 from world.faults import AT_FORMATION, Fault, due_faults, faults_from_json, faults_to_json, parse_faults
 from world.scenario import ScenarioError
 
@@ -191,13 +192,7 @@ def test_vform_sim_takes_the_fault_options_and_runs_them_in_process(vform, env, 
     assert s["final_poses"] == ref["final_poses"] and plot.stat().st_size > 10_000
 
 
-# FIVE with a route: after 90 m the leader turns west at 0.1 rad/s (a quarter turn takes 15.7 s)
-FIVE_TURN = FIVE.replace("time_limit_s = 200.0", "time_limit_s = 250.0") + textwrap.dedent("""
-    [[leader.route]]
-    after_m = 90.0
-    heading_deg = 180.0
-    turn_rate_radps = 0.1
-""")
+FIVE_TURN = FIVE.replace("time_limit_s = 200.0", "time_limit_s = 250.0") + turn_west(90.0)  # FIVE, a turn after 90 m
 
 
 def test_leader_killed_exactly_one_successor_carries_the_route_on_and_the_v_re_forms(vform, env, tmp_path):

@@ -34,10 +34,15 @@ STRAIGHT = textwrap.dedent("""
 """)
 
 
-# STRAIGHT settled after 10 m, and with a turn west after 40 m (a quarter turn at 0.1 rad/s, 1 m/s: within 10 deg of
-# west 14 s into it)
+def turn_west(after_m: float) -> str:
+    """A route leg for a scenario file: after after_m, turn west at 0.1 rad/s (at 1 m/s a quarter turn takes 15.7 s,
+    and the heading is within 10 deg of west 14 s into it)."""
+    return f"[[leader.route]]\nafter_m = {after_m}\nheading_deg = 180.0\nturn_rate_radps = 0.1\n"
+
+
+# STRAIGHT settled after 10 m, and with a turn west after 40 m
 STRAIGHT_SETTLED = STRAIGHT.replace("time_limit_s = 90.0", "time_limit_s = 250.0\nsettle_after_leader_m = 10.0")
-STRAIGHT_TURN = STRAIGHT_SETTLED + "[[leader.route]]\nafter_m = 40.0\nheading_deg = 180.0\nturn_rate_radps = 0.1\n"
+STRAIGHT_TURN = STRAIGHT_SETTLED + turn_west(40.0)
 
 
 def test_a_swarm_on_a_route_is_settled_only_once_its_leader_heads_along_the_last_leg():
