@@ -255,7 +255,7 @@ def cmd_report(args) -> int:
     from viz.ticks import ranges_text
 
     try:
-        r = report(args.file)
+        r = report(args.file, plot=args.plot)
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
@@ -401,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
     p.add_argument("file", metavar="FILE.rrd")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="FILE.png", help="also draw the run's trajectories, as vform sim --plot does")
     p.set_defaults(func=cmd_report)
 
     p = _command(sub, "view", "open a recording: native viewer with a display, else the web viewer")

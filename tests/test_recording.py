@@ -7,12 +7,13 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
-from viz.report import read_recording, report
+from viz.report import read_recording, recorded_trail, report
 from viz.ticks import ranges_text
 
 
@@ -66,6 +67,14 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
     for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s"):
         assert r[key] == summary[key], key
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
+    # the trajectories drawn from it (vform report --plot) end at the run's final poses (float32 in the file), each
+    # follower linked to the leader
+    trail, parts, alive, targets = recorded_trail(read_recording(str(tmp_path / "rep" / "run.rrd"))[0])
+    assert np.abs(trail[-1] - np.array([p[1:] for p in summary["final_poses"]])).max() < 1e-4
+    assert targets.tolist() == [-1, 0, 0] and alive.all() and sorted(parts.tolist()) == [1, 2, 3]
+    out = subprocess.run([*vform, "report", str(tmp_path / "rep" / "run.rrd"), "--plot", str(tmp_path / "rep.png")],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0 and (tmp_path / "rep.png").stat().st_size > 10_000, out.stderr
 
 
 def _run_doing_to_the_logger(vform, env, tmp_path, run_id: str, at_s: float, act, *args: str):

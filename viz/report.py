@@ -91,7 +91,62 @@ def read_recording(path: str) -> tuple[list, bool, list[str]]:
     return chunks, cut_short, notes
 
 
-def report(path: str) -> dict:
+def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(poses (T, N, 3) every every_ticks and at the last tick; at the last tick each robot's part, whether it is
+    alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead drawn black),
+    world/headings and world/links."""
+    xy, parts, dead, heading, links = {}, {}, {}, {}, {}
+    for c in chunks:
+        e = str(c.entity_path)
+        if e not in ("/world/robots", "/world/headings", "/world/links"):
+            continue
+        rb = c.to_record_batch()
+        ticks = rb.column("tick").to_numpy().tolist()
+        if e == "/world/links":
+            links.update(zip(ticks, rb.column("LineStrips2D:strips").to_pylist(), strict=True))
+        elif e == "/world/robots":
+            for k, pos, cls, col in zip(ticks, rb.column("Points2D:positions").to_pylist(),
+                                        rb.column("Points2D:class_ids").to_pylist(),
+                                        rb.column("Points2D:colors").to_pylist(), strict=True):
+                xy[k], parts[k], dead[k] = pos, cls, [v == 0xFF for v in col]  # black, opaque: dead
+        else:
+            for k, vec in zip(ticks, rb.column("Arrows2D:vectors").to_pylist(), strict=True):
+                heading[k] = [np.arctan2(vy, vx) for vx, vy in vec]
+    keep = sorted(k for k in xy if k in heading and k % every_ticks == 0)
+    last = max(k for k in xy if k in heading) if xy.keys() & heading.keys() else None
+    if last is None:
+        raise ReportError("no robot poses recorded")
+    if not keep or keep[-1] != last:
+        keep.append(last)
+    trail = np.array([np.c_[np.asarray(xy[k], float), np.asarray(heading[k], float)] for k in keep])
+    # each link runs from a follower to its target, both at their logged positions (the same float32 values)
+    at = {tuple(p): i for i, p in enumerate(xy[last])}
+    targets = np.full(len(xy[last]), -1)
+    for strip in links.get(last, []):
+        i, j = at.get(tuple(strip[0])), at.get(tuple(strip[-1]))
+        if i is not None and j is not None:
+            targets[i] = j
+    return trail, np.asarray(parts[last], int), ~np.asarray(dead[last], bool), targets
+
+
+def plot_recording(chunks, info: dict, png: str) -> None:
+    """The trajectory plot vform sim --plot draws, from a recording (of a process run, or one on several hosts)."""
+    from types import SimpleNamespace
+
+    from viz.plot import plot_trajectories
+    from world.shapes import Circle, Rect
+
+    obstacles = [Circle(o["x_m"], o["y_m"], o["radius_m"]) if o["kind"] == "circle"
+                 else Rect(o["x_m"][0], o["x_m"][1], o["y_m"][0], o["y_m"][1]) for o in info["obstacles"]]
+    arena = info.get("arena") or {}
+    scenario = SimpleNamespace(name=info["scenario"], obstacles=obstacles, arena_x_m=arena.get("x_m"),
+                               arena_y_m=arena.get("y_m"))
+    trail, parts, alive, targets = recorded_trail(chunks)
+    plot_trajectories(trail, scenario, png, roles=parts, alive=alive, targets=targets)
+
+
+def report(path: str, plot: str | None = None) -> dict:
+    """The run's summary from its recording; with plot, also its trajectory plot written there."""
     chunks, cut_short, notes = read_recording(path)
     info = None
     for c in chunks:
@@ -102,6 +157,8 @@ def report(path: str) -> dict:
             info = json.loads(cell[0] if isinstance(cell, list) else cell)
     if info is None:
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
+    if plot:
+        plot_recording(chunks, info, plot)
     ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: no ticks recorded")
