@@ -188,6 +188,8 @@ def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, en
                                             "--mode", "lockstep")  # killed at any time, it gives no account
     assert summary["ticks"] == 50 and summary["processes_left"] == 0
     assert summary["recorded_ticks"] is None and "the logger gave no account of its recording" in err
+    # the launcher told the world (SIGUSR1), which ended at once instead of keeping its router up 5 s for it
+    assert "world: the logger's process has exited: not waiting for it" in err, err[-2000:]
 
 
 def test_a_logger_hung_as_the_world_starts_ends_by_itself_with_the_scenario_in_its_file(env, tmp_path):

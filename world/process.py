@@ -132,6 +132,7 @@ class World:
         self.history: deque = deque(maxlen=HISTORY_TICKS)  # (tick, world/state payload), for a logger to fill in
         self.logger_seen = False
         self.logger_done = threading.Event()
+        self.logger_gone = threading.Event()  # the launcher's word (SIGUSR1): the logger's process has exited
 
     # -- Zenoh callbacks: append and wake, nothing else
     def _on_msg(self, kind):
@@ -175,6 +176,9 @@ class World:
         link back (Zenoh reconnects it), hears the end and fills in what it missed from world/history."""
         deadline = time.monotonic() + timeout_s
         while self.logger_seen and not self.logger_done.is_set() and time.monotonic() < deadline:
+            if self.logger_gone.is_set():  # killed: it will never say it is done (from here a hung one looks alike)
+                print("world: the logger's process has exited: not waiting for it", file=sys.stderr)
+                return
             self._say_end()
             self.logger_done.wait(0.5)
 
@@ -500,6 +504,7 @@ def _main(argv: list[str] | None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGUSR1, lambda signum, frame: world.logger_gone.set())  # from the launcher
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
