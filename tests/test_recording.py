@@ -183,9 +183,10 @@ def test_a_logger_hung_past_the_lease_mid_run_records_the_rest_of_it(vform, env,
 
 
 def test_a_run_whose_logger_died_says_its_recording_is_unaccounted_for(vform, env, tmp_path):
+    # killed at any time it gives no account; killed mid-run (realtime: a fast machine's lockstep run was over before
+    # the kill), the launcher's word reaches the world before its end
     summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "died", 2.0,
-                                            lambda logger, run_dir: os.kill(logger, signal.SIGKILL),
-                                            "--mode", "lockstep")  # killed at any time, it gives no account
+                                            lambda logger, run_dir: os.kill(logger, signal.SIGKILL))
     assert summary["ticks"] == 50 and summary["processes_left"] == 0
     assert summary["recorded_ticks"] is None and "the logger gave no account of its recording" in err
     # the launcher told the world (SIGUSR1), which ended at once instead of keeping its router up 5 s for it

@@ -537,6 +537,9 @@ def _main(argv: list[str] | None) -> int:
         if not summary["interrupted"]:
             world.see_the_logger_off()
     finally:
+        # from here a late SIGUSR1 is ignored: at exit Python puts the handlers it set back to the default, which for
+        # SIGUSR1 kills (a world that had finished was killed by the launcher's word that its logger had died)
+        signal.signal(signal.SIGUSR1, signal.SIG_IGN)
         bar.close()
         world.close()
     if args.json:
