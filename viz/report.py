@@ -94,8 +94,19 @@ def read_recording(path: str) -> tuple[list, bool, list[str]]:
 def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(poses (T, N, 3) every every_ticks and at the last tick; at the last tick each robot's part, whether it is
     alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead drawn black),
-    world/headings and world/links."""
-    xy, parts, dead, heading, links = {}, {}, {}, {}, {}
+    world/headings and world/links. Only those ticks are kept: a long run of 201 robots has millions of points."""
+    robots, headings, links = {}, {}, {}  # tick -> row, for the kept ticks and the newest one of each
+    newest = {"robots": -1, "headings": -1, "links": -1}
+
+    def keep(store: dict, kind: str, k: int, row) -> None:
+        if k > newest[kind]:
+            if newest[kind] % every_ticks:  # the one before was kept only as the newest
+                store.pop(newest[kind], None)
+            newest[kind] = k
+        elif k % every_ticks:
+            return
+        store[k] = row
+
     for c in chunks:
         e = str(c.entity_path)
         if e not in ("/world/robots", "/world/headings", "/world/links"):
@@ -103,30 +114,31 @@ def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarra
         rb = c.to_record_batch()
         ticks = rb.column("tick").to_numpy().tolist()
         if e == "/world/links":
-            links.update(zip(ticks, rb.column("LineStrips2D:strips").to_pylist(), strict=True))
+            for k, strips in zip(ticks, rb.column("LineStrips2D:strips").to_pylist(), strict=True):
+                keep(links, "links", k, strips)
         elif e == "/world/robots":
-            for k, pos, cls, col in zip(ticks, rb.column("Points2D:positions").to_pylist(),
-                                        rb.column("Points2D:class_ids").to_pylist(),
-                                        rb.column("Points2D:colors").to_pylist(), strict=True):
-                xy[k], parts[k], dead[k] = pos, cls, [v == 0xFF for v in col]  # black, opaque: dead
+            for k, row in zip(ticks, zip(rb.column("Points2D:positions").to_pylist(),
+                                         rb.column("Points2D:class_ids").to_pylist(),
+                                         rb.column("Points2D:colors").to_pylist(), strict=True), strict=True):
+                keep(robots, "robots", k, row)
         else:
             for k, vec in zip(ticks, rb.column("Arrows2D:vectors").to_pylist(), strict=True):
-                heading[k] = [np.arctan2(vy, vx) for vx, vy in vec]
-    keep = sorted(k for k in xy if k in heading and k % every_ticks == 0)
-    last = max(k for k in xy if k in heading) if xy.keys() & heading.keys() else None
-    if last is None:
+                keep(headings, "headings", k, [np.arctan2(vy, vx) for vx, vy in vec])
+    ticks = sorted(robots.keys() & headings.keys())
+    if not ticks:
         raise ReportError("no robot poses recorded")
-    if not keep or keep[-1] != last:
-        keep.append(last)
-    trail = np.array([np.c_[np.asarray(xy[k], float), np.asarray(heading[k], float)] for k in keep])
+    last = ticks[-1]
+    trail = np.array([np.c_[np.asarray(robots[k][0], float), np.asarray(headings[k], float)] for k in ticks])
+    xy, parts, colors = robots[last]
     # each link runs from a follower to its target, both at their logged positions (the same float32 values)
-    at = {tuple(p): i for i, p in enumerate(xy[last])}
-    targets = np.full(len(xy[last]), -1)
+    at = {tuple(p): i for i, p in enumerate(xy)}
+    targets = np.full(len(xy), -1)
     for strip in links.get(last, []):
         i, j = at.get(tuple(strip[0])), at.get(tuple(strip[-1]))
         if i is not None and j is not None:
             targets[i] = j
-    return trail, np.asarray(parts[last], int), ~np.asarray(dead[last], bool), targets
+    alive = np.array([v != 0xFF for v in colors], bool)  # the dead are drawn black, opaque
+    return trail, np.asarray(parts, int), alive, targets
 
 
 def plot_recording(chunks, info: dict, png: str) -> None:
