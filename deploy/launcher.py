@@ -261,14 +261,13 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         if on_started is not None:
             on_started(swarm)
         handled = 0
-        logger_gone_said = False
+        logger = swarm.procs.get("logger")  # None, unrecorded
         while world.poll() is None:
             time.sleep(0.02)
-            logger = swarm.procs.get("logger")
-            if (logger is not None and not logger_gone_said and logger.poll() is not None and status.exists()):
+            if logger is not None and logger.poll() is not None and status.exists():
                 # the world would keep its router up for a logger that cannot answer (it cannot tell a dead one from
                 # one hung past the lease, which it waits for). It has its SIGUSR1 handler once it writes its status
-                logger_gone_said = True
+                logger = None  # said once
                 world.send_signal(signal.SIGUSR1)
             if pending and not interrupted:
                 now, formed, request = sim_status(status)

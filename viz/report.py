@@ -95,17 +95,14 @@ def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarra
     """(poses (T, N, 3) every every_ticks and at the last tick; at the last tick each robot's part, whether it is
     alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead drawn black),
     world/headings and world/links. Only those ticks are kept: a long run of 201 robots has millions of points."""
-    robots, headings, links = {}, {}, {}  # tick -> row, for the kept ticks and the newest one of each
-    newest = {"robots": -1, "headings": -1, "links": -1}
+    robots, headings, links = {}, {}, {}  # tick -> row, every every_ticks
+    newest: dict = {}  # store id -> (tick, row) of the newest tick
 
-    def keep(store: dict, kind: str, k: int, row) -> None:
-        if k > newest[kind]:
-            if newest[kind] % every_ticks:  # the one before was kept only as the newest
-                store.pop(newest[kind], None)
-            newest[kind] = k
-        elif k % every_ticks:
-            return
-        store[k] = row
+    def keep(store: dict, k: int, row) -> None:
+        if k % every_ticks == 0:
+            store[k] = row
+        if k > newest.get(id(store), (-1,))[0]:
+            newest[id(store)] = (k, row)
 
     for c in chunks:
         e = str(c.entity_path)
@@ -115,15 +112,18 @@ def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarra
         ticks = rb.column("tick").to_numpy().tolist()
         if e == "/world/links":
             for k, strips in zip(ticks, rb.column("LineStrips2D:strips").to_pylist(), strict=True):
-                keep(links, "links", k, strips)
+                keep(links, k, strips)
         elif e == "/world/robots":
             for k, row in zip(ticks, zip(rb.column("Points2D:positions").to_pylist(),
                                          rb.column("Points2D:class_ids").to_pylist(),
                                          rb.column("Points2D:colors").to_pylist(), strict=True), strict=True):
-                keep(robots, "robots", k, row)
+                keep(robots, k, row)
         else:
             for k, vec in zip(ticks, rb.column("Arrows2D:vectors").to_pylist(), strict=True):
-                keep(headings, "headings", k, [np.arctan2(vy, vx) for vx, vy in vec])
+                keep(headings, k, [np.arctan2(vy, vx) for vx, vy in vec])
+    for store in (robots, headings, links):
+        if id(store) in newest:
+            store.setdefault(*newest[id(store)])
     ticks = sorted(robots.keys() & headings.keys())
     if not ticks:
         raise ReportError("no robot poses recorded")
