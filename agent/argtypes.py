@@ -35,3 +35,20 @@ def non_negative_int(text: str) -> int:
 def positive_int(text: str) -> int:
     """An integer >= 1 (how many seeds, workers)."""
     return _integer(text, 1)
+
+
+def output_file(text: str) -> str:
+    """A file the command will write: checked before the run, so that a mistyped folder is an error at once rather
+    than a traceback after a long run (a --plot's was: the run's summary was lost with it)."""
+    import os
+
+    folder = os.path.dirname(os.path.abspath(text))
+    if not text:
+        raise argparse.ArgumentTypeError("an empty file name")
+    if os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
+    if not os.path.isdir(folder):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: no folder {folder}")
+    if not os.access(folder, os.W_OK) or (os.path.exists(text) and not os.access(text, os.W_OK)):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
+    return text

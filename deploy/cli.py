@@ -7,7 +7,7 @@ import json
 import signal
 import sys
 
-from agent.argtypes import non_negative_int, positive_int, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_int, positive_seconds
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
 # neither world, viz nor rerun (as `python -m agent`)
@@ -93,6 +93,13 @@ def cmd_sim(args) -> int:
 
         recorder = InprocRecorder(s, args.seed, args.record)
     hooks = [recorder.on_tick] if recorder else []
+    table = None
+    if args.csv:
+        from viz.trajectory_csv import TrajectoryCsv
+        from world.process import state_dict
+
+        table = TrajectoryCsv(args.csv)
+        hooks.append(lambda st, tb, v, w, m: table.tick(state_dict(st, tb, v, w, m, [])))
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
     interrupted = []  # Ctrl-C or SIGTERM ends the run at the tick: the summary, plot and recording so far are kept
@@ -112,6 +119,8 @@ def cmd_sim(args) -> int:
         bar.close()
         if recorder:
             recorder.close()
+        if table:
+            table.close()
     if args.plot:
         from viz.plot import plot_trajectories
 
@@ -132,7 +141,7 @@ def cmd_run(args) -> int:
     faults = _faults(args, s)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
-                           keep_going=args.keep_going,
+                           keep_going=args.keep_going, csv=args.csv,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
@@ -255,7 +264,7 @@ def cmd_report(args) -> int:
     from viz.ticks import ranges_text
 
     try:
-        r = report(args.file, plot=args.plot)
+        r = report(args.file, plot=args.plot, csv_path=args.csv)
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
@@ -327,8 +336,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
-    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
-    p.add_argument("--plot", metavar="FILE.png", help="write a trajectory plot")
+    p.add_argument("--record", type=output_file, metavar="FILE.rrd", help="write a Rerun recording of the run")
+    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a trajectory plot")
+    p.add_argument("--csv", type=output_file, metavar="FILE.csv",
+                   help="write every robot's pose, speeds, role, state and target at every tick")
     _fault_options(p, processes=False)
     add_trace_option(p)
     _variant_option(p)
@@ -350,6 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
+    p.add_argument("--csv", action="store_true", help="also write trajectory.csv into the run folder: every "
+                   "robot's pose, speeds, role, state and target at every tick (exact, from the world)")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     _fault_options(p, processes=True)
     add_trace_option(p)
@@ -375,8 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
     p.add_argument("--table-only", action="store_true",
                    help="run nothing: tabulate the runs already in the results file (say, of a sweep still going)")
-    p.add_argument("--markdown", metavar="FILE.md", help="also write the table as Markdown")
-    p.add_argument("--plot", metavar="FILE.png",
+    p.add_argument("--markdown", type=output_file, metavar="FILE.md", help="also write the table as Markdown")
+    p.add_argument("--plot", type=output_file, metavar="FILE.png",
                    help="also plot the large swarm's success and formation time against R, beside the paper's")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_stats)
@@ -401,7 +414,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
     p.add_argument("file", metavar="FILE.rrd")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--plot", metavar="FILE.png", help="also draw the run's trajectories, as vform sim --plot does")
+    p.add_argument("--plot", type=output_file, metavar="FILE.png",
+                   help="also draw the run's trajectories, as vform sim --plot does")
+    p.add_argument("--csv", type=output_file, metavar="FILE.csv",
+                   help="also write the recorded trajectories, a row per robot per tick (float32 poses, as recorded)")
     p.set_defaults(func=cmd_report)
 
     p = _command(sub, "view", "open a recording: native viewer with a display, else the web viewer")

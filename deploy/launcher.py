@@ -203,7 +203,7 @@ def compile_bytecode(dirs: list[str] | None = None) -> None:
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
-           faults: list[Fault] = (), keep_going: bool = False) -> tuple[int, dict]:
+           faults: list[Fault] = (), keep_going: bool = False, csv: bool = False) -> tuple[int, dict]:
     check_port_free(listen)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
@@ -228,6 +228,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world_args += ["--duration", str(duration)]
     status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
     world_args += ["--status-out", str(status)]
+    if csv:
+        world_args += ["--csv-out", str(run_dir / "trajectory.csv")]
     if faults or keep_going:
         world_args += ["--run-past-formation"]
     if faults and mode == "lockstep":

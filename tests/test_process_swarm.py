@@ -17,8 +17,10 @@ from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
+from viz.trajectory_csv import TrajectoryCsv
 from world.engine import run_inproc
 from world.monitor import tracer
+from world.process import state_dict
 from world.scenario import load_scenario
 
 
@@ -62,12 +64,18 @@ def _reap(procs) -> None:
 
 
 def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
-    out, run_id = _run(vform, env, tmp_path, "obstacles", "--seed", "3", "--duration", "40", "--no-record")
+    out, run_id = _run(vform, env, tmp_path, "obstacles", "--seed", "3", "--duration", "40", "--no-record", "--csv")
     assert out.returncode == 0, out.stderr
     zen = json.loads(out.stdout)
-    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0)
+    table = TrajectoryCsv(str(tmp_path / "inproc.csv"))
+    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0,
+                        on_tick=lambda st, tb, v, w, m: table.tick(state_dict(st, tb, v, w, m, [])))
+    table.close()
     assert zen["mode"] == "lockstep"
     assert zen["final_poses"] == ref["final_poses"]  # exactly, not approximately
+    # every robot at every tick, byte for byte (vform run --csv, written by the world)
+    assert (tmp_path / run_id / "trajectory.csv").read_bytes() == (tmp_path / "inproc.csv").read_bytes()
+    assert table.rows == 7 * 401
     assert zen["formed_at_s"] == ref["formed_at_s"] and zen["contacts"] == ref["contacts"]
     assert zen["processes_started"] == 8 and zen["processes_left"] == 0
     assert zen["bad_messages"] == {} and zen["missed_ticks"] == 0

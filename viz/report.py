@@ -130,15 +130,71 @@ def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarra
     last = ticks[-1]
     trail = np.array([np.c_[np.asarray(robots[k][0], float), np.asarray(headings[k], float)] for k in ticks])
     xy, parts, colors = robots[last]
-    # each link runs from a follower to its target, both at their logged positions (the same float32 values)
+    return trail, np.asarray(parts, int), _alive_by_colour(colors), _targets_by_link(xy, links.get(last, []))
+
+
+def _targets_by_link(xy: list, strips: list) -> np.ndarray:
+    """Each robot's target id (-1 none) from the links, each drawn from a follower to its target at their logged
+    positions (the same float32 values)."""
     at = {tuple(p): i for i, p in enumerate(xy)}
     targets = np.full(len(xy), -1)
-    for strip in links.get(last, []):
+    for strip in strips:
         i, j = at.get(tuple(strip[0])), at.get(tuple(strip[-1]))
         if i is not None and j is not None:
             targets[i] = j
-    alive = np.array([v != 0xFF for v in colors], bool)  # the dead are drawn black, opaque
-    return trail, np.asarray(parts, int), alive, targets
+    return targets
+
+
+def _alive_by_colour(colors: list) -> np.ndarray:
+    return np.array([v != 0xFF for v in colors], bool)  # the dead are drawn black, opaque
+
+
+def _cells(chunks, entity: str, columns: tuple[str, ...]) -> dict[int, tuple]:
+    """tick -> (sim time s, the named columns' cells) of an entity, the first logged for each tick."""
+    out: dict[int, tuple] = {}
+    for c in chunks:
+        if str(c.entity_path) != entity or c.is_static:
+            continue
+        rb = c.to_record_batch()
+        times = (rb.column("sim_time").cast(pa.int64()).to_numpy() / 1e9).tolist()
+        cols = [rb.column(n).to_pylist() for n in columns]
+        for k, t, *cells in zip(rb.column("tick").to_numpy().tolist(), times, *cols, strict=True):
+            out.setdefault(k, (t, *cells))
+    return out
+
+
+def recorded_states(chunks):
+    """Each tick the recording holds, in tick order, as a world/state-like dict (the fields vform report --csv
+    writes). Speeds and FSM states come from robot_states; a recording from before it kept them has None there,
+    and its roles, life and targets are read from the drawing (class ids, the dead drawn black, the links)."""
+    robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
+    headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
+    links = _cells(chunks, "/world/links", ("LineStrips2D:strips",))
+    kept = _cells(chunks, "/robot_states", ("v_mps", "omega_radps", "state", "role", "target", "alive"))
+    for k in sorted(robots.keys() & headings.keys()):
+        t, xy, parts, colors = robots[k]
+        pose = np.c_[np.asarray(xy, float), [np.arctan2(vy, vx) for vx, vy in headings[k][1]]]
+        msg = {"tick": k, "time_s": t, "pose": pose.ravel().tolist()}
+        if k in kept:
+            _, v, w, state, role, target, alive = kept[k]
+            msg.update(v_mps=v, omega_radps=w, state=state, role=role, target=target, alive=alive)
+        else:
+            msg.update(role=parts, alive=_alive_by_colour(colors).tolist(),
+                       target=_targets_by_link(xy, links.get(k, (None, []))[1]).tolist())
+        yield msg
+
+
+def write_csv(chunks, path: str) -> int:
+    """The recorded trajectories as CSV (viz/trajectory_csv.py); the rows written."""
+    from viz.trajectory_csv import TrajectoryCsv
+
+    out = TrajectoryCsv(path, float32=True)
+    try:
+        for msg in recorded_states(chunks):
+            out.tick(msg)
+    finally:
+        out.close()
+    return out.rows
 
 
 def plot_recording(chunks, info: dict, png: str) -> None:
@@ -157,8 +213,9 @@ def plot_recording(chunks, info: dict, png: str) -> None:
     plot_trajectories(trail, scenario, png, roles=parts, alive=alive, targets=targets)
 
 
-def report(path: str, plot: str | None = None) -> dict:
-    """The run's summary from its recording; with plot, also its trajectory plot written there."""
+def report(path: str, plot: str | None = None, csv_path: str | None = None) -> dict:
+    """The run's summary from its recording; with plot, also its trajectory plot written there, and with csv_path
+    its trajectories as CSV."""
     chunks, cut_short, notes = read_recording(path)
     info = None
     for c in chunks:
@@ -171,6 +228,7 @@ def report(path: str, plot: str | None = None) -> dict:
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
     if plot:
         plot_recording(chunks, info, plot)
+    csv_rows = write_csv(chunks, csv_path) if csv_path else None
     ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: no ticks recorded")
@@ -202,5 +260,6 @@ def report(path: str, plot: str | None = None) -> dict:
         "contacts": int(contacts[-1]) if len(contacts) else 0,
         "alive": int(alive[-1]) if len(alive) else None,
         "cut_short": cut_short,
+        **({"csv_rows": csv_rows} if csv_path else {}),
         "notes": notes,
     }

@@ -2,7 +2,8 @@
 
 Entities: world/arena, world/obstacles (static); world/robots (one batched Points2D a
 tick, coloured by role, labelled by id), world/headings, world/links (follower ->
-target), world/trails, world/fov (toggleable); metrics/* scalars; events (TextLog).
+target), world/trails, world/fov (toggleable); robot_states (per robot: speeds, FSM state, role, target id,
+alive; data for vform report --csv, in no view); metrics/* scalars; events (TextLog).
 Timelines: tick (sequence) and sim_time (duration).
 """
 
@@ -94,6 +95,11 @@ class RunLog:
         idx = np.flatnonzero(has)
         strips = np.stack([pose[idx, :2], pose[target[idx], :2]], axis=1) if len(idx) else np.zeros((0, 2, 2))
         rec.log("world/links", rr.LineStrips2D(strips, colors=(44, 160, 44)))
+        # each robot's speeds, FSM state, role and target id, as data (no view draws them): vform report --csv
+        rec.log("robot_states", rr.AnyValues(
+            v_mps=np.asarray(msg["v_mps"], np.float32), omega_radps=np.asarray(msg["omega_radps"], np.float32),
+            state=np.asarray(msg["state"], np.uint8), role=role.astype(np.uint8), target=target.astype(np.int32),
+            alive=alive.astype(np.uint8)))
         rec.log("metrics/in_slot", rr.Scalars(float(msg["in_slot"])))
         rec.log("metrics/alive", rr.Scalars(float(alive.sum())))
         rec.log("metrics/contacts", rr.Scalars(float(msg["contacts"])))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.argtypes import non_negative_int, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
@@ -111,6 +111,7 @@ class World:
         self.stop = threading.Event()
         self.wake = threading.Event()
         self.wake_at = 1  # robot messages queued before their callback wakes the world thread (_collect_lockstep)
+        self.csv = None  # a viz.trajectory_csv.TrajectoryCsv (--csv-out): each tick's state as rows
         self.inbox = Inbox(self.n, self.k["root"], s.params.v_max_mps, s.params.omega_max_radps, quiet)
         self.tokens: set[int] = set()
         self.lively: deque = deque()  # (up, id, instance) robot token changes from the Zenoh thread
@@ -321,8 +322,11 @@ class World:
                 on_tick(state, table, v, w, monitor)
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
-            payload = pack(state_dict(state, table, v, w, monitor, [list(e) for e in new_events]))
+            msg = state_dict(state, table, v, w, monitor, [list(e) for e in new_events])
+            payload = pack(msg)
             self.state_pub.put(payload)
+            if self.csv is not None:
+                self.csv.tick(msg)
             self.history.append((state.tick, payload))
             self.last_tick = state.tick
             if progress is not None and state.tick % 10 == 0:
@@ -467,6 +471,8 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--faults", metavar="JSON", help="lockstep: the launcher's fault schedule; at each, the clock "
                     "holds until the robots' liveliness shows it done (requests go in the --status-out file)")
     ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
+    ap.add_argument("--csv-out", type=output_file, metavar="FILE.csv",
+                    help="write every robot's pose, speeds, role, state and target at every tick to this CSV")
     add_trace_option(ap)
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     ap.add_argument("--quiet", action="store_true")
@@ -510,6 +516,10 @@ def _main(argv: list[str] | None) -> int:
     world.status_path = Path(args.status_out) if args.status_out else None
     world.run_past_formation = args.run_past_formation
     world.faults = faults if args.mode == "lockstep" else []
+    if args.csv_out:
+        from viz.trajectory_csv import TrajectoryCsv
+
+        world.csv = TrajectoryCsv(args.csv_out)
     try:
         world.open()
         t_open = time.monotonic()
@@ -542,6 +552,8 @@ def _main(argv: list[str] | None) -> int:
         signal.signal(signal.SIGUSR1, signal.SIG_IGN)
         bar.close()
         world.close()
+        if world.csv is not None:
+            world.csv.close()
     if args.json:
         print(json.dumps(summary))
     return EXIT_INTERRUPTED if summary["interrupted"] else EXIT_OK
