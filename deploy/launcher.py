@@ -207,7 +207,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     check_port_free(listen)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"cannot make the run folder {run_dir}: {exc.strerror}") from None
     swarm = Swarm(run_dir, robots_idle=mode == "realtime")
     interrupted = []
 

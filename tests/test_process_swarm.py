@@ -174,6 +174,15 @@ def test_robot_without_world_exits_with_a_clear_message(env):
     assert time.monotonic() - t0 < 15
 
 
+def test_a_run_folder_that_cannot_be_made_is_a_clear_error(vform, env, tmp_path):
+    (tmp_path / "file").write_text("")
+    out = subprocess.run([*vform, "run", "obstacles", "--runs-dir", str(tmp_path / "file"), "--run-id", "r",
+                          "--listen", f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert f"cannot make the run folder {tmp_path / 'file' / 'r'}" in out.stderr
+
+
 def test_port_in_use_is_a_clear_error(vform, env, tmp_path):
     import socket
 

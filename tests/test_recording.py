@@ -277,10 +277,12 @@ def test_report_on_garbage_is_a_clear_error(vform, env, tmp_path):
     assert out.returncode == 2 and "bad.rrd" in out.stderr
 
 
-@pytest.mark.parametrize("missing", ["nope.rrd"])
-def test_view_missing_file(vform, env, missing):
-    out = subprocess.run([*vform, "view", missing], capture_output=True, text=True, env=env, timeout=60)
-    assert out.returncode == 2 and missing in out.stderr
+def test_view_a_missing_file_or_one_that_is_no_recording(vform, env, tmp_path):
+    not_rrd = tmp_path / "run.csv"
+    not_rrd.write_text("tick,time_s\n")
+    for path, says in (("nope.rrd", "no such recording"), (str(not_rrd), "not a Rerun recording")):
+        out = subprocess.run([*vform, "view", path], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2 and f"{path}: {says}" in out.stderr, out.stderr
 
 
 def test_web_viewer_serves_on_loopback(vform, env, tmp_path):

@@ -20,6 +20,10 @@ def view(path: str, port: int, web_port: int, force_web: bool = False, wait: boo
     if not Path(path).exists():
         print(f"vform: error: {path}: no such recording", file=sys.stderr)
         return 2
+    with open(path, "rb") as f:
+        if not f.read(3) == b"RRF":  # every .rrd starts so (RRF2 today); the viewer's own word was "no importer"
+            print(f"vform: error: {path}: not a Rerun recording (.rrd)", file=sys.stderr)
+            return 2
     exe = rerun_exe()
     env = dict(os.environ)
     subprocess.run([exe, "analytics", "disable"], capture_output=True, env=env, timeout=60)
