@@ -15,6 +15,7 @@ from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
 from viz.report import read_recording, recorded_trail, report
 from viz.ticks import ranges_text
+from viz.view import rerun_exe
 
 
 def _entities(chunks):
@@ -67,6 +68,15 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
     for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s"):
         assert r[key] == summary[key], key
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
+    # a recording from before metrics/settled (made so with rerun's own filter) is settled by robot 0's distance
+    # travelled: right on the straight, and said to be a guess on a route
+    old = tmp_path / "old.rrd"
+    subprocess.run([rerun_exe(), "rrd", "filter", "--drop-entity", "/metrics/settled", "-o", str(old),
+                    str(tmp_path / "rep" / "run.rrd")], check=True, capture_output=True, timeout=60)
+    by_distance = report(str(old))
+    guessed = any("no metrics/settled" in n for n in by_distance["notes"])
+    assert guessed == (text == STRAIGHT_TURN)
+    assert (by_distance["formed_at_s"] == summary["formed_at_s"]) == (text == STRAIGHT)
     # the trajectories drawn from it (vform report --plot) end at the run's final poses (float32 in the file), each
     # follower linked to the leader
     trail, parts, alive, targets = recorded_trail(read_recording(str(tmp_path / "rep" / "run.rrd"))[0])

@@ -8,7 +8,7 @@ import subprocess
 import pytest
 
 from agent.argtypes import output_file
-from viz.report import read_recording, recorded_states
+from viz.view import rerun_exe
 
 NUMBERS = ("x_m", "y_m", "heading_rad", "v_mps", "omega_radps")
 
@@ -64,9 +64,15 @@ def test_sim_csv_has_every_robot_at_every_tick_and_the_recording_gives_the_same_
         for k in NUMBERS:  # float32 in the recording
             assert abs(float(a[k]) - float(b[k])) <= 1e-4 * max(1.0, abs(float(a[k]))), (a, b, k)
 
-    # a recording from before robot_states: roles, life and targets read from the drawing, speeds and states unknown
-    chunks = [c for c in read_recording(str(rrd))[0] if str(c.entity_path) != "/robot_states"]
-    old = list(recorded_states(chunks))
-    assert len(old) == 301 and "v_mps" not in old[-1] and "state" not in old[-1]
-    assert [int(t) for t in old[-1]["target"]] == [int(r["target"]) for r in last]
-    assert [int(p) for p in old[-1]["role"]] == [{"left": 1, "right": 2, "leader": 3}[r] for r in roles]
+    # a recording from before robot_states (made so with rerun's own filter): roles, life and targets read from the
+    # drawing, speeds and states left empty
+    old_rrd, old_csv = tmp_path / "old.rrd", tmp_path / "old.csv"
+    subprocess.run([rerun_exe(), "rrd", "filter", "--drop-entity", "/robot_states", "-o", str(old_rrd), str(rrd)],
+                   check=True, capture_output=True, timeout=60)
+    out = subprocess.run([*vform, "report", str(old_rrd), "--csv", str(old_csv)], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    old = _rows(old_csv)
+    assert [(r["tick"], r["id"], r["alive"], r["role"], r["target"], r["x_m"]) for r in old] == \
+        [(r["tick"], r["id"], r["alive"], r["role"], r["target"], r["x_m"]) for r in back]
+    assert {(r["v_mps"], r["omega_radps"], r["state"]) for r in old} == {("", "", "")}

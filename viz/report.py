@@ -35,19 +35,10 @@ def _scalar_series(chunks, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 def _leader_track(chunks) -> tuple[np.ndarray, np.ndarray]:
-    ticks, xy = [], []
-    for c in chunks:
-        if str(c.entity_path) != "/world/robots":
-            continue
-        rb = c.to_record_batch()
-        pos = rb.column("Points2D:positions").to_pylist()
-        ticks.append(rb.column("tick").to_numpy())
-        xy.append(np.array([p[0] for p in pos], float))
-    if not ticks:
-        return np.zeros(0, int), np.zeros((0, 2))
-    t = np.concatenate(ticks)
-    order = np.argsort(t, kind="stable")
-    return t[order], np.concatenate(xy)[order]
+    """(ticks, robot 0's position at each), in tick order."""
+    cells = _cells(chunks, "/world/robots", ("Points2D:positions",))
+    ticks = sorted(cells)
+    return np.array(ticks, int), np.array([cells[k][1][0] for k in ticks], float).reshape(-1, 2)
 
 
 def _settled_by_tick(chunks, info: dict, notes: list[str]):
