@@ -100,6 +100,12 @@ def cmd_sim(args) -> int:
 
         table = TrajectoryCsv(args.csv)
         hooks.append(lambda st, tb, v, w, m: table.tick(state_dict(st, tb, v, w, m, [])))
+    frames = None
+    if args.snapshots:
+        from viz.snapshots import Frames
+
+        frames = Frames()
+        hooks.append(frames.on_tick)
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
     interrupted = []  # Ctrl-C or SIGTERM ends the run at the tick: the summary, plot and recording so far are kept
@@ -125,6 +131,13 @@ def cmd_sim(args) -> int:
         from viz.plot import plot_trajectories
 
         plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles, targets=monitor.final_targets)
+    if frames is not None:
+        from viz.plot import plot_snapshots
+
+        picked = frames.pick(args.at, summary)
+        plot_snapshots(picked, s, args.snapshots, s.params.fov_rad, s.sensing_radius_m)
+        if not picked:
+            _no_snapshots(args.snapshots)
     print(json.dumps(summary) if args.json else format_summary(summary))
     if summary["interrupted"]:
         print(f"vform: interrupted at t = {summary['sim_time_s']:g} s: the summary is of the run so far",
@@ -264,7 +277,7 @@ def cmd_report(args) -> int:
     from viz.ticks import ranges_text
 
     try:
-        r = report(args.file, plot=args.plot, csv_path=args.csv)
+        r = report(args.file, plot=args.plot, csv_path=args.csv, snapshots=args.snapshots, at=args.at)
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
@@ -274,6 +287,8 @@ def cmd_report(args) -> int:
     if r["missing_ticks"]:
         print(f"vform: warning: {args.file} lacks ticks {ranges_text(r['missing_ticks'])} (its logger lost them); "
               "the formation is judged across the gap", file=sys.stderr)
+    if r.get("snapshots") == 0:
+        _no_snapshots(args.snapshots)
     if args.json:
         print(json.dumps(r))
     else:
@@ -292,6 +307,21 @@ def cmd_view(args) -> int:
 def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
     """A subcommand whose --help starts with what it does."""
     return sub.add_parser(name, help=text, description=text)
+
+
+def _no_snapshots(path: str) -> None:
+    print(f"vform: warning: {path} not written: the run reached none of the --at moments", file=sys.stderr)
+
+
+def _snapshot_options(p: argparse.ArgumentParser) -> None:
+    from viz.snapshots import DEFAULT_MOMENTS, moments
+
+    p.add_argument("--snapshots", type=output_file, metavar="FILE.png",
+                   help="draw the swarm at the moments --at, side by side, with the fields of view (the paper's "
+                        "Figures 8, 9, 11, 13)")
+    p.add_argument("--at", type=moments, default=moments(DEFAULT_MOMENTS), metavar="T,T,...",
+                   help="the snapshots' moments: seconds, 'first' (the first formation), 'formed' (the final one) or "
+                        f"'end' (default {DEFAULT_MOMENTS})")
 
 
 def _fault_options(p: argparse.ArgumentParser, processes: bool) -> None:
@@ -340,6 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a trajectory plot")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
                    help="write every robot's pose, speeds, role, state and target at every tick")
+    _snapshot_options(p)
     _fault_options(p, processes=False)
     add_trace_option(p)
     _variant_option(p)
@@ -418,6 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also draw the run's trajectories, as vform sim --plot does")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
                    help="also write the recorded trajectories, a row per robot per tick (float32 poses, as recorded)")
+    _snapshot_options(p)
     p.set_defaults(func=cmd_report)
 
     p = _command(sub, "view", "open a recording: native viewer with a display, else the web viewer")

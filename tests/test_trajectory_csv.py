@@ -1,4 +1,5 @@
-"""Trajectories as CSV (vform sim --csv, vform run --csv, vform report --csv), and output paths checked up front."""
+"""Trajectories as CSV (vform sim --csv, vform run --csv, vform report --csv), snapshots (--snapshots), and output paths
+checked up front."""
 
 import argparse
 import csv
@@ -8,7 +9,11 @@ import subprocess
 import pytest
 
 from agent.argtypes import output_file
+from viz.report import read_recording, recorded_states
+from viz.snapshots import Frames, moments
 from viz.view import rerun_exe
+from world.engine import run_inproc
+from world.scenario import load_scenario
 
 NUMBERS = ("x_m", "y_m", "heading_rad", "v_mps", "omega_radps")
 
@@ -76,3 +81,48 @@ def test_sim_csv_has_every_robot_at_every_tick_and_the_recording_gives_the_same_
     assert [(r["tick"], r["id"], r["alive"], r["role"], r["target"], r["x_m"]) for r in old] == \
         [(r["tick"], r["id"], r["alive"], r["role"], r["target"], r["x_m"]) for r in back]
     assert {(r["v_mps"], r["omega_radps"], r["state"]) for r in old} == {("", "", "")}
+
+
+def test_snapshot_moments_are_seconds_or_words_and_a_bad_one_is_named():
+    assert moments("0, first,12.5,formed,end") == (0.0, "first", 12.5, "formed", "end")
+    for bad, says in (("soon", "'soon' is neither seconds nor one of first, formed, end"), ("-1", ">= 0 s"),
+                      ("inf", ">= 0 s")):
+        with pytest.raises(argparse.ArgumentTypeError, match=says):
+            moments(bad)
+
+
+def test_snapshots_pick_the_first_tick_at_or_after_each_moment_and_share_a_tick():
+    frames = Frames()
+    for k in range(5):  # robot 0 at x = k
+        frames.add({"time_s": 0.1 * k, "pose": [float(k), 0.0, 0.0, 0.0, 1.0, 0.0], "role": [3, 1],
+                    "alive": [True, k < 3], "target": [-1, 0]})
+    picked = frames.pick((0.15, "first", "formed", "end", 99.0), {"first_formed_at_s": 0.2, "formed_at_s": 0.2})
+    assert [p[0] for p in picked] == ["t = 0.2 s (first formed, formed)", "t = 0.4 s (end)"]  # 0.15 s: tick 2 too
+    assert picked[1][1][0, 0] == 4.0 and picked[1][3].tolist() == [True, False] and picked[0][4].tolist() == [-1, 0]
+    assert [p[0] for p in frames.pick(("formed", 0.0), {"formed_at_s": None})] == ["t = 0.0 s"]  # never formed
+
+
+def test_snapshots_of_a_recording_are_those_of_the_run(vform, env, tmp_path):
+    rrd, png, from_rrd = tmp_path / "run.rrd", tmp_path / "snap.png", tmp_path / "rec.png"
+    out = subprocess.run([*vform, "sim", "obstacles", "--seed", "3", "--duration", "20", "--record", str(rrd),
+                          "--snapshots", str(png), "--at", "0,10,end"], capture_output=True, text=True, env=env,
+                         timeout=180)
+    assert out.returncode == 0 and png.stat().st_size > 20_000, out.stderr
+    out = subprocess.run([*vform, "report", str(rrd), "--snapshots", str(from_rrd), "--at", "0,10,end", "--json"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0 and json.loads(out.stdout)["snapshots"] == 3 and from_rrd.stat().st_size > 20_000
+    run = Frames()
+    summary, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0, on_tick=run.on_tick)
+    recorded = Frames()
+    for msg in recorded_states(read_recording(str(rrd))[0]):
+        recorded.add(msg)
+    mine, theirs = run.pick((0.0, 10.0, "end"), summary), recorded.pick((0.0, 10.0, "end"), summary)
+    assert [m[0] for m in mine] == [t[0] for t in theirs] == ["t = 0.0 s", "t = 10.0 s", "t = 20.0 s (end)"]
+    for m, t in zip(mine, theirs, strict=True):
+        assert abs(m[1] - t[1]).max() < 1e-4 and all((a == b).all() for a, b in zip(m[2:], t[2:], strict=True))
+    # moments the run never reached: nothing drawn, and said
+    none = tmp_path / "none.png"
+    out = subprocess.run([*vform, "report", str(rrd), "--snapshots", str(none), "--at", "999,formed", "--json"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0 and json.loads(out.stdout)["snapshots"] == 0 and not none.exists()
+    assert f"{none} not written: the run reached none of the --at moments" in out.stderr

@@ -1,4 +1,5 @@
-"""Static trajectory plots like the paper's Figure 10 (matplotlib, no display needed)."""
+"""Static plots like the paper's: trajectories (its Figure 10), snapshots (Figures 8, 9, 11, 13), success against R
+(matplotlib, no display needed)."""
 
 from __future__ import annotations
 
@@ -14,15 +15,74 @@ ROLE_COLORS = {0: "#888888", 1: "#1f77b4", 2: "#d62728", 3: "#111111"}
 def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, targets=None, title: str = "",
                       alive=None) -> None:
     """trail: (T, N, 3) poses over time; draws trails, obstacles, the final poses and target links."""
+    plt = _pyplot()
+    trail = np.asarray(trail)
+    n = trail.shape[1]
+    roles = np.zeros(n, int) if roles is None else np.asarray(roles)
+    fig, ax = plt.subplots(figsize=(7, 9) if scenario.arena_x_m else (8, 8), dpi=110)
+    _draw_ground(ax, scenario)
+    for i in range(n):
+        c = ROLE_COLORS.get(int(roles[i]), "#888888")
+        ax.plot(trail[:, i, 0], trail[:, i, 1], "-", color=c, lw=0.7 if i else 1.4, alpha=0.8)
+        ax.plot(trail[0, i, 0], trail[0, i, 1], "o", ms=3, mfc="none", color=c)
+    _draw_swarm(ax, trail[-1], roles, alive, targets, 2.5)
+    ax.set_title(title or f"{scenario.name}: blue = left part, red = right part, black = leader, green = targets")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_snapshots(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]], scenario, path: str,
+                   fov_rad: float, radius_m: float) -> None:
+    """The swarm at several moments side by side, as the paper's Figures 8, 9, 11 and 13 show it: frames are
+    (title, poses (N, 3), roles, alive, targets). Each live robot's field of view (fov_rad wide, radius_m deep) is
+    shaded for swarms of up to 40 (for more it covers the panel); a panel shows the arena, or else the swarm."""
+    from matplotlib.patches import Wedge
+
+    if not frames:
+        return  # nothing to draw: the caller says so
+    plt = _pyplot()
+    cols = min(3, len(frames))
+    rows = math.ceil(len(frames) / cols)
+    tall = bool(scenario.arena_x_m) and np.ptp(scenario.arena_y_m) > np.ptp(scenario.arena_x_m)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, (6.5 if tall else 4.4) * rows), dpi=110, squeeze=False)
+    for ax in axes.ravel()[len(frames):]:
+        ax.set_visible(False)
+    for ax, (title, pose, roles, alive, targets) in zip(axes.ravel(), frames, strict=False):
+        _draw_ground(ax, scenario)
+        if len(pose) <= 40:
+            for x, y, a in pose[alive]:
+                half = math.degrees(0.5 * fov_rad)
+                ax.add_patch(Wedge((x, y), radius_m, math.degrees(a) - half, math.degrees(a) + half, color="#1f77b4",
+                                   alpha=0.04, lw=0))
+        if scenario.arena_x_m:
+            (x0, x1), (y0, y1) = scenario.arena_x_m, scenario.arena_y_m
+        else:
+            margin = 0.3 * radius_m
+            (x0, x1), (y0, y1) = [(pose[:, c].min() - margin, pose[:, c].max() + margin) for c in (0, 1)]
+        ax.set_xlim(x0 - 2, x1 + 2)  # the fields of view reach past the walls: the arena is what is shown
+        ax.set_ylim(y0 - 2, y1 + 2)
+        _draw_swarm(ax, pose, roles, alive, targets, max(2.5, 0.025 * max(x1 - x0, y1 - y0)))
+        ax.set_title(title, fontsize=10)
+    fig.suptitle(f"{scenario.name}: blue = left part, red = right part, black = leader, green = targets", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    trail = np.asarray(trail)
-    n = trail.shape[1]
-    roles = np.zeros(n, int) if roles is None else np.asarray(roles)
-    fig, ax = plt.subplots(figsize=(7, 9) if scenario.arena_x_m else (8, 8), dpi=110)
+    return plt
+
+
+def _draw_ground(ax, scenario) -> None:
+    """Obstacles and the arena's walls."""
+    import matplotlib.pyplot as plt
+
     for o in scenario.obstacles:
         if isinstance(o, Circle):
             ax.add_patch(plt.Circle((o.x_m, o.y_m), o.radius_m, color="#7f7f7f"))
@@ -32,38 +92,32 @@ def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, tar
     if scenario.arena_x_m:
         (x0, x1), (y0, y1) = scenario.arena_x_m, scenario.arena_y_m
         ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=2, ec="k"))
-    for i in range(n):
-        c = ROLE_COLORS.get(int(roles[i]), "#888888")
-        ax.plot(trail[:, i, 0], trail[:, i, 1], "-", color=c, lw=0.7 if i else 1.4, alpha=0.8)
-        ax.plot(trail[0, i, 0], trail[0, i, 1], "o", ms=3, mfc="none", color=c)
-    last = trail[-1]
-    if targets is not None:
-        for i, j in enumerate(targets):
-            if 0 <= j < n and i != j:
-                ax.plot([last[i, 0], last[j, 0]], [last[i, 1], last[j, 1]], "-", color="#2ca02c", lw=1.0)
-    for i in range(n):
-        c = ROLE_COLORS.get(int(roles[i]), "#888888")
-        dead = alive is not None and not alive[i]
-        x, y, a = last[i]
-        ax.arrow(x, y, 2.5 * math.cos(a), 2.5 * math.sin(a), width=0.5 if i == 0 else 0.3, color="k" if dead else c,
-                 length_includes_head=True)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
-    ax.set_title(title or f"{scenario.name}: blue = left part, red = right part, black = leader, green = targets")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+
+
+def _draw_swarm(ax, pose: np.ndarray, roles, alive, targets, arrow_m: float) -> None:
+    """Each robot as an arrow along its heading, coloured by its part (the dead black), and each follower's link
+    to its target."""
+    n = len(pose)
+    roles = np.zeros(n, int) if roles is None else np.asarray(roles)
+    if targets is not None:
+        for i, j in enumerate(targets):
+            if 0 <= j < n and i != j:
+                ax.plot([pose[i, 0], pose[j, 0]], [pose[i, 1], pose[j, 1]], "-", color="#2ca02c", lw=1.0)
+    for i in range(n):
+        dead = alive is not None and not alive[i]
+        x, y, a = pose[i]
+        ax.arrow(x, y, arrow_m * math.cos(a), arrow_m * math.sin(a), width=(0.5 if i == 0 else 0.3) * arrow_m / 2.5,
+                 color="k" if dead else ROLE_COLORS.get(int(roles[i]), "#888888"), length_includes_head=True)
 
 
 def plot_against_radius(rows: list[dict], path: str, paper: dict) -> None:
     """Success rate (with its 95 % interval) and mean formation time against the sensing radius,
     one line per variant, beside the paper's Table 1 points (paper: {R: (success %, mean s)})."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 7), dpi=110, sharex=True)
     for n, variant in enumerate(sorted({r["variant"] for r in rows})):

@@ -188,25 +188,44 @@ def write_csv(chunks, path: str) -> int:
     return out.rows
 
 
-def plot_recording(chunks, info: dict, png: str) -> None:
-    """The trajectory plot vform sim --plot draws, from a recording (of a process run, or one on several hosts)."""
+def _ground(info: dict):
+    """The scenario's name, obstacles and arena, as the plots take them, from the recording's world/scenario."""
     from types import SimpleNamespace
 
-    from viz.plot import plot_trajectories
     from world.shapes import Circle, Rect
 
     obstacles = [Circle(o["x_m"], o["y_m"], o["radius_m"]) if o["kind"] == "circle"
                  else Rect(o["x_m"][0], o["x_m"][1], o["y_m"][0], o["y_m"][1]) for o in info["obstacles"]]
     arena = info.get("arena") or {}
-    scenario = SimpleNamespace(name=info["scenario"], obstacles=obstacles, arena_x_m=arena.get("x_m"),
-                               arena_y_m=arena.get("y_m"))
+    return SimpleNamespace(name=info["scenario"], obstacles=obstacles, arena_x_m=arena.get("x_m"),
+                           arena_y_m=arena.get("y_m"))
+
+
+def plot_recording(chunks, info: dict, png: str) -> None:
+    """The trajectory plot vform sim --plot draws, from a recording (of a process run, or one on several hosts)."""
+    from viz.plot import plot_trajectories
+
     trail, parts, alive, targets = recorded_trail(chunks)
-    plot_trajectories(trail, scenario, png, roles=parts, alive=alive, targets=targets)
+    plot_trajectories(trail, _ground(info), png, roles=parts, alive=alive, targets=targets)
 
 
-def report(path: str, plot: str | None = None, csv_path: str | None = None) -> dict:
-    """The run's summary from its recording; with plot, also its trajectory plot written there, and with csv_path
-    its trajectories as CSV."""
+def plot_recorded_snapshots(chunks, info: dict, summary: dict, asked: tuple, png: str) -> int:
+    """The snapshots vform sim --snapshots draws, from a recording; how many were drawn."""
+    from viz.plot import plot_snapshots
+    from viz.snapshots import Frames
+
+    frames = Frames()
+    for msg in recorded_states(chunks):
+        frames.add(msg)
+    picked = frames.pick(asked, summary)
+    plot_snapshots(picked, _ground(info), png, float(info["params"]["fov_rad"]), float(info["sensing_radius_m"]))
+    return len(picked)
+
+
+def report(path: str, plot: str | None = None, csv_path: str | None = None, snapshots: str | None = None,
+           at: tuple = ()) -> dict:
+    """The run's summary from its recording; with plot, also its trajectory plot written there, with csv_path
+    its trajectories as CSV, and with snapshots the swarm at the moments at (viz/snapshots.py)."""
     chunks, cut_short, notes = read_recording(path)
     info = None
     for c in chunks:
@@ -236,7 +255,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None) -> d
         if final is not None:
             formed_at = final
             break
-    return {
+    out = {
         "file": path,
         "scenario": info["scenario"],
         "seed": info["seed"],
@@ -254,3 +273,6 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None) -> d
         **({"csv_rows": csv_rows} if csv_path else {}),
         "notes": notes,
     }
+    if snapshots:
+        out["snapshots"] = plot_recorded_snapshots(chunks, info, out, at, snapshots)
+    return out
