@@ -428,9 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "bench", "benchmarks that print ratios side by side in one run")
     p.add_argument("what", choices=["transport", "logger"],
                    help="transport: in-process vs processes over Zenoh; logger: the recorder's cost at 201 robots")
-    p.add_argument("--turn-seconds", type=float, default=60.0, help="simulated seconds of turn (default 60)")
-    p.add_argument("--large-seconds", type=float, default=10.0, help="simulated seconds of large lockstep")
-    p.add_argument("--realtime-seconds", type=float, default=20.0, help="seconds of large in realtime mode")
+    p.add_argument("--turn-seconds", type=positive_seconds, default=60.0, help="simulated seconds of turn (default 60)")
+    p.add_argument("--large-seconds", type=positive_seconds, default=10.0, help="simulated seconds of large lockstep")
+    p.add_argument("--realtime-seconds", type=positive_seconds, default=20.0, help="seconds of large in realtime mode")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

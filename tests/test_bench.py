@@ -64,3 +64,13 @@ def test_the_transport_floor_runs_its_rounds_and_leaves_no_process(tmp_path):
     assert got["robots"] == 3 and got["rounds"] == 20 and got["missed_rounds"] == 0
     assert got["rounds_per_s"] > 0 and got["processes_left"] == 0
     assert not pids_with("deploy.floor")  # no echo robot or router outlives it
+
+
+@pytest.mark.parametrize("option", ["--turn-seconds", "--large-seconds", "--realtime-seconds"])
+def test_a_bench_of_no_seconds_is_refused_before_it_starts_anything(option, capsys):
+    """It started the world, which failed before tick 0, and the bench reported the stage failed."""
+    from deploy.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "transport", option, "-1"])
+    assert exc.value.code == 2 and f"argument {option}: must be > 0 seconds (got -1)" in capsys.readouterr().err
