@@ -42,7 +42,7 @@ def plot_snapshots(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, n
     if not frames:
         return  # nothing to draw: the caller says so
     plt = _pyplot()
-    cols = min(3, len(frames))
+    cols = 2 if len(frames) == 4 else min(3, len(frames))
     rows = math.ceil(len(frames) / cols)
     tall = bool(scenario.arena_x_m) and np.ptp(scenario.arena_y_m) > np.ptp(scenario.arena_x_m)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, (6.5 if tall else 4.4) * rows), dpi=110, squeeze=False)
@@ -62,10 +62,10 @@ def plot_snapshots(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, n
             (x0, x1), (y0, y1) = [(pose[:, c].min() - margin, pose[:, c].max() + margin) for c in (0, 1)]
         ax.set_xlim(x0 - 2, x1 + 2)  # the fields of view reach past the walls: the arena is what is shown
         ax.set_ylim(y0 - 2, y1 + 2)
-        _draw_swarm(ax, pose, roles, alive, targets, max(2.5, 0.025 * max(x1 - x0, y1 - y0)))
+        _draw_swarm(ax, pose, roles, alive, targets, max(2.5, 0.015 * max(x1 - x0, y1 - y0)))
         ax.set_title(title, fontsize=10)
     fig.suptitle(f"{scenario.name}: blue = left part, red = right part, black = leader, green = targets", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title above the panels
     fig.savefig(path)
     plt.close(fig)
 
