@@ -109,17 +109,17 @@ def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):
         assert (run_dir / name).stat().st_size > 0
 
 
-def _start_turn(vform, env, tmp_path, prefix: str) -> tuple[subprocess.Popen, str]:
+def _start_turn(vform, env, tmp_path, prefix: str, *args: str) -> tuple[subprocess.Popen, str]:
     port = free_port()
     run_id = f"{prefix}{port}"
     p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                          "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=env)
+                          "--runs-dir", str(tmp_path), "--json", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=env)
     return p, run_id
 
 
 def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
-    p, run_id = _start_turn(vform, env, tmp_path, "int")
+    p, run_id = _start_turn(vform, env, tmp_path, "int", "--csv")
     # wait until the swarm is ticking: its world's status file says so (33 processes up was not enough: on a
     # busy machine the robots were still coming alive 3 s later, and an interrupted start has no summary)
     assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 1.0, 90), "swarm did not start"
@@ -130,6 +130,12 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
     s = json.loads(stdout)
     assert s["interrupted"] and s["processes_left"] == 0 and s["sim_time_s"] > 0
     assert wait_until(lambda: not pids_with(run_id), 5)
+    # the summary is of the last tick the world served: its recording and CSV end there (the world used to move the
+    # swarm on once more before it stopped, and every interrupted run warned that its recording lacked that tick)
+    assert s["recording_missing"] == [] and "lacks ticks" not in stderr, stderr
+    last = (tmp_path / run_id / "trajectory.csv").read_text().splitlines()[-31:]
+    assert {int(r.split(",")[0]) for r in last} == {s["ticks"]}
+    assert [[int(c[2]), *map(float, c[4:7])] for c in (r.split(",") for r in last)] == s["final_poses"]
 
 
 def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_path):

@@ -333,8 +333,8 @@ class World:
                 progress(monitor, state)
             if self.status_path is not None:
                 _write_status(self.status_path, state, monitor)
-            if done or (duration_s is not None and state.time_s >= duration_s - 1e-9):
-                break
+            if done or self.stop.is_set() or (duration_s is not None and state.time_s >= duration_s - 1e-9):
+                break  # stopped: the summary is of this tick, the last served, as in-process
             state = advance(state, v, w, cfg)
         summary = monitor.summary(state, table, self.mode, time.perf_counter() - t0, steps)
         self.monitor, self.final_alive = monitor, state.alive.copy()
