@@ -544,8 +544,7 @@ def _main(argv: list[str] | None) -> int:
             m = world.monitor
             np.savez_compressed(args.trail_out, trail=np.array(m.trail), roles=m.final_roles,
                                 targets=m.final_targets, alive=world.final_alive)
-        if not summary["interrupted"]:
-            world.see_the_logger_off()
+        world.see_the_logger_off()  # interrupted too: a Ctrl-C'd run's recording lost its last ticks
     finally:
         # from here a late SIGUSR1 is ignored: at exit Python puts the handlers it set back to the default, which for
         # SIGUSR1 kills (a world that had finished was killed by the launcher's word that its logger had died)
