@@ -34,10 +34,10 @@ class TrajectoryCsv:
         """One world/state message (world.process.state_dict): a row for each robot, dead ones included."""
         k, t, pose, n = int(msg["tick"]), round(float(msg["time_s"]), 6), msg["pose"], len(msg["alive"])
         unknown = [None] * n  # speeds and states an older recording does not hold: written empty
+        num = self._num
         for i, (alive, v, w, role, state, target) in enumerate(zip(
                 msg["alive"], msg.get("v_mps") or unknown, msg.get("omega_radps") or unknown, msg["role"],
                 msg.get("state") or unknown, msg["target"], strict=True)):
-            num = self._num
             self._out.writerow((k, t, i, int(bool(alive)), num(pose[3 * i]), num(pose[3 * i + 1]), num(pose[3 * i + 2]),
                                 num(v), num(w), ROLE_NAMES.get(int(role), "none"),
                                 "" if state is None else STATE_NAMES.get(int(state), "none"), int(target)))

@@ -21,7 +21,7 @@ def view(path: str, port: int, web_port: int, force_web: bool = False, wait: boo
         print(f"vform: error: {path}: no such recording", file=sys.stderr)
         return 2
     with open(path, "rb") as f:
-        if not f.read(3) == b"RRF":  # every .rrd starts so (RRF2 today); the viewer's own word was "no importer"
+        if f.read(3) != b"RRF":  # every .rrd starts so (RRF2 today); the viewer's own word was "no importer"
             print(f"vform: error: {path}: not a Rerun recording (.rrd)", file=sys.stderr)
             return 2
     exe = rerun_exe()
