@@ -114,8 +114,10 @@ def test_snapshots_of_a_recording_are_those_of_the_run(vform, env, tmp_path):
     run = Frames()
     summary, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0, on_tick=run.on_tick)
     recorded = Frames()
-    for msg in recorded_states(read_recording(str(rrd))[0]):
+    chunks = read_recording(str(rrd))[0]
+    for msg in recorded_states(chunks):
         recorded.add(msg)
+    assert list(recorded_states(chunks, progress="reading")) == list(recorded_states(chunks))  # the bar shows only
     mine, theirs = run.pick((0.0, 10.0, "end"), summary), recorded.pick((0.0, 10.0, "end"), summary)
     assert [m[0] for m in mine] == [t[0] for t in theirs] == ["t = 0.0 s", "t = 10.0 s", "t = 20.0 s (end)"]
     for m, t in zip(mine, theirs, strict=True):

@@ -154,15 +154,32 @@ def _cells(chunks, entity: str, columns: tuple[str, ...]) -> dict[int, tuple]:
     return out
 
 
-def recorded_states(chunks):
+def recorded_states(chunks, progress: str | None = None):
     """Each tick the recording holds, in tick order, as a world/state-like dict (the fields vform report --csv
     writes). Speeds and FSM states come from robot_states; a recording from before it kept them has None there,
-    and its roles, life and targets are read from the drawing (class ids, the dead drawn black, the links)."""
+    and its roles, life and targets are read from the drawing (class ids, the dead drawn black, the links).
+    With progress, a progress line of that label on stderr (a whole `large` run is 30,000 ticks of 201 robots)."""
     robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
     headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
     links = _cells(chunks, "/world/links", ("LineStrips2D:strips",))
     kept = _cells(chunks, "/robot_states", ("v_mps", "omega_radps", "state", "role", "target", "alive"))
-    for k in sorted(robots.keys() & headings.keys()):
+    ticks = sorted(robots.keys() & headings.keys())
+    if progress is not None and ticks:
+        from world.progress import Progress
+
+        bar = Progress(progress, robots[ticks[-1]][0])
+        try:
+            for msg in _states(ticks, robots, headings, links, kept):
+                yield msg
+                bar.update(msg["time_s"])
+        finally:
+            bar.close()
+        return
+    yield from _states(ticks, robots, headings, links, kept)
+
+
+def _states(ticks, robots, headings, links, kept):
+    for k in ticks:
         t, xy, parts, colors = robots[k]
         pose = np.c_[np.asarray(xy, float), [np.arctan2(vy, vx) for vx, vy in headings[k][1]]]
         msg = {"tick": k, "time_s": t, "pose": pose.ravel().tolist()}
@@ -181,7 +198,7 @@ def write_csv(chunks, path: str) -> int:
 
     out = TrajectoryCsv(path, float32=True)
     try:
-        for msg in recorded_states(chunks):
+        for msg in recorded_states(chunks, progress=f"writing {path}"):
             out.tick(msg)
     finally:
         out.close()
@@ -215,7 +232,7 @@ def plot_recorded_snapshots(chunks, info: dict, summary: dict, asked: tuple, png
     from viz.snapshots import Frames
 
     frames = Frames()
-    for msg in recorded_states(chunks):
+    for msg in recorded_states(chunks, progress=f"reading the ticks for {png}"):
         frames.add(msg)
     picked = frames.pick(asked, summary)
     plot_snapshots(picked, _ground(info), png, float(info["params"]["fov_rad"]), float(info["sensing_radius_m"]))
