@@ -31,7 +31,7 @@ def test_an_output_file_in_no_folder_or_that_is_a_folder_is_named(tmp_path):
             output_file(bad)
 
 
-@pytest.mark.parametrize("option", ["--plot", "--record", "--csv"])
+@pytest.mark.parametrize("option", ["--plot", "--record", "--csv", "--snapshots"])
 def test_a_bad_output_path_is_refused_before_the_run(vform, env, tmp_path, option):
     """It was a traceback, and for --plot only after the whole run, its summary lost with it."""
     out = subprocess.run([*vform, "sim", "obstacles", option, str(tmp_path / "nope" / "f")], capture_output=True,
