@@ -87,25 +87,28 @@ def cmd_sim(args) -> int:
     faults = _faults(args, s)
     total = args.duration or s.time_limit_s
     bar = Progress(f"{s.name} seed {args.seed}", total)
-    recorder = None
+    recorder = table = frames = None
+    sinks = []  # each tick's world/state message, made once for all of them
     if args.record:
-        from viz.record import InprocRecorder
+        from viz.record import inproc_recording
 
-        recorder = InprocRecorder(s, args.seed, args.record)
-    hooks = [recorder.on_tick] if recorder else []
-    table = None
+        recorder = inproc_recording(s, args.seed, args.record)
+        sinks.append(recorder.tick)
     if args.csv:
         from viz.trajectory_csv import TrajectoryCsv
-        from world.process import state_dict
 
         table = TrajectoryCsv(args.csv)
-        hooks.append(lambda st, tb, v, w, m: table.tick(state_dict(st, tb, v, w, m, [])))
-    frames = None
+        sinks.append(table.tick)
     if args.snapshots:
         from viz.snapshots import Frames
 
         frames = Frames()
-        hooks.append(frames.on_tick)
+        sinks.append(frames.add)
+    hooks = []
+    if sinks:
+        from viz.record import StateFeed
+
+        hooks.append(StateFeed(sinks).on_tick)
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
     interrupted = []  # Ctrl-C or SIGTERM ends the run at the tick: the summary, plot and recording so far are kept

@@ -17,10 +17,10 @@ from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from tests.procs import pids_with, wait_until
+from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
 from world.engine import run_inproc
 from world.monitor import tracer
-from world.process import state_dict
 from world.scenario import load_scenario
 
 
@@ -68,8 +68,7 @@ def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
     assert out.returncode == 0, out.stderr
     zen = json.loads(out.stdout)
     table = TrajectoryCsv(str(tmp_path / "inproc.csv"))
-    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0,
-                        on_tick=lambda st, tb, v, w, m: table.tick(state_dict(st, tb, v, w, m, [])))
+    ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0, on_tick=StateFeed([table.tick]).on_tick)
     table.close()
     assert zen["mode"] == "lockstep"
     assert zen["final_poses"] == ref["final_poses"]  # exactly, not approximately

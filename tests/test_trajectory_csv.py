@@ -9,6 +9,7 @@ import subprocess
 import pytest
 
 from agent.argtypes import output_file
+from viz.record import StateFeed
 from viz.report import read_recording, recorded_states
 from viz.snapshots import Frames, moments
 from viz.view import rerun_exe
@@ -112,7 +113,7 @@ def test_snapshots_of_a_recording_are_those_of_the_run(vform, env, tmp_path):
                          capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0 and json.loads(out.stdout)["snapshots"] == 3 and from_rrd.stat().st_size > 20_000
     run = Frames()
-    summary, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0, on_tick=run.on_tick)
+    summary, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0, on_tick=StateFeed([run.add]).on_tick)
     recorded = Frames()
     chunks = read_recording(str(rrd))[0]
     for msg in recorded_states(chunks):

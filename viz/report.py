@@ -159,50 +159,49 @@ def recorded_states(chunks, progress: str | None = None):
     writes). Speeds and FSM states come from robot_states; a recording from before it kept them has None there,
     and its roles, life and targets are read from the drawing (class ids, the dead drawn black, the links).
     With progress, a progress line of that label on stderr (a whole `large` run is 30,000 ticks of 201 robots)."""
+    from world.progress import Progress
+
     robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
     headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
     links = _cells(chunks, "/world/links", ("LineStrips2D:strips",))
     kept = _cells(chunks, "/robot_states", ("v_mps", "omega_radps", "state", "role", "target", "alive"))
     ticks = sorted(robots.keys() & headings.keys())
-    if progress is not None and ticks:
-        from world.progress import Progress
-
-        bar = Progress(progress, robots[ticks[-1]][0])
-        try:
-            for msg in _states(ticks, robots, headings, links, kept):
-                yield msg
-                bar.update(msg["time_s"])
-        finally:
+    bar = Progress(progress, robots[ticks[-1]][0]) if progress is not None and ticks else None
+    try:
+        for k in ticks:
+            t, xy, parts, colors = robots[k]
+            pose = np.c_[np.asarray(xy, float), [np.arctan2(vy, vx) for vx, vy in headings[k][1]]]
+            msg = {"tick": k, "time_s": t, "pose": pose.ravel().tolist()}
+            if k in kept:
+                _, v, w, state, role, target, alive = kept[k]
+                msg.update(v_mps=v, omega_radps=w, state=state, role=role, target=target, alive=alive)
+            else:
+                msg.update(role=parts, alive=_alive_by_colour(colors).tolist(),
+                           target=_targets_by_link(xy, links.get(k, (None, []))[1]).tolist())
+            yield msg
+            if bar is not None:
+                bar.update(t)
+    finally:
+        if bar is not None:
             bar.close()
-        return
-    yield from _states(ticks, robots, headings, links, kept)
 
 
-def _states(ticks, robots, headings, links, kept):
-    for k in ticks:
-        t, xy, parts, colors = robots[k]
-        pose = np.c_[np.asarray(xy, float), [np.arctan2(vy, vx) for vx, vy in headings[k][1]]]
-        msg = {"tick": k, "time_s": t, "pose": pose.ravel().tolist()}
-        if k in kept:
-            _, v, w, state, role, target, alive = kept[k]
-            msg.update(v_mps=v, omega_radps=w, state=state, role=role, target=target, alive=alive)
-        else:
-            msg.update(role=parts, alive=_alive_by_colour(colors).tolist(),
-                       target=_targets_by_link(xy, links.get(k, (None, []))[1]).tolist())
-        yield msg
-
-
-def write_csv(chunks, path: str) -> int:
-    """The recorded trajectories as CSV (viz/trajectory_csv.py); the rows written."""
+def _export(chunks, path: str, csv_path: str | None, frames) -> int | None:
+    """One pass over the recorded ticks for the CSV (its rows written, or None) and the snapshots' frames."""
     from viz.trajectory_csv import TrajectoryCsv
 
-    out = TrajectoryCsv(path, float32=True)
+    sinks = [frames.add] if frames is not None else []
+    table = TrajectoryCsv(csv_path, float32=True) if csv_path else None
+    if table is not None:
+        sinks.append(table.tick)
     try:
-        for msg in recorded_states(chunks, progress=f"writing {path}"):
-            out.tick(msg)
+        for msg in recorded_states(chunks, progress=f"reading {path}'s ticks"):
+            for sink in sinks:
+                sink(msg)
     finally:
-        out.close()
-    return out.rows
+        if table is not None:
+            table.close()
+    return table.rows if table is not None else None
 
 
 def _ground(info: dict):
@@ -226,19 +225,6 @@ def plot_recording(chunks, info: dict, png: str) -> None:
     plot_trajectories(trail, _ground(info), png, roles=parts, alive=alive, targets=targets)
 
 
-def plot_recorded_snapshots(chunks, info: dict, summary: dict, asked: tuple, png: str) -> int:
-    """The snapshots vform sim --snapshots draws, from a recording; how many were drawn."""
-    from viz.plot import plot_snapshots
-    from viz.snapshots import Frames
-
-    frames = Frames()
-    for msg in recorded_states(chunks, progress=f"reading the ticks for {png}"):
-        frames.add(msg)
-    picked = frames.pick(asked, summary)
-    plot_snapshots(picked, _ground(info), png, float(info["params"]["fov_rad"]), float(info["sensing_radius_m"]))
-    return len(picked)
-
-
 def report(path: str, plot: str | None = None, csv_path: str | None = None, snapshots: str | None = None,
            at: tuple = ()) -> dict:
     """The run's summary from its recording; with plot, also its trajectory plot written there, with csv_path
@@ -255,7 +241,12 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
     if plot:
         plot_recording(chunks, info, plot)
-    csv_rows = write_csv(chunks, csv_path) if csv_path else None
+    frames = None
+    if snapshots:
+        from viz.snapshots import Frames
+
+        frames = Frames()
+    csv_rows = _export(chunks, path, csv_path, frames) if csv_path or snapshots else None
     ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: no ticks recorded")
@@ -290,6 +281,11 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         **({"csv_rows": csv_rows} if csv_path else {}),
         "notes": notes,
     }
-    if snapshots:
-        out["snapshots"] = plot_recorded_snapshots(chunks, info, out, at, snapshots)
+    if frames is not None:  # the moments asked, now that the formed times are known
+        from viz.plot import plot_snapshots
+
+        picked = frames.pick(at, out)
+        plot_snapshots(picked, _ground(info), snapshots, float(info["params"]["fov_rad"]),
+                       float(info["sensing_radius_m"]))
+        out["snapshots"] = len(picked)
     return out

@@ -44,12 +44,6 @@ class Frames:
         self.rows.append((np.asarray(msg["pose"], np.float32).reshape(-1, 3), np.asarray(msg["role"], np.int8),
                           np.asarray(msg["alive"], bool), np.asarray(msg["target"], np.int32)))
 
-    def on_tick(self, state, table, v, w, monitor) -> None:
-        """The in-process engine's hook (vform sim)."""
-        from world.process import state_dict
-
-        self.add(state_dict(state, table, v, w, monitor, []))
-
     def pick(self, asked: tuple, summary: dict) -> list[tuple]:
         """(title, poses, roles, alive, targets) for each moment asked, in order; a word whose moment the run did not
         reach (never formed) and a time past the run's end are left out; moments on one tick share its frame."""
