@@ -102,7 +102,7 @@ def cmd_sim(args) -> int:
     if args.snapshots:
         from viz.snapshots import Frames
 
-        frames = Frames()
+        frames = Frames(args.at, s.formed_hold_s)
         sinks.append(frames.add)
     hooks = []
     if sinks:
@@ -137,7 +137,7 @@ def cmd_sim(args) -> int:
     if frames is not None:
         from viz.plot import plot_snapshots
 
-        picked = frames.pick(args.at, summary)
+        picked = frames.pick(summary)
         plot_snapshots(picked, s, args.snapshots, s.params.fov_rad, s.sensing_radius_m)
         if not picked:
             _no_snapshots(args.snapshots)

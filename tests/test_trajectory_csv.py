@@ -93,14 +93,31 @@ def test_snapshot_moments_are_seconds_or_words_and_a_bad_one_is_named():
 
 
 def test_snapshots_pick_the_first_tick_at_or_after_each_moment_and_share_a_tick():
-    frames = Frames()
-    for k in range(5):  # robot 0 at x = k
+    asked = (0.15, "first", "formed", "end", 99.0)
+    frames = Frames(asked, hold_s=0.2)
+    for k in range(5):  # robot 0 at x = k; formed from tick 2 on, settled from the start
         frames.add({"time_s": 0.1 * k, "pose": [float(k), 0.0, 0.0, 0.0, 1.0, 0.0], "role": [3, 1],
-                    "alive": [True, k < 3], "target": [-1, 0]})
-    picked = frames.pick((0.15, "first", "formed", "end", 99.0), {"first_formed_at_s": 0.2, "formed_at_s": 0.2})
+                    "alive": [True, k < 3], "target": [-1, 0], "formed": k >= 2, "settled": True})
+    picked = frames.pick({"first_formed_at_s": 0.2, "formed_at_s": 0.2})
     assert [p[0] for p in picked] == ["t = 0.2 s (first formed, formed)", "t = 0.4 s (end)"]  # 0.15 s: tick 2 too
     assert picked[1][1][0, 0] == 4.0 and picked[1][3].tolist() == [True, False] and picked[0][4].tolist() == [-1, 0]
-    assert [p[0] for p in frames.pick(("formed", 0.0), {"formed_at_s": None})] == ["t = 0.0 s"]  # never formed
+    never = Frames(("formed", 0.0), hold_s=0.2)
+    never.add({"time_s": 0.0, "pose": [0.0, 0.0, 0.0], "role": [3], "alive": [True], "target": [-1], "formed": False})
+    assert [p[0] for p in never.pick({"formed_at_s": None})] == ["t = 0.0 s"]
+
+
+def test_snapshots_keep_a_handful_of_ticks_and_draw_those_every_tick_would():
+    """Frames kept every tick (96 MB for a whole `large` run); now the few the moments can need, the same ones."""
+    asked = (0.0, 50.0, "first", "formed", "end")
+    frames, every = Frames(asked, hold_s=load_scenario("obstacles").formed_hold_s), []
+    summary, _ = run_inproc(load_scenario("obstacles"), 3, on_tick=StateFeed([frames.add, every.append]).on_tick)
+    assert summary["success"] and summary["first_formed_at_s"] < summary["formed_at_s"]  # a window broken, then final
+    assert len(frames.kept) <= 4 < len(every) // 100
+    for moment, (title, pose, roles, alive, targets) in zip(asked, frames.pick(summary), strict=True):
+        t = summary.get({"first": "first_formed_at_s", "formed": "formed_at_s"}.get(moment, ""), moment)
+        msg = every[-1] if moment == "end" else next(m for m in every if m["time_s"] >= t - 1e-9)
+        assert title.startswith(f"t = {msg['time_s']:.1f} s") and (pose.ravel() == msg["pose"]).all()
+        assert roles.tolist() == msg["role"] and alive.tolist() == msg["alive"] and targets.tolist() == msg["target"]
 
 
 def test_snapshots_of_a_recording_are_those_of_the_run(vform, env, tmp_path):
@@ -112,14 +129,14 @@ def test_snapshots_of_a_recording_are_those_of_the_run(vform, env, tmp_path):
     out = subprocess.run([*vform, "report", str(rrd), "--snapshots", str(from_rrd), "--at", "0,10,end", "--json"],
                          capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0 and json.loads(out.stdout)["snapshots"] == 3 and from_rrd.stat().st_size > 20_000
-    run = Frames()
+    run = Frames((0.0, 10.0, "end"), 1.0)
     summary, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0, on_tick=StateFeed([run.add]).on_tick)
-    recorded = Frames()
+    recorded = Frames((0.0, 10.0, "end"), 1.0)
     chunks = read_recording(str(rrd))[0]
     for msg in recorded_states(chunks):
         recorded.add(msg)
     assert list(recorded_states(chunks, progress="reading")) == list(recorded_states(chunks))  # the bar shows only
-    mine, theirs = run.pick((0.0, 10.0, "end"), summary), recorded.pick((0.0, 10.0, "end"), summary)
+    mine, theirs = run.pick(summary), recorded.pick(summary)
     assert [m[0] for m in mine] == [t[0] for t in theirs] == ["t = 0.0 s", "t = 10.0 s", "t = 20.0 s (end)"]
     for m, t in zip(mine, theirs, strict=True):
         assert abs(m[1] - t[1]).max() < 1e-4 and all((a == b).all() for a, b in zip(m[2:], t[2:], strict=True))

@@ -186,8 +186,9 @@ def recorded_states(chunks, progress: str | None = None):
             bar.close()
 
 
-def _export(chunks, path: str, csv_path: str | None, frames) -> int | None:
-    """One pass over the recorded ticks for the CSV (its rows written, or None) and the snapshots' frames."""
+def _export(chunks, path: str, csv_path: str | None, frames, formed: dict[int, tuple[bool, bool]]) -> int | None:
+    """One pass over the recorded ticks for the CSV (its rows written, or None) and the snapshots' frames, which are
+    told each tick's (formed, settled) as the world's messages tell them."""
     from viz.trajectory_csv import TrajectoryCsv
 
     sinks = [frames.add] if frames is not None else []
@@ -196,6 +197,7 @@ def _export(chunks, path: str, csv_path: str | None, frames) -> int | None:
         sinks.append(table.tick)
     try:
         for msg in recorded_states(chunks, progress=f"reading {path}'s ticks"):
+            msg["formed"], msg["settled"] = formed.get(msg["tick"], (False, False))
             for sink in sinks:
                 sink(msg)
     finally:
@@ -241,12 +243,6 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
     if plot:
         plot_recording(chunks, info, plot)
-    frames = None
-    if snapshots:
-        from viz.snapshots import Frames
-
-        frames = Frames()
-    csv_rows = _export(chunks, path, csv_path, frames) if csv_path or snapshots else None
     ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: no ticks recorded")
@@ -256,13 +252,20 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
     _, _, contacts = _scalar_series(chunks, "/metrics/contacts")
     _, _, alive = _scalar_series(chunks, "/metrics/alive")
     settled_at = _settled_by_tick(chunks, info, notes)
-    tracker = FormationTracker(float(info["formed_hold_s"]))
-    formed_at = None
+    hold_s = float(info["formed_hold_s"])
+    tracker = FormationTracker(hold_s)
+    formed_at, by_tick = None, {}
     for k, t, ok in zip(ticks.tolist(), times.tolist(), formed.tolist(), strict=True):
-        final = tracker.update(t, ok > 0.5, settled_at(k))
-        if final is not None:
+        by_tick[k] = (ok > 0.5, settled_at(k))
+        final = tracker.update(t, *by_tick[k])
+        if final is not None and formed_at is None:
             formed_at = final
-            break
+    frames = None
+    if snapshots:
+        from viz.snapshots import Frames
+
+        frames = Frames(at, hold_s)
+    csv_rows = _export(chunks, path, csv_path, frames, by_tick) if csv_path or snapshots else None
     out = {
         "file": path,
         "scenario": info["scenario"],
@@ -284,7 +287,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
     if frames is not None:  # the moments asked, now that the formed times are known
         from viz.plot import plot_snapshots
 
-        picked = frames.pick(at, out)
+        picked = frames.pick(out)
         plot_snapshots(picked, _ground(info), snapshots, float(info["params"]["fov_rad"]),
                        float(info["sensing_radius_m"]))
         out["snapshots"] = len(picked)

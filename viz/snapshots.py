@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from world.metrics import FormationTracker
+
 WORDS = ("first", "formed", "end")
 DEFAULT_MOMENTS = "0,first,formed,end"
 
@@ -32,26 +34,47 @@ def moments(text: str) -> tuple:
 
 
 class Frames:
-    """Every tick's poses, parts, life and targets, compact (float32 and small ints: 16 bytes a robot a tick, 96 MB
-    for a whole 3,000 s `large` run), from world/state-like dicts; then the frames for the moments asked for."""
+    """The ticks a run's snapshots can need, kept as the run goes (world/state-like dicts): the first tick at or after
+    each time asked, the start of the first formed window and of the final one, and the last tick. A handful of ticks
+    however long the run (keeping every tick took 96 MB for a whole 3,000 s `large` run). The formed windows are found
+    as the run's own monitor finds them, from each tick's `formed` and `settled` (a tick without them: not formed)."""
 
-    def __init__(self):
-        self.time_s: list[float] = []
-        self.rows: list[tuple] = []
+    def __init__(self, asked: tuple, hold_s: float):
+        self.asked = asked
+        self.pending = sorted({m for m in asked if not isinstance(m, str)})  # seconds not reached yet
+        self.tracker = FormationTracker(hold_s)
+        self.kept: dict[float, dict] = {}  # time_s -> the tick's message
+        self.streak = self.settle = self.last = None  # (time_s, message): current formed run's start, disturbances' end
 
     def add(self, msg: dict) -> None:
-        self.time_s.append(float(msg["time_s"]))
-        self.rows.append((np.asarray(msg["pose"], np.float32).reshape(-1, 3), np.asarray(msg["role"], np.int8),
-                          np.asarray(msg["alive"], bool), np.asarray(msg["target"], np.int32)))
+        t, tr = float(msg["time_s"]), self.tracker
+        here, running, settled, windows = (t, msg), tr.run_start_s is not None, tr.settle_time_s is not None, \
+            len(tr.windows)
+        final = tr.update(t, bool(msg.get("formed", False)), bool(msg.get("settled", False)))
+        if tr.run_start_s is None or not running:
+            self.streak = here if tr.run_start_s is not None else None
+        if tr.settle_time_s is not None and not settled:
+            self.settle = here
+        if tr.windows and not windows:  # the first formed window: it started at the current run's start
+            self.kept.setdefault(self.streak[0], self.streak[1])
+        if final is not None:  # the final window starts at its run's start or, if later, at the disturbances' end
+            start = self.streak if self.streak[0] >= final - 1e-9 else self.settle
+            self.kept.setdefault(start[0], start[1])
+        while self.pending and t >= self.pending[0] - 1e-9:
+            self.pending.pop(0)
+            self.kept.setdefault(t, msg)
+        self.last = here
 
-    def pick(self, asked: tuple, summary: dict) -> list[tuple]:
-        """(title, poses, roles, alive, targets) for each moment asked, in order; a word whose moment the run did not
+    def pick(self, summary: dict) -> list[tuple]:
+        """(title, poses, roles, alive, targets) for each moment asked, in order, the run's summary telling when it
+        formed; a word whose moment the run did not
         reach (never formed) and a time past the run's end are left out; moments on one tick share its frame."""
-        if not self.rows:
+        if self.last is None:
             return []
-        times = np.array(self.time_s)
-        out, drawn = [], {}  # tick -> its frame's place in out
-        for m in asked:
+        kept = {**self.kept, self.last[0]: self.last[1]}
+        times = np.array(sorted(kept))
+        out, drawn = [], {}  # tick's time -> its frame's place in out
+        for m in self.asked:
             if m == "end":
                 t, name = float(times[-1]), "end"
             else:
@@ -60,10 +83,13 @@ class Frames:
                 name = {"first": "first formed", "formed": "formed"}.get(m, "")
                 if t is None or t > times[-1] + 1e-9:
                     continue
-            k = int(np.searchsorted(times, t - 1e-9))
-            if k not in drawn:
-                drawn[k] = len(out)
-                out.append([f"t = {times[k]:.1f} s", [], *self.rows[k]])
+            at = float(times[int(np.searchsorted(times, t - 1e-9))])
+            if at not in drawn:
+                drawn[at] = len(out)
+                msg = kept[at]
+                out.append([f"t = {at:.1f} s", [], np.asarray(msg["pose"], float).reshape(-1, 3),
+                            np.asarray(msg["role"], np.int8), np.asarray(msg["alive"], bool),
+                            np.asarray(msg["target"], np.int32)])
             if name:
-                out[drawn[k]][1].append(name)
+                out[drawn[at]][1].append(name)
         return [(title + (f" ({', '.join(names)})" if names else ""), *rest) for title, names, *rest in out]
