@@ -27,8 +27,10 @@ def format_summary(s: dict) -> str:
                  else f"re-formed after {d['time_to_reform_s']:.1f} s")
         lines.append(f"  {'disturbances' if i == 0 else '':<14} {d['time_s']:.1f} s {d['text']}: {after}")
     if "late_command_fraction" in s:  # realtime: the robots that could not keep up with the world's clock
+        latency = ("no command came" if s["latency_p50_ms"] is None
+                   else f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")
         lines.append(f"  late commands  {100 * s['late_command_fraction']:.1f} % missed their tick; sense to command "
-                     f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")
+                     f"{latency}")
     if "recorded_ticks" in s:
         n = s["recorded_ticks"]
         lines.append(f"  recorded       {n} of {s['ticks'] + 1} ticks" if n is not None else

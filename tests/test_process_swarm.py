@@ -16,6 +16,7 @@ from agent.codec import pack_command
 from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
+from deploy.summary import format_summary
 from tests.procs import pids_with, wait_until
 from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
@@ -638,3 +639,32 @@ def test_a_robot_process_runs_one_zenoh_worker_and_no_blas_worker(env, vform, ho
         assert not [t for t in names() if t.split("-")[0] in ("rx", "tx", "acc", "net")], names()
     finally:
         _reap([robot])
+
+
+def test_a_stop_while_the_swarm_moves_on_still_ends_on_a_served_tick(monkeypatch):
+    """A SIGTERM landing between a tick's end and the next one's start (during advance) ended the loop at its top:
+    the summary was of a tick never served, and the run's recording lacked it (test_sigint_mid_run... now and then)."""
+    import world.process as wp
+
+    world = wp.World(load_scenario("obstacles"), 0, "stoprace", [f"tcp/127.0.0.1:{free_port()}"], "realtime", 1.0,
+                     quiet=True)
+    moved = []
+
+    def advance_then_stop(*args):
+        moved.append(1)
+        if len(moved) == 2:
+            world.stop.set()  # as the SIGTERM handler does
+        return real_advance(*args)
+
+    real_advance = wp.advance
+    monkeypatch.setattr(wp, "advance", advance_then_stop)
+    try:
+        world.open()
+        summary = world.run(None)
+    finally:
+        world.close()
+    assert summary["interrupted"] and summary["ticks"] == world.last_tick == 2, (summary["ticks"], world.last_tick)
+    assert world.history[-1][0] == 2 and msgpack.unpackb(world.history[-1][1])["tick"] == 2
+    # no robot answered: no latency (it was NaN, which json.dumps writes but no strict reader takes)
+    assert summary["latency_p50_ms"] is None and summary["latency_p99_ms"] is None
+    assert "no command came" in format_summary(summary)

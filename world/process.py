@@ -279,7 +279,9 @@ class World:
         next_tick = time.perf_counter()
         seen_events = 0
         pending, pick = list(self.faults), random.Random(self.seed)  # as run_inproc's
-        while not self.stop.is_set():
+        # one way out, at the bottom, once the tick is published: a stop that came while the swarm moved on ended
+        # the loop at its top, the summary of a tick never served (its recording lacked it)
+        while True:
             formed = monitor.tracker.first_formed_s is not None
             for kind, robots in due_faults(pending, state.time_s, formed, state.alive, pick):
                 self._hold_for(kind, robots, state, monitor)
@@ -342,10 +344,11 @@ class World:
         summary["bad_messages"] = dict(self.inbox.bad)
         summary["missed_ticks"] = self.missed_ticks
         if self.mode == "realtime":
-            lat = np.array(self.latency_ms) if self.latency_ms else np.array([np.nan])
             summary["late_command_fraction"] = round(self.late_cmds / max(1, self.expected_cmds), 5)
-            summary["latency_p50_ms"] = round(float(np.nanpercentile(lat, 50)), 3)
-            summary["latency_p99_ms"] = round(float(np.nanpercentile(lat, 99)), 3)
+            # no command came (every robot dead, or stopped at once): no latency, rather than NaN, which is not JSON
+            p50, p99 = np.percentile(self.latency_ms, (50, 99)).tolist() if self.latency_ms else (None, None)
+            summary["latency_p50_ms"] = None if p50 is None else round(p50, 3)
+            summary["latency_p99_ms"] = None if p99 is None else round(p99, 3)
         return summary
 
     def _hold_for(self, kind: str, robots: list[int], state, monitor: RunMonitor) -> None:
