@@ -13,7 +13,7 @@ import pytest
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
-from viz.report import read_recording, recorded_trail, report
+from viz.report import VIEWER_ONLY, _column_rows, read_recording, recorded_trail, report
 from viz.ticks import ranges_text
 from viz.view import rerun_exe
 
@@ -49,6 +49,18 @@ def test_inprocess_recording_read_back_entity_by_entity(vform, env, tmp_path):
     circles = ents["/world/obstacles/circles"][0].to_record_batch().column("Points2D:positions").to_pylist()[0]
     rects = ents["/world/obstacles/rects"][0].to_record_batch()
     assert len(circles) == 3 and len(rects.column("Boxes2D:half_sizes").to_pylist()[0]) == 3 + 4  # + 4 walls
+    # a report holds no chunk of the viewer's drawings (the trails alone were half of a `large` recording), and reads
+    # every cell as the recording has it, as numpy arrays
+    kept = _entities(read_recording(str(rrd), skip=VIEWER_ONLY)[0])
+    assert set(kept) == set(ents) - set(VIEWER_ONLY)
+    for entity, column in (("/world/robots", "Points2D:positions"), ("/world/robots", "Points2D:class_ids"),
+                           ("/world/headings", "Arrows2D:vectors"), ("/robot_states", "v_mps")):
+        for c in ents[entity]:
+            col = c.to_record_batch().column(column)
+            for part in (col, col.slice(1, 3)):  # a slice's offsets do not start at its values' start
+                cells = _column_rows(part)
+                assert all(isinstance(a, np.ndarray) for a in cells)
+                assert [a.tolist() for a in cells] == part.to_pylist()
 
 
 @pytest.mark.parametrize("text", [STRAIGHT, STRAIGHT_TURN], ids=["straight", "with-a-turn"])

@@ -58,70 +58,56 @@ def _settled_by_tick(chunks, info: dict, notes: list[str]):
     return lambda k: travel_at.get(k, 0.0) >= float(info["settle_after_leader_m"])
 
 
-def read_recording(path: str) -> tuple[list, bool, list[str]]:
-    """All chunks of a recording; cut_short is True when the file has no proper end."""
+# drawn for the viewer, read by no report: 60 % of a `large` recording's bytes (the trails alone 54 %)
+VIEWER_ONLY = ("/world/trails", "/world/fov")
+
+
+def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[list, bool, list[str]]:
+    """The chunks of a recording, but those of the entities in skip (never held: a report's memory is about what
+    it keeps); cut_short is True when the file has no proper end."""
     from rerun.chunk import RrdReader
 
     try:
         reader = RrdReader(path)
     except Exception as exc:  # rerun raises its own types
         raise ReportError(f"{path}: not a readable Rerun recording ({exc})") from None
+    cut_short, ended = False, []
+    try:  # first, and let go: its manifest held along with the chunks was a quarter of the peak
+        reader.store()
+    except Exception as exc:  # a file whose writer was killed has no footer: stream reads it, store refuses
+        cut_short = True
+        ended.append(f"no proper end ({exc})")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            chunks = list(reader.stream().to_chunks())
+            stream = reader.stream().drop(content=list(skip)) if skip else reader.stream()
+            chunks = list(stream)  # one at a time: to_chunks() holds the whole file's at once, skipped ones too
         except Exception as exc:
             raise ReportError(f"{path}: cannot read the recording ({exc})") from None
-    notes = [str(w.message) for w in caught]
-    cut_short = False
-    try:
-        RrdReader(path).store()
-    except Exception as exc:  # a file whose writer was killed has no footer: stream reads it, store refuses
-        cut_short = True
-        notes.append(f"no proper end ({exc})")
+    notes = [str(w.message) for w in caught] + ended
     return chunks, cut_short, notes
 
 
 def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(poses (T, N, 3) every every_ticks and at the last tick; at the last tick each robot's part, whether it is
     alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead drawn black),
-    world/headings and world/links. Only those ticks are kept: a long run of 201 robots has millions of points."""
-    robots, headings, links = {}, {}, {}  # tick -> row, every every_ticks
-    newest: dict = {}  # store id -> (tick, row) of the newest tick
-
-    def keep(store: dict, k: int, row) -> None:
-        if k % every_ticks == 0:
-            store[k] = row
-        if k > newest.get(id(store), (-1,))[0]:
-            newest[id(store)] = (k, row)
-
-    for c in chunks:
-        e = str(c.entity_path)
-        if e not in ("/world/robots", "/world/headings", "/world/links"):
-            continue
-        rb = c.to_record_batch()
-        ticks = rb.column("tick").to_numpy().tolist()
-        if e == "/world/links":
-            for k, strips in zip(ticks, rb.column("LineStrips2D:strips").to_pylist(), strict=True):
-                keep(links, k, strips)
-        elif e == "/world/robots":
-            for k, row in zip(ticks, zip(rb.column("Points2D:positions").to_pylist(),
-                                         rb.column("Points2D:class_ids").to_pylist(),
-                                         rb.column("Points2D:colors").to_pylist(), strict=True), strict=True):
-                keep(robots, k, row)
-        else:
-            for k, vec in zip(ticks, rb.column("Arrows2D:vectors").to_pylist(), strict=True):
-                keep(headings, k, [np.arctan2(vy, vx) for vx, vy in vec])
-    for store in (robots, headings, links):
-        if id(store) in newest:
-            store.setdefault(*newest[id(store)])
+    world/headings and world/links (its last tick's only)."""
+    robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
+    headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
     ticks = sorted(robots.keys() & headings.keys())
     if not ticks:
         raise ReportError("no robot poses recorded")
     last = ticks[-1]
-    trail = np.array([np.c_[np.asarray(robots[k][0], float), np.asarray(headings[k], float)] for k in ticks])
-    xy, parts, colors = robots[last]
-    return trail, np.asarray(parts, int), _alive_by_colour(colors), _targets_by_link(xy, links.get(last, []))
+    trail = np.array([_pose(robots[k][1], headings[k][1]) for k in ticks if k % every_ticks == 0 or k == last])
+    _, xy, parts, colors = robots[last]
+    strips = _cells(chunks, "/world/links", ("LineStrips2D:strips",), ticks={last}).get(last, (None, []))[1]
+    return trail, parts.astype(int), _alive_by_colour(colors), _targets_by_link(xy.tolist(), strips)
+
+
+def _pose(xy: np.ndarray, heading_vectors: np.ndarray) -> np.ndarray:
+    """(N, 3) x, y, heading from a tick's recorded positions and heading arrows (float32, as logged)."""
+    vec = heading_vectors.astype(float)
+    return np.c_[xy.astype(float), np.arctan2(vec[:, 1], vec[:, 0])]
 
 
 def _targets_by_link(xy: list, strips: list) -> np.ndarray:
@@ -140,15 +126,42 @@ def _alive_by_colour(colors: list) -> np.ndarray:
     return np.array([v != 0xFF for v in colors], bool)  # the dead are drawn black, opaque
 
 
-def _cells(chunks, entity: str, columns: tuple[str, ...]) -> dict[int, tuple]:
-    """tick -> (sim time s, the named columns' cells) of an entity, the first logged for each tick."""
+def _is_number(t) -> bool:
+    return pa.types.is_integer(t) or pa.types.is_floating(t)
+
+
+def _column_rows(col) -> list:
+    """Each row's cell of a column: a numpy array, (n,) for a list of numbers and (n, k) for a list of k-number
+    lists, viewing one array for the whole column (its Python lists took 0.8 GB for 300 s of `large`); other
+    columns as Python values; None for a null row."""
+    t = col.type
+    inner = t.value_type if pa.types.is_list(t) else None
+    if inner is not None and pa.types.is_fixed_size_list(inner) and _is_number(inner.value_type):
+        values = col.values.flatten().to_numpy(zero_copy_only=False).reshape(-1, inner.list_size)
+    elif inner is not None and _is_number(inner):
+        values = col.values.to_numpy(zero_copy_only=False)
+    else:
+        return col.to_pylist()
+    offsets = col.offsets.to_numpy()
+    valid = col.is_valid().to_numpy(zero_copy_only=False)
+    return [values[a:b] if ok else None for a, b, ok in zip(offsets[:-1], offsets[1:], valid, strict=True)]
+
+
+def _cells(chunks, entity: str, columns: tuple[str, ...], ticks: set[int] | None = None) -> dict[int, tuple]:
+    """tick -> (sim time s, the named columns' cells) of an entity, the first logged for each tick (of those in
+    ticks, if given: a column of Python values is converted for those rows alone)."""
     out: dict[int, tuple] = {}
     for c in chunks:
         if str(c.entity_path) != entity or c.is_static:
             continue
         rb = c.to_record_batch()
+        if ticks is not None:
+            rows = np.flatnonzero(np.isin(rb.column("tick").to_numpy(), list(ticks)))
+            if not len(rows):
+                continue
+            rb = rb.take(pa.array(rows))
         times = (rb.column("sim_time").cast(pa.int64()).to_numpy() / 1e9).tolist()
-        cols = [rb.column(n).to_pylist() for n in columns]
+        cols = [_column_rows(rb.column(n)) for n in columns]
         for k, t, *cells in zip(rb.column("tick").to_numpy().tolist(), times, *cols, strict=True):
             out.setdefault(k, (t, *cells))
     return out
@@ -163,21 +176,21 @@ def recorded_states(chunks, progress: str | None = None):
 
     robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
     headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
-    links = _cells(chunks, "/world/links", ("LineStrips2D:strips",))
+    links = None  # read only for a recording from before robot_states
     kept = _cells(chunks, "/robot_states", ("v_mps", "omega_radps", "state", "role", "target", "alive"))
     ticks = sorted(robots.keys() & headings.keys())
     bar = Progress(progress, robots[ticks[-1]][0]) if progress is not None and ticks else None
     try:
         for k in ticks:
             t, xy, parts, colors = robots[k]
-            pose = np.c_[np.asarray(xy, float), [np.arctan2(vy, vx) for vx, vy in headings[k][1]]]
-            msg = {"tick": k, "time_s": t, "pose": pose.ravel().tolist()}
+            msg = {"tick": k, "time_s": t, "pose": _pose(xy, headings[k][1]).ravel().tolist()}
             if k in kept:
-                _, v, w, state, role, target, alive = kept[k]
+                v, w, state, role, target, alive = (c.tolist() for c in kept[k][1:])
                 msg.update(v_mps=v, omega_radps=w, state=state, role=role, target=target, alive=alive)
             else:
-                msg.update(role=parts, alive=_alive_by_colour(colors).tolist(),
-                           target=_targets_by_link(xy, links.get(k, (None, []))[1]).tolist())
+                links = links if links is not None else _cells(chunks, "/world/links", ("LineStrips2D:strips",))
+                msg.update(role=parts.tolist(), alive=_alive_by_colour(colors).tolist(),
+                           target=_targets_by_link(xy.tolist(), links.get(k, (None, []))[1]).tolist())
             yield msg
             if bar is not None:
                 bar.update(t)
@@ -231,7 +244,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
            at: tuple = ()) -> dict:
     """The run's summary from its recording; with plot, also its trajectory plot written there, with csv_path
     its trajectories as CSV, and with snapshots the swarm at the moments at (viz/snapshots.py)."""
-    chunks, cut_short, notes = read_recording(path)
+    chunks, cut_short, notes = read_recording(path, skip=VIEWER_ONLY)
     info = None
     for c in chunks:
         if str(c.entity_path) == "/world/scenario":
