@@ -43,9 +43,12 @@ def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
         raise ScenarioError(f"--listen {endpoint!r}: only tcp/HOST:PORT endpoints are supported")
     host, _, port = endpoint[4:].rpartition(":")
     try:
-        return host.strip("[]"), int(port)
+        number = int(port)
     except ValueError:
         raise ScenarioError(f"--listen {endpoint!r}: expected tcp/HOST:PORT") from None
+    if not 1 <= number <= 65535:  # 0 would be any port: the robots could not know which
+        raise ScenarioError(f"--listen {endpoint!r}: the port must be 1..65535 (got {number})")
+    return host.strip("[]"), number
 
 
 def check_port_free(endpoint: str) -> None:

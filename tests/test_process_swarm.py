@@ -462,6 +462,9 @@ def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
     cli.close()
     srv.close()
     check_port_free(f"tcp/127.0.0.1:{port}")
+    for bad in (99999, 0):  # 99999 was an OverflowError's traceback
+        with pytest.raises(ScenarioError, match=f"the port must be 1..65535 \\(got {bad}\\)"):
+            check_port_free(f"tcp/127.0.0.1:{bad}")
 
 
 def test_the_launcher_leaves_fresh_bytecode_for_the_processes_it_starts(tmp_path):
