@@ -25,7 +25,7 @@ from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, un
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys
+from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys, zenoh_reason
 from agent.wire import Command
 from agent.world_link import WorldLink
 
@@ -68,7 +68,7 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
     try:
         session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000)))
     except zenoh.ZError as exc:
-        log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({exc})")
+        log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)})")
         return EXIT_NO_WORLD
     try:
         return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, frames, rejoin)

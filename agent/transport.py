@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import zenoh
 
@@ -92,3 +93,8 @@ def token_of(key: str, run_root: str) -> tuple[int, int] | None:
         return (int(rest[1]), int(rest[2])) if len(rest) == 3 and rest[0] == "alive" else None
     except ValueError:
         return None
+
+
+def zenoh_reason(exc: Exception) -> str:
+    """A Zenoh error's own words, without the Rust source line it names ("... at /root/.cargo/.../lib.rs:62.")."""
+    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc)).rstrip(".")

@@ -616,6 +616,14 @@ def test_a_robot_process_imports_neither_world_viz_nor_rerun(env, vform, how):
     assert "agent.process" in mods and "zenoh" in mods, out.stderr[-2000:]
     assert not [m for m in mods if m.split(".")[0] in ("world", "viz", "rerun", "matplotlib")]
     assert out.returncode == 3 and "no world reachable" in out.stderr
+    assert ".rs:" not in out.stderr  # Zenoh's words, not the Rust source line it names
+
+
+def test_a_world_that_cannot_listen_says_why_in_zenohs_words(env):
+    out = subprocess.run([sys.executable, "-m", "world", "obstacles", "--listen", "tcp/127.0.0.1:99999"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().endswith("world: error: cannot listen on tcp/127.0.0.1:99999: invalid port value")
 
 
 @pytest.mark.parametrize("how", ["python -m agent", "vform agent"])

@@ -15,7 +15,7 @@ import msgpack
 import zenoh
 
 from agent.argtypes import output_file
-from agent.transport import DEFAULT_ENDPOINT, client_config, keys
+from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
 from agent.world_link import WorldLink, notice
 from viz.rerun_log import RunLog
 from viz.ticks import missing_ticks, tick_ranges
@@ -33,7 +33,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     try:
         session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000)))
     except zenoh.ZError as exc:
-        print(f"logger: no world reachable at {', '.join(connect)}: {exc}", file=sys.stderr)
+        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}", file=sys.stderr)
         return 3
     log = RunLog("vformation", run_id, save)
     recorded: set[int] = set()

@@ -19,7 +19,7 @@ from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of
+from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of, zenoh_reason
 from agent.world_link import end_notice, hold_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
@@ -503,7 +503,7 @@ def _main(argv: list[str] | None) -> int:
         world = World(s, args.seed, args.run_id, args.listen or [DEFAULT_ENDPOINT], args.mode, args.tick_timeout,
                       args.quiet)
     except zenoh.ZError as exc:
-        print(f"world: error: cannot listen on {', '.join(args.listen or [DEFAULT_ENDPOINT])}: {exc}",
+        print(f"world: error: cannot listen on {', '.join(args.listen or [DEFAULT_ENDPOINT])}: {zenoh_reason(exc)}",
               file=sys.stderr)
         return EXIT_USAGE
 
