@@ -182,7 +182,7 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
         return
     else:
         os.kill(p.pid, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[f.kind])
-    fired.append({"kind": f.kind, "robot": f.robot, "time_s": f.time_s})
+    fired.append({"kind": f.kind, "robot": f.robot, "time_s": round(f.time_s, 3)})  # as in-process: 148.2, not 148.20000000000002
     print(f"vform: t={f.time_s:g} s: {f.kind} robot {f.robot}", file=sys.stderr, flush=True)
 
 

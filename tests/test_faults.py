@@ -301,3 +301,18 @@ def test_a_realtime_fault_at_formed_fires_at_the_formation_and_says_when(vform, 
     assert kill["kind"] == "kill" and s["first_formed_at_s"] + 1.0 <= kill["time_s"] < s["first_formed_at_s"] + 2.0
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
     assert len(died) == 1 and "robot 2" in died[0]["text"] and s["alive"] == 2
+
+
+def test_a_lockstep_fault_at_formed_is_the_in_process_one_to_the_digit(vform, env, tmp_path):
+    """Lockstep, --kill 2@formed: carried out at the tick the formation is confirmed, and said with the in-process
+    time (the world's tick times are k * T: the summary said 3.8000000000000003, in-process 3.8)."""
+    from tests.test_scenarios import STRAIGHT
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT.replace("[scenario]\n", "[scenario]\nformed_hold_s = 1.0\n"))
+    s = _run(vform, env, tmp_path, str(scen), "--kill", "2@formed", "--duration", "7")
+    ref, _ = run_inproc(load_scenario(str(scen)), 0, duration_s=7, faults=tuple(parse_faults(kill=["2@formed"])))
+    assert s["faults"] == ref["faults"] and len(s["faults"]) == 1, (s["faults"], ref["faults"])
+    assert s["final_poses"] == ref["final_poses"] and s["alive"] == 2
