@@ -1,8 +1,9 @@
 import sys
 
-from agent.startup import one_blas_thread
+from agent.startup import one_blas_thread, whole_lines_on_stderr
 
 one_blas_thread()  # before numpy loads
+whole_lines_on_stderr()
 
 from agent.process import main  # noqa: E402
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 
 def one_blas_thread() -> None:
@@ -10,3 +11,12 @@ def one_blas_thread() -> None:
     0.15 s of CPU to start (median of 8, `import agent.process`: 0.49 s against 0.35 s), 201 of them on two
     cores. Nothing here multiplies matrices. Call before numpy is imported; a value already set wins."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+def whole_lines_on_stderr() -> None:
+    """A swarm's processes share one log file (runs/<id>/processes.log). Python writes stderr through at once,
+    so print() makes two writes, its text and then its newline, and lines of 201 robots ending together came out
+    spliced ("...exitingrobot 2: ..."): 359 of 8,000 lines from 40 processes. Buffered to the line, each line is
+    one write, and one write to a file opened for appending lands whole."""
+    if hasattr(sys.stderr, "reconfigure"):  # a TextIOWrapper, as Python makes it
+        sys.stderr.reconfigure(write_through=False, line_buffering=True)

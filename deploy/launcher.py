@@ -182,7 +182,8 @@ def _fire(f: Fault, swarm: Swarm, robots: int, rng: random.Random, robot_args, f
         return
     else:
         os.kill(p.pid, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[f.kind])
-    fired.append({"kind": f.kind, "robot": f.robot, "time_s": round(f.time_s, 3)})  # as in-process: 148.2, not 148.20000000000002
+    # rounded as in-process: 148.2, not the world's 1482 * 0.1 = 148.20000000000002
+    fired.append({"kind": f.kind, "robot": f.robot, "time_s": round(f.time_s, 3)})
     print(f"vform: t={f.time_s:g} s: {f.kind} robot {f.robot}", file=sys.stderr, flush=True)
 
 

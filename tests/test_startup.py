@@ -1,0 +1,34 @@
+"""What every swarm process sets as it starts (agent/startup.py)."""
+
+import subprocess
+import sys
+
+from tests.conftest import ROOT
+
+SAY = ("import sys\n{setup}\nfor i in range(200):\n"
+       "    print(f'robot {{sys.argv[1]}}: the world ended: wheels stopped, exiting {{i}}', file=sys.stderr, flush=True)\n")
+
+
+def test_lines_from_many_processes_sharing_a_log_come_out_whole(tmp_path, env):
+    """40 processes writing 200 lines each into one file opened for appending, as a run's processes.log: with
+    Python's own stderr, 359 to 1,321 lines came out spliced with another process's."""
+    log = tmp_path / "processes.log"
+    code = SAY.format(setup="from agent.startup import whole_lines_on_stderr\nwhole_lines_on_stderr()")
+    with open(log, "ab") as f:
+        procs = [subprocess.Popen([sys.executable, "-S", "-c", code, str(i)], stdout=f, stderr=f, env=env, cwd=ROOT)
+                 for i in range(40)]
+        assert all(p.wait(timeout=60) == 0 for p in procs)
+    lines = log.read_text().splitlines()
+    assert len(lines) == 40 * 200
+    assert [ln for ln in lines if ln.count("robot ") != 1 or not ln.startswith("robot ")] == []
+
+
+def test_every_swarm_process_writes_its_stderr_a_line_at_a_time(env):
+    probe = ("import atexit, runpy, sys\n"
+             "atexit.register(lambda: print(sys.stderr.line_buffering, sys.stderr.write_through, file=sys.__stdout__))\n"
+             "sys.argv = ['x', '--help']\n"
+             "runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n")
+    for module in ("agent", "world", "viz", "deploy.cli"):
+        out = subprocess.run([sys.executable, "-c", probe.format(module=module)], capture_output=True, text=True,
+                             env=env, timeout=60)
+        assert out.stdout.strip().splitlines()[-1] == "True False", (module, out.stdout[-300:], out.stderr[-300:])
