@@ -9,6 +9,7 @@ import signal
 import sys
 import threading
 import time
+from array import array
 from collections import deque
 from pathlib import Path
 
@@ -121,7 +122,9 @@ class World:
         self.logger_up = False
         self.status_path: Path | None = None
         self.run_past_formation = False
-        self.latency_ms: list[float] = []
+        # realtime: every command's sense-to-command time; 8 bytes each (a list of floats took 32: 190 MB for a
+        # whole 3,000 s `large` run, 6 million commands)
+        self.latency_ms = array("d")
         self.late_cmds = 0
         self.expected_cmds = 0
         self.late_window = LateWindow()
