@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 
 import zenoh
 
@@ -24,14 +25,14 @@ from agent.argtypes import positive_seconds
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_observation
 from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
-from agent.profiling import profiled
+from agent.profiling import CallbackProfile, profiled
 from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys, zenoh_reason
 from agent.wire import Command
 from agent.world_link import WorldLink
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
-WAKE = object()  # put in the frame queue by the signal handler: the loop blocked on its next frame sees the stop
-EXIT_OK, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 3, 4, 2
+WAKE = object()  # put in the wake-up queue by the signal handler: the main loop sees the stop at once
+EXIT_OK, EXIT_FAILED, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 1, 3, 4, 2
 # a world's token can go a moment before its end notice comes: a link lost this long is said to be
 LOST_SAY_S = 0.5
 
@@ -57,11 +58,12 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         world_timeout_s: float = 5.0, rejoin: bool = False) -> int:
     k = keys(run_id)
     stop = threading.Event()
-    frames: queue.SimpleQueue = queue.SimpleQueue()  # in C: 0.8 us a frame against queue.Queue 3.5 us
+    # wakes the main loop: news of the world (its token, its end), a signal, a decision that failed
+    wake: queue.SimpleQueue = queue.SimpleQueue()
 
     def on_signal(signum, frame):
         stop.set()
-        frames.put(WAKE)  # SimpleQueue.put is reentrant, safe in a signal handler
+        wake.put(WAKE)  # SimpleQueue.put is reentrant, safe in a signal handler
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -71,13 +73,13 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)})")
         return EXIT_NO_WORLD
     try:
-        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, frames, rejoin)
+        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin)
     finally:
         session.close()
 
 
 def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,
-          stop: threading.Event, frames: queue.SimpleQueue, rejoin: bool = False) -> int:
+          stop: threading.Event, wake: queue.SimpleQueue, rejoin: bool = False) -> int:
     try:
         setup = fetch_setup(session, k["scenario"], wait_world_s, stop)
         if setup is None:
@@ -98,49 +100,48 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         return EXIT_BAD_SETUP
 
     link = WorldLink()
-
-    def on_frame(sample):  # Zenoh thread: no Zenoh calls, no blocking
-        frames.put(sample.payload.to_bytes())
+    # a robot restarted mid-run joins as a follower, whatever its id (as in-process): the swarm has a leader
+    memory = initial_memory(robot_id, robot_id == int(setup["leader"]) and not rejoin, int(setup["seed"]))
+    instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
+    cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
+    bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
+    steer = Steering(robot_id, memory, params, instance, cmd_pub, bc_pub, stop, wake)
 
     def on_world_liveliness(sample):
         link.token(sample.kind == zenoh.SampleKind.PUT, time.monotonic())
-        frames.put(None)  # wakes the loop
+        wake.put(None)
 
     def on_world_end(sample):
         link.end(sample.payload.to_bytes())
-        frames.put(None)
+        wake.put(None)
 
     def on_world_hold(sample):
         link.hold(sample.payload.to_bytes())
 
-    # a robot restarted mid-run joins as a follower, whatever its id (as in-process): the swarm has a leader
-    memory = initial_memory(robot_id, robot_id == int(setup["leader"]) and not rejoin, int(setup["seed"]))
-    instance = random.getrandbits(62)  # tells the world two processes claiming one id apart
-    sub = session.declare_subscriber(k["sense"].format(id=robot_id), on_frame)
+    profile = CallbackProfile(f"robot-{robot_id}-frames")
+    sub = session.declare_subscriber(k["sense"].format(id=robot_id), profile.wrap(steer.on_frame))
     end_sub = session.declare_subscriber(k["end"], on_world_end)
     hold_sub = session.declare_subscriber(k["hold"], on_world_hold)
     world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
-    cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
-    bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
-                                       congestion_control=zenoh.CongestionControl.BLOCK)
     token = session.liveliness().declare_token(k["alive"].format(id=robot_id, instance=instance))
-    last_frame = None  # the watchdog arms at the first frame: before it the wheels have never turned
     last_heard = time.monotonic()  # the world answered the setup query: the world timeout counts from here
-    stopped_wheels = False
     dropped = False  # the world's token went without its end notice
     out_of_reach = False  # and that has been said
     no_router_since = None
-    bad_frames = 0
-    skipped_frames = 0
-    last_tick = -1
     code = EXIT_OK
     try:
         while not stop.is_set():
-            batch = _drain(frames, _wait_s(time.monotonic(), last_frame, stopped_wheels, watchdog_s,
-                                           world_timeout_s))
+            _drain(wake, _wait_s(time.monotonic(), steer.last_frame, steer.stopped_wheels, watchdog_s,
+                                   world_timeout_s))
+            if steer.error is not None:
+                log(robot_id, f"failed deciding on tick {steer.error[0]}'s frame:\n{steer.error[1]}")
+                code = EXIT_FAILED
+                break
             if stop.is_set():
                 break
             if link.ended:
+                steer.done = True
                 cmd_pub.put(pack_command(STOP, instance))
                 log(robot_id, "the world ended: wheels stopped, exiting")
                 code = EXIT_WORLD_GONE
@@ -161,92 +162,109 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 dropped = out_of_reach = False
                 log(robot_id, "the link to the world dropped (this robot hung past its lease, or the network) "
                     "and is back: rejoining")
-            batch = [b for b in batch if b is not None]
-            obs, bad, error = _newest_valid(batch, last_tick)
-            skipped_frames += max(0, len(batch) - 1 - bad)
-            if bad and not bad_frames:
-                log(robot_id, f"ignored a bad sensor frame: {error} [further ones are counted, not shown]")
-            bad_frames += bad
-            if obs is None:
-                now = time.monotonic()
-                routed = bool(list(session.info.routers_zid()))
-                no_router_since = None if routed else no_router_since or now
-                if (now - last_heard > world_timeout_s and not routed
-                        and now - no_router_since > world_timeout_s):
-                    # a SIGKILLed world takes its router with it, and its token's end may never reach us (it
-                    # died before tick 0). While a router is there a silent world is waiting: for the other
-                    # robots before tick 0, or a lockstep tick held for a stuck robot. The router's absence
-                    # counts from when it was first missed: a robot let go after a long hang finds its link
-                    # gone, and Zenoh brings it back within milliseconds
-                    log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s, no router): "
-                        "wheels stopped, exiting")
-                    code = EXIT_WORLD_GONE
-                    break
-                if last_frame is not None and now - last_frame > watchdog_s and not stopped_wheels:
-                    stopped_wheels = True  # no frames: stop the wheels (the world holds v = 0)
-                    cmd_pub.put(pack_command(STOP, instance))
-                    if not link.holds_after(last_tick):  # a lockstep hold is no fault of the frames: not said
-                        log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
-                continue
-            last_tick = obs.tick
-            last_frame = last_heard = time.monotonic()
-            stopped_wheels = False
-            cmd, bc, memory = decide(obs, memory, params)
-            bc_pub.put(pack_broadcast(obs.tick, bc, instance))
-            cmd_pub.put(pack_command(cmd, instance))
+            last_frame = steer.last_frame
+            if last_frame is not None:
+                last_heard = max(last_heard, last_frame)
+            routed = bool(list(session.info.routers_zid()))
+            no_router_since = None if routed else no_router_since or now
+            if (now - last_heard > world_timeout_s and not routed
+                    and now - no_router_since > world_timeout_s):
+                # a SIGKILLed world takes its router with it, and its token's end may never reach us (it
+                # died before tick 0). While a router is there a silent world is waiting: for the other
+                # robots before tick 0, or a lockstep tick held for a stuck robot. The router's absence
+                # counts from when it was first missed: a robot let go after a long hang finds its link
+                # gone, and Zenoh brings it back within milliseconds
+                log(robot_id, f"world gone (no sensor frame for {world_timeout_s:g} s, no router): "
+                    "wheels stopped, exiting")
+                code = EXIT_WORLD_GONE
+                break
+            if last_frame is not None and now - last_frame > watchdog_s and not steer.stopped_wheels:
+                # no frames: stop the wheels (the world holds v = 0). A frame answered meanwhile is no matter:
+                # the world keeps a tick's answer over a stop that comes after it (world/inbox.py)
+                steer.stopped_wheels = True
+                cmd_pub.put(pack_command(STOP, instance))
+                if not link.holds_after(steer.last_tick):  # a lockstep hold is no fault of the frames: not said
+                    log(robot_id, f"no sensor frame for {watchdog_s:g} s: wheels stopped")
     finally:
-        if bad_frames:
-            log(robot_id, f"ignored {bad_frames} bad sensor frames in all")
-        if skipped_frames:
-            log(robot_id, f"skipped {skipped_frames} stale sensor frames (it fell behind)")
+        steer.done = True
+        sub.undeclare()  # first: no frame is answered while the rest goes
+        profile.close()
+        if steer.bad_frames:
+            log(robot_id, f"ignored {steer.bad_frames} bad sensor frames in all")
+        if steer.stale_frames:
+            log(robot_id, f"ignored {steer.stale_frames} sensor frames no newer than one answered")
         token.undeclare()
-        sub.undeclare()
         world_sub.undeclare()
         end_sub.undeclare()
         hold_sub.undeclare()
     return code
 
 
+class Steering:
+    """The robot's answer to each sensor frame, given in the Zenoh thread that delivers it: decode, decide,
+    publish. Answering there, not in the main thread, saves waking that thread every tick: with 201 robot
+    processes on two cores a robot's CPU a tick fell 13 % and the realtime commands that missed their tick from
+    36-46 % to 23-24 % (`vform bench transport`, alternating, two runs each). The main thread watches the
+    world and the watchdog, which read last_frame, stopped_wheels and last_tick."""
+
+    def __init__(self, robot_id: int, memory, params, instance: int, cmd_pub, bc_pub, stop: threading.Event,
+                 wake: queue.SimpleQueue):
+        self.robot_id, self.memory, self.params, self.instance = robot_id, memory, params, instance
+        self.cmd_pub, self.bc_pub, self.stop, self.wake = cmd_pub, bc_pub, stop, wake
+        self.last_tick = -1
+        self.last_frame: float | None = None  # the watchdog arms at the first frame: before it the wheels never turned
+        self.stopped_wheels = False
+        self.bad_frames = self.stale_frames = 0
+        self.done = False  # the main thread is ending: no more answers
+        self.error: tuple[int, str] | None = None  # (tick, traceback) of a decision that raised: the robot ends
+
+    def on_frame(self, sample) -> None:
+        if self.done or self.stop.is_set() or self.error is not None:
+            return
+        try:
+            obs = unpack_observation(sample.payload.to_bytes())
+        except WireError as exc:
+            if not self.bad_frames:
+                log(self.robot_id, f"ignored a bad sensor frame: {exc} [further ones are counted, not shown]")
+            self.bad_frames += 1
+            return
+        if obs.tick <= self.last_tick:  # a duplicate or an old frame: garbage, or a world that restarted its clock
+            self.stale_frames += 1
+            return
+        try:
+            cmd, bc, self.memory = decide(obs, self.memory, self.params)
+            self.bc_pub.put(pack_broadcast(obs.tick, bc, self.instance))
+            self.cmd_pub.put(pack_command(cmd, self.instance))
+        except Exception:
+            if not self.done:  # a put on publishers undeclared as the robot ends is no failure
+                self.error = (obs.tick, traceback.format_exc())
+                self.wake.put(None)
+            return
+        self.last_tick, self.last_frame, self.stopped_wheels = obs.tick, time.monotonic(), False
+
+
 def _wait_s(now: float, last_frame: float | None, stopped_wheels: bool, watchdog_s: float,
             world_timeout_s: float) -> float:
-    """How long to block for the next frame: until the watchdog falls due, and no longer than a fifth of the
-    world timeout (to look for a silent world's router). A frame, the world's end or a signal wakes it sooner,
-    so with 200 robot processes on two cores no robot wakes for nothing while a tick is slow (one that woke
-    every 0.25 s was profiled waking 5 times a frame)."""
+    """How long the main loop sleeps: until the watchdog falls due, and no longer than a fifth of the world
+    timeout (to look for a silent world's router). The world's token or end, a signal or a failed decision wakes
+    it sooner; frames do not (Steering answers them in Zenoh's thread), so it wakes about once a second."""
     wait_s = world_timeout_s / 5
     if last_frame is not None and not stopped_wheels:
         wait_s = min(wait_s, last_frame + watchdog_s - now + 0.001)  # just past: the check is strict
     return max(wait_s, 0.001)
 
 
-def _drain(frames: queue.SimpleQueue, timeout_s: float) -> list:
-    """Everything waiting (None marks news of the world's token or end), blocking up to timeout_s for the first."""
+def _drain(wake: queue.SimpleQueue, timeout_s: float) -> None:
+    """Sleep up to timeout_s for a wake-up, then take every other one waiting."""
     try:
-        batch = [frames.get(timeout=timeout_s)]
+        wake.get(timeout=timeout_s)
     except queue.Empty:
-        return []
+        return
     while True:
         try:
-            batch.append(frames.get_nowait())
+            wake.get_nowait()
         except queue.Empty:
-            return batch
-
-
-def _newest_valid(batch: list[bytes], last_tick: int):
-    """(newest valid frame newer than last_tick or None, bad frames looked at, the first one's error).
-
-    A late robot acts on the newest frame so it does not fall further behind; garbage that
-    arrives after a good frame must not hide it."""
-    bad, error = 0, ""
-    for raw in reversed(batch):
-        try:
-            obs = unpack_observation(raw)
-        except WireError as exc:
-            bad, error = bad + 1, error or str(exc)
-            continue
-        if obs.tick > last_tick:
-            return obs, bad, error
-    return None, bad, error
+            return
 
 
 def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:

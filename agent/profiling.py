@@ -23,3 +23,26 @@ def profiled(main: Callable[[], int], name: str) -> int:
     finally:
         prof.disable()
         prof.dump_stats(os.path.join(out, f"{name}.prof"))
+
+
+class CallbackProfile:
+    """With VFORM_PROFILE_DIR set, a profile of a callback's calls in whatever thread runs them (a robot answers its
+    frames in Zenoh's thread, which the main thread's profile does not see), dumped to <name>.prof by close()."""
+
+    def __init__(self, name: str):
+        out = os.environ.get("VFORM_PROFILE_DIR")
+        self.path = os.path.join(out, f"{name}.prof") if out else None
+        self.prof = None
+        if self.path:
+            import cProfile
+
+            self.prof = cProfile.Profile(time.thread_time)
+
+    def wrap(self, fn: Callable) -> Callable:
+        if self.prof is None:
+            return fn
+        return lambda *args: self.prof.runcall(fn, *args)
+
+    def close(self) -> None:
+        if self.prof is not None:
+            self.prof.dump_stats(self.path)

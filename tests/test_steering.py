@@ -1,0 +1,80 @@
+"""agent/process.py Steering: the robot's answer to each frame, given in the thread that delivers it. Publishers and
+samples are stand-ins here (the logic around Zenoh); real runs: test_process_swarm.py."""
+
+import queue
+import threading
+from dataclasses import replace
+from types import SimpleNamespace
+
+import msgpack
+
+from agent.codec import pack_observation, unpack_broadcast, unpack_command
+from agent.controller import initial_memory
+from agent.process import Steering
+from world.scenario import load_scenario
+from world.step import BroadcastTable, WorldConfig, initial_state, sense
+
+
+class _Pub:
+    def __init__(self, sent: list, name: str, fail: bool = False):
+        self.sent, self.name, self.fail = sent, name, fail
+
+    def put(self, payload: bytes) -> None:
+        if self.fail:
+            raise RuntimeError("publisher undeclared")
+        self.sent.append((self.name, payload))
+
+
+def _sample(payload: bytes):
+    return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload))
+
+
+def _frames(ticks: int) -> list[bytes]:
+    """Robot 1's sensor frames of obstacles, seed 0, ticks 0..ticks-1 of a swarm held still."""
+    s = load_scenario("obstacles")
+    cfg, state = WorldConfig.from_scenario(s), initial_state(s, 0)
+    return [pack_observation(sense(replace(state, tick=k, time_s=k * s.params.dt_s), BroadcastTable(cfg.n), cfg)[1])
+            for k in range(ticks)]
+
+
+def _steering(fail: bool = False):
+    s = load_scenario("obstacles")
+    sent: list = []
+    wake: queue.SimpleQueue = queue.SimpleQueue()
+    steer = Steering(1, initial_memory(1, False, 0), s.params, 42, _Pub(sent, "cmd", fail), _Pub(sent, "bcast"),
+                     threading.Event(), wake)
+    return steer, sent, wake
+
+
+def test_each_new_frame_is_answered_broadcast_then_command_and_the_watchdog_told():
+    steer, sent, _ = _steering()
+    steer.stopped_wheels = True  # as the watchdog leaves it
+    for raw in _frames(3):
+        steer.on_frame(_sample(raw))
+    assert [name for name, _ in sent] == ["bcast", "cmd"] * 3
+    assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [0, 1, 2]
+    assert [unpack_broadcast(p)[0] for name, p in sent if name == "bcast"] == [0, 1, 2]
+    assert steer.last_tick == 2 and steer.last_frame is not None and not steer.stopped_wheels
+
+
+def test_garbage_and_old_frames_are_counted_not_answered():
+    steer, sent, _ = _steering()
+    frames = _frames(3)
+    for raw in (frames[1], b"\x00garbage", msgpack.packb({"tick": "x"}), frames[0], frames[1], frames[2]):
+        steer.on_frame(_sample(raw))
+    assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [1, 2]
+    assert (steer.bad_frames, steer.stale_frames) == (2, 2)
+
+
+def test_a_failed_decision_ends_the_robot_and_none_after_it_or_after_the_end_is_answered():
+    steer, sent, wake = _steering(fail=True)
+    frames = _frames(3)
+    steer.on_frame(_sample(frames[0]))
+    assert steer.error is not None and steer.error[0] == 0 and "publisher undeclared" in steer.error[1]
+    assert wake.get_nowait() is None  # the main loop woken to say so and exit
+    steer.on_frame(_sample(frames[1]))
+    assert [name for name, _ in sent] == ["bcast"]  # nothing more once failed
+    ending, sent2, _ = _steering(fail=True)
+    ending.done = True  # the main thread is ending: a put that fails then is no failure, and none is made
+    ending.on_frame(_sample(frames[0]))
+    assert ending.error is None and sent2 == []
