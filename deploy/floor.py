@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import queue
 import signal
 import struct
 import sys
@@ -80,22 +79,28 @@ def world(robots: int, rounds: int, listen: str, frame_bytes: int, wait_s: float
 
 
 def robot(robot_id: int, connect: str, wait_s: float) -> int:
-    """Answer every frame until the world's token goes or a signal comes."""
+    """Answer every frame, in the Zenoh thread that delivers it as a robot does (agent/process.py Steering),
+    until the world's token goes or a signal comes."""
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # as a robot process runs
-    frames: queue.SimpleQueue = queue.SimpleQueue()
-    signal.signal(signal.SIGTERM, lambda *_: frames.put(None))
-    signal.signal(signal.SIGINT, lambda *_: frames.put(None))
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
     with zenoh.open(client_config([connect], timeout_ms=int(wait_s * 1000))) as z:
-        sub = z.declare_subscriber(f"{ROOT}/{robot_id}/sense", lambda s: frames.put(s.payload.to_bytes()))
-        gone = z.liveliness().declare_subscriber(
-            f"{ROOT}/world", lambda s: s.kind == zenoh.SampleKind.DELETE and frames.put(None), history=True)
         cmd = z.declare_publisher(f"{ROOT}/{robot_id}/cmd", congestion_control=zenoh.CongestionControl.BLOCK)
         bc = z.declare_publisher(f"{ROOT}/{robot_id}/bcast", congestion_control=zenoh.CongestionControl.BLOCK)
-        token = z.liveliness().declare_token(f"{ROOT}/alive/{robot_id}")
-        while (frame := frames.get()) is not None:
+
+        def answer(sample):
+            frame = sample.payload.to_bytes()
             bc.put(frame[:8] + bytes(BCAST_BYTES - 8))
             cmd.put(frame[:8] + bytes(CMD_BYTES - 8))
-        for d in (token, sub, gone, cmd, bc):
+
+        sub = z.declare_subscriber(f"{ROOT}/{robot_id}/sense", answer)
+        gone = z.liveliness().declare_subscriber(
+            f"{ROOT}/world", lambda s: s.kind == zenoh.SampleKind.DELETE and done.set(), history=True)
+        token = z.liveliness().declare_token(f"{ROOT}/alive/{robot_id}")
+        while not done.wait(1.0):
+            pass
+        for d in (sub, token, gone, cmd, bc):
             d.undeclare()
     return 0
 
