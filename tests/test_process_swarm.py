@@ -679,3 +679,41 @@ def test_a_stop_while_the_swarm_moves_on_still_ends_on_a_served_tick(monkeypatch
     # no robot answered: no latency (it was NaN, which json.dumps writes but no strict reader takes)
     assert summary["latency_p50_ms"] is None and summary["latency_p99_ms"] is None
     assert "no command came" in format_summary(summary)
+
+
+def test_a_realtime_world_is_not_woken_by_each_robot_message():
+    """Realtime takes the answers at the deadline: the messages arriving meanwhile must not wake the world's thread
+    (each did, 402 times a tick with 201 robots, taking the GIL from the Zenoh thread stamping their arrival)."""
+    import threading
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import world.process as wp
+
+    class CountingEvent(threading.Event):
+        sets = 0
+
+        def set(self):
+            self.sets += 1
+            super().set()
+
+    world = wp.World(load_scenario("obstacles"), 0, "nowake", [f"tcp/127.0.0.1:{free_port()}"], "realtime", 1.0,
+                     quiet=True)
+    try:
+        world.wake = CountingEvent()
+        on_cmd = world._on_msg("cmd")
+        sample = SimpleNamespace(key_expr="vform/nowake/agent/3/cmd", payload=SimpleNamespace(to_bytes=lambda: b"x"))
+        now = time.perf_counter()
+        collect = threading.Thread(target=world._collect_realtime, args=(0, np.ones(7, bool), now + 0.3, now))
+        collect.start()
+        time.sleep(0.05)
+        for _ in range(50):
+            on_cmd(sample)
+        collect.join()
+        assert world.wake.sets == 0 and world.wake_at == 1
+        assert world.inbox.bad  # taken at the deadline all the same (and counted: they are garbage)
+        on_cmd(sample)  # between ticks, and in lockstep, a message wakes it as before
+        assert world.wake.sets == 1
+    finally:
+        world.close()

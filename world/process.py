@@ -31,6 +31,7 @@ from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_ROBOTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+RAW_NEVER_WAKES = 1 << 62  # World.wake_at that no count of queued robot messages reaches
 MODES = ("lockstep", "realtime")
 OVERLOAD_WINDOW_TICKS = 100  # realtime: the late fraction is judged over this many ticks (10 s at dt = 0.1 s)
 OVERLOAD_LATE_FRACTION = 0.5
@@ -429,12 +430,18 @@ class World:
 
     def _collect_realtime(self, tick: int, live: np.ndarray, deadline: float, sent: float) -> None:
         """Wall-clock tick: take what has arrived by the deadline (zero-order hold of the latest command)."""
-        while not self.stop.is_set():
-            remaining = deadline - time.perf_counter()
-            if remaining <= 0:
-                break
-            self.wake.wait(min(remaining, 0.01))
-            self.wake.clear()
+        # nothing is taken before the deadline, so no message wakes this thread (each one did: 402 wake-ups a tick
+        # with 201 robots, each taking the GIL from the Zenoh thread that stamps the messages' arrival)
+        self.wake_at = RAW_NEVER_WAKES
+        try:
+            while not self.stop.is_set():
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    break
+                self.wake.wait(min(remaining, 0.01))
+                self.wake.clear()
+        finally:
+            self.wake_at = 1
         self.inbox.drain(tick)
         answered = self.inbox.answered(tick, live)
         late, expected = int((~answered)[live].sum()), int(live.sum())
