@@ -132,8 +132,8 @@ def _is_number(t) -> bool:
 
 def _column_rows(col) -> list:
     """Each row's cell of a column: a numpy array, (n,) for a list of numbers and (n, k) for a list of k-number
-    lists, viewing one array for the whole column (its Python lists took 0.8 GB for 300 s of `large`); other
-    columns as Python values; None for a null row."""
+    lists, viewing one array for the whole column (with Python lists, `vform report --csv` of 300 s of `large`
+    peaked at 809 MB, with these 249 MB); other columns as Python values; None for a null row."""
     t = col.type
     inner = t.value_type if pa.types.is_list(t) else None
     if inner is not None and pa.types.is_fixed_size_list(inner) and _is_number(inner.value_type):

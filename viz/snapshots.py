@@ -67,8 +67,8 @@ class Frames:
 
     def pick(self, summary: dict) -> list[tuple]:
         """(title, poses, roles, alive, targets) for each moment asked, in order, the run's summary telling when it
-        formed; a word whose moment the run did not
-        reach (never formed) and a time past the run's end are left out; moments on one tick share its frame."""
+        formed; a word whose moment the run did not reach (never formed) and a time past the run's end are left out;
+        moments on one tick share its frame."""
         if self.last is None:
             return []
         kept = {**self.kept, self.last[0]: self.last[1]}
