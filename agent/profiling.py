@@ -22,7 +22,13 @@ def profiled(main: Callable[[], int], name: str) -> int:
         return main()
     finally:
         prof.disable()
-        prof.dump_stats(os.path.join(out, f"{name}.prof"))
+        _dump(prof, os.path.join(out, f"{name}.prof"))
+
+
+def _dump(prof, path: str) -> None:
+    """The profile to path, its folder made if need be (without it each process of a run lost its profile)."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    prof.dump_stats(path)
 
 
 class CallbackProfile:
@@ -45,4 +51,4 @@ class CallbackProfile:
 
     def close(self) -> None:
         if self.prof is not None:
-            self.prof.dump_stats(self.path)
+            _dump(self.prof, self.path)

@@ -167,6 +167,7 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
             dt_s = load_scenario("large").params.dt_s
             out["floor_realtime_factor"] = round(floor["rounds_per_s"] * dt_s, 2)
             out["floor_missed_rounds"] = floor["missed_rounds"]
+            out["floor_latency_p50_ms"], out["floor_latency_p99_ms"] = floor["latency_p50_ms"], floor["latency_p99_ms"]
         runs = (zen, lock, rt)
         out["processes_left"] = sum(r["processes_left"] for r in (*runs, floor) if r)
         # a robot the world lost mid-run (say its link dropped) makes every later tick cheaper: the figures
@@ -202,6 +203,9 @@ def format_bench(b: dict) -> str:
         ("realtime 10 Hz: sense-to-command latency p50 / p99",
          val("realtime_latency_p50_ms", "realtime_latency_p99_ms", fmt=lambda a, c: f"{a:.1f} / {c:.1f} ms"),
          "", "p99 <= 20 ms"),
+        ("  the transport alone: frame-to-command latency p50 / p99",
+         val("floor_latency_p50_ms", "floor_latency_p99_ms", fmt=lambda a, c: f"{a:.1f} / {c:.1f} ms"),
+         "the least realtime can have here: the echo processes' rounds", ""),
         ("robot process memory (PSS), median / max",
          val("robot_pss_mib_median", "robot_pss_mib_max", fmt=lambda m, x: f"{m} / {x} MiB"),
          val("robot_pss_samples", fmt="{} processes sampled".format), "<= 25 MiB"),

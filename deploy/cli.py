@@ -384,7 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
     p.add_argument("scenario", help="built-in name or path to a .toml file")
-    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="random seed for the start layout and robots (default 0; as vform sim's)")
     p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
     p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
@@ -411,7 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="*", help="scenarios to run (or use --paper)")
     p.add_argument("--paper", action="store_true", help="the paper's Table 1 layout with its run counts")
     p.add_argument("--seeds", type=positive_int, default=10, help="runs per scenario and radius (default 10)")
-    p.add_argument("--seed-start", type=non_negative_int, default=0)
+    p.add_argument("--seed-start", type=non_negative_int, default=0,
+                   help="the first seed (default 0): seeds SEED_START .. SEED_START + SEEDS - 1")
     p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
     _variant_option(p, repeatable=True)
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
@@ -433,13 +435,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=["transport", "logger"],
                    help="transport: in-process vs processes over Zenoh; logger: the recorder's cost at 201 robots")
     p.add_argument("--turn-seconds", type=positive_seconds, default=60.0, help="simulated seconds of turn (default 60)")
-    p.add_argument("--large-seconds", type=positive_seconds, default=10.0, help="simulated seconds of large lockstep")
-    p.add_argument("--realtime-seconds", type=positive_seconds, default=20.0, help="seconds of large in realtime mode")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--large-seconds", type=positive_seconds, default=10.0,
+                   help="simulated seconds of large lockstep (default 10)")
+    p.add_argument("--realtime-seconds", type=positive_seconds, default=20.0,
+                   help="seconds of large in realtime mode (default 20)")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     p.set_defaults(func=cmd_bench)
 
     p = _command(sub, "kill", "signal robots of a running swarm (started by vform run on this host) by id")
-    p.add_argument("robots", type=int, nargs="+", metavar="ID")
+    p.add_argument("robots", type=int, nargs="+", metavar="ID", help="robot ids to signal (0 is the leader)")
     p.add_argument("--run", metavar="RUN_ID", help="the run's id or folder (default: the newest run still going)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
     p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM"), default="KILL",
@@ -447,8 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_kill)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
-    p.add_argument("file", metavar="FILE.rrd")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("file", metavar="FILE.rrd", help="a recording, say runs/RUN_ID/run.rrd")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--plot", type=output_file, metavar="FILE.png",
                    help="also draw the run's trajectories, as vform sim --plot does")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
@@ -457,7 +461,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = _command(sub, "view", "open a recording: native viewer with a display, else the web viewer")
-    p.add_argument("file", metavar="FILE.rrd")
+    p.add_argument("file", metavar="FILE.rrd", help="the recording to open")
     p.add_argument("--port", type=int, default=9876, help="gRPC port of the served recording (default 9876)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
@@ -468,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
             ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'", cmd_agent),
             ("viz", "the Rerun logger alone: record a running swarm; see 'vform viz -- --help'", cmd_viz)):
         p = sub.add_parser(name, help=text, add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER)
+        p.add_argument("rest", nargs=argparse.REMAINDER, help="the process's own options")
         p.set_defaults(func=func)
     return ap
 

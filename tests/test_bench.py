@@ -39,7 +39,8 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
     from world.scenario import load_scenario
 
     def fake_floor(robots, rounds, runs_dir):
-        return {"robots": robots, "rounds": rounds, "rounds_per_s": 12.5, "missed_rounds": 0, "processes_left": 0}
+        return {"robots": robots, "rounds": rounds, "rounds_per_s": 12.5, "missed_rounds": 0, "processes_left": 0,
+                "latency_p50_ms": 11.0, "latency_p99_ms": 21.5}
 
     ref, _ = run_inproc(load_scenario("turn"), 0, duration_s=1.0)
     monkeypatch.setattr(bench, "_launch", fake_launch)
@@ -53,6 +54,7 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
     assert " failed " in [ln for ln in text.splitlines() if "real-time factor" in ln][0]
     assert "25.00 %" in text and "30.0 / 90.0 ms" in text and "0.75x" in text  # 3 s simulated in 4 s
     assert b["floor_realtime_factor"] == 1.25 and "1.25x" in text  # 12.5 rounds a second at dt = 0.1 s
+    assert "11.0 / 21.5 ms" in [ln for ln in text.splitlines() if "transport alone: frame-to-command" in ln][0]
 
 
 def test_the_transport_floor_runs_its_rounds_and_leaves_no_process(tmp_path):
@@ -63,6 +65,8 @@ def test_the_transport_floor_runs_its_rounds_and_leaves_no_process(tmp_path):
     got = transport_floor(3, 20, str(tmp_path))
     assert got["robots"] == 3 and got["rounds"] == 20 and got["missed_rounds"] == 0
     assert got["rounds_per_s"] > 0 and got["processes_left"] == 0
+    # a latency per command: 3 x 20 of them, none before its round's frames went out, none after the last round
+    assert 0 < got["latency_p50_ms"] <= got["latency_p99_ms"] <= 1000.0 * got["wall_s"]
     assert not pids_with("deploy.floor")  # no echo robot or router outlives it
 
 

@@ -23,6 +23,12 @@ def test_profile_dump_names_the_process_and_holds_its_functions(tmp_path, monkey
     assert any(func[2] == "_busy" for func in stats.stats)
 
 
+def test_a_profile_folder_that_is_not_there_yet_is_made(tmp_path, monkeypatch):
+    monkeypatch.setenv("VFORM_PROFILE_DIR", str(tmp_path / "new" / "deeper"))
+    assert profiled(_busy, "world") == 7
+    assert (tmp_path / "new" / "deeper" / "world.prof").is_file()
+
+
 def test_a_callback_run_in_another_thread_is_profiled_there(tmp_path, monkeypatch):
     """A robot answers its frames in Zenoh's thread: the main thread's profile does not see decide there."""
     import threading

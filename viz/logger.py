@@ -14,7 +14,7 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from agent.argtypes import output_file
+from agent.argtypes import output_file, positive_seconds
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
 from agent.world_link import WorldLink, notice
 from viz.rerun_log import RunLog
@@ -136,13 +136,17 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform viz", description="Record a running swarm's world/state into a .rrd.")
     ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_ENDPOINT})")
-    ap.add_argument("--run-id", default="default")
-    ap.add_argument("--save", required=True, type=output_file, metavar="FILE.rrd")
-    ap.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the world")
+    ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
+    ap.add_argument("--save", required=True, type=output_file, metavar="FILE.rrd", help="the recording to write")
+    ap.add_argument("--wait", type=positive_seconds, default=10.0, help="seconds to wait for the world (default 10)")
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account)

@@ -462,15 +462,19 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description="The world process of a vformation run: embedded Zenoh "
                                  "router, physics, field-of-view-limited sensing and broadcast relay.")
     ap.add_argument("scenario", help="built-in scenario name or path to a .toml file")
-    ap.add_argument("--seed", type=non_negative_int, default=0)
+    ap.add_argument("--seed", type=non_negative_int, default=0,
+                    help="random seed for the start layout and the robots, which take it from the world (default 0)")
     ap.add_argument("--radius", type=float, help="override the sensing radius R in metres")
     ap.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
                     help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
     ap.add_argument("--variant", default="default", help="named algorithm variant (agent.params.VARIANTS)")
-    ap.add_argument("--mode", choices=MODES, default="lockstep")
+    ap.add_argument("--mode", choices=MODES, default="lockstep",
+                    help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
     ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
-    ap.add_argument("--run-id", default="default")
+    ap.add_argument("--run-id", default="default",
+                    help="the run's id, the root of its keys: its robots and logger are given the same "
+                    "(default 'default')")
     ap.add_argument("--wait-robots", type=positive_seconds, default=60.0,
                     help="seconds to wait for every robot before tick 0")
     ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
@@ -488,7 +492,7 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
                     help="write every robot's pose, speeds, role, state and target at every tick to this CSV")
     add_trace_option(ap)
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
-    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--quiet", action="store_true", help="no progress or warnings on stderr, only errors")
     return ap
 
 

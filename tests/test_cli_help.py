@@ -1,0 +1,37 @@
+"""Every command of every entry point says what each of its options and arguments is for."""
+
+import argparse
+
+import pytest
+
+import agent.process
+import deploy.cli
+import deploy.floor
+import viz.logger
+import world.process
+
+
+def undocumented(parser: argparse.ArgumentParser, path: str):
+    """(command, option) of every action without help text, through the subcommands."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from undocumented(sub, f"{path} {name}")
+        elif not action.help and not isinstance(action, argparse._HelpAction):
+            yield path, "/".join(action.option_strings) or action.dest
+
+
+@pytest.mark.parametrize("name, build", [
+    ("vform", deploy.cli.build_parser), ("python -m world", world.process.build_parser),
+    ("python -m agent", agent.process.build_parser), ("vform viz", viz.logger.build_parser),
+    ("python -m deploy.floor", deploy.floor.build_parser),
+])
+def test_every_option_has_help(name, build):
+    assert list(undocumented(build(), name)) == []
+
+
+def test_the_check_finds_an_option_without_help():
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers()
+    sub.add_parser("go").add_argument("--fast", action="store_true")
+    assert list(undocumented(ap, "x")) == [("x go", "--fast")]
