@@ -348,6 +348,15 @@ def _fault_options(p: argparse.ArgumentParser, processes: bool) -> None:
                                       ", with a fresh memory"))
 
 
+def _run_options(p: argparse.ArgumentParser) -> None:
+    """What a run is, the same for vform sim and vform run (the same seed gives the same run)."""
+    p.add_argument("scenario", help="built-in name (see 'vform scenarios') or path to a .toml file")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="random seed for the start layout and robots (default 0)")
+    p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
+    p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from world.progress import add_trace_option
 
@@ -363,11 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_scenarios)
 
     p = _command(sub, "sim", "run a scenario in-process (no transport) and print a summary")
-    p.add_argument("scenario", help="built-in name (see 'vform scenarios') or path to a .toml file")
-    p.add_argument("--seed", type=non_negative_int, default=0,
-                   help="random seed for the start layout and robots (default 0)")
-    p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
-    p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
+    _run_options(p)
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--record", type=output_file, metavar="FILE.rrd", help="write a Rerun recording of the run")
@@ -383,11 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
-    p.add_argument("scenario", help="built-in name or path to a .toml file")
-    p.add_argument("--seed", type=non_negative_int, default=0,
-                   help="random seed for the start layout and robots (default 0; as vform sim's)")
-    p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
-    p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
+    _run_options(p)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT, help=f"router endpoint (default {DEFAULT_ENDPOINT})")
