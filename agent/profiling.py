@@ -11,29 +11,17 @@ def profiled(main: Callable[[], int], name: str) -> int:
     """main(); with VFORM_PROFILE_DIR set, under cProfile timed by this thread's CPU clock (not wall time:
     with hundreds of processes on a few cores, wall time mostly measures waiting for a core), dumped to
     $VFORM_PROFILE_DIR/<name>.prof. Read them together with pstats.Stats(*files)."""
-    out = os.environ.get("VFORM_PROFILE_DIR")
-    if not out:
-        return main()
-    import cProfile
-
-    prof = cProfile.Profile(time.thread_time)
-    prof.enable()
+    profile = CallbackProfile(name)
     try:
-        return main()
+        return profile.wrap(main)()
     finally:
-        prof.disable()
-        _dump(prof, os.path.join(out, f"{name}.prof"))
-
-
-def _dump(prof, path: str) -> None:
-    """The profile to path, its folder made if need be (without it each process of a run lost its profile)."""
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    prof.dump_stats(path)
+        profile.close()
 
 
 class CallbackProfile:
     """With VFORM_PROFILE_DIR set, a profile of a callback's calls in whatever thread runs them (a robot answers its
-    frames in Zenoh's thread, which the main thread's profile does not see), dumped to <name>.prof by close()."""
+    frames in Zenoh's thread, which the main thread's profile does not see), dumped to <name>.prof by close(), its
+    folder made if need be (without it each process of a run lost its profile)."""
 
     def __init__(self, name: str):
         out = os.environ.get("VFORM_PROFILE_DIR")
@@ -51,4 +39,5 @@ class CallbackProfile:
 
     def close(self) -> None:
         if self.prof is not None:
-            _dump(self.prof, self.path)
+            os.makedirs(os.path.dirname(self.path) or ".", exist_ok=True)
+            self.prof.dump_stats(self.path)
