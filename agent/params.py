@@ -12,9 +12,10 @@ LAWS = ("solved", "paper")
 SEARCHES = ("scan_dash", "spiral", "drifting", "paper")
 
 # Named variants of the algorithm: parameter overrides on top of each scenario's own (docs/algorithm.md).
-# The default is the best measured (docs/results.jsonl): "ranked" since the sixteenth session, "chained" before
-# it; "classic" is the default until the twelfth session.
-CHAINED = {"far_goal": "target", "leader_vector_motion": False}
+# The default is the best measured (docs/results.jsonl): "ranked" with a 1 cm margin ahead since the twenty-eighth
+# session, "abreast" (ranked, 0.5 m) from the sixteenth, "chained" before it, "classic" until the twelfth.
+ABREAST = {"ahead_margin_m": 0.5}
+CHAINED = {"far_goal": "target", "leader_vector_motion": False, **ABREAST}
 CLASSIC = {"catchup_predict_s": 60.0, "catchup_speed_factor": 1.6, "rendezvous": "apex", "search": "scan_dash",
            **CHAINED}
 VARIANTS = {
@@ -43,6 +44,9 @@ VARIANTS = {
     # the default until the sixteenth session: a follower out of its slot heads for the slot behind its target
     # (the arm straightens from the apex one robot at a time)
     "chained": CHAINED,
+    # the default until the twenty-eighth session: a member less than 0.5 m ahead is not ahead, so two followers
+    # of one arm abreast both follow the arm's tail and fight over its slot for good (docs/findings.md)
+    "abreast": ABREAST,
     # a follower out of its slot heads for the point its place in the arm puts it at, not for the slot
     # behind its target: a bent arm closes in at once
     "placed": {"far_goal": "place", "leader_vector_motion": True},
@@ -177,7 +181,9 @@ class ControllerParams:
     # corner was 0.2 m to its left and lost 9 s, and the V with it (docs/findings.md)
     leader_open_side: bool = True
     succession_s: float = 3.0  # an heir that has not heard the leader this long takes over
-    ahead_margin_m: float = 0.5  # "ahead" means forward coordinate > this
+    # "ahead" means a forward coordinate above this: a hair, so that of two followers abreast one follows the
+    # other (every target still strictly ahead: no cycle), not both the same tail (docs/algorithm.md item 7)
+    ahead_margin_m: float = 0.01
     heading_gain_per_s: float = 1.0  # leader / catch-up steering gain
     route_heading_rad: float = math.pi / 2  # leader's initial route heading
     route: tuple[RouteLeg, ...] = field(default_factory=tuple)

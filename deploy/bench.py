@@ -57,6 +57,24 @@ def _cpu_probe(probe: dict):
     return hook
 
 
+def _pss_probe(samples: list[float], after_sim_s: float):
+    """on_started hook: every robot's PSS, one round, once the run is past after_sim_s simulated seconds. A round
+    reads 201 smaps_rollup files, about 68 ms of CPU: taken every 2 s of the realtime run, as it was until the
+    twenty-eighth session, it made five times as many commands late (6.2 and 6.9 % against 1.4 and 1.2 %)."""
+    def hook(swarm):
+        def run():
+            status = swarm.run_dir / "status.json"
+            while swarm.procs["world"].poll() is None:
+                if sim_status(status)[0] >= after_sim_s:
+                    got = [pss_mib(p.pid) for n, p in list(swarm.procs.items())
+                           if n.startswith("robot") and p.poll() is None]
+                    samples[:] = [v for v in got if v is not None]
+                    return
+                time.sleep(0.5)
+        threading.Thread(target=run, daemon=True).start()
+    return hook
+
+
 def transport_floor(robots: int, rounds: int, runs_dir: str) -> dict:
     """deploy/floor.py: lockstep rounds of a router and `robots` echo processes that compute nothing, started
     as a run starts its robots (nice, in the launcher's session); their figures, and the processes left."""
@@ -124,33 +142,24 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
             out["turn_zenoh_over_inproc"] = round(zen["wall_time_s"] / inproc_wall, 2)
             out["turn_identical_final_poses"] = zen["final_poses"] == ref["final_poses"]
 
-        log(f"[3/5] large, {large_s:g} s simulated, 201 robot processes, lockstep ...")
+        log(f"[3/5] large, {large_s:g} s simulated, 201 robot processes, lockstep, sampling PSS ...")
         probe: dict = {}
+        samples: list[float] = []
+        cpu, pss = _cpu_probe(probe), _pss_probe(samples, 0.75 * large_s)  # lockstep: a pause costs only time
         lock = _stage(out, "large lockstep", log,
-                      lambda: _launch("large", "lockstep", large_s, tmp, on_started=_cpu_probe(probe)))
+                      lambda: _launch("large", "lockstep", large_s, tmp, on_started=lambda sw: (cpu(sw), pss(sw))))
         if lock:
             out["large_lockstep_realtime_factor"] = round(lock["sim_time_s"] / lock["wall_time_s"], 2)
             if "last" in probe:
                 out.update({f"large_lockstep_{k}": v for k, v in
                             cpu_per_tick(probe, lock["dt_s"], os.cpu_count() or 1).items()})
             out["large_robots_up_s"] = lock.get("robots_up_s")
+            out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
+            out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
+            out["robot_pss_samples"] = len(samples)
 
-        log(f"[4/5] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz, sampling PSS ...")
-        samples: list[float] = []
-
-        def sample(swarm):
-            def run():  # every 2 s while the run goes on; keep the round with the most robots alive
-                while swarm.procs["world"].poll() is None:
-                    time.sleep(2.0)
-                    got = [pss_mib(p.pid) for n, p in list(swarm.procs.items())
-                           if n.startswith("robot") and p.poll() is None]
-                    got = [v for v in got if v is not None]
-                    if len(got) >= len(samples):
-                        samples[:] = got
-            threading.Thread(target=run, daemon=True).start()
-
-        rt = _stage(out, "large realtime", log,
-                    lambda: _launch("large", "realtime", realtime_s, tmp, on_started=sample))
+        log(f"[4/5] large, {realtime_s:g} s, 201 robot processes, realtime at 10 Hz ...")
+        rt = _stage(out, "large realtime", log, lambda: _launch("large", "realtime", realtime_s, tmp))
         if rt:
             out["realtime_late_command_fraction"] = rt["late_command_fraction"]
             # below 1x the world itself falls behind (its tick takes longer than dt) and looks for each tick's
@@ -158,9 +167,6 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
             out["realtime_clock_factor"] = round(rt["sim_time_s"] / rt["wall_time_s"], 2)
             out["realtime_latency_p50_ms"] = rt["latency_p50_ms"]
             out["realtime_latency_p99_ms"] = rt["latency_p99_ms"]
-            out["robot_pss_mib_median"] = round(statistics.median(samples), 1) if samples else None
-            out["robot_pss_mib_max"] = round(max(samples), 1) if samples else None
-            out["robot_pss_samples"] = len(samples)
         log(f"[5/5] the transport alone: a router, {FLOOR_ROBOTS} echo processes, {FLOOR_ROUNDS} lockstep rounds ...")
         floor = _stage(out, "transport floor", log, lambda: transport_floor(FLOOR_ROBOTS, FLOOR_ROUNDS, tmp))
         if floor:

@@ -1,5 +1,11 @@
 """The bench's CPU accounting, on hand-worked samples (the bench itself is a command, not a test)."""
 
+import json
+import subprocess
+import sys
+import time
+from types import SimpleNamespace
+
 import pytest
 
 from deploy.bench import cpu_per_tick
@@ -68,6 +74,31 @@ def test_the_transport_floor_runs_its_rounds_and_leaves_no_process(tmp_path):
     # a latency per command: 3 x 20 of them, none before its round's frames went out, none after the last round
     assert 0 < got["latency_p50_ms"] <= got["latency_p99_ms"] <= 1000.0 * got["wall_s"]
     assert not pids_with("deploy.floor")  # no echo robot or router outlives it
+
+
+def test_the_pss_probe_reads_every_robot_once_when_the_run_is_far_enough(tmp_path):
+    """One round, taken once the world's status says the run is past its time: reading 201 robots' smaps every
+    2 s of the realtime run made five times as many of its commands late."""
+    from deploy.bench import _pss_probe
+
+    sleep = [sys.executable, "-c", "import time; time.sleep(60)"]
+    procs = {"world": subprocess.Popen(sleep), "robot-1": subprocess.Popen(sleep), "robot-2": subprocess.Popen(sleep)}
+    samples: list[float] = []
+    try:
+        status = tmp_path / "status.json"
+        status.write_text(json.dumps({"time_s": 4.9}))
+        _pss_probe(samples, 5.0)(SimpleNamespace(run_dir=tmp_path, procs=procs))
+        time.sleep(1.5)
+        assert samples == []  # not yet
+        status.write_text(json.dumps({"time_s": 5.0}))
+        deadline = time.monotonic() + 10.0
+        while not samples and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(samples) == 2 and all(1.0 < mib < 100.0 for mib in samples)  # the robots', not the world's
+    finally:
+        for p in procs.values():
+            p.kill()
+            p.wait()
 
 
 @pytest.mark.parametrize("option", ["--turn-seconds", "--large-seconds", "--realtime-seconds"])

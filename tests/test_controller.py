@@ -79,6 +79,25 @@ def test_a_newcomer_follows_the_tail_of_its_arm_not_a_member_already_followed():
     assert bc.target_id == 2
 
 
+def test_of_two_followers_abreast_one_follows_the_other_not_both_the_tail():
+    """`obstacles` seed 0 with parts taken evenly: 5 and 3 of the left arm side by side, 3 a few cm ahead
+    (in the leader's frame), both behind the arm's tail 2. Counting only members 0.5 m ahead as ahead, both
+    followed 2, each in S2 from the other, to the run's end. Now 5 follows 3 and 3 follows 2: a chain."""
+    bearing_rad = math.acos(0.15)  # 3 is 2 m to my left and 0.3 m ahead of me
+    tail = member(2, target=0)
+    _, bc, _ = decide(frame(NORTH, [(2, 8.0, 0.1), (3, 2.0, bearing_rad)], [tail, member(3, target=2)]),
+                      _evolve(initial_memory(5, False, 0), {"role": LEFT}), P)
+    assert bc.target_id == 3
+    # as 3 sees it: 5 is 0.3 m behind, so 3 keeps the tail; nobody follows someone behind them
+    _, bc, _ = decide(frame(NORTH, [(2, 8.0, 0.05), (5, 2.0, math.pi - bearing_rad)], [tail, member(5, target=3)]),
+                      _evolve(initial_memory(3, False, 0), {"role": LEFT}), P)
+    assert bc.target_id == 2
+    abreast = replace(P, **variant_overrides("abreast"))  # the rule before: 3 is abreast, and 2 not taken
+    _, bc, _ = decide(frame(NORTH, [(2, 8.0, 0.1), (3, 2.0, bearing_rad)], [tail, member(3, target=2)]),
+                      _evolve(initial_memory(5, False, 0), {"role": LEFT}), abreast)
+    assert bc.target_id == 2
+
+
 def test_a_never_informed_robot_does_not_follow_one_as_lost_as_itself():
     """Three lost robots following each other circle for ever; with only such members in sight it searches."""
     lost = Broadcast(1, 0.0, NO_ROLE, math.nan, -1, 1.0, 0.0, 3, 2)

@@ -6,6 +6,7 @@ import re
 import signal
 import subprocess
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -198,10 +199,13 @@ def test_variants_joined_by_plus_apply_together_and_clash_by_name():
     classic_chasing = load_scenario("turn").with_variant("classic+chasing").params
     assert classic_chasing.catchup_predict_s == math.inf and classic_chasing.rendezvous == "apex"
     assert load_scenario("turn").with_variant("paper+spiral").params.search == "spiral"
-    # the stored runs' names: ranked is the default, chained the default before it, and classic is chained too
+    # the stored runs' names: ranked is the default's part, abreast the default before it, chained the one before
+    # that, and classic and paper are chained too
     turn = load_scenario("turn")
     assert turn.with_variant("ranked").params == turn.params
     assert {turn.with_variant(v).params.far_goal for v in ("chained", "classic", "paper")} == {"target"}
+    assert {turn.with_variant(v).params.ahead_margin_m for v in ("abreast", "chained", "classic", "paper")} == {0.5}
+    assert replace(turn.with_variant("abreast").params, ahead_margin_m=turn.params.ahead_margin_m) == turn.params
     assert turn.with_variant("classic+ranked").params.far_goal == "rank"
     with pytest.raises(ScenarioError, match="'classic' is a base"):
         load_scenario("turn").with_variant("chasing+classic")
