@@ -27,6 +27,7 @@ from agent.controller import decide, initial_memory
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
 from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys, zenoh_reason
+from agent.warmup import warm_up
 from agent.wire import Command
 from agent.world_link import WorldLink
 
@@ -107,6 +108,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
                                        congestion_control=zenoh.CongestionControl.BLOCK)
     steer = Steering(robot_id, memory, params, instance, cmd_pub, bc_pub, stop, wake)
+    warm_up(robot_id, memory, params)  # before the token: the world waits for it, the run's first ticks do not
 
     def on_world_liveliness(sample):
         link.token(sample.kind == zenoh.SampleKind.PUT, time.monotonic())

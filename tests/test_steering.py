@@ -78,3 +78,22 @@ def test_a_failed_decision_ends_the_robot_and_none_after_it_or_after_the_end_is_
     ending.done = True  # the main thread is ending: a put that fails then is no failure, and none is made
     ending.on_frame(_sample(frames[0]))
     assert ending.error is None and sent2 == []
+
+
+def test_the_warm_up_frames_take_a_robot_into_the_v_and_nothing_is_kept():
+    """The made-up frames exercise what a run's first ticks do (parts, targets, the l-phi law), not only the
+    search; warm_up's decisions are thrown away (the memory is frozen: its own is untouched)."""
+    from agent.controller import decide, initial_memory
+    from agent.params import ControllerParams
+    from agent.warmup import WARMUP_TICKS, _frame, warm_up
+    from agent.wire import LEFT, RIGHT, S3_FORM
+
+    p = ControllerParams()
+    memory = initial_memory(5, False, 0)
+    warm_up(5, memory, p)
+    assert memory == initial_memory(5, False, 0)
+    m = memory
+    for tick in range(WARMUP_TICKS):
+        _, bc, m = decide(_frame(tick, 5, p.dt_s, p.ranger_count, p.ranger_max_m), m, p)
+    assert bc.role in (LEFT, RIGHT) and bc.target_id >= 0 and bc.state == S3_FORM
+    warm_up(0, initial_memory(0, True, 0), p)  # the leader too
