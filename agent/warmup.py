@@ -18,7 +18,7 @@ WARMUP_TICKS = 12
 WARMUP_MEMBERS = 40
 
 
-def _frame(tick: int, robot_id: int, dt_s: float, ranger_count: int, ranger_max_m: float) -> Observation:
+def _frame(tick: int, robot_id: int, params) -> Observation:
     """Members all round (one of them the leader) at 6-60 m, with parts, targets and leader vectors."""
     ids = np.array([i for i in range(WARMUP_MEMBERS + 1) if i != robot_id][:WARMUP_MEMBERS], dtype=np.int64)
     k = np.arange(len(ids))
@@ -29,15 +29,15 @@ def _frame(tick: int, robot_id: int, dt_s: float, ranger_count: int, ranger_max_
                        0 if i == ids[0] else 1 + n % 5, 1.0, 0.0, S3_FORM, int(ids[n - 1]) if n else -1,
                        float(-r * math.sin(b)), float(r * math.cos(b)), n % 7)
              for n, (i, r, b) in enumerate(zip(ids, range_m, bearing_rad, strict=True))]
-    return Observation(tick=tick, time_s=tick * dt_s, heading_rad=north, seen_id=ids, seen_range_m=range_m,
+    return Observation(tick=tick, time_s=tick * params.dt_s, heading_rad=north, seen_id=ids, seen_range_m=range_m,
                        seen_bearing_rad=bearing_rad, inbox=BroadcastBatch.from_broadcasts(inbox),
-                       rangers_m=np.full(ranger_count, ranger_max_m))
+                       rangers_m=np.full(params.ranger_count, params.ranger_max_m))
 
 
 def warm_up(robot_id: int, memory, params) -> None:
     """Decode, decide on and encode WARMUP_TICKS made-up frames; nothing is kept or sent."""
     for tick in range(WARMUP_TICKS):
-        frame = pack_observation(_frame(tick, robot_id, params.dt_s, params.ranger_count, params.ranger_max_m))
+        frame = pack_observation(_frame(tick, robot_id, params))
         cmd, bc, memory = decide(unpack_observation(frame), memory, params)
         pack_broadcast(tick, bc, 0)
         pack_command(cmd, 0)

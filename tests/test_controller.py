@@ -85,16 +85,16 @@ def test_of_two_followers_abreast_one_follows_the_other_not_both_the_tail():
     followed 2, each in S2 from the other, to the run's end. Now 5 follows 3 and 3 follows 2: a chain."""
     bearing_rad = math.acos(0.15)  # 3 is 2 m to my left and 0.3 m ahead of me
     tail = member(2, target=0)
-    _, bc, _ = decide(frame(NORTH, [(2, 8.0, 0.1), (3, 2.0, bearing_rad)], [tail, member(3, target=2)]),
-                      _evolve(initial_memory(5, False, 0), {"role": LEFT}), P)
+    mine = frame(NORTH, [(2, 8.0, 0.1), (3, 2.0, bearing_rad)], [tail, member(3, target=2)])
+    my_memory = _evolve(initial_memory(5, False, 0), {"role": LEFT})
+    _, bc, _ = decide(mine, my_memory, P)
     assert bc.target_id == 3
     # as 3 sees it: 5 is 0.3 m behind, so 3 keeps the tail; nobody follows someone behind them
     _, bc, _ = decide(frame(NORTH, [(2, 8.0, 0.05), (5, 2.0, math.pi - bearing_rad)], [tail, member(5, target=3)]),
                       _evolve(initial_memory(3, False, 0), {"role": LEFT}), P)
     assert bc.target_id == 2
     abreast = replace(P, **variant_overrides("abreast"))  # the rule before: 3 is abreast, and 2 not taken
-    _, bc, _ = decide(frame(NORTH, [(2, 8.0, 0.1), (3, 2.0, bearing_rad)], [tail, member(3, target=2)]),
-                      _evolve(initial_memory(5, False, 0), {"role": LEFT}), abreast)
+    _, bc, _ = decide(mine, my_memory, abreast)
     assert bc.target_id == 2
 
 

@@ -94,6 +94,6 @@ def test_the_warm_up_frames_take_a_robot_into_the_v_and_nothing_is_kept():
     assert memory == initial_memory(5, False, 0)
     m = memory
     for tick in range(WARMUP_TICKS):
-        _, bc, m = decide(_frame(tick, 5, p.dt_s, p.ranger_count, p.ranger_max_m), m, p)
+        _, bc, m = decide(_frame(tick, 5, p), m, p)
     assert bc.role in (LEFT, RIGHT) and bc.target_id >= 0 and bc.state == S3_FORM
     warm_up(0, initial_memory(0, True, 0), p)  # the leader too
