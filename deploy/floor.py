@@ -23,10 +23,10 @@ import sys
 import threading
 import time
 
-import numpy as np
 import zenoh
 
 from agent.transport import ONE_ZENOH_RUNTIME, client_config, router_config
+from world.process import latency_percentiles
 
 ROOT = "floor"
 CMD_BYTES, BCAST_BYTES = 40, 150  # a packed command and broadcast, about
@@ -82,11 +82,8 @@ def world(robots: int, rounds: int, listen: str, frame_bytes: int, wait_s: float
         wall_s = time.perf_counter() - t0
         for d in (*pubs, *subs, token):
             d.undeclare()
-    p50, p99 = np.percentile(latency_ms, (50, 99)).tolist() if latency_ms else (None, None)  # as the world's
     return {"robots": robots, "rounds": rounds, "frame_bytes": frame_bytes, "wall_s": round(wall_s, 3),
-            "rounds_per_s": round(rounds / wall_s, 2), "missed_rounds": missed,
-            "latency_p50_ms": None if p50 is None else round(p50, 2),
-            "latency_p99_ms": None if p99 is None else round(p99, 2)}
+            "rounds_per_s": round(rounds / wall_s, 2), "missed_rounds": missed, **latency_percentiles(latency_ms)}
 
 
 def robot(robot_id: int, connect: str, wait_s: float) -> int:

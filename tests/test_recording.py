@@ -13,7 +13,7 @@ import pytest
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
-from viz.report import VIEWER_ONLY, _column_rows, read_recording, recorded_trail, report
+from viz.report import _ROBOT_COLUMNS, VIEWER_ONLY, _cells, _column_rows, read_recording, recorded_trail, report
 from viz.ticks import ranges_text
 from viz.view import rerun_exe
 
@@ -61,6 +61,13 @@ def test_inprocess_recording_read_back_entity_by_entity(vform, env, tmp_path):
                 cells = _column_rows(part)
                 assert all(isinstance(a, np.ndarray) for a in cells)
                 assert [a.tolist() for a in cells] == part.to_pylist()
+    # an entity's cells are read whole once per recording (a plot and a CSV of one report share them); a read of some
+    # ticks is not kept, nor does it stand in for the whole
+    kept_chunks = read_recording(str(rrd), skip=VIEWER_ONLY)[0]
+    some = _cells(kept_chunks, "/world/robots", _ROBOT_COLUMNS, {3})
+    whole = _cells(kept_chunks, "/world/robots", _ROBOT_COLUMNS)
+    assert list(some) == [3] and len(whole) == 201
+    assert _cells(kept_chunks, "/world/robots", _ROBOT_COLUMNS) is whole
 
 
 @pytest.mark.parametrize("text", [STRAIGHT, STRAIGHT_TURN], ids=["straight", "with-a-turn"])

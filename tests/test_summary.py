@@ -1,6 +1,7 @@
 """What a run tells its user: the summary, its progress, the account of its recording, its warnings."""
 
 import json
+from array import array
 
 import pytest
 
@@ -9,7 +10,7 @@ from deploy.summary import format_summary
 from viz.ticks import missing_ticks, tick_ranges
 from world import progress
 from world.engine import run_inproc
-from world.process import LateWindow
+from world.process import LateWindow, latency_percentiles
 from world.scenario import load_scenario
 
 
@@ -18,6 +19,14 @@ def test_a_realtime_summary_says_how_many_commands_missed_their_tick():
     assert "late commands" not in format_summary(s)  # in-process: no clock to miss
     s.update(mode="realtime", late_command_fraction=0.9933, latency_p50_ms=45.3, latency_p99_ms=87.5)
     assert "late commands  99.3 % missed their tick; sense to command p50 45 ms, p99 88 ms" in format_summary(s)
+
+
+def test_latency_percentiles_of_1_to_100_ms_and_of_no_command():
+    """numpy's linear interpolation: p50 of 1..100 is 50.5, p99 is 99.01; no command came: None, not NaN."""
+    got = latency_percentiles(array("d", range(1, 101)))  # the world keeps its latencies in an array("d")
+    assert got == {"latency_p50_ms": 50.5, "latency_p99_ms": 99.01}
+    assert latency_percentiles(array("d")) == {"latency_p50_ms": None, "latency_p99_ms": None}
+    assert json.dumps(latency_percentiles([]))  # JSON, as the summary is written
 
 
 def test_the_ticks_a_recording_lacks_from_the_loggers_account(tmp_path):

@@ -16,6 +16,15 @@ class ReportError(ValueError):
     pass
 
 
+class Chunks(list):
+    """A recording's chunks, and the cells already read out of them whole (memo): `vform report --plot --csv`
+    asks for the robots' and headings' cells twice, and reading them is most of a plot's time."""
+
+    def __init__(self, chunks=()):
+        super().__init__(chunks)
+        self.memo: dict = {}
+
+
 def _scalar_series(chunks, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tick, sim_time_s, value) of a Scalars entity, sorted by tick."""
     ticks, times, vals = [], [], []
@@ -34,9 +43,12 @@ def _scalar_series(chunks, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndar
     return t[order], np.concatenate(times)[order], np.concatenate(vals)[order]
 
 
+_ROBOT_COLUMNS = ("Points2D:positions", "Points2D:class_ids", "Points2D:colors")
+
+
 def _leader_track(chunks) -> tuple[np.ndarray, np.ndarray]:
     """(ticks, robot 0's position at each), in tick order."""
-    cells = _cells(chunks, "/world/robots", ("Points2D:positions",))
+    cells = _cells(chunks, "/world/robots", _ROBOT_COLUMNS)
     ticks = sorted(cells)
     return np.array(ticks, int), np.array([cells[k][1][0] for k in ticks], float).reshape(-1, 2)
 
@@ -62,7 +74,7 @@ def _settled_by_tick(chunks, info: dict, notes: list[str]):
 VIEWER_ONLY = ("/world/trails", "/world/fov")
 
 
-def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[list, bool, list[str]]:
+def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[Chunks, bool, list[str]]:
     """The chunks of a recording, but those of the entities in skip (never held: a report's memory is about what
     it keeps); cut_short is True when the file has no proper end."""
     from rerun.chunk import RrdReader
@@ -81,7 +93,7 @@ def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[list, bool, l
         warnings.simplefilter("always")
         try:
             stream = reader.stream().drop(content=list(skip)) if skip else reader.stream()
-            chunks = list(stream)  # one at a time: to_chunks() holds the whole file's at once, skipped ones too
+            chunks = Chunks(stream)  # one at a time: to_chunks() holds the whole file's at once, skipped ones too
         except Exception as exc:
             raise ReportError(f"{path}: cannot read the recording ({exc})") from None
     notes = [str(w.message) for w in caught] + ended
@@ -92,7 +104,7 @@ def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarra
     """(poses (T, N, 3) every every_ticks and at the last tick; at the last tick each robot's part, whether it is
     alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead drawn black),
     world/headings and world/links (its last tick's only)."""
-    robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
+    robots = _cells(chunks, "/world/robots", _ROBOT_COLUMNS)
     headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
     ticks = sorted(robots.keys() & headings.keys())
     if not ticks:
@@ -149,7 +161,10 @@ def _column_rows(col) -> list:
 
 def _cells(chunks, entity: str, columns: tuple[str, ...], ticks: set[int] | None = None) -> dict[int, tuple]:
     """tick -> (sim time s, the named columns' cells) of an entity, the first logged for each tick (of those in
-    ticks, if given: a column of Python values is converted for those rows alone)."""
+    ticks, if given: a column of Python values is converted for those rows alone). Read whole once per Chunks."""
+    memo = getattr(chunks, "memo", None) if ticks is None else None
+    if memo is not None and (entity, columns) in memo:
+        return memo[entity, columns]
     out: dict[int, tuple] = {}
     for c in chunks:
         if str(c.entity_path) != entity or c.is_static:
@@ -164,6 +179,8 @@ def _cells(chunks, entity: str, columns: tuple[str, ...], ticks: set[int] | None
         cols = [_column_rows(rb.column(n)) for n in columns]
         for k, t, *cells in zip(rb.column("tick").to_numpy().tolist(), times, *cols, strict=True):
             out.setdefault(k, (t, *cells))
+    if memo is not None:
+        memo[entity, columns] = out
     return out
 
 
@@ -174,7 +191,7 @@ def recorded_states(chunks, progress: str | None = None):
     With progress, a progress line of that label on stderr (a whole `large` run is 30,000 ticks of 201 robots)."""
     from world.progress import Progress
 
-    robots = _cells(chunks, "/world/robots", ("Points2D:positions", "Points2D:class_ids", "Points2D:colors"))
+    robots = _cells(chunks, "/world/robots", _ROBOT_COLUMNS)
     headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
     links = None  # read only for a recording from before robot_states
     kept = _cells(chunks, "/robot_states", ("v_mps", "omega_radps", "state", "role", "target", "alive"))

@@ -40,6 +40,14 @@ LOGGER_WAIT_S = 5.0  # how long a finished world keeps its router up for a logge
 HOLD_SAY_S = 0.5  # lockstep: a wait for the robots' answers this long is said on world/hold (their watchdog is 1 s)
 
 
+def latency_percentiles(latency_ms) -> dict:
+    """latency_p50_ms and latency_p99_ms of the latencies; None when no command came (every robot dead, or stopped
+    at once) rather than NaN, which is not JSON. The transport floor (deploy/floor.py) reports its own so too."""
+    p50, p99 = np.percentile(latency_ms, (50, 99)).tolist() if len(latency_ms) else (None, None)
+    return {"latency_p50_ms": None if p50 is None else round(p50, 3),
+            "latency_p99_ms": None if p99 is None else round(p99, 3)}
+
+
 class LateWindow:
     """Realtime: the fraction of commands that missed their tick, over windows of OVERLOAD_WINDOW_TICKS ticks.
     A machine that cannot keep the swarm at its clock gives a run whose robots act on frames a tick or more
@@ -349,10 +357,7 @@ class World:
         summary["missed_ticks"] = self.missed_ticks
         if self.mode == "realtime":
             summary["late_command_fraction"] = round(self.late_cmds / max(1, self.expected_cmds), 5)
-            # no command came (every robot dead, or stopped at once): no latency, rather than NaN, which is not JSON
-            p50, p99 = np.percentile(self.latency_ms, (50, 99)).tolist() if self.latency_ms else (None, None)
-            summary["latency_p50_ms"] = None if p50 is None else round(p50, 3)
-            summary["latency_p99_ms"] = None if p99 is None else round(p99, 3)
+            summary.update(latency_percentiles(self.latency_ms))
         return summary
 
     def _hold_for(self, kind: str, robots: list[int], state, monitor: RunMonitor) -> None:
