@@ -152,16 +152,24 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def load_results(path: Path) -> dict[str, dict]:
-    done = {}
+    """key -> run of a results file; of a run stored more than once (two files joined, or a variant renamed onto
+    another's runs) the last line counts, and how many were so is said."""
+    done, repeated = {}, set()
     if path.exists():
         for n, line in enumerate(path.read_text().splitlines(), 1):
             if not line.strip():
                 continue
             try:
                 r = json.loads(line)
+                if r["key"] in done:
+                    repeated.add(r["key"])
                 done[r["key"]] = r
             except (json.JSONDecodeError, KeyError):
                 print(f"vform stats: {path}:{n}: skipped an unreadable line", file=sys.stderr)
+    if repeated:
+        first = min(repeated)
+        print(f"vform stats: {path}: runs stored more than once: {len(repeated)} (such as {first}); the last line "
+              f"of each is used", file=sys.stderr)
     return done
 
 

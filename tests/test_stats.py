@@ -218,3 +218,20 @@ def test_a_hang_condition_counts_the_re_formation_after_the_return(tmp_path):
     times = {d["kind"]: d["time_to_reform_s"] for d in ref["disturbances"] if d["kind"] in ("died", "rejoined")}
     assert set(times) == {"died", "rejoined"} and None not in times.values()
     assert r["condition"] == hang.label and r["reformed"] and r["time_to_reform_s"] == max(times.values())
+
+
+def test_a_run_stored_twice_counts_once_by_its_last_line_and_is_said(tmp_path, capsys):
+    from deploy.stats import load_results
+
+    results = tmp_path / "r.jsonl"
+    old, new = ({"key": "obstacles|-|default|none|0", "formed_at_s": t} for t in (140.0, 130.0))
+    lines = [json.dumps(r) for r in (old, {"key": "obstacles|-|default|none|1"}, new)]
+    results.write_text("\n".join(lines) + "\nnot json\n")
+    done = load_results(results)
+    assert len(done) == 2 and done["obstacles|-|default|none|0"]["formed_at_s"] == 130.0
+    err = capsys.readouterr().err
+    assert "runs stored more than once: 1 (such as obstacles|-|default|none|0)" in err
+    assert f"{results}:4: skipped an unreadable line" in err
+    results.write_text(json.dumps(old) + "\n")
+    load_results(results)
+    assert "more than once" not in capsys.readouterr().err
