@@ -13,7 +13,16 @@ import pytest
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
-from viz.report import _ROBOT_COLUMNS, VIEWER_ONLY, _cells, _column_rows, read_recording, recorded_trail, report
+from viz.report import (
+    _ROBOT_COLUMNS,
+    VIEWER_ONLY,
+    _cells,
+    _column_rows,
+    read_recording,
+    recorded_trail,
+    report,
+    whole_messages_bytes,
+)
 from viz.ticks import ranges_text
 from viz.view import rerun_exe
 
@@ -68,6 +77,19 @@ def test_inprocess_recording_read_back_entity_by_entity(vform, env, tmp_path):
     whole = _cells(kept_chunks, "/world/robots", _ROBOT_COLUMNS)
     assert list(some) == [3] and len(whole) == 201
     assert _cells(kept_chunks, "/world/robots", _ROBOT_COLUMNS) is whole
+    # a file that ends inside a message (its writer stopped mid-write) is read up to it: inside the log, or inside
+    # its end (the footer), when all of the log is there
+    full = report(str(rrd))
+    cut = tmp_path / "cut.rrd"
+    for keep in (0.3, 0.995):
+        cut.write_bytes(rrd.read_bytes()[:int(rrd.stat().st_size * keep)])
+        whole = whole_messages_bytes(str(cut))
+        assert 0 < whole < cut.stat().st_size and whole_messages_bytes(str(rrd)) is None
+        part = report(str(cut))  # the scenario is written first: a file cut early still has it
+        assert part["cut_short"] and 0 < part["ticks"] <= full["ticks"]
+        assert (part["ticks"] < full["ticks"]) == (keep < 0.5)
+        assert part["notes"][0] == f"ends inside a message: read its first {whole:,} of {cut.stat().st_size:,} bytes"
+        assert all("vform-report-" not in n for n in part["notes"])  # the copy read is not named
 
 
 @pytest.mark.parametrize("text", [STRAIGHT, STRAIGHT_TURN], ids=["straight", "with-a-turn"])
@@ -296,6 +318,7 @@ def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):
     assert r["cut_short"] and r["ticks"] > 10
     out = subprocess.run([*vform, "report", str(rrd)], capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0 and "cut short" in out.stderr
+    assert "RerunWarning" not in out.stderr  # rerun's own warning of no footer is the report's note
     assert not pids_with(run_id)
 
 

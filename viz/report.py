@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import struct
+import tempfile
 import warnings
 
 import numpy as np
@@ -74,29 +77,77 @@ def _settled_by_tick(chunks, info: dict, notes: list[str]):
 VIEWER_ONLY = ("/world/trails", "/world/fov")
 
 
+# an .rrd file's framing, as written by this rerun (checked on its recordings): a 12-byte stream header ("RRF2",
+# version, options), then messages of a 16-byte header (kind, payload length: little-endian u64) and the payload;
+# kinds 1 to 3 are the log's (the store's info, its chunks, a blueprint's activation), 0 ends the stream (its
+# payload the footer)
+_RRD_HEADER_BYTES, _MESSAGE_HEADER_BYTES, _LOG_KINDS = 12, 16, (1, 2, 3)
+
+
+def whole_messages_bytes(path: str) -> int | None:
+    """The bytes of whole messages at the start of a file that ends inside one (its writer stopped mid-write);
+    None for a file that does not, or that is not framed as this rerun writes (rerun's reader then judges it)."""
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if f.read(4) != b"RRF2":
+            return None
+        off = _RRD_HEADER_BYTES
+        while off + _MESSAGE_HEADER_BYTES <= size:
+            f.seek(off)
+            kind, length = struct.unpack("<QQ", f.read(_MESSAGE_HEADER_BYTES))
+            if kind not in (*_LOG_KINDS, 0):
+                return None  # not a framing known here
+            if off + _MESSAGE_HEADER_BYTES + length > size:
+                return off  # the end (its footer) cut too: what comes before it is all the log
+            if kind == 0:
+                return None  # the stream's proper end
+            off += _MESSAGE_HEADER_BYTES + length
+        return off if off < size else None
+
+
 def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[Chunks, bool, list[str]]:
     """The chunks of a recording, but those of the entities in skip (never held: a report's memory is about what
-    it keeps); cut_short is True when the file has no proper end."""
+    it keeps); cut_short is True when the file has no proper end. A file that ends inside a message is read up to
+    it, from a copy of what comes before."""
+    try:
+        whole = whole_messages_bytes(path)
+    except OSError as exc:
+        raise ReportError(f"{path}: not a readable Rerun recording ({exc.strerror})") from None
+    if whole is None:
+        return _read_chunks(path, path, skip)
+    with tempfile.TemporaryDirectory(prefix="vform-report-") as tmp:
+        prefix = os.path.join(tmp, "whole.rrd")
+        with open(path, "rb") as src, open(prefix, "wb") as dst:
+            for _ in range(whole // (1 << 20)):
+                dst.write(src.read(1 << 20))
+            dst.write(src.read(whole % (1 << 20)))
+        chunks, _, notes = _read_chunks(prefix, path, skip)
+    size = os.path.getsize(path)
+    return chunks, True, [f"ends inside a message: read its first {whole:,} of {size:,} bytes", *notes]
+
+
+def _read_chunks(file: str, path: str, skip: tuple[str, ...]) -> tuple[Chunks, bool, list[str]]:
+    """read_recording of file, errors and notes naming path."""
     from rerun.chunk import RrdReader
 
-    try:
-        reader = RrdReader(path)
-    except Exception as exc:  # rerun raises its own types
-        raise ReportError(f"{path}: not a readable Rerun recording ({exc})") from None
     cut_short, ended = False, []
-    try:  # first, and let go: its manifest held along with the chunks was a quarter of the peak
-        reader.store()
-    except Exception as exc:  # a file whose writer was killed has no footer: stream reads it, store refuses
-        cut_short = True
-        ended.append(f"no proper end ({exc})")
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+        warnings.simplefilter("always")  # rerun warns of a file with no footer as it opens it: a note here
+        try:
+            reader = RrdReader(file)
+        except Exception as exc:  # rerun raises its own types
+            raise ReportError(f"{path}: not a readable Rerun recording ({exc})") from None
+        try:  # first, and let go: its manifest held along with the chunks was a quarter of the peak
+            reader.store()
+        except Exception as exc:  # a file whose writer was killed has no footer: stream reads it, store refuses
+            cut_short = True
+            ended.append(f"no proper end ({str(exc).replace(file, path)})")
         try:
             stream = reader.stream().drop(content=list(skip)) if skip else reader.stream()
             chunks = Chunks(stream)  # one at a time: to_chunks() holds the whole file's at once, skipped ones too
         except Exception as exc:
             raise ReportError(f"{path}: cannot read the recording ({exc})") from None
-    notes = [str(w.message) for w in caught] + ended
+    notes = [str(w.message).replace(file, path) for w in caught if "no footer" not in str(w.message)] + ended
     return chunks, cut_short, notes
 
 
@@ -270,12 +321,14 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
             cell = rb.column(col).to_pylist()[0]
             info = json.loads(cell[0] if isinstance(cell, list) else cell)
     if info is None:
+        if cut_short:
+            raise ReportError(f"{path}: cut short before its world/scenario entity: nothing to report")
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
     if plot:
         plot_recording(chunks, info, plot)
     ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
-        raise ReportError(f"{path}: no ticks recorded")
+        raise ReportError(f"{path}: {'cut short before its first tick' if cut_short else 'no ticks recorded'}")
     missing = missing_ticks(tick_ranges(ticks.tolist()), int(ticks[-1]))
     if missing:  # the formation is judged across the gap as if it held
         notes.append(f"lacks ticks {ranges_text(missing)}")

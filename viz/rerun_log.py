@@ -71,6 +71,8 @@ class RunLog:
                                                            colors=(120, 120, 120)), static=True)
         # the whole scenario reply, so that a report can recompute the summary from the file alone
         rec.log("world/scenario", rr.TextDocument(json.dumps(info), media_type="text/plain"), static=True)
+        # written out now: the SDK held static chunks back past the ticks', and a file cut short lacked its scenario
+        rec.flush()
 
     def tick(self, msg: dict, late: bool = False) -> None:
         """One world/state message. A late one (a tick filled in after later ones) leaves the trail alone: the
