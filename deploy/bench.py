@@ -11,7 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-from deploy.launcher import Swarm, free_port, launch, sim_status
+from deploy.launcher import EXIT_INTERRUPTED, Swarm, free_port, launch, sim_status
 from world.engine import run_inproc
 from world.scenario import load_scenario
 
@@ -26,11 +26,19 @@ def pss_mib(pid: int) -> float | None:
     return None
 
 
+def _stop_if_interrupted(code: int) -> None:
+    """A run ended by Ctrl-C or SIGTERM (the launcher stops its processes and returns) ends the bench: its stages
+    went on, and printed a table with the interrupted run's figures among them."""
+    if code == EXIT_INTERRUPTED:
+        raise KeyboardInterrupt
+
+
 def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started=None) -> dict:
     port = free_port()
     run_id = f"bench-{mode}-{scenario}-{port}"
     code, summary = launch(scenario, load_scenario(scenario).robots, 0, mode, f"tcp/127.0.0.1:{port}",
                            run_id, None, duration, record=False, runs_dir=runs_dir, plot=False, on_started=on_started)
+    _stop_if_interrupted(code)
     if "error" in summary:
         log = Path(runs_dir) / run_id / "processes.log"  # in a temporary folder: show its end before it goes
         tail = log.read_text(errors="replace").splitlines()[-15:] if log.exists() else []
@@ -261,6 +269,7 @@ def bench_logger(seconds: float = 30.0, log=print) -> dict:
         log(f"large, {seconds:g} s realtime at 10 Hz, 201 robot processes, with the logger ...")
         code, s = launch("large", 201, 0, "realtime", f"tcp/127.0.0.1:{port}", f"bench-logger-{port}", None,
                          seconds, record=True, runs_dir=tmp, plot=False, on_started=sample)
+        _stop_if_interrupted(code)
         if "error" in s:
             raise RuntimeError(f"bench logger run ended with no summary: {s['error']} (exit code {code})")
         size = (Path(tmp) / f"bench-logger-{port}" / "run.rrd").stat().st_size

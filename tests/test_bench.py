@@ -1,6 +1,7 @@
 """The bench's CPU accounting, on hand-worked samples (the bench itself is a command, not a test)."""
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -109,3 +110,31 @@ def test_a_bench_of_no_seconds_is_refused_before_it_starts_anything(option, caps
     with pytest.raises(SystemExit) as exc:
         main(["bench", "transport", option, "-1"])
     assert exc.value.code == 2 and f"argument {option}: must be > 0 seconds (got -1)" in capsys.readouterr().err
+
+
+def test_ctrl_c_ends_the_bench_not_just_its_run(vform, env):
+    """SIGINT to the bench while its 31-robot run starts: the launcher stops that run and returns, and the bench
+    ends there (it went on to its next stages, and printed a table with the interrupted run's figures), leaving
+    no process behind."""
+    from tests.procs import pids_with, wait_until
+
+    p = subprocess.Popen([*vform, "bench", "transport", "--turn-seconds", "3", "--large-seconds", "2",
+                          "--realtime-seconds", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=env)
+    try:
+        err = []
+        for line in p.stderr:
+            err.append(line)
+            if "starting 31 robot processes" in line:
+                break
+        assert wait_until(lambda: len(pids_with("bench-lockstep-turn")) > 5, 60), "the turn run's robots never came"
+        p.send_signal(signal.SIGINT)
+        out, rest = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    err = "".join(err) + rest
+    assert p.returncode == 130 and "vform: interrupted" in err, err
+    assert "[3/5]" not in err and "measure" not in out
+    assert wait_until(lambda: not pids_with("bench-lockstep-turn"), 10)
