@@ -146,3 +146,30 @@ def test_snapshots_of_a_recording_are_those_of_the_run(vform, env, tmp_path):
                          capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0 and json.loads(out.stdout)["snapshots"] == 0 and not none.exists()
     assert f"{none} not written: the run reached none of the --at moments" in out.stderr
+
+
+def test_a_ctrl_c_inside_a_ticks_write_leaves_the_file_at_its_last_whole_tick(tmp_path):
+    """The interrupt is raised by the file's write once half of tick 2's text is in (stubbed: where a real SIGINT
+    falls is chance); closed, the file holds the header and ticks 0 and 1, every robot's row of each."""
+    from viz.trajectory_csv import TrajectoryCsv
+
+    path = tmp_path / "t.csv"
+    table = TrajectoryCsv(str(path))
+    msg = {"pose": [0.0, 1.0, 0.5] * 3, "alive": [True] * 3, "role": [3, 1, 2], "target": [-1, 0, 0],
+           "v_mps": [1.0] * 3, "omega_radps": [0.0] * 3, "state": [3] * 3}
+    for k in range(2):
+        table.tick({**msg, "tick": k, "time_s": 0.1 * k})
+    real_write = table._file.write
+
+    def cut_write(text):
+        real_write(text[:len(text) // 2])
+        raise KeyboardInterrupt
+
+    table._file.write = cut_write
+    with pytest.raises(KeyboardInterrupt):
+        table.tick({**msg, "tick": 2, "time_s": 0.2})
+    table.close()
+    rows = list(csv.reader(path.open()))
+    assert rows[0][:3] == ["tick", "time_s", "id"] and len(rows) == 1 + 2 * 3
+    assert [r[:3] for r in rows[1:]] == [[str(k), str(0.1 * k), str(i)] for k in range(2) for i in range(3)]
+    assert table.last_tick == 1 and table.rows == 6

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import sys
 import tempfile
 import warnings
 
@@ -281,6 +282,11 @@ def _export(chunks, path: str, csv_path: str | None, frames, formed: dict[int, t
             msg["formed"], msg["settled"] = formed.get(msg["tick"], (False, False))
             for sink in sinks:
                 sink(msg)
+    except KeyboardInterrupt:
+        if table is not None:
+            held = "no tick" if table.last_tick is None else f"ticks up to {table.last_tick} of {max(formed)}"
+            print(f"vform report: {csv_path} holds {held} (interrupted)", file=sys.stderr)
+        raise
     finally:
         if table is not None:
             table.close()

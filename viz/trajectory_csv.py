@@ -7,6 +7,7 @@ process for vform run --csv: exact) or from a recording (vform report --csv: flo
 from __future__ import annotations
 
 import csv
+import io
 import math
 
 import numpy as np
@@ -26,24 +27,40 @@ class TrajectoryCsv:
         self.path = path
         self._num = _num32 if float32 else _num
         self._file = open(path, "w", newline="")  # noqa: SIM115 (closed by close(), after the run)
-        self._out = csv.writer(self._file)
-        self._out.writerow(COLUMNS)
+        self._text = io.StringIO()  # a tick's rows, written to the file in one piece
+        self._out = csv.writer(self._text)
+        self._complete = 0  # the file's length up to its last whole tick (its text is ASCII: a byte a character)
+        self._write((COLUMNS,))
         self.rows = 0
+        self.last_tick: int | None = None
+
+    def _write(self, rows) -> None:
+        self._text.seek(0)
+        self._text.truncate()
+        self._out.writerows(rows)
+        text = self._text.getvalue()
+        self._file.write(text)
+        self._complete += len(text)
 
     def tick(self, msg: dict) -> None:
         """One world/state message (world.process.state_dict): a row for each robot, dead ones included."""
         k, t, pose, n = int(msg["tick"]), round(float(msg["time_s"]), 6), msg["pose"], len(msg["alive"])
         unknown = [None] * n  # speeds and states an older recording does not hold: written empty
         num = self._num
-        for i, (alive, v, w, role, state, target) in enumerate(zip(
-                msg["alive"], msg.get("v_mps") or unknown, msg.get("omega_radps") or unknown, msg["role"],
-                msg.get("state") or unknown, msg["target"], strict=True)):
-            self._out.writerow((k, t, i, int(bool(alive)), num(pose[3 * i]), num(pose[3 * i + 1]), num(pose[3 * i + 2]),
-                                num(v), num(w), ROLE_NAMES.get(int(role), "none"),
-                                "" if state is None else STATE_NAMES.get(int(state), "none"), int(target)))
+        rows = [(k, t, i, int(bool(alive)), num(pose[3 * i]), num(pose[3 * i + 1]), num(pose[3 * i + 2]), num(v),
+                 num(w), ROLE_NAMES.get(int(role), "none"),
+                 "" if state is None else STATE_NAMES.get(int(state), "none"), int(target))
+                for i, (alive, v, w, role, state, target) in enumerate(zip(
+                    msg["alive"], msg.get("v_mps") or unknown, msg.get("omega_radps") or unknown, msg["role"],
+                    msg.get("state") or unknown, msg["target"], strict=True))]
+        self._write(rows)
         self.rows += n
+        self.last_tick = k
 
     def close(self) -> None:
+        """Closed at its last whole tick: a Ctrl-C inside a tick's write left some of its robots' rows."""
+        self._file.flush()
+        self._file.truncate(self._complete)
         self._file.close()
 
 
