@@ -41,3 +41,41 @@ def warm_up(robot_id: int, memory, params) -> None:
         cmd, bc, memory = decide(unpack_observation(frame), memory, params)
         pack_broadcast(tick, bc, 0)
         pack_command(cmd, 0)
+
+
+def first_decisions_ms(count: int, robot_id: int = 5) -> list[float]:
+    """Each of this process's first count decisions on the warm-up's frames (decode, decide, encode), in ms: what
+    a robot's cold start costs. Meaningful in a fresh process only."""
+    from time import perf_counter
+
+    from agent.controller import initial_memory
+    from world.scenario import load_scenario
+
+    params = load_scenario("large").params
+    memory = initial_memory(robot_id, False, 0)
+    frames = [pack_observation(_frame(tick, robot_id, params)) for tick in range(count)]
+    out = []
+    for tick, frame in enumerate(frames):
+        t0 = perf_counter()
+        cmd, bc, memory = decide(unpack_observation(frame), memory, params)
+        pack_broadcast(tick, bc, 0)
+        pack_command(cmd, 0)
+        out.append(1000.0 * (perf_counter() - t0))
+    return out
+
+
+def build_parser():
+    import argparse
+
+    from agent.argtypes import positive_int
+
+    ap = argparse.ArgumentParser(prog="python -m agent.warmup",
+                                 description="time a fresh process's first decisions on the warm-up's frames "
+                                             "(decode, decide, encode; docs/findings.md, 'A warm-up')")
+    ap.add_argument("--decisions", type=positive_int, default=30, help="how many to time (default 30)")
+    return ap
+
+
+if __name__ == "__main__":
+    args = build_parser().parse_args()
+    print(" ".join(f"{ms:.2f}" for ms in first_decisions_ms(args.decisions)), "ms")

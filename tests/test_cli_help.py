@@ -5,6 +5,7 @@ import argparse
 import pytest
 
 import agent.process
+import agent.warmup
 import deploy.cli
 import deploy.floor
 import viz.logger
@@ -24,7 +25,7 @@ def undocumented(parser: argparse.ArgumentParser, path: str):
 @pytest.mark.parametrize("name, build", [
     ("vform", deploy.cli.build_parser), ("python -m world", world.process.build_parser),
     ("python -m agent", agent.process.build_parser), ("vform viz", viz.logger.build_parser),
-    ("python -m deploy.floor", deploy.floor.build_parser),
+    ("python -m deploy.floor", deploy.floor.build_parser), ("python -m agent.warmup", agent.warmup.build_parser),
 ])
 def test_every_option_has_help(name, build):
     assert list(undocumented(build(), name)) == []

@@ -97,3 +97,12 @@ def test_the_warm_up_frames_take_a_robot_into_the_v_and_nothing_is_kept():
         _, bc, m = decide(_frame(tick, 5, p), m, p)
     assert bc.role in (LEFT, RIGHT) and bc.target_id >= 0 and bc.state == S3_FORM
     warm_up(0, initial_memory(0, True, 0), p)  # the leader too
+
+
+def test_python_m_agent_warmup_times_each_decision_it_is_asked_for():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "agent.warmup", "--decisions", "5"], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split()
+    assert out[-1] == "ms" and len(out) == 6 and all(float(ms) > 0 for ms in out[:-1])
