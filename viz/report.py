@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import struct
 import sys
 import tempfile
@@ -118,10 +119,12 @@ def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[Chunks, bool,
         return _read_chunks(path, path, skip)
     with tempfile.TemporaryDirectory(prefix="vform-report-") as tmp:
         prefix = os.path.join(tmp, "whole.rrd")
-        with open(path, "rb") as src, open(prefix, "wb") as dst:
-            for _ in range(whole // (1 << 20)):
-                dst.write(src.read(1 << 20))
-            dst.write(src.read(whole % (1 << 20)))
+        try:
+            shutil.copyfile(path, prefix)
+            os.truncate(prefix, whole)
+        except OSError as exc:
+            raise ReportError(f"{path}: ends inside a message, and its whole ones could not be copied to read "
+                              f"them ({exc.strerror})") from None
         chunks, _, notes = _read_chunks(prefix, path, skip)
     size = os.path.getsize(path)
     return chunks, True, [f"ends inside a message: read its first {whole:,} of {size:,} bytes", *notes]
