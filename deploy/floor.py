@@ -26,7 +26,6 @@ import time
 import zenoh
 
 from agent.transport import ONE_ZENOH_RUNTIME, client_config, router_config
-from world.process import latency_percentiles
 
 ROOT = "floor"
 CMD_BYTES, BCAST_BYTES = 40, 150  # a packed command and broadcast, about
@@ -82,6 +81,8 @@ def world(robots: int, rounds: int, listen: str, frame_bytes: int, wait_s: float
         wall_s = time.perf_counter() - t0
         for d in (*pubs, *subs, token):
             d.undeclare()
+    from world.process import latency_percentiles  # here: the echo robots import nothing of the world
+
     return {"robots": robots, "rounds": rounds, "frame_bytes": frame_bytes, "wall_s": round(wall_s, 3),
             "rounds_per_s": round(rounds / wall_s, 2), "missed_rounds": missed, **latency_percentiles(latency_ms)}
 
