@@ -705,7 +705,7 @@ def test_a_realtime_world_is_not_woken_by_each_robot_message():
         on_cmd = world._on_msg("cmd")
         sample = SimpleNamespace(key_expr="vform/nowake/agent/3/cmd", payload=SimpleNamespace(to_bytes=lambda: b"x"))
         now = time.perf_counter()
-        collect = threading.Thread(target=world._collect_realtime, args=(0, np.ones(7, bool), now + 0.3, now))
+        collect = threading.Thread(target=world._collect_realtime, args=(0, np.ones(7, bool), now + 0.3))
         collect.start()
         time.sleep(0.05)
         for _ in range(50):

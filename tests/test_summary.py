@@ -5,12 +5,13 @@ from array import array
 
 import pytest
 
+from agent.wire import Command
 from deploy.launcher import recording_account
 from deploy.summary import format_summary
 from viz.ticks import missing_ticks, tick_ranges
 from world import progress
 from world.engine import run_inproc
-from world.process import LateWindow, latency_percentiles
+from world.process import LatencyLog, LateWindow, latency_percentiles
 from world.scenario import load_scenario
 
 
@@ -19,6 +20,29 @@ def test_a_realtime_summary_says_how_many_commands_missed_their_tick():
     assert "late commands" not in format_summary(s)  # in-process: no clock to miss
     s.update(mode="realtime", late_command_fraction=0.9933, latency_p50_ms=45.3, latency_p99_ms=87.5)
     assert "late commands  99.3 % missed their tick; sense to command p50 45 ms, p99 88 ms" in format_summary(s)
+
+
+def test_a_late_command_is_timed_at_the_deadline_it_is_in_by_and_each_command_once():
+    """Tick 5's frames go out at 10.00 s. Robot 0 answers at 10.03 s, in by tick 5's deadline; robot 1's answer
+    comes at 10.13 s, after it, and is timed at tick 6's: 130 ms, not left out. Robot 2 sent only a watchdog stop
+    (tick -1), robot 3 nothing. At tick 7 the same commands are still the latest: not timed again."""
+    log = LatencyLog()
+    log.sent(5, 10.0)
+    cmds = {0: (Command(5, 1.0, 0.0), 10.03), 2: (Command(-1, 0.0, 0.0), 10.05)}
+    log.take(cmds, [0, 1, 2, 3])
+    log.sent(6, 10.1)
+    cmds[1] = (Command(5, 1.0, 0.0), 10.13)
+    log.take(cmds, [0, 1, 2, 3])
+    log.sent(7, 10.2)
+    log.take(cmds, [0, 1, 2, 3])
+    assert [round(ms, 6) for ms in log.ms] == [30.0, 130.0]
+    cmds[0] = (Command(6, 1.0, 0.0), 10.14)  # robot 0's tick-6 answer, also in by tick 7's deadline
+    log.take(cmds, [0, 1, 2, 3])
+    assert round(log.ms[-1], 6) == 40.0 and len(log.ms) == 3
+    for tick in range(8, 8 + LatencyLog.KEEP_TICKS):  # a command older than the ticks kept is not timed
+        log.sent(tick, 10.0 + 0.1 * (tick - 5))
+    log.take({4: (Command(7, 1.0, 0.0), 20.0)}, [4])
+    assert len(log.ms) == 3 and len(log.sent_at) == LatencyLog.KEEP_TICKS
 
 
 def test_latency_percentiles_of_1_to_100_ms_and_of_no_command():

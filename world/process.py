@@ -66,6 +66,33 @@ class LateWindow:
         return frac
 
 
+class LatencyLog:
+    """Realtime: each command's time from its tick's frames going out to its arrival, late ones too. Taken only
+    from the commands in by their deadline, the figures left out every late one: 82 % of the commands late, and
+    a p99 of 77 ms, under the 100 ms tick."""
+
+    KEEP_TICKS = 64  # a command later than this is not timed (it is stale: a newer one holds by then)
+
+    def __init__(self):
+        self.ms = array("d")  # 8 bytes each (a list of floats took 32: 190 MB for a whole 3,000 s `large` run)
+        self.sent_at: dict[int, float] = {}  # tick -> when its frames went out
+        self.timed: dict[int, int] = {}  # robot id -> the tick of its last command timed
+
+    def sent(self, tick: int, at_s: float) -> None:
+        self.sent_at[tick] = at_s
+        self.sent_at.pop(tick - self.KEEP_TICKS, None)
+
+    def take(self, cmds: dict, robots) -> None:
+        """The latest commands (robot id -> (Command, arrival s)) of robots, each timed once: an answer on time
+        at its own tick's deadline, a late one at the next deadline it is in by."""
+        for i in robots:
+            c = cmds.get(i)
+            if c is None or self.timed.get(i) == c[0].tick or c[0].tick not in self.sent_at:
+                continue  # none yet, timed already, or a watchdog stop (tick -1) or one too old
+            self.timed[i] = c[0].tick
+            self.ms.append((c[1] - self.sent_at[c[0].tick]) * 1000.0)
+
+
 def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
     """What world/scenario answers: enough for a robot to set itself up, and for a logger to draw."""
     obstacles = []
@@ -131,9 +158,7 @@ class World:
         self.logger_up = False
         self.status_path: Path | None = None
         self.run_past_formation = False
-        # realtime: every command's sense-to-command time; 8 bytes each (a list of floats took 32: 190 MB for a
-        # whole 3,000 s `large` run, 6 million commands)
-        self.latency_ms = array("d")
+        self.latency = LatencyLog()  # realtime: every command's sense-to-command time
         self.late_cmds = 0
         self.expected_cmds = 0
         self.late_window = LateWindow()
@@ -310,6 +335,7 @@ class World:
                     monitor.event(state.time_s, "rejoined", f"robot {rid} rejoined")
             frames = sense(state, table, cfg, channel_rng)
             sent = time.perf_counter()
+            self.latency.sent(state.tick, sent)
             for i, obs in frames.items():
                 self.sense_pub[i].put(pack_observation(obs))
             live = state.alive.copy()
@@ -317,7 +343,7 @@ class World:
                 self._collect_lockstep(state.tick, live)
             else:
                 next_tick += cfg.dt_s
-                self._collect_realtime(state.tick, live, next_tick, sent)
+                self._collect_realtime(state.tick, live, next_tick)
             v[:] = 0.0
             w[:] = 0.0
             said = []
@@ -357,7 +383,7 @@ class World:
         summary["missed_ticks"] = self.missed_ticks
         if self.mode == "realtime":
             summary["late_command_fraction"] = round(self.late_cmds / max(1, self.expected_cmds), 5)
-            summary.update(latency_percentiles(self.latency_ms))
+            summary.update(latency_percentiles(self.latency.ms))
         return summary
 
     def _hold_for(self, kind: str, robots: list[int], state, monitor: RunMonitor) -> None:
@@ -433,7 +459,7 @@ class World:
             self.wake.wait(0.05)
             self.wake.clear()
 
-    def _collect_realtime(self, tick: int, live: np.ndarray, deadline: float, sent: float) -> None:
+    def _collect_realtime(self, tick: int, live: np.ndarray, deadline: float) -> None:
         """Wall-clock tick: take what has arrived by the deadline (zero-order hold of the latest command)."""
         # nothing is taken before the deadline, so no message wakes this thread (each one did: 402 wake-ups a tick
         # with 201 robots, each taking the GIL from the Zenoh thread that stamps the messages' arrival)
@@ -459,8 +485,7 @@ class World:
                   f"missed their tick: this machine does not keep {self.n} robots at {1 / self.cfg.dt_s:g} Hz, so "
                   "they act on old frames and the run shows the machine's load as much as the controller "
                   "(--mode lockstep runs the same swarm deterministically)", file=sys.stderr, flush=True)
-        for i in np.flatnonzero(answered):
-            self.latency_ms.append((self.inbox.cmd[int(i)][1] - sent) * 1000.0)
+        self.latency.take(self.inbox.cmd, np.flatnonzero(live).tolist())
 
 
 def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
