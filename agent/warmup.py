@@ -34,13 +34,18 @@ def _frame(tick: int, robot_id: int, params) -> Observation:
                        rangers_m=np.full(params.ranger_count, params.ranger_max_m))
 
 
+def _answer(tick: int, frame: bytes, memory, params):
+    """What a robot does with a frame: decode, decide, encode; the new memory (nothing is sent)."""
+    cmd, bc, memory = decide(unpack_observation(frame), memory, params)
+    pack_broadcast(tick, bc, 0)
+    pack_command(cmd, 0)
+    return memory
+
+
 def warm_up(robot_id: int, memory, params) -> None:
     """Decode, decide on and encode WARMUP_TICKS made-up frames; nothing is kept or sent."""
     for tick in range(WARMUP_TICKS):
-        frame = pack_observation(_frame(tick, robot_id, params))
-        cmd, bc, memory = decide(unpack_observation(frame), memory, params)
-        pack_broadcast(tick, bc, 0)
-        pack_command(cmd, 0)
+        memory = _answer(tick, pack_observation(_frame(tick, robot_id, params)), memory, params)
 
 
 def first_decisions_ms(count: int, robot_id: int = 5) -> list[float]:
@@ -57,9 +62,7 @@ def first_decisions_ms(count: int, robot_id: int = 5) -> list[float]:
     out = []
     for tick, frame in enumerate(frames):
         t0 = perf_counter()
-        cmd, bc, memory = decide(unpack_observation(frame), memory, params)
-        pack_broadcast(tick, bc, 0)
-        pack_command(cmd, 0)
+        memory = _answer(tick, frame, memory, params)
         out.append(1000.0 * (perf_counter() - t0))
     return out
 

@@ -110,13 +110,16 @@ def whole_messages_bytes(path: str) -> int | None:
 def read_recording(path: str, skip: tuple[str, ...] = ()) -> tuple[Chunks, bool, list[str]]:
     """The chunks of a recording, but those of the entities in skip (never held: a report's memory is about what
     it keeps); cut_short is True when the file has no proper end. A file that ends inside a message is read up to
-    it, from a copy of what comes before."""
+    it, from a copy of what comes before (looked for only once rerun's reader has refused the file)."""
     try:
-        whole = whole_messages_bytes(path)
-    except OSError as exc:
-        raise ReportError(f"{path}: not a readable Rerun recording ({exc.strerror})") from None
-    if whole is None:
         return _read_chunks(path, path, skip)
+    except ReportError:
+        try:
+            whole = whole_messages_bytes(path)
+        except OSError:
+            whole = None
+        if whole is None:
+            raise
     with tempfile.TemporaryDirectory(prefix="vform-report-") as tmp:
         prefix = os.path.join(tmp, "whole.rrd")
         try:

@@ -335,7 +335,6 @@ class World:
                     monitor.event(state.time_s, "rejoined", f"robot {rid} rejoined")
             frames = sense(state, table, cfg, channel_rng)
             sent = time.perf_counter()
-            self.latency.sent(state.tick, sent)
             for i, obs in frames.items():
                 self.sense_pub[i].put(pack_observation(obs))
             live = state.alive.copy()
@@ -343,6 +342,7 @@ class World:
                 self._collect_lockstep(state.tick, live)
             else:
                 next_tick += cfg.dt_s
+                self.latency.sent(state.tick, sent)
                 self._collect_realtime(state.tick, live, next_tick)
             v[:] = 0.0
             w[:] = 0.0
