@@ -131,13 +131,17 @@ _INBOX_FINITE_ROWS = len(FLOAT_FIELDS) - len(_NAN_FIELDS)
 _NI, _NF = len(INT_FIELDS), len(FLOAT_FIELDS)
 
 
-def pack_observation(o: Observation) -> bytes:
+def pack_observation(o: Observation, stamp: tuple[float, float] | None = None) -> bytes:
     """All numbers in two blocks of raw little-endian 8-byte values, one per type, each made by one
     concatenate: exact, no Python object per value, two buffers to decode and check (a robot process spent
-    a third of its time decoding 15 arrays, and later more than a quarter checking and viewing five)."""
+    a third of its time decoding 15 arrays, and later more than a quarter checking and viewing five).
+    stamp: (sent_s, due_s), the world's clock as the frame goes out and its tick's deadline (realtime: a robot
+    skips a frame that comes too late to be answered in time, agent/freshness.py)."""
     ib = o.inbox.__dict__
+    clock = {} if stamp is None else {"sent_s": stamp[0], "due_s": stamp[1]}
     return pack(
         {
+            **clock,
             "tick": o.tick,
             "time_s": o.time_s,
             "heading_rad": o.heading_rad,
@@ -158,7 +162,18 @@ def _count(obj: dict, key: str) -> int:
 
 
 def unpack_observation(payload: bytes) -> Observation:
+    return unpack_frame(payload)[0]
+
+
+def unpack_frame(payload: bytes) -> tuple[Observation, tuple[float, float] | None]:
+    """A sense frame's observation, and its stamp (sent_s, due_s) on the world's clock (None: not stamped, as in
+    lockstep)."""
     obj = _unpack_map(payload, "sense")
+    stamp = None
+    if "sent_s" in obj or "due_s" in obj:
+        stamp = obj.get("sent_s"), obj.get("due_s")
+        if not all(type(t) is float and math.isfinite(t) for t in stamp):
+            raise WireError("sense: fields 'sent_s' and 'due_s' must both be finite numbers of seconds")
     try:
         n, m = _count(obj, "seen"), _count(obj, "heard")
         ints, floats = obj["ints"], obj["floats"]
@@ -185,4 +200,4 @@ def unpack_observation(payload: bytes) -> Observation:
     if n and f[:n].min() < 0:
         raise WireError("sense: a negative range")
     inbox = BroadcastBatch.from_blocks(i[n:].reshape(_NI, m), f[2 * n + r:].reshape(_NF, m)[_TO_FIELD_ORDER])
-    return Observation(tick, time_s, heading, i[:n], f[:n], f[n:2 * n], inbox, f[2 * n:2 * n + r])
+    return Observation(tick, time_s, heading, i[:n], f[:n], f[n:2 * n], inbox, f[2 * n:2 * n + r]), stamp

@@ -22,8 +22,9 @@ import traceback
 import zenoh
 
 from agent.argtypes import positive_seconds
-from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_observation
+from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
+from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
 from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys, zenoh_reason
@@ -195,6 +196,9 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
             log(robot_id, f"ignored {steer.bad_frames} bad sensor frames in all")
         if steer.stale_frames:
             log(robot_id, f"ignored {steer.stale_frames} sensor frames no newer than one answered")
+        if steer.late_frames:
+            log(robot_id, f"skipped {steer.late_frames} sensor frames that came after their tick's deadline "
+                "(realtime: this robot fell behind)")
         token.undeclare()
         world_sub.undeclare()
         end_sub.undeclare()
@@ -216,15 +220,17 @@ class Steering:
         self.last_tick = -1
         self.last_frame: float | None = None  # the watchdog arms at the first frame: before it the wheels never turned
         self.stopped_wheels = False
-        self.bad_frames = self.stale_frames = 0
+        self.bad_frames = self.stale_frames = self.late_frames = 0
+        self.age = FrameAge()
         self.done = False  # the main thread is ending: no more answers
         self.error: tuple[int, str] | None = None  # (tick, traceback) of a decision that raised: the robot ends
 
     def on_frame(self, sample) -> None:
         if self.done or self.stop.is_set() or self.error is not None:
             return
+        arrived = time.perf_counter()  # the world's clock too, on one machine (another's: FrameAge copes)
         try:
-            obs = unpack_observation(sample.payload.to_bytes())
+            obs, stamp = unpack_frame(sample.payload.to_bytes())
         except WireError as exc:
             if not self.bad_frames:
                 log(self.robot_id, f"ignored a bad sensor frame: {exc} [further ones are counted, not shown]")
@@ -232,6 +238,12 @@ class Steering:
             return
         if obs.tick <= self.last_tick:  # a duplicate or an old frame: garbage, or a world that restarted its clock
             self.stale_frames += 1
+            return
+        if stamp is not None and self.age.too_late(arrived, *stamp):
+            # realtime, and this robot fell behind: the frame came after its tick's deadline, so its answer would
+            # be late, and acted on only if the newer frame (out already) were answered late too
+            self.late_frames += 1
+            self.last_frame = time.monotonic()  # the world is there: no watchdog stop
             return
         try:
             cmd, bc, self.memory = decide(obs, self.memory, self.params)

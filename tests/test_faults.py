@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import textwrap
 
@@ -127,6 +128,16 @@ def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     assert (stop["kind"], cont["kind"]) == ("stop", "cont") and 4.0 <= cont["time_s"] - stop["time_s"] <= 4.5
     assert [d["kind"] for d in s["disturbances"] if d["kind"] != "leader"] == ["died", "rejoined"]
     assert s["alive"] == 7 and s["sim_time_s"] >= 9.9
+
+
+def test_a_robot_hung_within_its_lease_skips_the_frames_that_waited_past_their_deadlines(vform, env, tmp_path):
+    """Realtime: the leader hung for 1 s (--hang-leader 3:1, within the 2 s lease) finds ten frames queued when let
+    go. Each came past its tick's deadline: it skips them, rather than answering them one by one, each late."""
+    s = _run(vform, env, tmp_path, "obstacles", "--mode", "realtime", "--hang-leader", "3:1", "--duration", "7")
+    assert [d for d in s["disturbances"] if d["kind"] == "died"] == []  # the world never lost it
+    log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
+    skipped = re.search(r"robot 0: skipped (\d+) sensor frames that came after their tick's deadline", log)
+    assert skipped and 5 <= int(skipped[1]) <= 30, log  # about 1 s of frames at 10 Hz (a slow machine: a few more)
 
 
 def test_a_leader_hung_past_an_heirs_wait_in_lockstep_is_the_in_process_run(vform, env, tmp_path):

@@ -3,6 +3,7 @@ samples are stand-ins here (the logic around Zenoh); real runs: test_process_swa
 
 import queue
 import threading
+import time
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -29,12 +30,13 @@ def _sample(payload: bytes):
     return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload))
 
 
-def _frames(ticks: int) -> list[bytes]:
-    """Robot 1's sensor frames of obstacles, seed 0, ticks 0..ticks-1 of a swarm held still."""
+def _frames(ticks: int, stamps=None) -> list[bytes]:
+    """Robot 1's sensor frames of obstacles, seed 0, ticks 0..ticks-1 of a swarm held still (stamps: realtime's
+    (sent_s, due_s) of each)."""
     s = load_scenario("obstacles")
     cfg, state = WorldConfig.from_scenario(s), initial_state(s, 0)
-    return [pack_observation(sense(replace(state, tick=k, time_s=k * s.params.dt_s), BroadcastTable(cfg.n), cfg)[1])
-            for k in range(ticks)]
+    return [pack_observation(sense(replace(state, tick=k, time_s=k * s.params.dt_s), BroadcastTable(cfg.n), cfg)[1],
+                             stamps[k] if stamps else None) for k in range(ticks)]
 
 
 def _steering(fail: bool = False):
@@ -64,6 +66,22 @@ def test_garbage_and_old_frames_are_counted_not_answered():
         steer.on_frame(_sample(raw))
     assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [1, 2]
     assert (steer.bad_frames, steer.stale_frames) == (2, 2)
+
+
+def test_a_realtime_frame_come_past_its_deadline_is_skipped_and_the_newer_one_answered():
+    """Frames 1 and 2 waited while this robot was behind: 1 came past its deadline (a frame of the quickest transit
+    first sets what on time is), 2 with time left. The watchdog hears the skipped one all the same."""
+    now = time.perf_counter()
+    stamps = [(now, now + 0.07), (now - 0.2, now - 0.13), (now - 0.1, now + 5.0)]
+    steer, sent, _ = _steering()
+    frames = _frames(3, stamps)
+    steer.on_frame(_sample(frames[0]))
+    heard = steer.last_frame
+    steer.on_frame(_sample(frames[1]))
+    assert steer.late_frames == 1 and steer.last_frame > heard and steer.last_tick == 0
+    steer.on_frame(_sample(frames[2]))
+    assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [0, 2]
+    assert steer.late_frames == 1 and steer.stale_frames == 0
 
 
 def test_a_failed_decision_ends_the_robot_and_none_after_it_or_after_the_end_is_answered():

@@ -13,6 +13,7 @@ from agent.codec import (
     pack_observation,
     unpack_broadcast,
     unpack_command,
+    unpack_frame,
     unpack_observation,
 )
 from agent.wire import BROADCAST_FIELDS, FLOAT_FIELDS, INT_FIELDS, Broadcast, BroadcastBatch, Command, Observation
@@ -33,6 +34,21 @@ def test_observation_round_trip_is_exact():
                  *((getattr(o.inbox, n), getattr(back.inbox, n)) for n in BROADCAST_FIELDS)):  # every field, in place
         assert np.array_equal(a, b, equal_nan=True) and a.dtype.kind == b.dtype.kind
     assert math.isnan(back.inbox.leader_heading_rad[1])  # unknown leader heading travels as NaN
+
+
+def test_a_realtime_frame_carries_its_stamp_and_a_lockstep_one_none():
+    o = _obs()
+    assert unpack_frame(pack_observation(o))[1] is None
+    back, stamp = unpack_frame(pack_observation(o, (1234.5, 1234.5625)))
+    assert stamp == (1234.5, 1234.5625) and back.tick == 12 and np.array_equal(back.rangers_m, o.rangers_m)
+
+
+@pytest.mark.parametrize("clock", [{"sent_s": 1.0}, {"due_s": 1.0}, {"sent_s": math.nan, "due_s": 1.0},
+                                   {"sent_s": 1.0, "due_s": "soon"}, {"sent_s": 1, "due_s": 2.0}])
+def test_a_bad_stamp_is_refused_naming_its_fields(clock):
+    d = msgpack.unpackb(pack_observation(_obs()), raw=False)
+    with pytest.raises(WireError, match="'sent_s' and 'due_s'"):
+        unpack_frame(msgpack.packb({**d, **clock}, use_bin_type=True))
 
 
 def test_an_inbox_taken_from_the_worlds_blocks_round_trips_field_for_field():

@@ -335,13 +335,16 @@ class World:
                     monitor.event(state.time_s, "rejoined", f"robot {rid} rejoined")
             frames = sense(state, table, cfg, channel_rng)
             sent = time.perf_counter()
+            stamp = None  # lockstep frames are never late: not stamped
+            if self.mode == "realtime":
+                next_tick += cfg.dt_s
+                stamp = (sent, next_tick)
             for i, obs in frames.items():
-                self.sense_pub[i].put(pack_observation(obs))
+                self.sense_pub[i].put(pack_observation(obs, stamp))
             live = state.alive.copy()
             if self.mode == "lockstep":
                 self._collect_lockstep(state.tick, live)
             else:
-                next_tick += cfg.dt_s
                 self.latency.sent(state.tick, sent)
                 self._collect_realtime(state.tick, live, next_tick)
             v[:] = 0.0
