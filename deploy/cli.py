@@ -75,7 +75,19 @@ def _faults(args, s) -> list:
     for f in faults:
         if f.robot >= s.robots:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
+    _check_counts(faults, s)
     return faults
+
+
+def _check_counts(faults, s) -> None:
+    """A kill-random of more followers than the scenario has is a mistake, not 'all of them' (it killed them all)."""
+    from world.faults import AT_FORMATION
+    from world.scenario import ScenarioError
+
+    for f in faults:
+        if f.kind == "kill_random" and f.count > s.robots - 1:
+            when = "formed" if f.time_s == AT_FORMATION else f"{f.time_s:g}"
+            raise ScenarioError(f"fault --kill-random {f.count}@{when}: {s.name} has {s.robots - 1} followers")
 
 
 def cmd_sim(args) -> int:
@@ -217,12 +229,13 @@ def cmd_stats(args) -> int:
             raise ScenarioError("give one or more scenarios, or --paper")
         radii = args.radius or [None]
         specs = [(s, r, args.seeds) for s in args.scenario for r in radii]
-    for s, r, _ in specs:  # fail early on a bad name or radius
+    cond = Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel), args.hang_leader)
+    faults = cond.faults()  # fail early on a bad spec
+    for s, r, _ in specs:  # and on a bad name or radius
         sc = load_scenario(s)
         if r is not None:
             sc.with_radius(r)
-    cond = Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel), args.hang_leader)
-    cond.faults()  # fail early on a bad spec
+        _check_counts(faults, sc)
     if cond.channel:
         load_scenario(specs[0][0]).with_channel(list(cond.channel))
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in args.variant

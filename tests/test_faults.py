@@ -179,6 +179,10 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
         out = subprocess.run([*vform, cmd, "obstacles", "--kill", "9@5"], capture_output=True, text=True, env=env,
                              timeout=60)
         assert out.returncode == 2 and "robots 0..6" in out.stderr, cmd
+    for cmd in (("run", "obstacles"), ("sim", "obstacles"), ("stats", "obstacles", "turn", "--seeds", "1")):
+        out = subprocess.run([*vform, *cmd, "--kill-random", "7@formed"], capture_output=True, text=True, env=env,
+                             timeout=60, cwd=tmp_path)  # it killed all six followers of obstacles, unsaid
+        assert out.returncode == 2 and "--kill-random 7@formed: obstacles has 6 followers" in out.stderr, cmd
 
 
 def test_vform_sim_takes_the_fault_options_and_runs_them_in_process(vform, env, tmp_path):
