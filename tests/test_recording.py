@@ -3,6 +3,7 @@
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -25,6 +26,17 @@ from viz.report import (
 )
 from viz.ticks import ranges_text
 from viz.view import rerun_exe
+
+
+def _message_at(data: bytes, offset: int) -> tuple[int, int]:
+    """(start, body length) of the message of an .rrd file's bytes that holds offset: a 12-byte file header, then
+    messages of a 16-byte header (kind, body length) and a body."""
+    start = 12
+    while True:
+        length = struct.unpack_from("<QQ", data, start)[1]
+        if start + 16 + length > offset:
+            return start, length
+        start += 16 + length
 
 
 def _entities(chunks):
@@ -81,15 +93,23 @@ def test_inprocess_recording_read_back_entity_by_entity(vform, env, tmp_path):
     # its end (the footer), when all of the log is there
     full = report(str(rrd))
     cut = tmp_path / "cut.rrd"
+    data = rrd.read_bytes()
     for keep in (0.3, 0.995):
-        cut.write_bytes(rrd.read_bytes()[:int(rrd.stat().st_size * keep)])
+        start, length = _message_at(data, int(len(data) * keep))
+        cut.write_bytes(data[:start + 16 + length // 2])  # halfway into the message's body
         whole = whole_messages_bytes(str(cut))
-        assert 0 < whole < cut.stat().st_size and whole_messages_bytes(str(rrd)) is None
+        assert whole == start and whole_messages_bytes(str(rrd)) is None
         part = report(str(cut))  # the scenario is written first: a file cut early still has it
         assert part["cut_short"] and 0 < part["ticks"] <= full["ticks"]
         assert (part["ticks"] < full["ticks"]) == (keep < 0.5)
         assert part["notes"][0] == f"ends inside a message: read its first {whole:,} of {cut.stat().st_size:,} bytes"
         assert all("vform-report-" not in n for n in part["notes"])  # the copy read is not named
+        # cut inside the message's 16-byte header, rerun's reader takes it as the end of the file (the CI's cut at a
+        # fixed fraction once fell there): every whole message is read all the same, without the copy
+        cut.write_bytes(data[:start + 7])
+        inside_header = report(str(cut))
+        assert inside_header["cut_short"] and inside_header["ticks"] == part["ticks"]
+        assert not inside_header["notes"][0].startswith("ends inside a message"), inside_header["notes"]
 
 
 @pytest.mark.parametrize("text", [STRAIGHT, STRAIGHT_TURN], ids=["straight", "with-a-turn"])
