@@ -31,6 +31,9 @@ def format_summary(s: dict) -> str:
                    else f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")
         lines.append(f"  late commands  {100 * s['late_command_fraction']:.1f} % missed their tick; sense to command "
                      f"{latency}")
+        if s.get("unanswered_frame_fraction"):  # a robot behind skips frames come past their deadline
+            lines.append(f"  {'':<14} {100 * s['unanswered_frame_fraction']:.1f} % of the frames never answered "
+                         "(skipped by robots behind, or lost with a robot)")
     if "recorded_ticks" in s:
         n = s["recorded_ticks"]
         lines.append(f"  recorded       {n} of {s['ticks'] + 1} ticks" if n is not None else

@@ -20,6 +20,8 @@ def test_a_realtime_summary_says_how_many_commands_missed_their_tick():
     assert "late commands" not in format_summary(s)  # in-process: no clock to miss
     s.update(mode="realtime", late_command_fraction=0.9933, latency_p50_ms=45.3, latency_p99_ms=87.5)
     assert "late commands  99.3 % missed their tick; sense to command p50 45 ms, p99 88 ms" in format_summary(s)
+    assert "never answered" not in format_summary({**s, "unanswered_frame_fraction": 0.0})
+    assert "24.5 % of the frames never answered" in format_summary({**s, "unanswered_frame_fraction": 0.245})
 
 
 def test_a_late_command_is_timed_at_the_deadline_it_is_in_by_and_each_command_once():

@@ -29,6 +29,7 @@ class Inbox:
         self.cmd: dict[int, tuple[Command, float]] = {}  # latest per robot, with arrival time
         self.bcast: dict[int, tuple[int, Broadcast]] = {}
         self.touched: set[int] = set()  # robots with a message accepted since answered_since last looked
+        self.answers = 0  # commands taken that answer a frame (a watchdog stop answers none)
 
     def count(self, kind: str, detail: str) -> None:
         self.bad[kind] += 1
@@ -96,6 +97,7 @@ class Inbox:
             self.count("clipped_cmd", f"agent/{rid}/cmd v={cmd.v_mps} omega={cmd.omega_radps}")
             cmd = Command(cmd.tick, v, w)
         self.cmd[rid] = (cmd, arrival)
+        self.answers += cmd.tick >= 0
         self.touched.add(rid)
 
     def _bcast(self, rid: int, payload: bytes, tick: int) -> None:

@@ -161,6 +161,7 @@ class World:
         self.latency = LatencyLog()  # realtime: every command's sense-to-command time
         self.late_cmds = 0
         self.expected_cmds = 0
+        self.frames_out = 0  # realtime: sensor frames put out, to tell those never answered (a robot behind skips)
         self.late_window = LateWindow()
         self.overload_warned = False
         self.faults: list = []  # lockstep: the schedule the clock holds for (the launcher carries it out)
@@ -339,6 +340,7 @@ class World:
             if self.mode == "realtime":
                 next_tick += cfg.dt_s
                 stamp = (sent, next_tick)
+                self.frames_out += len(frames)
             for i, obs in frames.items():
                 self.sense_pub[i].put(pack_observation(obs, stamp))
             live = state.alive.copy()
@@ -386,6 +388,7 @@ class World:
         summary["missed_ticks"] = self.missed_ticks
         if self.mode == "realtime":
             summary["late_command_fraction"] = round(self.late_cmds / max(1, self.expected_cmds), 5)
+            summary["unanswered_frame_fraction"] = round(max(0, 1 - self.inbox.answers / max(1, self.frames_out)), 5)
             summary.update(latency_percentiles(self.latency.ms))
         return summary
 
