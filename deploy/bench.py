@@ -170,6 +170,7 @@ def bench_transport(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: flo
         rt = _stage(out, "large realtime", log, lambda: _launch("large", "realtime", realtime_s, tmp))
         if rt:
             out["realtime_late_command_fraction"] = rt["late_command_fraction"]
+            out["realtime_unanswered_frame_fraction"] = rt.get("unanswered_frame_fraction")
             # below 1x the world itself falls behind (its tick takes longer than dt) and looks for each tick's
             # commands late: the misses above are then counted against a late clock
             out["realtime_clock_factor"] = round(rt["sim_time_s"] / rt["wall_time_s"], 2)
@@ -211,7 +212,10 @@ def format_bench(b: dict) -> str:
          val("floor_realtime_factor", fmt="{:.2f}x".format),
          val("floor_missed_rounds", fmt="the most lockstep can reach here; {} rounds missed".format), ""),
         ("realtime 10 Hz, 201 processes: commands that miss their tick",
-         val("realtime_late_command_fraction", fmt=lambda f: f"{100 * f:.2f} %"), "", "<= 1 %"),
+         val("realtime_late_command_fraction", fmt=lambda f: f"{100 * f:.2f} %"),
+         val("realtime_unanswered_frame_fraction",
+             fmt=lambda f: f"{100 * f:.2f} % of the frames never answered (skipped by robots behind)" if f else ""),
+         "<= 1 %"),
         ("realtime 10 Hz: the world's clock, simulated / wall seconds",
          val("realtime_clock_factor", fmt="{:.2f}x".format), "", "1x"),
         ("realtime 10 Hz: sense-to-command latency p50 / p99",

@@ -40,7 +40,7 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
         if scenario == "turn":
             return {**common, "final_poses": ref["final_poses"]}
         return {**common, "late_command_fraction": 0.25, "latency_p50_ms": 30.0, "latency_p99_ms": 90.0,
-                "sim_time_s": 3.0}
+                "sim_time_s": 3.0, "unanswered_frame_fraction": 0.1}
 
     from world.engine import run_inproc
     from world.scenario import load_scenario
@@ -60,6 +60,7 @@ def test_a_failed_run_costs_only_its_own_rows(monkeypatch):
     assert "real-time factor" in text and "FAILED: large lockstep" in text
     assert " failed " in [ln for ln in text.splitlines() if "real-time factor" in ln][0]
     assert "25.00 %" in text and "30.0 / 90.0 ms" in text and "0.75x" in text  # 3 s simulated in 4 s
+    assert "10.00 % of the frames never answered" in [ln for ln in text.splitlines() if "miss their tick" in ln][0]
     assert b["floor_realtime_factor"] == 1.25 and "1.25x" in text  # 12.5 rounds a second at dt = 0.1 s
     assert "11.0 / 21.5 ms" in [ln for ln in text.splitlines() if "transport alone: frame-to-command" in ln][0]
 
