@@ -37,6 +37,9 @@ WAKE = object()  # put in the wake-up queue by the signal handler: the main loop
 EXIT_OK, EXIT_FAILED, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 1, 3, 4, 2
 # a world's token can go a moment before its end notice comes: a link lost this long is said to be
 LOST_SAY_S = 0.5
+# the watchdog looks twice, this far apart: a robot let go after a SIGSTOP finds its watchdog past due at once, the
+# frames queued meanwhile not yet in (they come within a few ms); it said "no sensor frame" with ten frames queued
+SECOND_LOOK_S = 0.05
 
 
 def log(robot_id: int, msg: str) -> None:
@@ -129,7 +132,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
     token = session.liveliness().declare_token(k["alive"].format(id=robot_id, instance=instance))
     last_heard = time.monotonic()  # the world answered the setup query: the world timeout counts from here
-    dropped = False  # the world's token went without its end notice
+    drops_told = 0  # the link's drops whose return has been said
     out_of_reach = False  # and that has been said
     no_router_since = None
     code = EXIT_OK
@@ -160,9 +163,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                     out_of_reach = True
                     log(robot_id, f"lost the world's link (the network, or the world died): waiting up to "
                         f"{world_timeout_s:g} s for it")
-                dropped = True
-            elif dropped:
-                dropped = out_of_reach = False
+            elif link.drops > drops_told:
+                drops_told, out_of_reach = link.drops, False
                 log(robot_id, "the link to the world dropped (this robot hung past its lease, or the network) "
                     "and is back: rejoining")
             last_frame = steer.last_frame
@@ -182,6 +184,9 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 code = EXIT_WORLD_GONE
                 break
             if last_frame is not None and now - last_frame > watchdog_s and not steer.stopped_wheels:
+                _drain(wake, SECOND_LOOK_S)
+                if time.monotonic() - steer.last_frame <= watchdog_s or stop.is_set():
+                    continue  # frames after all (a hang just ended), or stopping: the next pass judges
                 # no frames: stop the wheels (the world holds v = 0). A frame answered meanwhile is no matter:
                 # the world keeps a tick's answer over a stop that comes after it (world/inbox.py)
                 steer.stopped_wheels = True

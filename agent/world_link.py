@@ -41,6 +41,8 @@ class WorldLink:
         self.last_tick: int | None = None
         self.lost_since: float | None = None  # when the world's token went without its end notice
         self.held_tick: int | None = None  # the world said it holds its clock after this tick's frames
+        self.drops = 0  # times the token went without the end notice: a drop and its return can both come
+        # between two looks of the robot's loop (a robot let go after a hang), and the return is still told
 
     def hold(self, payload: bytes) -> None:
         """A world/hold message; garbage on the key is no notice."""
@@ -57,6 +59,7 @@ class WorldLink:
             self.lost_since = None
         elif not self.ended and self.lost_since is None:
             self.lost_since = now
+            self.drops += 1
 
     def end(self, payload: bytes) -> None:
         """A world/end message; garbage on the key is no notice (one stray message would end every robot)."""

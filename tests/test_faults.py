@@ -138,6 +138,9 @@ def test_a_robot_hung_within_its_lease_skips_the_frames_that_waited_past_their_d
     log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
     skipped = re.search(r"robot 0: skipped (\d+) sensor frames that came after their tick's deadline", log)
     assert skipped and 5 <= int(skipped[1]) <= 30, log  # about 1 s of frames at 10 Hz (a slow machine: a few more)
+    # let go, it found its watchdog past due before the queued frames were in: its second look sees them (it said "no
+    # sensor frame for 1 s" in 1-2 runs of 3-4 before)
+    assert "robot 0: no sensor frame" not in log, log
     # the world counts them as frames never answered (here all of those: 9 and 9 in two runs)
     unanswered = s["unanswered_frame_fraction"] * 7 * (s["ticks"] + 1)
     assert int(skipped[1]) <= round(unanswered) <= int(skipped[1]) + 3, (unanswered, skipped[1])

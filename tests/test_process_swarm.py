@@ -549,12 +549,12 @@ def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
     link.token(False, 12.0)  # told again: still lost since 11
     assert link.lost_for(13.5) == 2.5
     link.token(True, 14.0)  # Zenoh reconnected
-    assert link.lost_for(20.0) == 0.0
+    assert link.lost_for(20.0) == 0.0 and link.drops == 1  # one drop, told twice, and back: said once
     link.token(False, 21.0)  # the world's own end: its token can come a moment before its notice
     link.end(end_notice(417))
     assert link.ended and link.last_tick == 417 and link.lost_for(30.0) == 0.0
     link.token(False, 31.0)
-    assert link.lost_for(40.0) == 0.0
+    assert link.lost_for(40.0) == 0.0 and link.drops == 2  # the one at 21 counted; a token gone after the end, no
     garbled = WorldLink()
     for junk in (b"\xff", b"{}", b'{"last_tick": "x"}', b"[1]"):
         garbled.end(junk)
