@@ -27,9 +27,10 @@ from agent.wire import (
 _NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m", "route_m")  # nan = unknown; never infinite
 
 
-# the message layout: the broadcast's fields as sense frames carry them. The world's setup reply names it, and a robot
-# of another vformation version (another layout) refuses to run rather than have every broadcast it sends rejected
-WIRE_LAYOUT = f"bcast ints {','.join(INT_FIELDS)}; floats {','.join(FLOAT_FIELDS)}"
+# the message layout: the broadcast's fields as sense frames carry them, and frames addressed to a process (`to`). The
+# world's setup reply names it, and a robot of another vformation version (another layout) refuses to run rather than
+# have every broadcast it sends rejected, or every frame it is sent ignored
+WIRE_LAYOUT = f"bcast ints {','.join(INT_FIELDS)}; floats {','.join(FLOAT_FIELDS)}; sense to"
 
 
 class WireError(ValueError):
@@ -131,17 +132,19 @@ _INBOX_FINITE_ROWS = len(FLOAT_FIELDS) - len(_NAN_FIELDS)
 _NI, _NF = len(INT_FIELDS), len(FLOAT_FIELDS)
 
 
-def pack_observation(o: Observation, stamp: tuple[float, float] | None = None) -> bytes:
+def pack_observation(o: Observation, stamp: tuple[float, float] | None = None, to: int | None = None) -> bytes:
     """All numbers in two blocks of raw little-endian 8-byte values, one per type, each made by one
     concatenate: exact, no Python object per value, two buffers to decode and check (a robot process spent
     a third of its time decoding 15 arrays, and later more than a quarter checking and viewing five).
     stamp: (sent_s, due_s), the world's clock as the frame goes out and its tick's deadline (realtime: a robot
-    skips a frame that comes too late to be answered in time, agent/freshness.py)."""
+    skips a frame that comes too late to be answered in time, agent/freshness.py).
+    to: the instance of the robot process the frame is for, the one its token names: a robot answers no other."""
     ib = o.inbox.__dict__
     clock = {} if stamp is None else {"sent_s": stamp[0], "due_s": stamp[1]}
     return pack(
         {
             **clock,
+            **({} if to is None else {"to": to}),
             "tick": o.tick,
             "time_s": o.time_s,
             "heading_rad": o.heading_rad,
@@ -165,10 +168,13 @@ def unpack_observation(payload: bytes) -> Observation:
     return unpack_frame(payload)[0]
 
 
-def unpack_frame(payload: bytes) -> tuple[Observation, tuple[float, float] | None]:
-    """A sense frame's observation, and its stamp (sent_s, due_s) on the world's clock (None: not stamped, as in
-    lockstep)."""
+def unpack_frame(payload: bytes) -> tuple[Observation, tuple[float, float] | None, int | None]:
+    """A sense frame's observation, its stamp (sent_s, due_s) on the world's clock (None: not stamped, as in
+    lockstep), and the instance of the process it is for (None: not addressed)."""
     obj = _unpack_map(payload, "sense")
+    to = obj.get("to")
+    if "to" in obj and (type(to) is not int or not 0 <= to < 2**63):
+        raise WireError("sense: field 'to' must be a process instance (an integer >= 0)")
     stamp = None
     if "sent_s" in obj or "due_s" in obj:
         stamp = obj.get("sent_s"), obj.get("due_s")
@@ -200,4 +206,4 @@ def unpack_frame(payload: bytes) -> tuple[Observation, tuple[float, float] | Non
     if n and f[:n].min() < 0:
         raise WireError("sense: a negative range")
     inbox = BroadcastBatch.from_blocks(i[n:].reshape(_NI, m), f[2 * n + r:].reshape(_NF, m)[_TO_FIELD_ORDER])
-    return Observation(tick, time_s, heading, i[:n], f[:n], f[n:2 * n], inbox, f[2 * n:2 * n + r]), stamp
+    return Observation(tick, time_s, heading, i[:n], f[:n], f[n:2 * n], inbox, f[2 * n:2 * n + r]), stamp, to

@@ -27,7 +27,7 @@ from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
-from agent.transport import DEFAULT_ENDPOINT, ONE_ZENOH_RUNTIME, client_config, keys, zenoh_reason
+from agent.transport import DEFAULT_ENDPOINT, LEASE_MS, ONE_ZENOH_RUNTIME, client_config, keys, token_of, zenoh_reason
 from agent.warmup import warm_up
 from agent.wire import Command
 from agent.world_link import WorldLink
@@ -57,6 +57,29 @@ def fetch_setup(session, scenario_key: str, wait_s: float, stop: threading.Event
                 return json.loads(reply.ok.payload.to_bytes())
         time.sleep(0.2)
     raise TimeoutError(f"no answer on {scenario_key} within {wait_s:g} s")
+
+
+def id_holder(session, k: dict, robot_id: int) -> int | None:
+    """The instance of a process whose token holds robot_id now (None: the id is free)."""
+    for reply in session.liveliness().get(k["alive"].format(id=robot_id, instance="*"), timeout=2.0):
+        token = token_of(str(reply.ok.key_expr), k["root"]) if reply.ok is not None else None
+        if token is not None and token[0] == robot_id:
+            return token[1]
+    return None
+
+
+def wait_id_free(session, k: dict, robot_id: int, stop: threading.Event) -> int | None:
+    """Wait while another process holds robot_id's token, up to its lease and a second (a robot killed while cut
+    off, or hung, keeps it that long); the holder's instance if it still does. The world never hands a held id
+    to a second process: started anyway, that one would run unanswered to the end."""
+    holder = id_holder(session, k, robot_id)
+    deadline = time.monotonic() + LEASE_MS / 1000 + 1.0
+    if holder is not None:
+        log(robot_id, f"another process holds this id (its token alive/{robot_id}/{holder}): waiting up to "
+            f"{deadline - time.monotonic():.0f} s for it to go")
+    while holder is not None and time.monotonic() < deadline and not stop.wait(0.2):
+        holder = id_holder(session, k, robot_id)
+    return holder
 
 
 def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
@@ -102,6 +125,13 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         return EXIT_NO_WORLD
     except (KeyError, ValueError, TypeError) as exc:
         log(robot_id, f"unusable scenario reply: {exc}")
+        return EXIT_BAD_SETUP
+    holder = wait_id_free(session, k, robot_id, stop)
+    if stop.is_set():
+        return EXIT_OK
+    if holder is not None:
+        log(robot_id, f"robot {robot_id} is running in another process (token alive/{robot_id}/{holder}): not "
+            "starting a second one (was one id given twice?)")
         return EXIT_BAD_SETUP
 
     link = WorldLink()
@@ -199,6 +229,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
         profile.close()
         if steer.bad_frames:
             log(robot_id, f"ignored {steer.bad_frames} bad sensor frames in all")
+        if steer.foreign_frames:
+            log(robot_id, f"ignored {steer.foreign_frames} sensor frames for another process in all")
         if steer.stale_frames:
             log(robot_id, f"ignored {steer.stale_frames} sensor frames no newer than one answered")
         if steer.late_frames:
@@ -225,7 +257,7 @@ class Steering:
         self.last_tick = -1
         self.last_frame: float | None = None  # the watchdog arms at the first frame: before it the wheels never turned
         self.stopped_wheels = False
-        self.bad_frames = self.stale_frames = self.late_frames = 0
+        self.bad_frames = self.stale_frames = self.late_frames = self.foreign_frames = 0
         self.age = FrameAge()
         self.done = False  # the main thread is ending: no more answers
         self.error: tuple[int, str] | None = None  # (tick, traceback) of a decision that raised: the robot ends
@@ -235,11 +267,18 @@ class Steering:
             return
         arrived = time.perf_counter()  # the world's clock too, on one machine (another's: FrameAge copes)
         try:
-            obs, stamp = unpack_frame(sample.payload.to_bytes())
+            obs, stamp, to = unpack_frame(sample.payload.to_bytes())
         except WireError as exc:
             if not self.bad_frames:
                 log(self.robot_id, f"ignored a bad sensor frame: {exc} [further ones are counted, not shown]")
             self.bad_frames += 1
+            return
+        if to != self.instance:  # not the world's frame for this process: one of the far future froze a robot
+            if not self.foreign_frames:
+                log(self.robot_id, f"ignored a sensor frame for {'no' if to is None else 'another'} process "
+                    f"(to {to}, this one {self.instance}): not from the world, or the world holds this id for "
+                    "another process [further ones are counted, not shown]")
+            self.foreign_frames += 1
             return
         if obs.tick <= self.last_tick:  # a duplicate or an old frame: garbage, or a world that restarted its clock
             self.stale_frames += 1

@@ -60,13 +60,16 @@ def _base(mode: str, lease_ms: int) -> zenoh.Config:
     return c
 
 
-def router_config(listen: list[str], lease_ms: int = 2000) -> zenoh.Config:
+LEASE_MS = 2000
+
+
+def router_config(listen: list[str], lease_ms: int = LEASE_MS) -> zenoh.Config:
     c = _base("router", lease_ms)
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return c
 
 
-def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = 2000) -> zenoh.Config:
+def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = LEASE_MS) -> zenoh.Config:
     c = _base("client", lease_ms)
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("connect/timeout_ms", str(timeout_ms))

@@ -12,7 +12,7 @@ import msgpack
 import pytest
 import zenoh
 
-from agent.codec import pack_command
+from agent.codec import pack_command, pack_observation
 from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
@@ -46,8 +46,12 @@ def _world(env, ep: str, run_id: str, *args: str, **popen) -> subprocess.Popen:
 
 
 def _robots(env, ep: str, run_id: str, n: int, *args: str, stderr=subprocess.PIPE) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id,
-                              *args], env=env, stderr=stderr, text=True) for i in range(n)]
+    return [_robot(env, ep, run_id, i, *args, stderr=stderr) for i in range(n)]
+
+
+def _robot(env, ep: str, run_id: str, robot_id: int, *args: str, stderr=subprocess.PIPE) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "agent", "--id", str(robot_id), "--connect", ep, "--run-id", run_id,
+                             *args], env=env, stderr=stderr, text=True)
 
 
 def _robot_tokens(z, run_id: str) -> int:
@@ -217,6 +221,13 @@ def _garbage(rng: random.Random) -> bytes:
     return rng.choice(choices)()
 
 
+def _forged_frame(tick: int):
+    """A well-formed sensor frame of 40 members all round (the warm-up's), not from the world."""
+    from agent.warmup import _frame
+
+    return _frame(tick, 0, load_scenario("obstacles").params)
+
+
 def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
     """Thousands of malformed messages on every key: the run completes exactly as a clean one,
     and the garbage is counted per kind."""
@@ -241,6 +252,12 @@ def test_fuzz_every_key_while_a_run_goes_on(env, tmp_path):
                 for _ in range(200):
                     z.put(rng.choice(keys), _garbage(rng))
                     sent += 1
+                # well-formed sensor frames not from the world: a far-future tick (one froze its robot, every
+                # frame of the world after it older), and one addressed to a made-up process
+                forged = rng.randrange(7)
+                z.put(f"{root}/agent/{forged}/sense", pack_observation(_forged_frame(10**9)))
+                z.put(f"{root}/agent/{forged}/sense", pack_observation(_forged_frame(10**9), to=rng.getrandbits(62)))
+                sent += 2
                 # a second process claiming live robot 2, with well-formed messages
                 z.put(f"{root}/agent/2/cmd", msgpack.packb({"tick": 0, "v_mps": 1.0, "omega_radps": 0.0,
                                                            "instance": 12345}))
@@ -582,6 +599,34 @@ def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):
         _reap([world, robot])
     assert code == 0, robot.stderr.read()
     assert took_s < 6.0, f"{took_s:.1f} s to answer SIGTERM"
+
+
+def test_a_second_process_for_a_live_id_exits_naming_the_holder_and_one_for_a_free_id_starts(env):
+    """A robot id given twice: the second process waits out the lease (the first might be a robot just killed
+    while cut off) and exits, naming the token that holds the id. Before, the world left it unanswered and it ran
+    to the run's end. Once the first goes, its id can be taken at once."""
+    run_id, ep = _endpoint("dup")
+    world = _world(env, ep, run_id, "obstacles", "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = _robot(env, ep, run_id, 3)
+    second = third = None
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
+            assert wait_until(lambda: _robot_tokens(z, run_id) == 1, 60), "the first robot 3 did not come up"
+            t0 = time.monotonic()
+            second = _robot(env, ep, run_id, 3)
+            code, err = second.wait(timeout=60), second.communicate(timeout=10)[1]
+            took_s = time.monotonic() - t0
+            assert code == 2 and "robot 3 is running in another process (token alive/3/" in err, err
+            assert "waiting up to 3 s for it to go" in err and took_s > 3.0, (took_s, err)
+            assert first.poll() is None and _robot_tokens(z, run_id) == 1  # the first runs on
+            first.kill()  # SIGKILL: its connection closes, and its token goes with it
+            first.wait(timeout=10)
+            third = _robot(env, ep, run_id, 3)
+            assert wait_until(lambda: _robot_tokens(z, run_id) == 1, 60), "robot 3 could not be started again"
+            assert third.poll() is None
+    finally:
+        _reap([p for p in (world, first, second, third) if p is not None])
+    assert "another process holds this id" not in third.communicate(timeout=10)[1]
 
 
 def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):

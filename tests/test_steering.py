@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import msgpack
 
-from agent.codec import pack_observation, unpack_broadcast, unpack_command
+from agent.codec import pack_observation, unpack_broadcast, unpack_command, unpack_frame
 from agent.controller import initial_memory
 from agent.process import Steering
 from world.scenario import load_scenario
@@ -30,20 +30,23 @@ def _sample(payload: bytes):
     return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload))
 
 
-def _frames(ticks: int, stamps=None) -> list[bytes]:
+INSTANCE = 42  # the robot process's, as its token names it: the world addresses its frames to it
+
+
+def _frames(ticks: int, stamps=None, to: int | None = INSTANCE) -> list[bytes]:
     """Robot 1's sensor frames of obstacles, seed 0, ticks 0..ticks-1 of a swarm held still (stamps: realtime's
-    (sent_s, due_s) of each)."""
+    (sent_s, due_s) of each), for the process instance to."""
     s = load_scenario("obstacles")
     cfg, state = WorldConfig.from_scenario(s), initial_state(s, 0)
     return [pack_observation(sense(replace(state, tick=k, time_s=k * s.params.dt_s), BroadcastTable(cfg.n), cfg)[1],
-                             stamps[k] if stamps else None) for k in range(ticks)]
+                             stamps[k] if stamps else None, to) for k in range(ticks)]
 
 
 def _steering(fail: bool = False):
     s = load_scenario("obstacles")
     sent: list = []
     wake: queue.SimpleQueue = queue.SimpleQueue()
-    steer = Steering(1, initial_memory(1, False, 0), s.params, 42, _Pub(sent, "cmd", fail), _Pub(sent, "bcast"),
+    steer = Steering(1, initial_memory(1, False, 0), s.params, INSTANCE, _Pub(sent, "cmd", fail), _Pub(sent, "bcast"),
                      threading.Event(), wake)
     return steer, sent, wake
 
@@ -66,6 +69,18 @@ def test_garbage_and_old_frames_are_counted_not_answered():
         steer.on_frame(_sample(raw))
     assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [1, 2]
     assert (steer.bad_frames, steer.stale_frames) == (2, 2)
+
+
+def test_frames_for_another_process_or_for_none_are_counted_not_answered():
+    """Only the world's frames for this very process are answered: one of the far future from elsewhere (a stray
+    publisher, or the fuzz) made every later frame of the world look old, and the robot answered none again."""
+    steer, sent, _ = _steering()
+    future = _frames(1, to=INSTANCE + 1)[0].replace(b"\xa4tick\x00", b"\xa4tick\xcd\x03\xe8")  # tick 1000
+    assert unpack_frame(future)[0].tick == 1000
+    for raw in (_frames(1, to=None)[0], future, *_frames(3)):
+        steer.on_frame(_sample(raw))
+    assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [0, 1, 2]
+    assert (steer.foreign_frames, steer.stale_frames, steer.bad_frames) == (2, 0, 0)
 
 
 def test_a_realtime_frame_come_past_its_deadline_is_skipped_and_the_newer_one_answered():

@@ -39,8 +39,16 @@ def test_observation_round_trip_is_exact():
 def test_a_realtime_frame_carries_its_stamp_and_a_lockstep_one_none():
     o = _obs()
     assert unpack_frame(pack_observation(o))[1] is None
-    back, stamp = unpack_frame(pack_observation(o, (1234.5, 1234.5625)))
+    back, stamp, to = unpack_frame(pack_observation(o, (1234.5, 1234.5625), to=2**62 - 1))
     assert stamp == (1234.5, 1234.5625) and back.tick == 12 and np.array_equal(back.rangers_m, o.rangers_m)
+    assert to == 2**62 - 1 and unpack_frame(pack_observation(o))[2] is None  # the instance it is for, if any
+
+
+@pytest.mark.parametrize("to", [-1, 1.0, "7", None, 2**64 - 1])
+def test_a_frame_addressed_to_no_instance_is_refused_naming_the_field(to):
+    d = msgpack.unpackb(pack_observation(_obs()), raw=False)
+    with pytest.raises(WireError, match="'to'"):
+        unpack_frame(msgpack.packb({**d, "to": to}, use_bin_type=True))
 
 
 @pytest.mark.parametrize("clock", [{"sent_s": 1.0}, {"due_s": 1.0}, {"sent_s": math.nan, "due_s": 1.0},

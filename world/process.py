@@ -341,8 +341,8 @@ class World:
                 next_tick += cfg.dt_s
                 stamp = (sent, next_tick)
                 self.frames_out += len(frames)
-            for i, obs in frames.items():
-                self.sense_pub[i].put(pack_observation(obs, stamp))
+            for i, obs in frames.items():  # to the process holding the id: a robot answers only frames for it
+                self.sense_pub[i].put(pack_observation(obs, stamp, self.inbox.instance.get(i)))
             live = state.alive.copy()
             if self.mode == "lockstep":
                 self._collect_lockstep(state.tick, live)
