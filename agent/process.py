@@ -37,6 +37,9 @@ WAKE = object()  # put in the wake-up queue by the signal handler: the main loop
 EXIT_OK, EXIT_FAILED, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 1, 3, 4, 2
 # a world's token can go a moment before its end notice comes: a link lost this long is said to be
 LOST_SAY_S = 0.5
+# the world sending this id's frames to one other process this many frames on end, none to this one: it holds the id
+# (this robot was cut off, and another started as it meanwhile; or two started at once): this one exits
+REPLACED_FRAMES = 20
 # the watchdog looks twice, this far apart: a robot let go after a SIGSTOP finds its watchdog past due at once, the
 # frames queued meanwhile not yet in (they come within a few ms); it said "no sensor frame" with ten frames queued
 SECOND_LOOK_S = 0.05
@@ -174,6 +177,12 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 log(robot_id, f"failed deciding on tick {steer.error[0]}'s frame:\n{steer.error[1]}")
                 code = EXIT_FAILED
                 break
+            if steer.replaced_run >= REPLACED_FRAMES and steer.replaced_by is not None:
+                log(robot_id, f"the world sends this id's frames to another process (instance {steer.replaced_by}, "
+                    f"{REPLACED_FRAMES} on end): it holds the id (started while this one was cut off, or with it); "
+                    "exiting")
+                code = EXIT_BAD_SETUP
+                break
             if stop.is_set():
                 break
             if link.ended:
@@ -258,6 +267,8 @@ class Steering:
         self.last_frame: float | None = None  # the watchdog arms at the first frame: before it the wheels never turned
         self.stopped_wheels = False
         self.bad_frames = self.stale_frames = self.late_frames = self.foreign_frames = 0
+        self.replaced_by: int | None = None  # the process the last frame not for this one was for
+        self.replaced_run = 0  # frames on end for that process, none for this one
         self.age = FrameAge()
         self.done = False  # the main thread is ending: no more answers
         self.error: tuple[int, str] | None = None  # (tick, traceback) of a decision that raised: the robot ends
@@ -279,7 +290,11 @@ class Steering:
                     f"(to {to}, this one {self.instance}): not from the world, or the world holds this id for "
                     "another process [further ones are counted, not shown]")
             self.foreign_frames += 1
+            self.replaced_by, self.replaced_run = to, self.replaced_run + 1 if to == self.replaced_by else 1
+            if self.replaced_run == REPLACED_FRAMES:
+                self.wake.put(None)  # the main loop says so and exits
             return
+        self.replaced_run = 0
         if obs.tick <= self.last_tick:  # a duplicate or an old frame: garbage, or a world that restarted its clock
             self.stale_frames += 1
             return

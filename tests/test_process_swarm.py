@@ -629,6 +629,35 @@ def test_a_second_process_for_a_live_id_exits_naming_the_holder_and_one_for_a_fr
     assert "another process holds this id" not in third.communicate(timeout=10)[1]
 
 
+def test_a_robot_replaced_while_it_was_hung_exits_once_let_go_and_its_successor_runs_on(env, tmp_path):
+    """Realtime. Robot 3 hung past its lease is dead to the world; a new robot 3 started meanwhile takes the id.
+    The first, let go, reconnects, but the world sends id 3's frames to its successor: it exits saying so (before,
+    it ran unanswered to the end), and the run ends with the successor in the swarm."""
+    run_id, ep = _endpoint("rp")
+    summary_path, status = tmp_path / "summary.json", tmp_path / "status.json"
+    world = _world(env, ep, run_id, "obstacles", "--mode", "realtime", "--duration", "16", "--summary-out",
+                   str(summary_path), "--quiet", "--status-out", str(status), stderr=subprocess.PIPE)
+    robots = _robots(env, ep, run_id, 7)
+    successor = None
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
+            assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "the run did not start"
+            robots[3].send_signal(signal.SIGSTOP)
+            assert wait_until(lambda: _robot_tokens(z, run_id) == 6, 10), "the hung robot's lease did not run out"
+            successor = _robot(env, ep, run_id, 3, "--rejoin")
+            assert wait_until(lambda: _robot_tokens(z, run_id) == 7, 30), "the successor did not come up"
+            robots[3].send_signal(signal.SIGCONT)
+            code, err = robots[3].wait(timeout=30), robots[3].communicate(timeout=10)[1]
+            assert code == 2 and "the world sends this id's frames to another process" in err, (code, err)
+            assert successor.poll() is None
+        assert world.wait(timeout=60) == 0, world.stderr.read()
+    finally:
+        _reap([world, *robots, *([successor] if successor else [])])
+    s = json.loads(summary_path.read_text())
+    assert [d["kind"] for d in s["disturbances"]] == ["died", "rejoined"] and s["alive"] == 7, s["disturbances"]
+    assert s["bad_messages"].get("duplicate_id", 0) >= 1, s["bad_messages"]  # the first one's token, back
+
+
 def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
     """Robots at nice 10 (SCHED_IDLE in realtime: the world's clock held 10 Hz only so), each in a process
     group of its own (Ctrl-C at a terminal reaches the launcher alone) but in the launcher's session: a

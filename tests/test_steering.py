@@ -83,6 +83,24 @@ def test_frames_for_another_process_or_for_none_are_counted_not_answered():
     assert (steer.foreign_frames, steer.stale_frames, steer.bad_frames) == (2, 0, 0)
 
 
+def test_frames_for_one_other_process_on_end_say_this_one_was_replaced():
+    """The world sends the id's frames to the process holding it: REPLACED_FRAMES on end for one other process, and
+    none for this one, wake the main loop to exit. Frames for others at random (a stray publisher) or one for this
+    process between them do not."""
+    from agent.process import REPLACED_FRAMES
+
+    steer, sent, wake = _steering()
+    for k in range(REPLACED_FRAMES - 1):
+        steer.on_frame(_sample(_frames(1, to=k)[0]))  # every one for another made-up process
+    steer.on_frame(_sample(_frames(1)[0]))  # one for this process
+    for _ in range(REPLACED_FRAMES - 1):
+        steer.on_frame(_sample(_frames(1, to=7)[0]))
+    assert steer.replaced_run == REPLACED_FRAMES - 1 and wake.empty()
+    steer.on_frame(_sample(_frames(1, to=7)[0]))
+    assert steer.replaced_run == REPLACED_FRAMES and steer.replaced_by == 7 and wake.get_nowait() is None
+    assert len([name for name, _ in sent if name == "cmd"]) == 1
+
+
 def test_a_realtime_frame_come_past_its_deadline_is_skipped_and_the_newer_one_answered():
     """Frames 1 and 2 waited while this robot was behind: 1 came past its deadline (a frame of the quickest transit
     first sets what on time is), 2 with time left. The watchdog hears the skipped one all the same."""
