@@ -341,7 +341,11 @@ def _drain(wake: queue.SimpleQueue, timeout_s: float) -> None:
 
 
 def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=prog, description="One robot of a vformation swarm, as its own process.")
+    ap = argparse.ArgumentParser(
+        prog=prog, description="One robot of a vformation swarm, as its own process.",
+        epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM; {EXIT_FAILED} a decision failed; {EXIT_BAD_SETUP} "
+        "unusable setup (id out of range, another vformation version's message layout, the id held by another "
+        f"process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world ended or is gone")
     ap.add_argument("--id", type=int, required=True, help="robot id (0 is the leader)")
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT})")
