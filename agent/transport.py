@@ -28,7 +28,10 @@ def keys(run_id: str) -> dict[str, str]:
         "alive": root + "/alive/{id}/{instance}",
         "alive_all": root + "/alive/**",
         "world_alive": root + "/alive/world",
-        "logger_alive": root + "/alive/logger",
+        # a logger's names its process instance too: a run may have several (someone else recording it), and the
+        # world keeps its router up at the end until each it saw says it is done
+        "logger_alive": root + "/alive/logger/{instance}",
+        "logger_alive_all": root + "/alive/logger/*",
         "state": root + "/world/state",
         "scenario": root + "/world/scenario",
         "end": root + "/world/end",  # the world's last word before its token goes (agent/world_link.py)
@@ -94,6 +97,16 @@ def token_of(key: str, run_root: str) -> tuple[int, int] | None:
     rest = key[len(run_root) + 1:].split("/")
     try:
         return (int(rest[1]), int(rest[2])) if len(rest) == 3 and rest[0] == "alive" else None
+    except ValueError:
+        return None
+
+
+def logger_of(key: str, run_root: str) -> int | None:
+    """The process instance of a logger's liveliness token vform/<run>/alive/logger/<instance>; None for any other
+    key."""
+    rest = key[len(run_root) + 1:].split("/")
+    try:
+        return int(rest[2]) if len(rest) == 3 and rest[:2] == ["alive", "logger"] else None
     except ValueError:
         return None
 

@@ -25,6 +25,11 @@ def notice_value(payload: bytes, key: str) -> int | None:
         return None
 
 
+def logger_done_notice(ticks: int, instance: int) -> bytes:
+    """A logger's logger/done payload: the ticks it recorded, and its process instance (its token names it)."""
+    return json.dumps({"ticks": int(ticks), "instance": int(instance)}).encode()
+
+
 def end_notice(last_tick: int) -> bytes:
     """The world's world/end payload: the last tick it served (-1 if it ended before tick 0)."""
     return notice("last_tick", last_tick)

@@ -212,6 +212,35 @@ def test_a_logger_hung_past_the_lease_at_the_end_fills_in_every_tick(vform, env,
     assert r["formed_at_s"] == summary["formed_at_s"] and "lacks ticks" not in err
 
 
+def test_a_second_logger_done_first_does_not_end_the_wait_for_the_runs_own(vform, env, tmp_path):
+    """Someone records the run too (vform viz on another host, say) and is done the moment the world ends, while the
+    run's own logger is hung past the lease: the world must keep its router up for the one not done yet."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    observer = []
+
+    def watch_then_hang(logger, run_dir):
+        observer.append(subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", "two", "--save",
+                                          str(tmp_path / "observer.rrd")], env=env, stderr=subprocess.PIPE, text=True))
+        time.sleep(1.0)  # up, and recording
+        os.kill(logger, signal.SIGSTOP)
+        assert wait_until(lambda: (run_dir / "world-summary.json").exists(), 120), "the world did not end"
+        time.sleep(2.5)
+        os.kill(logger, signal.SIGCONT)
+
+    try:
+        summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "two", 1.0, watch_then_hang, "--listen", ep)
+        assert observer[0].wait(timeout=30) == 0, observer[0].stderr.read()
+    finally:
+        for p in observer:
+            if p.poll() is None:
+                p.kill()
+            p.communicate(timeout=10)  # reaped, its pipe closed
+    r = report(str(tmp_path / "two" / "run.rrd"))
+    assert summary["recorded_ticks"] == r["ticks"] == summary["ticks"] + 1 and summary["recording_missing"] == [], err
+    seen = report(str(tmp_path / "observer.rrd"))  # the other recording is whole too
+    assert (seen["ticks"], seen["missing_ticks"], seen["formed_at_s"]) == (r["ticks"], [], r["formed_at_s"])
+
+
 def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
     """A logger hung past the lease until after the world (which waits 5 s for it) is gone: what it had not had
     is lost. The run is fine; its summary and stderr must say exactly which ticks the recording lacks."""
@@ -285,7 +314,7 @@ def test_a_logger_hung_as_the_world_starts_ends_by_itself_with_the_scenario_in_i
     try:
         session = zenoh.open(client_config([ep]))
         up = threading.Event()
-        sub = session.liveliness().declare_subscriber(keys(run_id)["logger_alive"], lambda s: up.set())
+        sub = session.liveliness().declare_subscriber(keys(run_id)["logger_alive_all"], lambda s: up.set())
         logger = subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", run_id, "--save",
                                    str(rrd)], env=env, stderr=subprocess.DEVNULL)
         procs.append(logger)

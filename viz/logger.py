@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import signal
 import sys
 import threading
@@ -16,7 +17,7 @@ import zenoh
 
 from agent.argtypes import output_file, positive_seconds
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
-from agent.world_link import WorldLink, notice
+from agent.world_link import WorldLink, logger_done_notice
 from viz.rerun_log import RunLog
 from viz.ticks import missing_ticks, tick_ranges
 
@@ -85,7 +86,8 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                 time.sleep(0.2)
         # the world may wait for this before tick 0: declared once the scenario is in the file (declared before,
         # a logger stopped early in the run left a recording with ticks but no scenario, which report refuses)
-        token = session.liveliness().declare_token(k["logger_alive"])
+        instance = random.getrandbits(62)
+        token = session.liveliness().declare_token(k["logger_alive"].format(instance=instance))
         last_flush = time.monotonic()
         newest = -1
         quiet_since = None  # since the world said it ended, with nothing new
@@ -120,10 +122,10 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                 last_flush = time.monotonic()
         if link.ended and link.last_tick is not None:
             fill(missing_ticks(tick_ranges(recorded), link.last_tick))
-            # the world waits for this (a while) before it closes its router: a logger hung at the run's end
-            # still has it to fill in from
-            session.put(k["logger_done"], notice("ticks", len(recorded)),
-                        congestion_control=zenoh.CongestionControl.BLOCK)
+        # the world waits for this (a while) before it closes its router: a logger hung at the run's end still has
+        # it to fill in from. Said on Ctrl-C too: this logger needs nothing more
+        session.put(k["logger_done"], logger_done_notice(len(recorded), instance),
+                    congestion_control=zenoh.CongestionControl.BLOCK)
         token.undeclare()
         sub.undeclare()
         wsub.undeclare()

@@ -20,7 +20,7 @@ from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, router_config, token_of, zenoh_reason
+from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, logger_of, router_config, token_of, zenoh_reason
 from agent.world_link import end_notice, hold_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.inbox import Inbox
@@ -155,7 +155,7 @@ class World:
         self.changes: deque = deque()  # (up, id): robots come alive or gone, by the token holding their id
         self.session = zenoh.open(router_config(listen))
         self.missed_ticks = 0
-        self.logger_up = False
+        self.loggers_up: set[int] = set()  # the instances of the loggers whose tokens are up
         self.status_path: Path | None = None
         self.run_past_formation = False
         self.latency = LatencyLog()  # realtime: every command's sense-to-command time
@@ -169,8 +169,9 @@ class World:
         self.requests = 0
         self.last_tick = -1  # the last tick served, for the end notice
         self.history: deque = deque(maxlen=HISTORY_TICKS)  # (tick, world/state payload), for a logger to fill in
-        self.logger_seen = False
-        self.logger_done = threading.Event()
+        self.loggers_seen: set[int] = set()  # every logger whose token was up in the run: each is waited for at the end
+        self.loggers_done: set[int] = set()  # those that said logger/done
+        self.logger_news = threading.Event()  # a logger/done came
         self.logger_gone = threading.Event()  # the launcher's word (SIGUSR1): the logger's process has exited
 
     # -- Zenoh callbacks: append and wake, nothing else
@@ -184,9 +185,13 @@ class World:
 
     def _on_alive(self, sample):
         key = str(sample.key_expr)
-        if key == self.k["logger_alive"]:
-            self.logger_up = sample.kind == zenoh.SampleKind.PUT
-            self.logger_seen |= self.logger_up
+        logger = logger_of(key, self.k["root"])
+        if logger is not None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.loggers_up.add(logger)
+                self.loggers_seen.add(logger)
+            else:
+                self.loggers_up.discard(logger)
             self.wake.set()
             return
         token = token_of(key, self.k["root"])
@@ -205,21 +210,36 @@ class World:
                 query.reply(query.key_expr, payload)
 
     def _on_logger_done(self, sample) -> None:
-        """logger/done, {"ticks": N} from the logger; garbage on the key does not end the wait for it."""
-        if notice_value(sample.payload.to_bytes(), "ticks") is not None:
-            self.logger_done.set()
+        """logger/done, {"ticks": N, "instance": I} from a logger; garbage on the key does not end the wait for it."""
+        payload = sample.payload.to_bytes()
+        instance = notice_value(payload, "instance")
+        if notice_value(payload, "ticks") is not None and instance is not None:
+            self.loggers_done.add(instance)
+            self.logger_news.set()
+
+    def _loggers_not_done(self) -> set[int]:
+        return set(self.loggers_seen) - set(self.loggers_done)  # copies: Zenoh's threads add meanwhile
 
     def see_the_logger_off(self, timeout_s: float = LOGGER_WAIT_S) -> None:
-        """Keep the router up after the run until a logger seen in it says it has every tick it could get, for up
-        to timeout_s, saying the end every half second: a logger hung past the lease at the run's end gets its
-        link back (Zenoh reconnects it), hears the end and fills in what it missed from world/history."""
+        """Keep the router up after the run until every logger seen in it says it has every tick it could get, for
+        up to timeout_s, saying the end every half second: a logger hung past the lease at the run's end gets its
+        link back (Zenoh reconnects it), hears the end and fills in what it missed from world/history. One done
+        does not end the wait for another (someone else recording the run, done at once, ended it for the run's
+        own logger, hung: it lost 29 of 51 ticks)."""
         deadline = time.monotonic() + timeout_s
-        while self.logger_seen and not self.logger_done.is_set() and time.monotonic() < deadline:
-            if self.logger_gone.is_set():  # killed: it will never say it is done (from here a hung one looks alike)
-                print("world: the logger's process has exited: not waiting for it", file=sys.stderr)
+        said_gone = False
+        while time.monotonic() < deadline:
+            waiting = self._loggers_not_done()
+            if self.logger_gone.is_set():  # the launcher's was killed: it never says it is done, and its token is gone
+                if not said_gone:
+                    print("world: the logger's process has exited: not waiting for it", file=sys.stderr)
+                    said_gone = True
+                waiting &= set(self.loggers_up)  # from here a hung one looks alike
+            if not waiting:
                 return
             self._say_end()
-            self.logger_done.wait(0.5)
+            self.logger_news.wait(0.5)
+            self.logger_news.clear()
 
     def _say_hold(self, served_tick: int) -> None:
         self.session.put(self.k["hold"], hold_notice(served_tick), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -292,7 +312,7 @@ class World:
         while not self.stop.is_set():
             self._liveliness()
             missing = sorted(set(range(self.n)) - self.tokens)
-            if logger and not self.logger_up:
+            if logger and not self.loggers_up:
                 missing.append("logger")
             if not missing:
                 return []
