@@ -177,6 +177,13 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 log(robot_id, f"failed deciding on tick {steer.error[0]}'s frame:\n{steer.error[1]}")
                 code = EXIT_FAILED
                 break
+            if steer.restarted is not None:
+                log(robot_id, f"the world restarted its clock (a frame of tick {steer.restarted[1]} after tick "
+                    f"{steer.restarted[0]}): a new world under this run id, and this robot's memory is of the run "
+                    "before; wheels stopped, exiting (start the robots again, or give the new run its own id)")
+                cmd_pub.put(pack_command(STOP, instance))
+                code = EXIT_WORLD_GONE
+                break
             if steer.replaced_run >= REPLACED_FRAMES and steer.replaced_by is not None:
                 log(robot_id, f"the world sends this id's frames to another process (instance {steer.replaced_by}, "
                     f"{REPLACED_FRAMES} on end): it holds the id (started while this one was cut off, or with it); "
@@ -269,6 +276,7 @@ class Steering:
         self.bad_frames = self.stale_frames = self.late_frames = self.foreign_frames = 0
         self.replaced_by: int | None = None  # the process the last frame not for this one was for
         self.replaced_run = 0  # frames on end for that process, none for this one
+        self.restarted: tuple[int, int] | None = None  # (the last tick answered, the older one a frame then had)
         self.age = FrameAge()
         self.done = False  # the main thread is ending: no more answers
         self.error: tuple[int, str] | None = None  # (tick, traceback) of a decision that raised: the robot ends
@@ -295,7 +303,12 @@ class Steering:
                 self.wake.put(None)  # the main loop says so and exits
             return
         self.replaced_run = 0
-        if obs.tick <= self.last_tick:  # a duplicate or an old frame: garbage, or a world that restarted its clock
+        if obs.tick <= self.last_tick:  # a duplicate, or a world that restarted its clock
+            if obs.tick < self.last_tick and self.restarted is None:
+                # the world sends this process each tick once, in order: an older one is a new world under this
+                # run id, serving tick 0 on, and this robot's memory is of the run before
+                self.restarted = (self.last_tick, obs.tick)
+                self.wake.put(None)
             self.stale_frames += 1
             return
         if stamp is not None and self.age.too_late(arrived, *stamp):

@@ -457,6 +457,29 @@ def test_world_killed_robots_stop_and_exit(env, tmp_path):
         _reap((world, *robots))
 
 
+def test_robots_of_a_world_restarted_under_their_run_id_exit_saying_so(env, tmp_path):
+    """The world killed and started again at once, same run id and endpoint: the robots reconnect within their
+    world timeout, and the new world serves tick 0 on. Robots on ticks past that took every frame for a duplicate,
+    never answered, and the new world waited its tick timeout for them each tick; now each exits, saying why."""
+    run_id, ep = _endpoint("wr")
+    status = tmp_path / "status.json"
+    world = _world(env, ep, run_id, "obstacles", "--quiet", "--status-out", str(status), stderr=subprocess.DEVNULL)
+    robots = _robots(env, ep, run_id, 7)
+    again = None
+    try:
+        assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "the run did not start"
+        os.kill(world.pid, signal.SIGKILL)
+        world.wait(timeout=10)
+        again = _world(env, ep, run_id, "obstacles", "--quiet", "--wait-robots", "20", stderr=subprocess.DEVNULL)
+        for r in robots:
+            r.wait(timeout=30)
+        errs = [r.communicate(timeout=10)[1] for r in robots]
+        assert all(r.returncode == 4 for r in robots), [r.returncode for r in robots]
+        assert all("the world restarted its clock" in e for e in errs), errs
+    finally:
+        _reap([p for p in (world, again, *robots) if p is not None])
+
+
 def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
     """Right after a run, its connections linger in TIME_WAIT on the router's port: the router can bind
     again (SO_REUSEADDR), so the launcher's check must not refuse it. A live listener is refused."""

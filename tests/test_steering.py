@@ -62,13 +62,24 @@ def test_each_new_frame_is_answered_broadcast_then_command_and_the_watchdog_told
     assert steer.last_tick == 2 and steer.last_frame is not None and not steer.stopped_wheels
 
 
-def test_garbage_and_old_frames_are_counted_not_answered():
-    steer, sent, _ = _steering()
+def test_garbage_and_duplicate_frames_are_counted_not_answered():
+    steer, sent, wake = _steering()
     frames = _frames(3)
-    for raw in (frames[1], b"\x00garbage", msgpack.packb({"tick": "x"}), frames[0], frames[1], frames[2]):
+    for raw in (frames[1], b"\x00garbage", msgpack.packb({"tick": "x"}), frames[1], frames[2], frames[2]):
         steer.on_frame(_sample(raw))
     assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [1, 2]
-    assert (steer.bad_frames, steer.stale_frames) == (2, 2)
+    assert (steer.bad_frames, steer.stale_frames, steer.restarted) == (2, 2, None) and wake.empty()
+
+
+def test_an_older_frame_for_this_process_is_a_world_restarted_under_its_run_id():
+    """The world sends each process each tick once, in order: a frame older than the last answered is a new
+    world's, and the main loop is woken to say so and exit (answering none: they all looked like duplicates)."""
+    steer, sent, wake = _steering()
+    frames = _frames(3)
+    for raw in (frames[2], frames[0], frames[1]):
+        steer.on_frame(_sample(raw))
+    assert steer.restarted == (2, 0) and wake.get_nowait() is None and wake.empty()  # woken once
+    assert [unpack_command(p)[0].tick for name, p in sent if name == "cmd"] == [2] and steer.stale_frames == 2
 
 
 def test_frames_for_another_process_or_for_none_are_counted_not_answered():
