@@ -241,6 +241,40 @@ def test_a_second_logger_done_first_does_not_end_the_wait_for_the_runs_own(vform
     assert (seen["ticks"], seen["missing_ticks"], seen["formed_at_s"]) == (r["ticks"], [], r["formed_at_s"])
 
 
+def test_a_logger_ends_its_recording_at_a_world_started_again_under_the_run_id(env, tmp_path):
+    """Realtime, so the first world is at tick 20-odd when it is killed; the second, started at once on the same
+    endpoint and run id, serves tick 0 on. A logger took its states for more of the same run: the recording
+    went on past the first world's last tick with the second's. World states carry the world's number now."""
+    ep, run_id, rrd = f"tcp/127.0.0.1:{free_port()}", "again", tmp_path / "again.rrd"
+    status = tmp_path / "status.json"
+
+    def world(*args):
+        return subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--listen", ep, "--run-id", run_id,
+                                 "--mode", "realtime", "--quiet", *args], env=env, stderr=subprocess.DEVNULL)
+
+    first, again = world("--status-out", str(status)), None
+    robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
+                               env=env, stderr=subprocess.DEVNULL) for i in range(7)]
+    logger = subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", run_id, "--save", str(rrd)],
+                              env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), "the run did not start"
+        os.kill(first.pid, signal.SIGKILL)
+        first.wait(timeout=10)
+        again = world("--duration", "8", "--wait-robots", "20")
+        assert logger.wait(timeout=60) == 0
+        err = logger.communicate(timeout=10)[1]
+    finally:
+        for p in (first, again, logger, *robots):
+            if p is not None and p.poll() is None:
+                p.kill()
+            if p is not None:
+                p.communicate(timeout=10)
+    assert "a state of another world under this run id" in err, err
+    r = report(str(rrd))
+    assert 20 <= r["ticks"] < 60 and r["missing_ticks"] == [], r  # the first world's ticks, not the second's 81
+
+
 def test_a_recording_that_lost_ticks_says_which(vform, env, tmp_path):
     """A logger hung past the lease until after the world (which waits 5 s for it) is gone: what it had not had
     is lost. The run is fine; its summary and stderr must say exactly which ticks the recording lacks."""

@@ -43,13 +43,21 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     bad = 0
 
     def record(payload: bytes, late: bool = False) -> int | None:
-        """Log one world/state message; its tick, or None if it was bad or already recorded."""
-        nonlocal bad
+        """Log one world/state message of this run's world unless its tick is recorded already; its tick, or None if
+        it was bad or another world's. One of another world (started again under this run id: its number is not
+        the one the scenario reply gave) is not logged, and its tick said in restarted: its states would be mixed
+        into this run's recording."""
+        nonlocal bad, restarted
         try:
             msg = msgpack.unpackb(payload, raw=False)
             tick = int(msg["tick"])
-            if tick in recorded:
+            if world is not None and msg.get("world") != world:
+                if type(msg.get("world")) is not int:
+                    raise ValueError("no world instance")
+                restarted = tick if restarted is None else restarted
                 return None
+            if tick in recorded:
+                return tick
             log.tick(msg, late)
         except (ValueError, KeyError, TypeError) as exc:
             bad += 1
@@ -58,6 +66,9 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
             return None
         recorded.add(tick)
         return tick
+
+    world = None  # the world process's number, from its scenario reply: its states carry it
+    restarted = None  # the tick of the first state of another world under this run id
 
     def fill(gaps: list[list[int]]) -> None:
         """Ask the world for the states of the ticks in gaps (it keeps the last few hundred): those a dropped
@@ -80,7 +91,9 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
         while not got_static and time.monotonic() < deadline and not stop.is_set():
             for reply in session.get(k["scenario"], timeout=1.0):
                 if reply.ok is not None:
-                    log.static(json.loads(reply.ok.payload.to_bytes()))
+                    info = json.loads(reply.ok.payload.to_bytes())
+                    log.static(info)
+                    world = info.get("world")
                     got_static = True
             if not got_static:
                 time.sleep(0.2)
@@ -110,13 +123,17 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                 continue
             quiet_since = None
             gaps = []
-            while queue:
+            while queue and restarted is None:
                 tick = record(queue.popleft())
                 if tick is not None and tick > newest:
                     if tick > newest + 1:
                         gaps.append([newest + 1, tick - 1])
                     newest = tick
             fill(gaps)
+            if restarted is not None:
+                print(f"logger: a state of another world under this run id (tick {restarted}, after tick {newest} of "
+                      "this run's: it was started again); ending the recording of the run before", file=sys.stderr)
+                break
             if time.monotonic() - last_flush > FLUSH_EVERY_S:
                 log.rec.flush()
                 last_flush = time.monotonic()

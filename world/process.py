@@ -93,8 +93,9 @@ class LatencyLog:
             self.ms.append((c[1] - self.sent_at[c[0].tick]) * 1000.0)
 
 
-def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
-    """What world/scenario answers: enough for a robot to set itself up, and for a logger to draw."""
+def scenario_reply(s: Scenario, seed: int, run_id: str, world_instance: int | None = None) -> bytes:
+    """What world/scenario answers: enough for a robot to set itself up, and for a logger to draw. world_instance:
+    the world process's random number, which its world/state messages carry (a logger records only those)."""
     obstacles = []
     for o in s.all_obstacles:
         if isinstance(o, Circle):
@@ -108,6 +109,7 @@ def scenario_reply(s: Scenario, seed: int, run_id: str) -> bytes:
         "obstacles": obstacles, "params": params_to_dict(s.params),
         "time_limit_s": s.time_limit_s, "settle_after_leader_m": s.settle_after_leader_m,
         "formed_hold_s": s.formed_hold_s, "wire": WIRE_LAYOUT,
+        **({} if world_instance is None else {"world": world_instance}),
     }).encode()
 
 
@@ -155,6 +157,7 @@ class World:
         self.changes: deque = deque()  # (up, id): robots come alive or gone, by the token holding their id
         self.session = zenoh.open(router_config(listen))
         self.missed_ticks = 0
+        self.instance = random.getrandbits(62)  # in world/state: a world started again under this run id is another
         self.loggers_up: set[int] = set()  # the instances of the loggers whose tokens are up
         self.status_path: Path | None = None
         self.run_past_formation = False
@@ -249,7 +252,7 @@ class World:
 
     def open(self) -> None:
         z = self.session
-        reply = scenario_reply(self.s, self.seed, self.run_id)
+        reply = scenario_reply(self.s, self.seed, self.run_id, self.instance)
         self._decls = [
             z.declare_subscriber(self.k["cmd_all"], self._on_msg("cmd")),
             z.declare_subscriber(self.k["bcast_all"], self._on_msg("bcast")),
@@ -388,7 +391,7 @@ class World:
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
             msg = state_dict(state, table, v, w, monitor, [list(e) for e in new_events])
-            payload = pack(msg)
+            payload = pack({**msg, "world": self.instance})
             self.state_pub.put(payload)
             if self.csv is not None:
                 self.csv.tick(msg)
