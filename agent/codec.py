@@ -27,10 +27,11 @@ from agent.wire import (
 _NAN_FIELDS = ("leader_heading_rad", "leader_dx_m", "leader_dy_m", "route_m")  # nan = unknown; never infinite
 
 
-# the message layout: the broadcast's fields as sense frames carry them, and frames addressed to a process (`to`). The
-# world's setup reply names it, and a robot of another vformation version (another layout) refuses to run rather than
-# have every broadcast it sends rejected, or every frame it is sent ignored
-WIRE_LAYOUT = f"bcast ints {','.join(INT_FIELDS)}; floats {','.join(FLOAT_FIELDS)}; sense to"
+# the message layout: the broadcast's fields as sense frames carry them, frames addressed to a process (`to`), states
+# naming their world, loggers naming themselves. The world's setup reply names it, and a robot or logger of another
+# vformation version (another layout) refuses to run rather than have every broadcast it sends rejected, every frame
+# it is sent ignored, or its recording cut short
+WIRE_LAYOUT = f"bcast ints {','.join(INT_FIELDS)}; floats {','.join(FLOAT_FIELDS)}; sense to; state world; loggers"
 
 
 class WireError(ValueError):

@@ -384,9 +384,10 @@ def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_ali
     assert wait_until(lambda: not pids_with(run_id), 5)
 
 
-def test_a_robot_refuses_a_world_of_another_message_layout_or_an_id_it_has_not(env):
+def test_a_robot_or_logger_refuses_a_world_of_another_message_layout_or_an_id_it_has_not(env, tmp_path):
     """Another vformation version on one machine of a run (a broadcast field more or less): the robot says so and
-    exits 2 at setup, rather than run with every broadcast it sends refused. An id past the run's robots: exit 2."""
+    exits 2 at setup, rather than run with every broadcast it sends refused; so does a logger. An id past the run's
+    robots: exit 2."""
     from agent.transport import router_config
     from world.process import scenario_reply
 
@@ -395,6 +396,7 @@ def test_a_robot_refuses_a_world_of_another_message_layout_or_an_id_it_has_not(e
     good = json.loads(scenario_reply(load_scenario("obstacles"), 0, run_id))
     old = json.dumps({**good, "wire": good["wire"].replace(",route_leg", "")}).encode()
     router = zenoh.open(router_config([ep]))
+    robot = logger = None
     try:
         served = router.declare_queryable(k["scenario"], lambda q: q.reply(q.key_expr, old))
         robot = _robots(env, ep, run_id, 1)[0]
@@ -408,9 +410,16 @@ def test_a_robot_refuses_a_world_of_another_message_layout_or_an_id_it_has_not(e
         assert robot.wait(timeout=60) == 2
         assert "id out of range: this run has robots 0..6" in robot.stderr.read()
         served.undeclare()
+        # a logger of another version: its token and done notice would not be the world's (it would be cut short)
+        served = router.declare_queryable(k["scenario"], lambda q: q.reply(q.key_expr, old))
+        logger = subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", run_id, "--save",
+                                   str(tmp_path / "other.rrd")], env=env, stderr=subprocess.PIPE, text=True)
+        assert logger.wait(timeout=60) == 2
+        assert "logger: the world's messages are laid out otherwise" in logger.communicate(timeout=10)[1]
+        served.undeclare()
     finally:
         router.close()
-        _reap([robot])
+        _reap([p for p in (robot, logger) if p is not None])
 
 
 def test_a_robot_whose_world_died_right_after_answering_its_setup_leaves(env):

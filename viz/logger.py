@@ -16,6 +16,7 @@ import msgpack
 import zenoh
 
 from agent.argtypes import output_file, positive_seconds
+from agent.codec import WIRE_LAYOUT
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
 from agent.world_link import WorldLink, logger_done_notice
 from viz.rerun_log import RunLog
@@ -92,6 +93,11 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
             for reply in session.get(k["scenario"], timeout=1.0):
                 if reply.ok is not None:
                     info = json.loads(reply.ok.payload.to_bytes())
+                    if info.get("wire") != WIRE_LAYOUT:
+                        print(f"logger: the world's messages are laid out otherwise ({info.get('wire') or 'not said'}; "
+                              f"this logger's: {WIRE_LAYOUT}): run one vformation version on every machine",
+                              file=sys.stderr)
+                        return 2
                     log.static(info)
                     world = info.get("world")
                     got_static = True
