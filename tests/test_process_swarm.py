@@ -416,6 +416,7 @@ def test_a_robot_or_logger_refuses_a_world_of_another_message_layout_or_an_id_it
                                    str(tmp_path / "other.rrd")], env=env, stderr=subprocess.PIPE, text=True)
         assert logger.wait(timeout=60) == 2
         assert "logger: the world's messages are laid out otherwise" in logger.communicate(timeout=10)[1]
+        assert not (tmp_path / "other.rrd").exists()  # no empty recording left behind
         served.undeclare()
     finally:
         router.close()

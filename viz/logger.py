@@ -69,6 +69,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
         return tick
 
     world = None  # the world process's number, from its scenario reply: its states carry it
+    refused = False  # the world is of another vformation version: nothing recorded
     restarted = None  # the tick of the first state of another world under this run id
 
     def fill(gaps: list[list[int]]) -> None:
@@ -97,6 +98,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
                         print(f"logger: the world's messages are laid out otherwise ({info.get('wire') or 'not said'}; "
                               f"this logger's: {WIRE_LAYOUT}): run one vformation version on every machine",
                               file=sys.stderr)
+                        refused = True
                         return 2
                     log.static(info)
                     world = info.get("world")
@@ -156,6 +158,8 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     finally:
         log.close()
         session.close()
+        if refused:
+            Path(save).unlink(missing_ok=True)  # nothing in it: no recording, rather than an empty one
         if account:  # which ticks are in the recording, for the launcher to compare with the world's
             Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded)}))
     return 0
