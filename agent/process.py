@@ -72,11 +72,12 @@ def id_holder(session, k: dict, robot_id: int) -> int | None:
 
 
 def wait_id_free(session, k: dict, robot_id: int, stop: threading.Event) -> int | None:
-    """Wait while another process holds robot_id's token, up to its lease and a second (a robot killed while cut
-    off, or hung, keeps it that long); the holder's instance if it still does. The world never hands a held id
-    to a second process: started anyway, that one would run unanswered to the end."""
+    """Wait while another process holds robot_id's token, up to its lease and two seconds (a robot killed while cut
+    off, or hung, keeps it that long: a hung one's went 1.9-2.1 s after it hung); the holder's instance if it still
+    does. The world never hands a held id to a second process: started anyway, that one would run unanswered to
+    the end."""
     holder = id_holder(session, k, robot_id)
-    deadline = time.monotonic() + LEASE_MS / 1000 + 1.0
+    deadline = time.monotonic() + LEASE_MS / 1000 + 2.0
     if holder is not None:
         log(robot_id, f"another process holds this id (its token alive/{robot_id}/{holder}): waiting up to "
             f"{deadline - time.monotonic():.0f} s for it to go")

@@ -3,6 +3,7 @@
 import json
 import os
 import random
+import select
 import signal
 import subprocess
 import sys
@@ -637,11 +638,14 @@ def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):
 def test_a_second_process_for_a_live_id_exits_naming_the_holder_and_one_for_a_free_id_starts(env):
     """A robot id given twice: the second process waits out the lease (the first might be a robot just killed
     while cut off) and exits, naming the token that holds the id. Before, the world left it unanswered and it ran
-    to the run's end. Once the first goes, its id can be taken at once."""
+    to the run's end. Once the first goes, its id can be taken at once; a holder that hangs, once its lease is
+    out."""
+    from agent.process import id_holder
+
     run_id, ep = _endpoint("dup")
     world = _world(env, ep, run_id, "obstacles", "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = _robot(env, ep, run_id, 3)
-    second = third = None
+    second = third = fourth = None
     try:
         with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:
             assert wait_until(lambda: _robot_tokens(z, run_id) == 1, 60), "the first robot 3 did not come up"
@@ -650,15 +654,27 @@ def test_a_second_process_for_a_live_id_exits_naming_the_holder_and_one_for_a_fr
             code, err = second.wait(timeout=60), second.communicate(timeout=10)[1]
             took_s = time.monotonic() - t0
             assert code == 2 and "robot 3 is running in another process (token alive/3/" in err, err
-            assert "waiting up to 3 s for it to go" in err and took_s > 3.0, (took_s, err)
+            assert "waiting up to 4 s for it to go" in err and took_s > 4.0, (took_s, err)
             assert first.poll() is None and _robot_tokens(z, run_id) == 1  # the first runs on
             first.kill()  # SIGKILL: its connection closes, and its token goes with it
             first.wait(timeout=10)
             third = _robot(env, ep, run_id, 3)
             assert wait_until(lambda: _robot_tokens(z, run_id) == 1, 60), "robot 3 could not be started again"
             assert third.poll() is None
+            # a holder that hangs keeps its token for the 2 s lease (nothing closes its connection): a robot
+            # waiting for the id takes it once the token goes
+            k, held_by = keys(run_id), id_holder(z, keys(run_id), 3)
+            fourth = _robot(env, ep, run_id, 3)
+            assert select.select([fourth.stderr], [], [], 60)[0], "the fourth robot 3 said nothing"
+            said = fourth.stderr.readline()
+            assert "another process holds this id" in said, said
+            third.send_signal(signal.SIGSTOP)
+            t0 = time.monotonic()
+            assert wait_until(lambda: id_holder(z, k, 3) not in (None, held_by), 10), "the fourth did not take it"
+            took_s = time.monotonic() - t0
+            assert fourth.poll() is None and took_s < 4.0, took_s  # the lease ran out (1.9-2.1 s here) in its wait
     finally:
-        _reap([p for p in (world, first, second, third) if p is not None])
+        _reap([p for p in (world, first, second, third, fourth) if p is not None])
     assert "another process holds this id" not in third.communicate(timeout=10)[1]
 
 
