@@ -91,24 +91,27 @@ def id_from_key(key: str, run_root: str) -> int | None:
         return None
 
 
-def token_of(key: str, run_root: str) -> tuple[int, int] | None:
-    """(robot id, process instance) of a robot's liveliness token vform/<run>/alive/<id>/<instance>; None for
-    any other key (the world's, the logger's, or garbage)."""
+def _alive_instance(key: str, run_root: str) -> tuple[str, int] | None:
+    """(who, process instance) of a liveliness token vform/<run>/alive/<who>/<instance>; None for any other key."""
     rest = key[len(run_root) + 1:].split("/")
     try:
-        return (int(rest[1]), int(rest[2])) if len(rest) == 3 and rest[0] == "alive" else None
+        return (rest[1], int(rest[2])) if len(rest) == 3 and rest[0] == "alive" else None
     except ValueError:
         return None
+
+
+def token_of(key: str, run_root: str) -> tuple[int, int] | None:
+    """(robot id, process instance) of a robot's liveliness token vform/<run>/alive/<id>/<instance>; None for
+    any other key (the world's, a logger's, or garbage)."""
+    token = _alive_instance(key, run_root)
+    return (int(token[0]), token[1]) if token is not None and token[0].isdecimal() else None
 
 
 def logger_of(key: str, run_root: str) -> int | None:
     """The process instance of a logger's liveliness token vform/<run>/alive/logger/<instance>; None for any other
     key."""
-    rest = key[len(run_root) + 1:].split("/")
-    try:
-        return int(rest[2]) if len(rest) == 3 and rest[:2] == ["alive", "logger"] else None
-    except ValueError:
-        return None
+    token = _alive_instance(key, run_root)
+    return token[1] if token is not None and token[0] == "logger" else None
 
 
 def zenoh_reason(exc: Exception) -> str:

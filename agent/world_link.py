@@ -12,9 +12,9 @@ from __future__ import annotations
 import json
 
 
-def notice(key: str, value: int) -> bytes:
-    """A one-number JSON notice: world/end {"last_tick": N}, logger/done {"ticks": N}."""
-    return json.dumps({key: int(value)}).encode()
+def notice(**values: int) -> bytes:
+    """A JSON notice of numbers: world/end {"last_tick": N}, logger/done {"ticks": N, "instance": I}."""
+    return json.dumps({k: int(v) for k, v in values.items()}).encode()
 
 
 def notice_value(payload: bytes, key: str) -> int | None:
@@ -25,19 +25,14 @@ def notice_value(payload: bytes, key: str) -> int | None:
         return None
 
 
-def logger_done_notice(ticks: int, instance: int) -> bytes:
-    """A logger's logger/done payload: the ticks it recorded, and its process instance (its token names it)."""
-    return json.dumps({"ticks": int(ticks), "instance": int(instance)}).encode()
-
-
 def end_notice(last_tick: int) -> bytes:
     """The world's world/end payload: the last tick it served (-1 if it ended before tick 0)."""
-    return notice("last_tick", last_tick)
+    return notice(last_tick=last_tick)
 
 
 def hold_notice(served_tick: int) -> bytes:
     """The world's world/hold payload: it holds its clock (lockstep) with the frames of served_tick the last out."""
-    return notice("tick", served_tick)
+    return notice(tick=served_tick)
 
 
 class WorldLink:

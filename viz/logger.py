@@ -18,7 +18,7 @@ import zenoh
 from agent.argtypes import output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
-from agent.world_link import WorldLink, logger_done_notice
+from agent.world_link import WorldLink, notice
 from viz.rerun_log import RunLog
 from viz.ticks import missing_ticks, tick_ranges
 
@@ -149,7 +149,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
             fill(missing_ticks(tick_ranges(recorded), link.last_tick))
         # the world waits for this (a while) before it closes its router: a logger hung at the run's end still has
         # it to fill in from. Said on Ctrl-C too: this logger needs nothing more
-        session.put(k["logger_done"], logger_done_notice(len(recorded), instance),
+        session.put(k["logger_done"], notice(ticks=len(recorded), instance=instance),
                     congestion_control=zenoh.CongestionControl.BLOCK)
         token.undeclare()
         sub.undeclare()

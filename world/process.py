@@ -220,9 +220,6 @@ class World:
             self.loggers_done.add(instance)
             self.logger_news.set()
 
-    def _loggers_not_done(self) -> set[int]:
-        return set(self.loggers_seen) - set(self.loggers_done)  # copies: Zenoh's threads add meanwhile
-
     def see_the_logger_off(self, timeout_s: float = LOGGER_WAIT_S) -> None:
         """Keep the router up after the run until every logger seen in it says it has every tick it could get, for
         up to timeout_s, saying the end every half second: a logger hung past the lease at the run's end gets its
@@ -232,7 +229,7 @@ class World:
         deadline = time.monotonic() + timeout_s
         said_gone = False
         while time.monotonic() < deadline:
-            waiting = self._loggers_not_done()
+            waiting = set(self.loggers_seen) - set(self.loggers_done)  # copies: Zenoh's threads add meanwhile
             if self.logger_gone.is_set():  # the launcher's was killed: it never says it is done, and its token is gone
                 if not said_gone:
                     print("world: the logger's process has exited: not waiting for it", file=sys.stderr)
@@ -391,7 +388,8 @@ class World:
             new_events = monitor.events[seen_events:]
             seen_events = len(monitor.events)
             msg = state_dict(state, table, v, w, monitor, [list(e) for e in new_events])
-            payload = pack({**msg, "world": self.instance})
+            msg["world"] = self.instance
+            payload = pack(msg)
             self.state_pub.put(payload)
             if self.csv is not None:
                 self.csv.tick(msg)
