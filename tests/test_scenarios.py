@@ -294,6 +294,33 @@ def test_controller_section_takes_booleans_strings_and_inf_where_they_mean_somet
             parse_scenario(head + line + "\n", "my.toml")
 
 
+def test_set_gives_a_file_s_controller_values_after_the_variant_and_names_them_in_its_label():
+    """--set KEY=VALUE is a [controller] line from the command line: the same keys, units and checks."""
+    head = MINIMAL + "[controller]\n"
+    filed = parse_scenario(head + "fov_deg = 180.0\nfar_goal = 'place'\nleader_yields = false\n"
+                           "catchup_predict_s = inf\nvfh_window = 2\n", "my.toml")
+    s = parse_scenario(MINIMAL, "my.toml").with_variant("default").with_settings(
+        ["leader_yields=false", "fov_deg=180", "far_goal=place", "catchup_predict_s=inf", "vfh_window=2"])
+    assert s.params == filed.params and math.isclose(s.params.fov_rad, math.pi)
+    # sorted by key, 180 written as the float it is: one experiment, one label
+    assert s.variant == "default catchup_predict_s=inf far_goal=place fov_deg=180.0 leader_yields=false vfh_window=2"
+    assert parse_scenario(MINIMAL, "x").with_settings(["fov_deg=180.0"]).variant == "default fov_deg=180.0"
+    # after the variant: what is set wins over what the variant sets
+    assert load_scenario("turn").with_variant("chained").with_settings(["far_goal=rank"]).params.far_goal == "rank"
+    assert load_scenario("turn").with_settings([]) == load_scenario("turn")
+    for items, needle in ((["fov_deg"], "--set 'fov_deg': expected KEY=VALUE"),
+                          (["=3"], "expected KEY=VALUE"), (["fov_deg="], "expected KEY=VALUE"),
+                          (["wind=3"], "--set: controller.wind: unknown key"),
+                          (["fov_rad=1"], "controller.fov_rad: unknown key"),  # the file's name, in degrees
+                          (["fov_deg=wide"], "controller.fov_deg: must be a number, got 'wide'"),
+                          (["vfh_window=1.5"], "controller.vfh_window: must be an integer"),
+                          (["fov_deg=400"], "fov must lie in (0, 360] degrees"),
+                          (["far_goal=apex"], "far_goal must be 'target', 'place' or 'rank' (got 'apex')"),
+                          (["fov_deg=180", "fov_deg=200"], "--set fov_deg: given twice")):
+        with pytest.raises(ScenarioError, match=re.escape(needle)):
+            load_scenario("obstacles").with_settings(items)
+
+
 def test_scenarios_params_prints_a_controller_section_that_reads_back_to_the_defaults(vform, env, tmp_path):
     out = subprocess.run([*vform, "scenarios", "--params"], capture_output=True, text=True, env=env, timeout=60,
                          check=True).stdout

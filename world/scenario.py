@@ -88,6 +88,28 @@ class Scenario:
             raise ScenarioError(f"--variant: {e}") from None
         return replace(self, params=replace(self.params, **overrides), variant=variant)
 
+    def with_settings(self, settings: list[str]) -> Scenario:
+        """Apply --set KEY=VALUE controller parameters, KEY as a file's [controller] section names it (checked
+        as there; after the variant, so what is set wins). The variant's label gets them, sorted by key, so a
+        run's summary and a sweep's results say what ran."""
+        r = _Reader("--set")
+        data = {}
+        for item in settings:
+            key, sep, text = item.partition("=")
+            if not sep or not key or not text:
+                raise ScenarioError(f"--set {item!r}: expected KEY=VALUE (the keys: vform scenarios --params)")
+            if key in data:
+                raise ScenarioError(f"--set {key}: given twice")
+            data[key] = _setting(text)
+        r.table(data, "controller", _CONTROLLER_KEYS)
+        defaults = ControllerParams()
+        for key, value in data.items():  # 80 and 80.0 are one setting of a float (and one label)
+            if isinstance(getattr(defaults, _CONTROLLER_DEG.get(key, key)), float) and type(value) is int:
+                data[key] = float(value)
+        params = _checked(r, replace(self.params, **_controller_values(r, data)))
+        label = " ".join(f"{k}={_setting_text(v)}" for k, v in sorted(data.items()))
+        return replace(self, params=params, variant=f"{self.variant} {label}" if label else self.variant)
+
     def with_channel(self, settings: list[str]) -> Scenario:
         """Apply --channel KEY=VALUE overrides (checked like the file's [channel] section)."""
         data = {}
@@ -118,6 +140,7 @@ _CONTROLLER_DEG = {"v_angle_deg": "v_angle_rad", "fov_deg": "fov_rad", "ranger_w
 _CONTROLLER_MAY_BE_INF = {"catchup_give_up_s", "catchup_predict_s"}
 _CONTROLLER_PLAIN = {f.name for f in fields(ControllerParams)} - set(_CONTROLLER_DEG.values()) - {
     "route", "route_heading_rad", "leader_speed_mps"}
+_CONTROLLER_KEYS = _CONTROLLER_PLAIN | set(_CONTROLLER_DEG)
 
 
 class _Reader:
@@ -183,6 +206,49 @@ def _channel(r: _Reader, data: dict) -> ChannelFaults:
     return ChannelFaults(**vals)
 
 
+def _controller_values(r: _Reader, ctl: dict) -> dict:
+    """The ControllerParams fields a [controller] table sets, each checked against its field's type (angles
+    given in degrees, kept in radians)."""
+    overrides = {}
+    defaults = ControllerParams()
+    for k, v in ctl.items():
+        name = _CONTROLLER_DEG.get(k, k)
+        cur = getattr(defaults, name)
+        if isinstance(cur, str):
+            if not isinstance(v, str):
+                r.fail(f"controller.{k}", f"must be a string, got {v!r}")
+            overrides[name] = v
+        elif isinstance(cur, bool):
+            if not isinstance(v, bool):
+                r.fail(f"controller.{k}", f"must be true or false, got {v!r}")
+            overrides[name] = v
+        elif k in _CONTROLLER_MAY_BE_INF and v == math.inf:
+            overrides[name] = v
+        else:
+            num = r.num(ctl, k, "controller", integer=isinstance(cur, int))
+            overrides[name] = math.radians(num) if k in _CONTROLLER_DEG else num
+    return overrides
+
+
+def _checked(r: _Reader, params: ControllerParams) -> ControllerParams:
+    problems = check_params(params)
+    if problems:
+        r.fail("controller", "; ".join(problems))
+    return params
+
+
+def _setting(text: str):
+    """A --set value as TOML reads it (80, 0.5, inf, true, "rank"), else the bare word as a string (rank)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _setting_text(value) -> str:
+    return ("true" if value else "false") if isinstance(value, bool) else str(value)
+
+
 def parse_scenario(text: str, source: str) -> Scenario:
     r = _Reader(source)
     try:
@@ -194,7 +260,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
     ld = r.table(data["leader"], "leader", _LEADER_KEYS)
     sp = r.table(data["spawn"], "spawn", _SPAWN_KEYS, {"x_m", "y_m"})
     ar = r.table(data.get("arena", {}), "arena", _ARENA_KEYS)
-    ctl = r.table(data.get("controller", {}), "controller", _CONTROLLER_PLAIN | set(_CONTROLLER_DEG))
+    ctl = r.table(data.get("controller", {}), "controller", _CONTROLLER_KEYS)
 
     robots = r.num(sc, "robots", "scenario", integer=True)
     if robots < 2:
@@ -224,30 +290,10 @@ def parse_scenario(text: str, source: str) -> Scenario:
     if len(poses) > robots - 1:
         r.fail("spawn.poses", f"{len(poses)} poses for {robots - 1} followers")
 
-    overrides = {}
-    defaults = ControllerParams()
-    for k, v in ctl.items():
-        name = _CONTROLLER_DEG.get(k, k)
-        cur = getattr(defaults, name)
-        if isinstance(cur, str):
-            if not isinstance(v, str):
-                r.fail(f"controller.{k}", f"must be a string, got {v!r}")
-            overrides[name] = v
-        elif isinstance(cur, bool):
-            if not isinstance(v, bool):
-                r.fail(f"controller.{k}", f"must be true or false, got {v!r}")
-            overrides[name] = v
-        elif k in _CONTROLLER_MAY_BE_INF and v == math.inf:
-            overrides[name] = v
-        else:
-            num = r.num(ctl, k, "controller", integer=isinstance(cur, int))
-            overrides[name] = math.radians(num) if k in _CONTROLLER_DEG else num
     heading = math.radians(r.num(ld, "heading_deg", "leader", 90.0))
-    params = replace(defaults, **overrides, route=tuple(route), route_heading_rad=heading,
-                     leader_speed_mps=float(r.num(ld, "speed_mps", "leader", 1.0, positive=True)))
-    problems = check_params(params)
-    if problems:
-        r.fail("controller", "; ".join(problems))
+    params = _checked(r, replace(ControllerParams(), **_controller_values(r, ctl), route=tuple(route),
+                                 route_heading_rad=heading,
+                                 leader_speed_mps=float(r.num(ld, "speed_mps", "leader", 1.0, positive=True))))
 
     obstacles = []
     for i, o in enumerate(r.tables(data, "obstacles", "obstacles")):
@@ -325,10 +371,16 @@ def builtin_text(name: str, otherwise: str = "") -> str:
     return (resources.files("world.scenarios") / f"{name}.toml").read_text()
 
 
+def scenario_file(name_or_path: str) -> Path | None:
+    """The file load_scenario reads for name_or_path; None for a built-in name."""
+    path = Path(name_or_path)
+    return path if path.suffix == ".toml" or path.exists() else None
+
+
 def load_scenario(name_or_path: str) -> Scenario:
     """A built-in scenario by name, or a TOML file by path."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    path = scenario_file(name_or_path)
+    if path is not None:
         try:
             text = path.read_text()
         except OSError as exc:
