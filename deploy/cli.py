@@ -24,11 +24,13 @@ def _scenario(args) -> object:
         s = s.with_channel(args.channel)
     if getattr(args, "variant", None):  # sim and run: one variant
         s = s.with_variant(args.variant)
-    return s
+    return s.with_settings(getattr(args, "set", None) or [])
 
 
 HANG_HELP = ("the leader hung (SIGSTOP) at T (seconds or 'formed') and let go (SIGCONT) S seconds later, "
              "e.g. formed:30")
+SET_HELP = ("controller parameter KEY=VALUE, KEY as a scenario file's [controller] section names it (the keys and "
+            "their defaults: vform scenarios --params), set after the variant (repeatable)")
 CHANNEL_HELP = ("channel fault KEY=VALUE (repeatable): broadcast_loss (fraction), broadcast_delay_ticks, "
                 "range_noise_frac, bearing_noise_deg, heading_noise_deg, ranger_noise_m")
 
@@ -172,6 +174,7 @@ def cmd_run(args) -> int:
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going, csv=args.csv,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
+                                             *(a for c in args.set for a in ("--set", c)),
                                              "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
     if "error" in summary:  # the world wrote no summary (stopped before tick 0, or failed): --json still gets one
@@ -216,43 +219,66 @@ def cmd_viz(args) -> int:
     return viz_main(_rest(args))
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def cmd_stats(args) -> int:
     from pathlib import Path
 
-    from deploy.stats import PAPER_RUNS, Condition, markdown, run_all, table
+    from deploy import stats
     from world.scenario import ScenarioError, load_scenario
 
     if args.paper:
-        specs = [(s, r, n) for s, r, n in PAPER_RUNS]
+        specs = [(s, r, n) for s, r, n in stats.PAPER_RUNS]
     else:
         if not args.scenario:
             raise ScenarioError("give one or more scenarios, or --paper")
         radii = args.radius or [None]
         specs = [(s, r, args.seeds) for s in args.scenario for r in radii]
-    cond = Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel), args.hang_leader)
+    cond = stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel), args.hang_leader)
     faults = cond.faults()  # fail early on a bad spec
-    for s, r, _ in specs:  # and on a bad name or radius
+    labels = {}  # scenario -> the variants run, with what --set sets (checked against each scenario's parameters)
+    for s, r, _ in specs:  # and on a bad name, radius or setting
         sc = load_scenario(s)
         if r is not None:
             sc.with_radius(r)
         _check_counts(faults, sc)
+        labels[s] = [stats.variant_label(sc, v, combo) for v in args.variant
+                     for combo in stats.sweep_settings(args.set)]
     if cond.channel:
         load_scenario(specs[0][0]).with_channel(list(cond.channel))
-    jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in args.variant
+    jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s]
             for seed in range(args.seed_start, args.seed_start + n)]
-    if args.plot and not any(s == "large" for s, _, _ in specs):
-        raise ScenarioError("--plot draws the large swarm against R: include 'large' (or use --paper)")
-    done = run_all(jobs, Path(args.results), args.workers, progress=True, run=not args.table_only)
-    rows = table(jobs, done)
-    md = markdown(rows)
+    swept = stats.swept_keys(args.set)
+    if args.plot and len(swept) > 1:
+        raise ScenarioError(f"--plot draws against one swept --set key, and {' and '.join(swept)} are swept")
+    for key, _, values in (item.partition("=") for item in args.set):
+        if args.plot and swept == [key] and not all(_is_number(v) for v in values.split(",")):
+            raise ScenarioError(f"--plot draws against {key}, and its values are not all numbers ({values})")
+    if args.plot and not swept and not any(s == "large" for s, _, _ in specs):
+        raise ScenarioError("--plot draws the large swarm against R, or any scenario against a --set key given "
+                            "several values: include 'large' (or use --paper), or sweep a key")
+    done = stats.run_all(jobs, Path(args.results), args.workers, progress=True, run=not args.table_only,
+                         remeasure=args.remeasure)
+    rows = stats.table(jobs, done)
+    md = stats.markdown(rows)
     if args.markdown:
         Path(args.markdown).write_text(md + "\n")
     if args.plot:
-        from deploy.stats import PAPER
-        from viz.plot import plot_against_radius
+        from viz.plot import plot_sweep
 
-        large = [r for r in rows if r["scenario"] == "large"]
-        plot_against_radius(large, args.plot, {r: v[:2] for (s, r), v in PAPER.items() if s == "large"})
+        if swept:
+            plot_sweep(stats.sweep_points(rows, swept[0]), args.plot, swept[0],
+                       ", ".join(dict.fromkeys(r["scenario"] for r in rows)))
+        else:
+            plot_sweep(stats.sweep_points([r for r in rows if r["scenario"] == "large"], None), args.plot,
+                       "sensing radius R (m)", "large: 201 robots",
+                       {r: v[:2] for (s, r), v in stats.PAPER.items() if s == "large"})
     print(json.dumps(rows) if args.json else md)
     return 0
 
@@ -388,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     _run_options(p)
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--record", type=output_file, metavar="FILE.rrd", help="write a Rerun recording of the run")
     p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a trajectory plot")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
@@ -414,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", action="store_true", help="also write trajectory.csv into the run folder: every "
                    "robot's pose, speeds, role, state and target at every tick (exact, from the world)")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     _fault_options(p, processes=True)
     add_trace_option(p)
     p.add_argument("--keep-going", action="store_true",
@@ -436,7 +464,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")
     p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",
+                   help="controller parameter KEY=VALUE for every run, as vform sim's --set (repeatable); with "
+                   "values joined by ',' a sweep: a row for each, and for each combination of several such keys")
     p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
+    p.add_argument("--remeasure", action="store_true",
+                   help="run again the finished runs measured with other code (the controller, the world's engine "
+                   "or the scenarios changed since), each compared with what it gave then; the new result counts")
     p.add_argument("--table-only", action="store_true",
                    help="run nothing: tabulate the runs already in the results file (say, of a sweep still going)")
     p.add_argument("--markdown", type=output_file, metavar="FILE.md", help="also write the table as Markdown")

@@ -61,8 +61,66 @@ class Condition:
                                   hang_leader=self.hang_leader))
 
 
+def scenario_id(scenario: str) -> str:
+    """A scenario as the results know it: a built-in by name (the code fingerprint covers its file), a file by
+    its path and what it holds, so a file edited since its runs is measured again rather than taken for them."""
+    from world.scenario import scenario_file
+
+    path = scenario_file(scenario)
+    if path is None:
+        return scenario
+    try:
+        data = json.dumps(tomllib.loads(path.read_text()), sort_keys=True)  # comments and layout aside
+    except (OSError, ValueError):  # unreadable or not TOML: load_scenario says why when the run starts
+        return scenario
+    return f"{scenario}#{hashlib.sha256(data.encode()).hexdigest()[:12]}"
+
+
 def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> str:
-    return f"{scenario}|{radius if radius is not None else '-'}|{variant}|{cond.label}|{seed}"
+    return f"{scenario_id(scenario)}|{radius if radius is not None else '-'}|{variant}|{cond.label}|{seed}"
+
+
+def sweep_settings(items: list[str]) -> list[list[str]]:
+    """--set KEY=V1,V2,... options as the settings of each run of a sweep: every combination of the values."""
+    combos: list[list[str]] = [[]]
+    for item in items:
+        key, sep, values = item.partition("=")
+        combos = [c + [f"{key}{sep}{v}"] for c in combos for v in (values.split(",") if sep else [""])]
+    return combos
+
+
+def variant_label(scenario, variant: str, settings: list[str]) -> str:
+    """The variant a sweep's run is stored and tabulated under: the named variant, then what --set sets (as
+    Scenario.with_settings writes it; a bad setting raises ScenarioError naming it)."""
+    return scenario.with_variant(variant).with_settings(settings).variant
+
+
+def _split_label(label: str) -> tuple[str, list[str]]:
+    name, *settings = label.split(" ")
+    return name, settings
+
+
+def swept_keys(items: list[str]) -> list[str]:
+    """The keys of --set options given several values."""
+    return sorted({key for key, _, values in (i.partition("=") for i in items) if "," in values})
+
+
+def sweep_points(rows: list[dict], key: str | None) -> list[dict]:
+    """Table rows as points of a sweep plot (viz.plot.plot_sweep): against the value of the --set key swept, read
+    off each row's variant, the series being the rest of it (with the scenario and R where several are); with key
+    None against R, a series per variant."""
+    many = {f: len({r[f] for r in rows}) > 1 for f in ("scenario", "radius_m")}
+    points = []
+    for r in rows:
+        if key is None:
+            points.append({**r, "x": r["radius_m"], "series": r["variant"]})
+            continue
+        name, settings = _split_label(r["variant"])
+        x = float(next(s.partition("=")[2] for s in settings if s.partition("=")[0] == key))
+        series = [r["scenario"]] * many["scenario"] + [f"R {r['radius_m']:g} m"] * many["radius_m"]
+        series += [name] + [s for s in settings if s.partition("=")[0] != key]
+        points.append({**r, "x": x, "series": " ".join(series)})
+    return points
 
 
 def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> dict:
@@ -74,7 +132,8 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
         s = s.with_radius(radius)
     if cond.channel:
         s = s.with_channel(list(cond.channel))
-    s = s.with_variant(variant)
+    name, settings = _split_label(variant)
+    s = s.with_variant(name).with_settings(settings)
     summary, _ = run_inproc(s, seed, faults=cond.faults())
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
             "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot",
@@ -161,7 +220,7 @@ def load_results(path: Path) -> dict[str, dict]:
                 continue
             try:
                 r = json.loads(line)
-                if r["key"] in done:
+                if r["key"] in done and "remeasured" not in r:  # a run measured again (--remeasure) is no repeat
                     repeated.add(r["key"])
                 done[r["key"]] = r
             except (json.JSONDecodeError, KeyError):
@@ -180,25 +239,41 @@ def _worker_start() -> None:
         os._exit(1)  # the sweep died before this worker could ask to die with it
 
 
+# what a stored run says of how it was measured, not of what came out
+NOT_OUTCOME = {"key", "wall_time_s", "code", "measured_at", "measured_as", "remeasured"}
+
+
+def changes(old: dict, new: dict) -> list[str]:
+    """The outcome fields two results of one run disagree on, as 'field old -> new' (fields both hold)."""
+    return [f"{k} {old[k]} -> {new[k]}" for k in sorted(set(old) & set(new) - NOT_OUTCOME) if old[k] != new[k]]
+
+
 def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool = True,
-            run: bool = True) -> dict[str, dict]:
-    """Run the jobs not yet in results_path (none when run is False); returns every finished run."""
+            run: bool = True, remeasure: bool = False) -> dict[str, dict]:
+    """Run the jobs not yet in results_path (none when run is False), and with remeasure those measured with other
+    code, each compared with what it gave then; returns every finished run."""
     done = load_results(results_path)
     todo = [j for j in jobs if job_key(*j) not in done]
     code = code_fingerprint()
-    other = sum(1 for j in jobs if job_key(*j) in done and done[job_key(*j)].get("code") != code)
-    if other:
-        print(f"vform stats: {other} of the finished runs in {results_path} were measured with other code "
+    other = [j for j in jobs if job_key(*j) in done and done[job_key(*j)].get("code") != code]
+    if other and not (remeasure and run):
+        print(f"vform stats: {len(other)} of the finished runs in {results_path} were measured with other code "
               f"(the controller, the world's engine or the scenarios changed since); they are used as they are. "
-              f"Give a new --results file to measure them again", file=sys.stderr)
+              f"Give --remeasure to run them again with this code (each is compared with what it gave)",
+              file=sys.stderr)
+    if remeasure and run:
+        todo += other
+    before = {job_key(*j): done[job_key(*j)] for j in other} if remeasure else {}
+    same, changed = 0, []
     if not run:
         if todo:
             print(f"vform stats: {len(todo)} of {len(jobs)} runs are not in {results_path} yet (--table-only: "
                   f"none run)", file=sys.stderr)
         return done
     if progress:
+        again = f" (of them {len(before)} measured with other code, to measure again)" if before else ""
         print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}, "
-              f"{len(todo)} to do on {workers} workers", file=sys.stderr)
+              f"{len(todo)} to do{again} on {workers} workers", file=sys.stderr)
     t0 = time.perf_counter()
     tty = sys.stderr.isatty()
     results_path.parent.mkdir(parents=True, exist_ok=True)
@@ -213,6 +288,12 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         try:
             for i, fut in enumerate(as_completed(futures), 1):
                 r = {**fut.result(), "code": code}
+                old = before.get(r["key"])
+                diff = changes(old, r) if old is not None else []
+                if old is not None:
+                    r["remeasured"] = old.get("code", "unknown")
+                    same += not diff
+                    changed += [f"{r['key']}: {', '.join(diff)}"] if diff else []
                 out.write(json.dumps(r) + "\n")
                 out.flush()  # a finished run is never redone, whatever happens next
                 done[r["key"]] = r
@@ -224,6 +305,8 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                         sys.stderr.write(f"\r{line}   ")
                     else:  # a log file gets a line per run, with what it gave
                         outcome = f"formed {r['formed_at_s']:.1f} s" if r["success"] else "no formation"
+                        if old is not None:
+                            outcome += f" ({'changed: ' + ', '.join(diff) if diff else 'as measured before'})"
                         sys.stderr.write(f"{line}: {r['key']} {outcome}\n")
                     sys.stderr.flush()
         except KeyboardInterrupt:
@@ -234,6 +317,11 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
             raise
         finally:
             signal.signal(signal.SIGTERM, old_term)
+            if same or changed:  # said however the sweep ends: what was measured again is kept
+                sys.stderr.write(f"{chr(10) if tty else ''}vform stats: measured again with this code: {same} as "
+                                 f"before in every outcome, {len(changed)} changed"
+                                 + "".join(f"\n  {c}" for c in changed[:10])
+                                 + (f"\n  ... and {len(changed) - 10} more" if len(changed) > 10 else "") + "\n")
     if progress and todo:
         el = time.perf_counter() - t0
         sys.stderr.write(f"{chr(10) if tty else ''}vform stats: {len(todo)} runs in {el:.0f} s ({el / 60:.1f} min) "
@@ -247,9 +335,15 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         r = done.get(job_key(*j))
         if r is not None:
             cond = j[4] if len(j) > 4 else Condition()
-            groups.setdefault((r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond), []).append(r)
+            groups.setdefault((j[0], r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond),
+                              []).append(r)
+    files_of: dict[str, set] = {}
+    for given, scen, *_ in groups:
+        files_of.setdefault(scen, set()).add(given)
     rows = []
-    for (scen, radius, variant, robots, cond), rs in groups.items():
+    for (given, scen, radius, variant, robots, cond), rs in groups.items():
+        # two files of one name (a sweep by file): each row says which it is
+        shown = f"{scen} ({given})" if len(files_of[scen]) > 1 else scen
         faulted = bool(cond.faults())
         # with faults, success means: re-formed after every one (the formed window after it held)
         ok = [r for r in rs if (r.get("reformed") if faulted else r["success"])]
@@ -260,7 +354,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         known = [r["out_of_slot"] for r in rs if r not in ok and r.get("out_of_slot") is not None]
         paper = PAPER.get((scen, radius))
         rows.append({
-            "scenario": scen, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond.label,
+            "scenario": shown, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond.label,
             "runs": len(rs),
             "mean_time_to_reform_s": round(statistics.mean(reform), 1) if reform else None,
             "successes": len(ok), "success_rate": len(ok) / len(rs), "ci95": [round(lo, 3), round(hi, 3)],

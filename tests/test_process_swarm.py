@@ -87,19 +87,23 @@ def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
     assert not pids_with(run_id)
 
 
-def test_a_variant_reaches_the_robot_processes_and_the_trace_is_the_in_process_one(vform, env, tmp_path):
+def test_a_variant_and_settings_reach_the_robot_processes_and_the_trace_is_the_in_process_one(vform, env, tmp_path):
+    """The robots take their parameters from the world: a variant and --set (a gain only the robots use, a field
+    of view the world's sensing uses too) give the in-process run's poses."""
+    settings = ["k_l_per_s=0.5", "fov_deg=200"]
     out, _ = _run(vform, env, tmp_path, "obstacles", "--seed", "3", "--duration", "20", "--no-record",
-                  "--variant", "paper", "--trace", "10")
+                  "--variant", "paper", "--trace", "10", *(a for s in settings for a in ("--set", s)))
     assert out.returncode == 0, out.stderr
     zen = json.loads(out.stdout)
     lines = []
-    ref, _ = run_inproc(load_scenario("obstacles").with_variant("paper"), 3, duration_s=20.0,
+    ref, _ = run_inproc(load_scenario("obstacles").with_variant("paper").with_settings(settings), 3, duration_s=20.0,
                         on_tick=tracer(10.0, 0.1, lines.append))
     assert [ln.split()[1] for ln in lines] == ["0.0", "10.0", "20.0"]
     assert [ln for ln in out.stderr.splitlines() if ln.startswith("t ")] == lines, out.stderr
-    default, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=20.0)
-    assert zen["variant"] == "paper" and zen["final_poses"] == ref["final_poses"]
-    assert ref["final_poses"] != default["final_poses"]
+    assert zen["variant"] == "paper fov_deg=200.0 k_l_per_s=0.5" and zen["final_poses"] == ref["final_poses"]
+    for other in (load_scenario("obstacles"), load_scenario("obstacles").with_variant("paper"),
+                  load_scenario("obstacles").with_variant("paper").with_settings(settings[:1])):
+        assert run_inproc(other, 3, duration_s=20.0)[0]["final_poses"] != ref["final_poses"]
 
 
 def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):

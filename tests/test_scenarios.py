@@ -274,6 +274,9 @@ def test_sim_cli_bad_input_exits_nonzero_naming_it(vform, env, tmp_path):
     out = subprocess.run([*vform, "sim", "obstacles", "--variant", "bogus"], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 2 and "bogus" in out.stderr and "briefed" in out.stderr
+    out = subprocess.run([*vform, "sim", "obstacles", "--set", "fov_deg=400"], capture_output=True, text=True,
+                         env=env, timeout=60)
+    assert out.returncode == 2 and "--set" in out.stderr and "fov must lie in (0, 360]" in out.stderr
 
 
 def test_controller_section_takes_booleans_strings_and_inf_where_they_mean_something():

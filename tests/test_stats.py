@@ -67,30 +67,51 @@ def test_a_sweep_killed_outright_takes_its_workers_with_it(vform, env, tmp_path)
     assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
 
 
-def test_the_radius_plot_needs_the_large_swarm_and_draws_it(vform, env, tmp_path):
+def test_the_radius_plot_needs_the_large_swarm_or_a_swept_key_and_draws_it(vform, env, tmp_path):
     out = subprocess.run([*vform, "stats", "obstacles", "--plot", str(tmp_path / "r.png")], capture_output=True,
                          text=True, env=env, timeout=60)
     assert out.returncode == 2 and "--plot" in out.stderr and not (tmp_path / "r.png").exists()
-    from deploy.stats import PAPER
-    from viz.plot import plot_against_radius
+    for sets, needle in ((["fov_deg=180,250", "v_angle_deg=80,100"], "fov_deg and v_angle_deg are swept"),
+                         (["far_goal=rank,place"], "far_goal, and its values are not all numbers (rank,place)")):
+        out = subprocess.run([*vform, "stats", "obstacles", "--plot", str(tmp_path / "r.png"),
+                              *(a for s in sets for a in ("--set", s))], capture_output=True, text=True, env=env,
+                             timeout=60)
+        assert out.returncode == 2 and needle in out.stderr and not (tmp_path / "r.png").exists()
+    from deploy.stats import PAPER, sweep_points
+    from viz.plot import plot_sweep
 
-    rows = [{"variant": "default", "radius_m": r, "success_rate": s, "ci95": [max(0, s - 0.2), min(1, s + 0.2)],
-             "runs": 10, "mean_formed_s": t} for r, s, t in ((50.0, 0.5, 1500.0), (100.0, 1.0, 1000.0))]
-    plot_against_radius(rows, str(tmp_path / "r.png"), {r: v[:2] for (s, r), v in PAPER.items() if s == "large"})
+    rows = [{"scenario": "large", "variant": "default", "radius_m": r, "success_rate": s, "runs": 10,
+             "ci95": [max(0, s - 0.2), min(1, s + 0.2)], "mean_formed_s": t}
+            for r, s, t in ((50.0, 0.5, 1500.0), (100.0, 1.0, 1000.0))]
+    plot_sweep(sweep_points(rows, None), str(tmp_path / "r.png"), "R (m)", "large",
+               {r: v[:2] for (s, r), v in PAPER.items() if s == "large"})
     assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_swept_key_is_read_off_each_row_and_the_rest_of_the_label_is_its_series():
+    from deploy.stats import sweep_points
+
+    rows = [{"scenario": s, "radius_m": 30.0, "variant": f"{v} fov_deg={a} k_l_per_s=1.0"}
+            for s in ("obstacles", "turn") for v in ("default", "classic") for a in ("180.0", "250.0")]
+    points = sweep_points(rows, "fov_deg")
+    assert [p["x"] for p in points] == [180.0, 250.0] * 4
+    assert [p["series"] for p in points[::2]] == [f"{s} {v} k_l_per_s=1.0" for s in ("obstacles", "turn")
+                                                  for v in ("default", "classic")]
+    assert sweep_points(rows[:2], "fov_deg")[0]["series"] == "default k_l_per_s=1.0"  # one scenario: not named
+    assert [(p["x"], p["series"]) for p in sweep_points(rows[:1], None)] == [(30.0, rows[0]["variant"])]
 
 
 def test_a_variant_keeps_its_colour_in_both_panels_when_another_never_formed(tmp_path, monkeypatch):
     """'a' never formed, so it has no times to draw below; 'b' must not take its colour there."""
     import matplotlib.figure
 
-    from viz.plot import plot_against_radius
+    from viz.plot import plot_sweep
 
     figures = []
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, path: figures.append(fig))
-    rows = [{"variant": v, "radius_m": 100.0, "success_rate": s, "ci95": [0.0, 1.0], "runs": 2, "mean_formed_s": t}
+    rows = [{"series": v, "x": 100.0, "success_rate": s, "ci95": [0.0, 1.0], "runs": 2, "mean_formed_s": t}
             for v, s, t in (("a", 0.0, None), ("b", 1.0, 900.0))]
-    plot_against_radius(rows, str(tmp_path / "r.png"), {100.0: (100.0, 1284.0)})
+    plot_sweep(rows, str(tmp_path / "r.png"), "R (m)", "large", {100.0: (100.0, 1284.0)})
     top, bottom = figures[0].axes
     colour = {h.get_label(): h.lines[0].get_color() for h in top.containers}
     assert bottom.lines[0].get_label() == "b"
@@ -235,3 +256,72 @@ def test_a_run_stored_twice_counts_once_by_its_last_line_and_is_said(tmp_path, c
     results.write_text(json.dumps(old) + "\n")
     load_results(results)
     assert "more than once" not in capsys.readouterr().err
+
+
+def test_a_scenario_file_is_known_by_what_it_holds_and_two_of_one_name_are_told_apart(tmp_path):
+    """Results of a file edited since are not taken for the file's (they were, by its path alone); a comment or a
+    new layout is no edit, and a built-in is known by its name, which the code fingerprint covers."""
+    from deploy.stats import job_key, table
+    from tests.test_scenarios import STRAIGHT
+
+    f = tmp_path / "mine.toml"
+    f.write_text(STRAIGHT)
+    first = job_key(str(f), None, "default", 0)
+    f.write_text("# my sweep\n" + STRAIGHT.replace("robots = 3", "robots   =   3"))
+    assert job_key(str(f), None, "default", 0) == first and first.startswith(f"{f}#")
+    f.write_text(STRAIGHT.replace("time_limit_s = 90.0", "time_limit_s = 91.0"))
+    assert job_key(str(f), None, "default", 0) != first
+    assert job_key("obstacles", None, "default", 0) == "obstacles|-|default|none|0"
+    # two files of one [scenario] name: a row each, named with its file (they were one row)
+    g = tmp_path / "other.toml"
+    g.write_text(STRAIGHT)
+    jobs = [(str(f), None, "default", 0), (str(g), None, "default", 0)]
+    row = {"scenario": "straight", "sensing_radius_m": 30.0, "variant": "default", "robots": 3, "contacts": 0,
+           "left": 1, "right": 1, "start_apart": 0, "success": True}
+    done = {job_key(*jobs[0]): {**row, "formed_at_s": 50.0}, job_key(*jobs[1]): {**row, "formed_at_s": 60.0}}
+    rows = table(jobs, done)
+    assert [(r["scenario"], r["mean_formed_s"]) for r in rows] == [(f"straight ({f})", 50.0),
+                                                                  (f"straight ({g})", 60.0)]
+    assert [r["scenario"] for r in table(jobs[:1], done)] == ["straight"]
+
+
+def test_set_sweeps_every_combination_and_remeasure_compares_each_run_with_what_it_gave(vform, env, tmp_path):
+    """--set K=A,B --set L=C,D: four rows, each run with its parameters; --remeasure runs again the runs of other
+    code, says which came out the same and which not (a result altered here), and the new lines count."""
+    from tests.test_scenarios import STRAIGHT
+    from world.engine import run_inproc
+    from world.scenario import parse_scenario
+
+    f = tmp_path / "straight.toml"
+    f.write_text(STRAIGHT)
+    results = tmp_path / "r.jsonl"
+    cmd = [*vform, "stats", str(f), "--seeds", "1", "--results", str(results), "--json",
+           "--set", "k_l_per_s=0.5,1", "--set", "v_angle_deg=80,120"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rows = {r["variant"]: r for r in json.loads(out.stdout)}
+    assert set(rows) == {f"default k_l_per_s={k} v_angle_deg={a}" for k in ("0.5", "1.0") for a in ("80.0", "120.0")}
+    ref, _ = run_inproc(parse_scenario(STRAIGHT, "s.toml").with_settings(["k_l_per_s=0.5", "v_angle_deg=80"]), 0)
+    assert rows["default k_l_per_s=0.5 v_angle_deg=80.0"]["mean_formed_s"] == ref["formed_at_s"] is not None
+    assert len({r["mean_formed_s"] for r in rows.values()}) > 1  # the settings were applied
+    bad = subprocess.run([*cmd[:-1], "v_angle_deg=80,200"], capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "v_angle must lie in (0, 180)" in bad.stderr
+
+    lines = [json.loads(x) for x in results.read_text().splitlines()]
+    measured = lines[0]["formed_at_s"]
+    lines[0]["formed_at_s"] = 1.0  # as if the code before had given another time
+    results.write_text("".join(json.dumps({**r, "code": "0123456789ab"}) + "\n" for r in lines))
+    again = subprocess.run([*cmd, "--remeasure"], capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert "4 to do (of them 4 measured with other code, to measure again)" in again.stderr
+    assert "measured again with this code: 3 as before in every outcome, 1 changed" in again.stderr
+    assert f"{lines[0]['key']}: formed_at_s 1.0 -> {measured}" in again.stderr
+    assert json.loads(again.stdout) == json.loads(out.stdout)
+    third = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert "0 to do" in third.stderr and "other code" not in third.stderr and "more than once" not in third.stderr
+    assert [json.loads(x)["remeasured"] for x in results.read_text().splitlines()[4:]] == ["0123456789ab"] * 4
+    png = tmp_path / "k.png"  # two of those runs, against the one key swept
+    plotted = subprocess.run([*cmd[:-1], "v_angle_deg=80", "--table-only", "--plot", str(png)], capture_output=True,
+                             text=True, env=env, timeout=60)
+    assert plotted.returncode == 0, plotted.stderr
+    assert len(json.loads(plotted.stdout)) == 2 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,5 +1,5 @@
 """Static plots like the paper's: trajectories (its Figure 10), snapshots (Figures 8, 9, 11, 13), success against R
-(matplotlib, no display needed)."""
+or another swept value (matplotlib, no display needed)."""
 
 from __future__ import annotations
 
@@ -114,33 +114,35 @@ def _draw_swarm(ax, pose: np.ndarray, roles, alive, targets, arrow_m: float) -> 
                  color="k" if dead else ROLE_COLORS.get(int(roles[i]), "#888888"), length_includes_head=True)
 
 
-def plot_against_radius(rows: list[dict], path: str, paper: dict) -> None:
-    """Success rate (with its 95 % interval) and mean formation time against the sensing radius,
-    one line per variant, beside the paper's Table 1 points (paper: {R: (success %, mean s)})."""
+def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dict | None = None) -> None:
+    """Success rate (with its 95 % interval) and mean formation time against a swept value, one line per series,
+    beside the paper's points if given ({x: (success %, mean s)}). rows: vform stats' table rows, each with its
+    "x" and "series" (the variant, say, or the scenario and what else was set)."""
     plt = _pyplot()
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 7), dpi=110, sharex=True)
-    for n, variant in enumerate(sorted({r["variant"] for r in rows})):
-        color = f"C{n}"  # one colour per variant in both panels: a variant that never formed has no times
-        mine = sorted((r for r in rows if r["variant"] == variant), key=lambda r: r["radius_m"])
-        radius = [r["radius_m"] for r in mine]
+    for n, series in enumerate(sorted({r["series"] for r in rows})):
+        color = f"C{n}"  # one colour per series in both panels: one that never formed has no times
+        mine = sorted((r for r in rows if r["series"] == series), key=lambda r: r["x"])
+        xs = [r["x"] for r in mine]
         rate = np.array([100 * r["success_rate"] for r in mine])
         lo = rate - np.array([100 * r["ci95"][0] for r in mine])
         hi = np.array([100 * r["ci95"][1] for r in mine]) - rate
-        label = f"{variant} ({', '.join(str(r['runs']) for r in mine)} runs)"
-        top.errorbar(radius, rate, yerr=[lo, hi], marker="o", capsize=4, label=label, color=color)
-        timed = [(r["radius_m"], r["mean_formed_s"]) for r in mine if r["mean_formed_s"] is not None]
+        label = f"{series} ({', '.join(str(r['runs']) for r in mine)} runs)"
+        top.errorbar(xs, rate, yerr=[lo, hi], marker="o", capsize=4, label=label, color=color)
+        timed = [(r["x"], r["mean_formed_s"]) for r in mine if r["mean_formed_s"] is not None]
         if timed:
-            bottom.plot(*zip(*timed, strict=True), marker="o", label=variant, color=color)
-    rs = sorted(paper)
-    top.plot(rs, [paper[r][0] for r in rs], "kx", ms=9, mew=2, label="paper, Table 1")
-    timed = [(r, paper[r][1]) for r in rs if paper[r][1] is not None]
-    bottom.plot(*zip(*timed, strict=True), "kx", ms=9, mew=2, label="paper, Table 1")
+            bottom.plot(*zip(*timed, strict=True), marker="o", label=series, color=color)
+    if paper:
+        xs = sorted(paper)
+        top.plot(xs, [paper[x][0] for x in xs], "kx", ms=9, mew=2, label="paper, Table 1")
+        timed = [(x, paper[x][1]) for x in xs if paper[x][1] is not None]
+        bottom.plot(*zip(*timed, strict=True), "kx", ms=9, mew=2, label="paper, Table 1")
     top.set_ylabel("success (%), 95 % interval")
     top.set_ylim(-5, 105)
     bottom.set_ylabel("mean time to formation (s)")
-    bottom.set_xlabel("sensing radius R (m)")
-    top.set_title("large: 201 robots")
+    bottom.set_xlabel(x_label)
+    top.set_title(title)
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)

@@ -526,6 +526,9 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
                     help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
     ap.add_argument("--variant", default="default", help="named algorithm variant (agent.params.VARIANTS)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="controller parameter, as in a scenario's [controller] section, set after the variant "
+                    "(repeatable); the robots take their parameters from the world")
     ap.add_argument("--mode", choices=MODES, default="lockstep",
                     help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
     ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
@@ -565,7 +568,7 @@ def _main(argv: list[str] | None) -> int:
             s = s.with_radius(args.radius)
         if args.channel:
             s = s.with_channel(args.channel)
-        s = s.with_variant(args.variant)
+        s = s.with_variant(args.variant).with_settings(args.set)
         faults = faults_from_json(args.faults) if args.faults else []
     except ScenarioError as exc:
         print(f"world: error: {exc}", file=sys.stderr)
