@@ -248,8 +248,8 @@ def cmd_stats(args) -> int:
         if r is not None:
             sc.with_radius(r)
         _check_counts(faults, sc)
-        labels[s] = [stats.variant_label(sc, v, combo) for v in args.variant
-                     for combo in stats.sweep_settings(args.set)]
+        labels[s] = list(dict.fromkeys(stats.variant_label(sc, v, combo) for v in args.variant  # each once
+                                       for combo in stats.sweep_settings(args.set)))
     if cond.channel:
         load_scenario(specs[0][0]).with_channel(list(cond.channel))
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s]

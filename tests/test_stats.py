@@ -296,7 +296,7 @@ def test_set_sweeps_every_combination_and_remeasure_compares_each_run_with_what_
     f.write_text(STRAIGHT)
     results = tmp_path / "r.jsonl"
     cmd = [*vform, "stats", str(f), "--seeds", "1", "--results", str(results), "--json",
-           "--set", "k_l_per_s=0.5,1", "--set", "v_angle_deg=80,120"]
+           "--set", "k_l_per_s=0.5,1,1.0", "--set", "v_angle_deg=80,120"]  # 1 and 1.0: one value, run once
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     rows = {r["variant"]: r for r in json.loads(out.stdout)}
@@ -320,6 +320,7 @@ def test_set_sweeps_every_combination_and_remeasure_compares_each_run_with_what_
     third = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert "0 to do" in third.stderr and "other code" not in third.stderr and "more than once" not in third.stderr
     assert [json.loads(x)["remeasured"] for x in results.read_text().splitlines()[4:]] == ["0123456789ab"] * 4
+    assert len(lines) == 4
     png = tmp_path / "k.png"  # two of those runs, against the one key swept
     plotted = subprocess.run([*cmd[:-1], "v_angle_deg=80", "--table-only", "--plot", str(png)], capture_output=True,
                              text=True, env=env, timeout=60)
