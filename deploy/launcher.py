@@ -87,7 +87,9 @@ class Swarm:
 
     def __init__(self, run_dir: Path, robots_idle: bool = False):
         self.run_dir = run_dir
-        self.robots_idle = robots_idle  # robots run SCHED_IDLE: only on CPU time the world leaves
+        # robots run SCHED_IDLE once the run is under way (idle_robots): only on CPU time the world leaves
+        self.robots_idle = robots_idle
+        self.robots_are_idle = False
         self.procs: dict[str, subprocess.Popen] = {}
         self.log = open(run_dir / "processes.log", "ab")
         self.started = 0
@@ -112,7 +114,26 @@ class Swarm:
         return p
 
     def spawn_robot(self, name: str, argv: list[str]) -> subprocess.Popen:
-        return self.spawn(name, argv, nice=ROBOT_NICE, idle=self.robots_idle)
+        return self.spawn(name, argv, nice=ROBOT_NICE, idle=self.robots_are_idle)
+
+    def idle_robots(self) -> None:
+        """Every thread of every robot to SCHED_IDLE (threads started later inherit it). Not before the run is
+        under way: started idle, robots got no CPU at all while anything else kept the cores busy (a sweep
+        beside the run, say), never came up, and the world gave up on them after 60 s. Robots started from
+        now on (a respawn) start idle."""
+        self.robots_are_idle = True
+        for name, proc in self.procs.items():
+            if not name.startswith("robot-") or proc.poll() is not None:
+                continue
+            try:
+                threads = os.listdir(f"/proc/{proc.pid}/task")
+            except OSError:  # gone meanwhile
+                continue
+            for tid in threads:
+                try:
+                    os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
+                except OSError:  # a thread gone meanwhile
+                    pass
 
     def _write_pids(self) -> None:
         """runs/<run_id>/pids.json: what `vform kill` signals (it checks each pid's command line first)."""
@@ -234,6 +255,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     if duration is not None:
         world_args += ["--duration", str(duration)]
     status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
+    status.unlink(missing_ok=True)  # a run id given again: its status says this run is under way
     world_args += ["--status-out", str(status)]
     if csv:
         world_args += ["--csv-out", str(run_dir / "trajectory.csv")]
@@ -273,6 +295,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         logger = swarm.procs.get("logger")  # None, unrecorded
         while world.poll() is None:
             time.sleep(0.02)
+            if swarm.robots_idle and not swarm.robots_are_idle and status.exists():  # tick 0 served: all are up
+                swarm.idle_robots()
             if logger is not None and logger.poll() is not None and status.exists():
                 # the world would keep its router up for a logger that cannot answer (it cannot tell a dead one from
                 # one hung past the lease, which it waits for). It has its SIGUSR1 handler once it writes its status

@@ -711,25 +711,71 @@ def test_a_robot_replaced_while_it_was_hung_exits_once_let_go_and_its_successor_
     assert s["bad_messages"].get("duplicate_id", 0) >= 1, s["bad_messages"]  # the first one's token, back
 
 
-def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
-    """Robots at nice 10 (SCHED_IDLE in realtime: the world's clock held 10 Hz only so), each in a process
-    group of its own (Ctrl-C at a terminal reaches the launcher alone) but in the launcher's session: a
-    session of its own is an autogroup of its own, where nice does nothing against the world."""
-    from deploy.launcher import Swarm
+def _policies(pid: int) -> set[int]:
+    return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
 
-    sleeper = ["-c", "import time; time.sleep(60)"]
+
+def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
+    """Robots at nice 10 (and in realtime SCHED_IDLE once the run is under way, every thread: the world's clock
+    held 10 Hz only so), each in a process group of its own (Ctrl-C at a terminal reaches the launcher alone) but
+    in the launcher's session: a session of its own is an autogroup of its own, where nice does nothing against
+    the world."""
+    from deploy.launcher import Swarm
+    from tests.procs import wait_until
+
+    sleeper = ["-c", "import threading, time; threading.Thread(target=time.sleep, args=(60,)).start(); "
+               "time.sleep(60)"]
     for idle in (False, True):
         swarm = Swarm(tmp_path, robots_idle=idle)
         try:
             world, robot = swarm.spawn("world", sleeper), swarm.spawn_robot("robot-0", sleeper)
+            assert wait_until(lambda pid=robot.pid: len(os.listdir(f"/proc/{pid}/task")) == 2, 10)  # its thread is up
             assert os.getpriority(os.PRIO_PROCESS, world.pid) == 0
-            assert os.sched_getscheduler(robot.pid) == (os.SCHED_IDLE if idle else os.SCHED_OTHER)
+            assert _policies(robot.pid) == {os.SCHED_OTHER}  # starting up: a robot idle from the start never did
+            if idle:  # under way: idle, every thread, and a robot started from now on idle from the start
+                swarm.idle_robots()
+                later = swarm.spawn_robot("robot-1", sleeper)
+                assert _policies(robot.pid) == {os.SCHED_IDLE} == {os.sched_getscheduler(later.pid)}
+                assert _policies(world.pid) == {os.SCHED_OTHER}
             assert os.getpriority(os.PRIO_PROCESS, robot.pid) == 10
             for p in (world, robot):
                 assert os.getpgid(p.pid) == p.pid and os.getsid(p.pid) == os.getsid(0)
         finally:
             swarm.stop_all()
             swarm.close()
+
+
+def test_a_realtime_run_starts_and_runs_beside_processes_that_keep_every_core_busy(vform, env, tmp_path):
+    """Robots started SCHED_IDLE got no CPU at all beside a busy process of normal priority per core (a sweep,
+    say): none came up, and the world gave up on them after 60 s. They start at nice 10 and go idle, every
+    thread, once the run is under way."""
+    from tests.test_scenarios import STRAIGHT
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    port = free_port()
+    run_dir = tmp_path / "busy"
+    run = subprocess.Popen([*vform, "run", str(scen), "--mode", "realtime", "--duration", "4", "--no-record",
+                            "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "busy", "--runs-dir", str(tmp_path),
+                            "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 1.0, 50), "the run did not start"
+        pids = json.loads((run_dir / "pids.json").read_text())["pids"]
+        robots = [pid for name, pid in pids.items() if name.startswith("robot-")]
+        assert len(robots) == 3 and all(_policies(pid) == {os.SCHED_IDLE} for pid in robots)
+        assert _policies(pids["world"]) == {os.SCHED_OTHER}
+        out, err = run.communicate(timeout=60)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    assert run.returncode == 0, err
+    s = json.loads(out)
+    assert s["ticks"] == 40 and s["alive"] == 3 and s["processes_left"] == 0
 
 
 @pytest.mark.parametrize("how", ["python -m agent", "vform agent"])

@@ -120,13 +120,14 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
     scen.write_text(text)
     port = free_port()
     out = subprocess.run([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "rep",
-                          "--runs-dir", str(tmp_path), "--json"], capture_output=True, text=True, env=env,
-                         timeout=180)
+                          "--runs-dir", str(tmp_path), "--json", "--set", "k_phi_per_s=0.4"], capture_output=True,
+                         text=True, env=env, timeout=180)
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
-    assert summary["success"]
+    assert summary["success"] and summary["variant"] == "default k_phi_per_s=0.4"  # the recording says what ran
     r = report(str(tmp_path / "rep" / "run.rrd"))
-    for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s"):
+    for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s", "variant",
+                "sensing_radius_m"):
         assert r[key] == summary[key], key
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
     # a recording from before metrics/settled (made so with rerun's own filter) is settled by robot 0's distance

@@ -338,9 +338,12 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
     if plot:
         plot_recording(chunks, info, plot)
-    ticks, times, formed = _scalar_series(chunks, "/metrics/formed")
+    ticks, _, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: {'cut short before its first tick' if cut_short else 'no ticks recorded'}")
+    # the world's clock is tick x T (world/step.py); the recording's timeline, whole nanoseconds, is not exactly it,
+    # and a formation time read off it missed the run's own by a rounding (167.2 against 167.20000000000002)
+    times = ticks * float(info["params"]["dt_s"])
     missing = missing_ticks(tick_ranges(ticks.tolist()), int(ticks[-1]))
     if missing:  # the formation is judged across the gap as if it held
         notes.append(f"lacks ticks {ranges_text(missing)}")
@@ -364,8 +367,10 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
     out = {
         "file": path,
         "scenario": info["scenario"],
+        "variant": info.get("variant"),  # None: recorded before the scenario reply named it
         "seed": info["seed"],
         "robots": info["robots"],
+        "sensing_radius_m": info["sensing_radius_m"],
         "ticks": len(np.unique(ticks)),  # those it holds
         "last_tick": int(ticks[-1]),
         "missing_ticks": missing,

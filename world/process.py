@@ -103,7 +103,7 @@ def scenario_reply(s: Scenario, seed: int, run_id: str, world_instance: int | No
         elif isinstance(o, Rect):
             obstacles.append({"kind": "rect", "x_m": [o.x_min_m, o.x_max_m], "y_m": [o.y_min_m, o.y_max_m]})
     return json.dumps({
-        "run_id": run_id, "scenario": s.name, "robots": s.robots, "leader": 0, "seed": seed,
+        "run_id": run_id, "scenario": s.name, "variant": s.variant, "robots": s.robots, "leader": 0, "seed": seed,
         "sensing_radius_m": s.sensing_radius_m, "body_radius_m": s.body_radius_m,
         "arena": {"x_m": s.arena_x_m, "y_m": s.arena_y_m} if s.arena_x_m else None,
         "obstacles": obstacles, "params": params_to_dict(s.params),
