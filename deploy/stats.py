@@ -248,6 +248,10 @@ def changes(old: dict, new: dict) -> list[str]:
     return [f"{k} {old[k]} -> {new[k]}" for k in sorted(set(old) & set(new) - NOT_OUTCOME) if old[k] != new[k]]
 
 
+def _workers(n: int) -> str:
+    return f"{n} worker{'s' if n != 1 else ''}"
+
+
 def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool = True,
             run: bool = True, remeasure: bool = False) -> dict[str, dict]:
     """Run the jobs not yet in results_path (none when run is False), and with remeasure those measured with other
@@ -273,7 +277,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     if progress:
         again = f" (of them {len(before)} measured with other code, to measure again)" if before else ""
         print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}, "
-              f"{len(todo)} to do{again} on {workers} workers", file=sys.stderr)
+              f"{len(todo)} to do{again} on {_workers(workers)}", file=sys.stderr)
     t0 = time.perf_counter()
     tty = sys.stderr.isatty()
     results_path.parent.mkdir(parents=True, exist_ok=True)
@@ -325,7 +329,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     if progress and todo:
         el = time.perf_counter() - t0
         sys.stderr.write(f"{chr(10) if tty else ''}vform stats: {len(todo)} runs in {el:.0f} s ({el / 60:.1f} min) "
-                         f"on {workers} workers\n")
+                         f"on {_workers(workers)}\n")
     return done
 
 
