@@ -240,8 +240,10 @@ def cmd_stats(args) -> int:
             raise ScenarioError("give one or more scenarios, or --paper")
         radii = args.radius or [None]
         specs = [(s, r, args.seeds) for s in args.scenario for r in radii]
-    cond = stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(args.channel), args.hang_leader)
-    faults = cond.faults()  # fail early on a bad spec
+    # values of a --channel key joined by ',' sweep it, as --set's do: a condition for each
+    conds = [stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(combo), args.hang_leader)
+             for combo in stats.sweep_settings(args.channel)]
+    faults = conds[0].faults()  # fail early on a bad spec
     labels = {}  # scenario -> the variants run, with what --set sets (checked against each scenario's parameters)
     for s, r, _ in specs:  # and on a bad name, radius or setting
         sc = load_scenario(s)
@@ -250,19 +252,21 @@ def cmd_stats(args) -> int:
         _check_counts(faults, sc)
         labels[s] = list(dict.fromkeys(stats.variant_label(sc, v, combo) for v in args.variant  # each once
                                        for combo in stats.sweep_settings(args.set)))
-    if cond.channel:
-        load_scenario(specs[0][0]).with_channel(list(cond.channel))
-    jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s]
+    for cond in conds:
+        if cond.channel:
+            load_scenario(specs[0][0]).with_channel(list(cond.channel))
+    jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s] for cond in dict.fromkeys(conds)
             for seed in range(args.seed_start, args.seed_start + n)]
-    swept = stats.swept_keys(args.set)
+    swept = stats.swept_keys(args.set) + stats.swept_keys(args.channel)
     if args.plot and len(swept) > 1:
-        raise ScenarioError(f"--plot draws against one swept --set key, and {' and '.join(swept)} are swept")
-    for key, _, values in (item.partition("=") for item in args.set):
+        raise ScenarioError(f"--plot draws against one swept --set or --channel key, and {' and '.join(swept)} "
+                            "are swept")
+    for key, _, values in (item.partition("=") for item in args.set + args.channel):
         if args.plot and swept == [key] and not all(_is_number(v) for v in values.split(",")):
             raise ScenarioError(f"--plot draws against {key}, and its values are not all numbers ({values})")
     if args.plot and not swept and not any(s == "large" for s, _, _ in specs):
-        raise ScenarioError("--plot draws the large swarm against R, or any scenario against a --set key given "
-                            "several values: include 'large' (or use --paper), or sweep a key")
+        raise ScenarioError("--plot draws the large swarm against R, or any scenario against a --set or --channel "
+                            "key given several values: include 'large' (or use --paper), or sweep a key")
     done = stats.run_all(jobs, Path(args.results), args.workers, progress=True, run=not args.table_only,
                          remeasure=args.remeasure)
     rows = stats.table(jobs, done)
@@ -463,7 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
     p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")
     p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
-    p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
+    p.add_argument("--channel", action="append", default=[], metavar="KEY=V[,V...]",
+                   help=CHANNEL_HELP + "; with values joined by ',' a sweep, as --set's")
     p.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",
                    help="controller parameter KEY=VALUE for every run, as vform sim's --set (repeatable); with "
                    "values joined by ',' a sweep: a row for each, and for each combination of several such keys")

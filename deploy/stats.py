@@ -106,9 +106,9 @@ def swept_keys(items: list[str]) -> list[str]:
 
 
 def sweep_points(rows: list[dict], key: str | None) -> list[dict]:
-    """Table rows as points of a sweep plot (viz.plot.plot_sweep): against the value of the --set key swept, read
-    off each row's variant, the series being the rest of it (with the scenario and R where several are); with key
-    None against R, a series per variant."""
+    """Table rows as points of a sweep plot (viz.plot.plot_sweep): against the value of the --set or --channel key
+    swept, read off each row's variant or faults, the series being the rest of them (with the scenario and R where
+    several are); with key None against R, a series per variant."""
     many = {f: len({r[f] for r in rows}) > 1 for f in ("scenario", "radius_m")}
     points = []
     for r in rows:
@@ -116,9 +116,10 @@ def sweep_points(rows: list[dict], key: str | None) -> list[dict]:
             points.append({**r, "x": r["radius_m"], "series": r["variant"]})
             continue
         name, settings = _split_label(r["variant"])
-        x = float(next(s.partition("=")[2] for s in settings if s.partition("=")[0] == key))
+        faults = [] if r["condition"] == "none" else r["condition"].split(", ")
+        x = float(next(s.partition("=")[2] for s in settings + faults if s.partition("=")[0] == key))
         series = [r["scenario"]] * many["scenario"] + [f"R {r['radius_m']:g} m"] * many["radius_m"]
-        series += [name] + [s for s in settings if s.partition("=")[0] != key]
+        series += [name] + [s for s in settings + faults if s.partition("=")[0] != key]
         points.append({**r, "x": x, "series": " ".join(series)})
     return points
 

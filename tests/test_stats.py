@@ -91,7 +91,7 @@ def test_the_radius_plot_needs_the_large_swarm_or_a_swept_key_and_draws_it(vform
 def test_a_swept_key_is_read_off_each_row_and_the_rest_of_the_label_is_its_series():
     from deploy.stats import sweep_points
 
-    rows = [{"scenario": s, "radius_m": 30.0, "variant": f"{v} fov_deg={a} k_l_per_s=1.0"}
+    rows = [{"scenario": s, "radius_m": 30.0, "variant": f"{v} fov_deg={a} k_l_per_s=1.0", "condition": "none"}
             for s in ("obstacles", "turn") for v in ("default", "classic") for a in ("180.0", "250.0")]
     points = sweep_points(rows, "fov_deg")
     assert [p["x"] for p in points] == [180.0, 250.0] * 4
@@ -99,6 +99,10 @@ def test_a_swept_key_is_read_off_each_row_and_the_rest_of_the_label_is_its_serie
                                                   for v in ("default", "classic")]
     assert sweep_points(rows[:2], "fov_deg")[0]["series"] == "default k_l_per_s=1.0"  # one scenario: not named
     assert [(p["x"], p["series"]) for p in sweep_points(rows[:1], None)] == [(30.0, rows[0]["variant"])]
+    # a --channel key, read off the faults (the other faults name the series)
+    lossy = [{**rows[0], "condition": f"kill-leader @formed, broadcast_loss={x}"} for x in ("0", "0.2")]
+    assert [(p["x"], p["series"]) for p in sweep_points(lossy, "broadcast_loss")] == \
+        [(x, "default fov_deg=180.0 k_l_per_s=1.0 kill-leader @formed") for x in (0.0, 0.2)]
 
 
 def test_a_variant_keeps_its_colour_in_both_panels_when_another_never_formed(tmp_path, monkeypatch):
@@ -326,3 +330,22 @@ def test_set_sweeps_every_combination_and_remeasure_compares_each_run_with_what_
                              text=True, env=env, timeout=60)
     assert plotted.returncode == 0, plotted.stderr
     assert len(json.loads(plotted.stdout)) == 2 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_channel_key_given_several_values_is_a_sweep_of_conditions(vform, env, tmp_path):
+    """--channel broadcast_loss=0,0.5: a row for each, in its faults column, and a plot against it."""
+    from tests.test_scenarios import STRAIGHT
+
+    f = tmp_path / "straight.toml"
+    f.write_text(STRAIGHT)
+    png = tmp_path / "loss.png"
+    out = subprocess.run([*vform, "stats", str(f), "--seeds", "2", "--results", str(tmp_path / "r.jsonl"), "--json",
+                          "--channel", "broadcast_loss=0,0.5", "--plot", str(png)], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    assert [(r["condition"], r["runs"]) for r in rows] == [("broadcast_loss=0", 2), ("broadcast_loss=0.5", 2)]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = subprocess.run([*vform, "stats", str(f), "--results", str(tmp_path / "r.jsonl"),
+                          "--channel", "broadcast_loss=0,1.5"], capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "broadcast_loss" in bad.stderr
