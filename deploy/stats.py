@@ -258,9 +258,10 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     """Run the jobs not yet in results_path (none when run is False), and with remeasure those measured with other
     code, each compared with what it gave then; returns every finished run."""
     done = load_results(results_path)
-    todo = [j for j in jobs if job_key(*j) not in done]
+    key = {j: job_key(*j) for j in jobs}  # once each: a file scenario's key reads and hashes the file
+    todo = [j for j in jobs if key[j] not in done]
     code = code_fingerprint()
-    other = [j for j in jobs if job_key(*j) in done and done[job_key(*j)].get("code") != code]
+    other = [j for j in jobs if key[j] in done and done[key[j]].get("code") != code]
     if other and not (remeasure and run):
         print(f"vform stats: {len(other)} of the finished runs in {results_path} were measured with other code "
               f"(the controller, the world's engine or the scenarios changed since); they are used as they are. "
@@ -268,7 +269,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
               file=sys.stderr)
     if remeasure and run:
         todo += other
-    before = {job_key(*j): done[job_key(*j)] for j in other} if remeasure else {}
+    before = {key[j]: done[key[j]] for j in other} if remeasure else {}
     same, changed = 0, []
     if not run:
         if todo:

@@ -30,22 +30,21 @@ class Chunks(list):
         self.memo: dict = {}
 
 
-def _scalar_series(chunks, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(tick, sim_time_s, value) of a Scalars entity, sorted by tick."""
-    ticks, times, vals = [], [], []
+def _scalar_series(chunks, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(tick, value) of a Scalars entity, sorted by tick. Times are tick x T (report)."""
+    ticks, vals = [], []
     for c in chunks:
         if str(c.entity_path) != entity or c.is_static:
             continue
         rb = c.to_record_batch()
         col = next(n for n in rb.schema.names if n.endswith("Scalars:scalars"))
         ticks.append(rb.column("tick").to_numpy())
-        times.append(rb.column("sim_time").cast(pa.int64()).to_numpy() / 1e9)
         vals.append(np.array([v[0] for v in rb.column(col).to_pylist()], float))
     if not ticks:
-        return np.zeros(0, int), np.zeros(0), np.zeros(0)
+        return np.zeros(0, int), np.zeros(0)
     t = np.concatenate(ticks)
     order = np.argsort(t, kind="stable")
-    return t[order], np.concatenate(times)[order], np.concatenate(vals)[order]
+    return t[order], np.concatenate(vals)[order]
 
 
 _ROBOT_COLUMNS = ("Points2D:positions", "Points2D:class_ids", "Points2D:colors")
@@ -62,7 +61,7 @@ def _settled_by_tick(chunks, info: dict, notes: list[str]):
     """tick -> whether the scenario's disturbances were over: as the world judged it (metrics/settled: the leaders'
     distance, and on a route the last leg's heading), or, in a recording from before the twenty-fourth session, by
     robot 0's distance travelled alone (which misjudges a run whose leader died, or one on a route)."""
-    st, _, flag = _scalar_series(chunks, "/metrics/settled")
+    st, flag = _scalar_series(chunks, "/metrics/settled")
     if len(st):
         first = st[flag > 0.5]
         since = int(first[0]) if len(first) else None
@@ -338,7 +337,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         raise ReportError(f"{path}: no world/scenario entity: not a vformation recording")
     if plot:
         plot_recording(chunks, info, plot)
-    ticks, _, formed = _scalar_series(chunks, "/metrics/formed")
+    ticks, formed = _scalar_series(chunks, "/metrics/formed")
     if len(ticks) == 0:
         raise ReportError(f"{path}: {'cut short before its first tick' if cut_short else 'no ticks recorded'}")
     # the world's clock is tick x T (world/step.py); the recording's timeline, whole nanoseconds, is not exactly it,
@@ -347,8 +346,8 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
     missing = missing_ticks(tick_ranges(ticks.tolist()), int(ticks[-1]))
     if missing:  # the formation is judged across the gap as if it held
         notes.append(f"lacks ticks {ranges_text(missing)}")
-    _, _, contacts = _scalar_series(chunks, "/metrics/contacts")
-    _, _, alive = _scalar_series(chunks, "/metrics/alive")
+    _, contacts = _scalar_series(chunks, "/metrics/contacts")
+    _, alive = _scalar_series(chunks, "/metrics/alive")
     settled_at = _settled_by_tick(chunks, info, notes)
     hold_s = float(info["formed_hold_s"])
     tracker = FormationTracker(hold_s)
