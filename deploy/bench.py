@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import statistics
 import subprocess
 import tempfile
@@ -249,8 +250,8 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
-def bench_logger(seconds: float = 30.0, log=print) -> dict:
-    """The Rerun logger during a 201-robot realtime run: CPU share, memory, recording size."""
+def _logger_run(seconds: float, log, live: str | None) -> dict:
+    """One 201-robot realtime run, recorded (and with live, streamed there too): the logger's CPU, memory, file."""
     with tempfile.TemporaryDirectory() as tmp:
         port = free_port()
         probe: dict = {}
@@ -270,9 +271,10 @@ def bench_logger(seconds: float = 30.0, log=print) -> dict:
                 probe["pss_mib"] = pss_mib(p.pid)
             threading.Thread(target=run, daemon=True).start()
 
-        log(f"large, {seconds:g} s realtime at 10 Hz, 201 robot processes, with the logger ...")
+        log(f"large, {seconds:g} s realtime at 10 Hz, 201 robot processes, with the logger"
+            f"{' streaming live too' if live else ''} ...")
         code, s = launch("large", 201, 0, "realtime", f"tcp/127.0.0.1:{port}", f"bench-logger-{port}", None,
-                         seconds, record=True, runs_dir=tmp, plot=False, on_started=sample)
+                         seconds, record=True, runs_dir=tmp, plot=False, on_started=sample, live=live)
         _stop_if_interrupted(code)
         if "error" in s:
             raise RuntimeError(f"bench logger run ended with no summary: {s['error']} (exit code {code})")
@@ -284,3 +286,33 @@ def bench_logger(seconds: float = 30.0, log=print) -> dict:
             "rrd_mib": round(size / 2**20, 2), "sim_time_s": s["sim_time_s"],
             "late_command_fraction": s["late_command_fraction"], "processes_left": s["processes_left"],
         }
+
+
+def bench_logger(seconds: float = 30.0, log=print, live: bool = False) -> dict:
+    """The Rerun logger during a 201-robot realtime run: CPU share, memory, recording size; with live, a second run
+    streaming to a viewer (a Rerun server on loopback saving what it gets) beside the first, and their ratios."""
+    plain = _logger_run(seconds, log, None)
+    if not live:
+        return plain
+    from viz.live import live_url, viewer_missing
+    from viz.view import rerun_exe
+
+    port = free_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        viewer = subprocess.Popen([rerun_exe(), "--save", str(Path(tmp) / "live.rrd"), "--bind", "127.0.0.1",
+                                   "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  start_new_session=True)
+        try:
+            deadline = time.monotonic() + 30
+            while viewer_missing(live_url("127.0.0.1", port)) and time.monotonic() < deadline:
+                time.sleep(0.2)
+            streamed = _logger_run(seconds, log, live_url("127.0.0.1", port))
+        finally:
+            os.killpg(viewer.pid, signal.SIGKILL)
+            viewer.wait()
+    out = {}
+    for key, value in plain.items():
+        out[key], out[f"{key} (live)"] = value, streamed[key]
+        if key in ("logger_cpu_share_of_one_core", "logger_pss_mib") and value and streamed[key]:
+            out[f"{key}: live / file only"] = round(streamed[key] / value, 2)
+    return out

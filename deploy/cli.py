@@ -104,10 +104,11 @@ def cmd_sim(args) -> int:
     bar = Progress(f"{s.name} seed {args.seed}", total)
     recorder = table = frames = None
     sinks = []  # each tick's world/state message, made once for all of them
-    if args.record:
+    if args.record or args.live:
         from viz.record import inproc_recording
 
-        recorder = inproc_recording(s, args.seed, args.record)
+        _check_viewer(args.live)
+        recorder = inproc_recording(s, args.seed, args.record, args.live)
         sinks.append(recorder.tick)
     if args.csv:
         from viz.trajectory_csv import TrajectoryCsv
@@ -172,7 +173,7 @@ def cmd_run(args) -> int:
     faults = _faults(args, s)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
-                           keep_going=args.keep_going, csv=args.csv,
+                           keep_going=args.keep_going, csv=args.csv, live=args.live,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              *(a for c in args.set for a in ("--set", c)),
                                              "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
@@ -294,8 +295,9 @@ def cmd_bench(args) -> int:
         print(m, file=sys.stderr, flush=True)
 
     if args.what == "logger":
-        b = bench_logger(args.realtime_seconds, log=log)
-        print(json.dumps(b) if args.json else "\n".join(f"{k:<30} {v}" for k, v in b.items()))
+        b = bench_logger(args.realtime_seconds, log=log, live=args.live)
+        width = max(map(len, b))
+        print(json.dumps(b) if args.json else "\n".join(f"{k:<{width}}  {v}" for k, v in b.items()))
         return 0
     b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log)
     print(json.dumps(b) if args.json else format_bench(b))
@@ -347,8 +349,28 @@ def cmd_report(args) -> int:
 
 def cmd_view(args) -> int:
     from viz.view import view
+    from world.scenario import ScenarioError
 
-    return view(args.file, args.port, args.web_port, force_web=args.web)
+    if (args.file is None) == (not args.live):
+        raise ScenarioError("give a recording to open (FILE.rrd) or --live: one of them")
+    return view(args.file, args.port, args.web_port, force_web=args.web, bind=args.bind)
+
+
+def _live_option(p: argparse.ArgumentParser) -> None:
+    from viz.live import DEFAULT_URL, viewer_url
+
+    p.add_argument("--live", nargs="?", const=DEFAULT_URL, type=viewer_url, metavar="PORT|URL",
+                   help="also stream the recording, as it is made, to the Rerun viewer listening there: start it "
+                        "first with vform view --live (default its 127.0.0.1:9876; a port, or "
+                        "rerun+http://HOST:PORT/proxy)")
+
+
+def _check_viewer(url: str | None) -> None:
+    from viz.live import viewer_missing
+    from world.scenario import ScenarioError
+
+    if url and (why := viewer_missing(url)):
+        raise ScenarioError(why)
 
 
 def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
@@ -420,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--record", type=output_file, metavar="FILE.rrd", help="write a Rerun recording of the run")
+    _live_option(p)
     p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a trajectory plot")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
                    help="write every robot's pose, speeds, role, state and target at every tick")
@@ -442,6 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
+    _live_option(p)
     p.add_argument("--csv", action="store_true", help="also write trajectory.csv into the run folder: every "
                    "robot's pose, speeds, role, state and target at every tick (exact, from the world)")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
@@ -480,7 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run nothing: tabulate the runs already in the results file (say, of a sweep still going)")
     p.add_argument("--markdown", type=output_file, metavar="FILE.md", help="also write the table as Markdown")
     p.add_argument("--plot", type=output_file, metavar="FILE.png",
-                   help="also plot the large swarm's success and formation time against R, beside the paper's")
+                   help="also plot success and formation time against the one swept --set or --channel key, or "
+                        "else against R (the large swarm, beside the paper's)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_stats)
 
@@ -492,6 +517,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds of large lockstep (default 10)")
     p.add_argument("--realtime-seconds", type=positive_seconds, default=20.0,
                    help="seconds of large in realtime mode (default 20)")
+    p.add_argument("--live", action="store_true",
+                   help="logger: a second run streaming live to a viewer too (--live), beside the first")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     p.set_defaults(func=cmd_bench)
 
@@ -513,9 +540,15 @@ def build_parser() -> argparse.ArgumentParser:
     _snapshot_options(p)
     p.set_defaults(func=cmd_report)
 
-    p = _command(sub, "view", "open a recording: native viewer with a display, else the web viewer")
-    p.add_argument("file", metavar="FILE.rrd", help="the recording to open")
-    p.add_argument("--port", type=int, default=9876, help="gRPC port of the served recording (default 9876)")
+    p = _command(sub, "view", "open a recording, or (--live) wait for runs to stream theirs: the native viewer "
+                 "with a display, else the web viewer")
+    p.add_argument("file", metavar="FILE.rrd", nargs="?", help="the recording to open")
+    p.add_argument("--live", action="store_true",
+                   help="open no file: listen on --port for runs started with --live (vform run, sim or viz)")
+    p.add_argument("--bind", default="127.0.0.1",
+                   help="address the viewer listens on (default 127.0.0.1; 0.0.0.0 for runs on other machines)")
+    p.add_argument("--port", type=int, default=9876,
+                   help="gRPC port of the served recording, or the one --live listens on (default 9876)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)

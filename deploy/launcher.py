@@ -228,8 +228,16 @@ def compile_bytecode(dirs: list[str] | None = None) -> None:
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
-           faults: list[Fault] = (), keep_going: bool = False, csv: bool = False) -> tuple[int, dict]:
+           faults: list[Fault] = (), keep_going: bool = False, csv: bool = False,
+           live: str | None = None) -> tuple[int, dict]:
     check_port_free(listen)
+    if live:
+        from viz.live import viewer_missing
+
+        if not record:
+            raise ScenarioError(f"--live {live} streams the recording: not with --no-record")
+        if why := viewer_missing(live):
+            raise ScenarioError(why)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
     try:
@@ -283,7 +291,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world = swarm.spawn("world", world_args, inherit_stderr=True)
         if record:
             swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
-                                   "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json")])
+                                   "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json"),
+                                   *(["--live", live] if live else [])])
         print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
         for i in range(robots):
             if interrupted or world.poll() is not None:

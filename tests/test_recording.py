@@ -14,6 +14,7 @@ import pytest
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
+from viz.live import live_url, viewer_missing
 from viz.report import (
     _ROBOT_COLUMNS,
     VIEWER_ONLY,
@@ -451,3 +452,96 @@ def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
             p.kill()
     # the viewer is a wrapper script and the binary it starts: Ctrl-C must take both
     assert wait_until(lambda: not pids_with(str(rrd)), 10), pids_with(str(rrd))
+
+
+def _saving_viewer(path, port: int) -> subprocess.Popen:
+    """A Rerun server on loopback that saves whatever runs stream to it: the viewer's end of --live, made readable."""
+    p = subprocess.Popen([rerun_exe(), "--save", str(path), "--bind", "127.0.0.1", "--port", str(port)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    assert wait_until(lambda: viewer_missing(live_url("127.0.0.1", port)) is None, 30)
+    return p
+
+
+def _end_group(p: subprocess.Popen) -> None:
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait(timeout=20)
+
+
+@pytest.mark.parametrize("how", ["run", "sim"])
+def test_live_streams_the_whole_recording_to_the_viewer(vform, env, tmp_path, how):
+    """--live: the recording goes to the viewer listening there as it is made, beside the file. What a Rerun server
+    saved of the stream reads back as the file does (it is cut short only as the server is killed, not flushed)."""
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port = free_port()
+    live, own = tmp_path / "live.rrd", tmp_path / "own.rrd"
+    viewer = _saving_viewer(live, port)
+    try:
+        args = ([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", "live",
+                 "--runs-dir", str(tmp_path)] if how == "run" else [*vform, "sim", str(scen), "--record", str(own)])
+        out = subprocess.run([*args, "--live", str(port)], capture_output=True, text=True, env=env, timeout=180)
+        assert out.returncode == 0, out.stderr
+        if how == "run":
+            own = tmp_path / "live" / "run.rrd"
+        whole = report(str(own))
+        assert wait_until(lambda: report(str(live))["ticks"] == whole["ticks"], 20)
+    finally:
+        _end_group(viewer)
+    streamed = report(str(live))
+    assert streamed["cut_short"] and not whole["cut_short"]
+    for key in ("success", "formed_at_s", "contacts", "alive", "sim_time_s", "ticks", "scenario"):
+        assert streamed[key] == whole[key], key
+    assert whole["success"] and whole["ticks"] > 100
+    # every robot's pose at every tick
+    trail, *_ = recorded_trail(read_recording(str(live))[0])
+    assert np.array_equal(trail, recorded_trail(read_recording(str(own))[0])[0])
+
+
+def test_live_with_no_viewer_there_is_refused_before_anything_starts(vform, env, tmp_path):
+    port = free_port()
+    for args in (["run", "obstacles", "--runs-dir", str(tmp_path), "--run-id", "x",
+                  "--listen", f"tcp/127.0.0.1:{free_port()}"], ["sim", "obstacles"]):
+        out = subprocess.run([*vform, *args, "--live", str(port)], capture_output=True, text=True, env=env, timeout=60)
+        said = out.stderr
+        assert out.returncode == 2 and f"--live rerun+http://127.0.0.1:{port}/proxy: no viewer" in said, said
+        assert "vform view --live --port" in out.stderr
+    assert not (tmp_path / "x").exists()
+    out = subprocess.run([*vform, "run", "obstacles", "--no-record", "--live", "nonsense"], capture_output=True,
+                         text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "'nonsense'" in out.stderr
+
+
+def test_live_web_viewer_keeps_a_stream_for_a_viewer_opened_later(vform, env, tmp_path):
+    """vform view --live (the web viewer here: no display): its proxy takes a run's stream, and a viewer connecting
+    after the run has ended still gets all of it. Ctrl-C ends the whole viewer."""
+    import urllib.request
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port, web = free_port(), free_port()
+    p = subprocess.Popen([*vform, "view", "--live", "--web", "--port", str(port), "--web-port", str(web)],
+                         stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: viewer_missing(live_url("127.0.0.1", port)) is None, 30)
+        own = tmp_path / "own.rrd"
+        out = subprocess.run([*vform, "sim", str(scen), "--record", str(own), "--live", str(port)],
+                             capture_output=True, text=True, env=env, timeout=120)
+        assert out.returncode == 0, out.stderr
+        assert urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10).status == 200
+        late = tmp_path / "late.rrd"
+        viewer = subprocess.Popen([rerun_exe(), "--save", str(late), "--bind", "127.0.0.1", "--port",
+                                   str(free_port()), live_url("127.0.0.1", port)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            ticks = report(str(own))["ticks"]
+            assert wait_until(lambda: late.exists() and report(str(late))["ticks"] == ticks, 20)
+        finally:
+            _end_group(viewer)
+    finally:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=20)
+        finally:
+            p.kill()
+    assert "open http://127.0.0.1" in p.stdout.read()
+    assert wait_until(lambda: not pids_with(f"--web-viewer-port {web}"), 10), pids_with(f"--web-viewer-port {web}")

@@ -19,6 +19,7 @@ from agent.argtypes import output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT
 from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
 from agent.world_link import WorldLink, notice
+from viz.live import viewer_missing, viewer_url
 from viz.rerun_log import RunLog
 from viz.ticks import missing_ticks, tick_ranges
 
@@ -27,7 +28,8 @@ WORLD_GONE_GRACE_S = 0.5  # the world's last states may still be on their way on
 WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is waited for (as a robot does)
 
 
-def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str | None = None) -> int:
+def run(connect: list[str], run_id: str, save: str | None, wait_s: float, account: str | None = None,
+        live: str | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
@@ -37,7 +39,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     except zenoh.ZError as exc:
         print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}", file=sys.stderr)
         return 3
-    log = RunLog("vformation", run_id, save)
+    log = RunLog("vformation", run_id, save, live)
     recorded: set[int] = set()
     queue: deque = deque()
     link = WorldLink()
@@ -158,7 +160,7 @@ def run(connect: list[str], run_id: str, save: str, wait_s: float, account: str 
     finally:
         log.close()
         session.close()
-        if refused:
+        if refused and save:
             Path(save).unlink(missing_ok=True)  # nothing in it: no recording, rather than an empty one
         if account:  # which ticks are in the recording, for the launcher to compare with the world's
             Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded)}))
@@ -169,7 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform viz", description="Record a running swarm's world/state into a .rrd.")
     ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
-    ap.add_argument("--save", required=True, type=output_file, metavar="FILE.rrd", help="the recording to write")
+    ap.add_argument("--save", type=output_file, metavar="FILE.rrd", help="the recording to write")
+    ap.add_argument("--live", type=viewer_url, metavar="PORT|URL",
+                    help="also stream it to the Rerun viewer listening there (a port on this host, or "
+                         "rerun+http://HOST:PORT/proxy; start it first: vform view --live); --save, --live or both")
     ap.add_argument("--wait", type=positive_seconds, default=10.0, help="seconds to wait for the world (default 10)")
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
@@ -177,5 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not (args.save or args.live):
+        ap.error("give --save FILE.rrd, --live PORT|URL or both")
+    if args.live and (why := viewer_missing(args.live)):
+        print(f"logger: {why}", file=sys.stderr)
+        return 2
+    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account, args.live)

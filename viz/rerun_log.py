@@ -43,9 +43,10 @@ def blueprint():
 
 
 class RunLog:
-    def __init__(self, app_id: str, recording_id: str, path: str):
+    def __init__(self, app_id: str, recording_id: str, path: str | None, live: str | None = None):
+        """Written to path, streamed to the viewer at live (viz/live.py), or both."""
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        self.rec.save(path)
+        self.rec.set_sinks(*([rr.FileSink(path)] if path else []), *([rr.GrpcSink(live)] if live else []))
         self.trail: list[np.ndarray] = []
         self.fov_rad = math.radians(250.0)
         self.radius_m = 30.0

@@ -7,8 +7,11 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+
+from viz.live import live_url
 
 
 def rerun_exe() -> str:
@@ -16,37 +19,47 @@ def rerun_exe() -> str:
     return str(exe) if exe.exists() else (shutil.which("rerun") or "rerun")
 
 
-def view(path: str, port: int, web_port: int, force_web: bool = False, wait: bool = True) -> int:
-    if not Path(path).exists():
-        print(f"vform: error: {path}: no such recording", file=sys.stderr)
-        return 2
-    with open(path, "rb") as f:
-        if f.read(3) != b"RRF":  # every .rrd starts so (RRF2 today); the viewer's own word was "no importer"
-            print(f"vform: error: {path}: not a Rerun recording (.rrd)", file=sys.stderr)
+def view(path: str | None, port: int, web_port: int, force_web: bool = False, wait: bool = True,
+         bind: str = "127.0.0.1") -> int:
+    """Open the recording at path; with path None, listen on bind:port for runs streaming theirs (--live)."""
+    if path is not None:
+        if not Path(path).exists():
+            print(f"vform: error: {path}: no such recording", file=sys.stderr)
             return 2
+        with open(path, "rb") as f:
+            if f.read(3) != b"RRF":  # every .rrd starts so (RRF2 today); the viewer's own word was "no importer"
+                print(f"vform: error: {path}: not a Rerun recording (.rrd)", file=sys.stderr)
+                return 2
     exe = rerun_exe()
     env = dict(os.environ)
     subprocess.run([exe, "analytics", "disable"], capture_output=True, env=env, timeout=60)
+    what = [path] if path is not None else []
     if os.environ.get("DISPLAY") and not force_web:
-        return subprocess.call([exe, path], env=env)
-    cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(web_port), path]
+        if path is None:
+            print(f"listening for runs on {live_url(bind, port)}: vform run SCENARIO --live", flush=True)
+        return subprocess.call([exe, "--bind", bind, "--port", str(port), *what], env=env)
+    cmd = [exe, "--serve-web", "--bind", bind, "--port", str(port), "--web-viewer-port", str(web_port), *what]
     # its own process group: `rerun` is a wrapper script that starts the real binary, and ending
     # the wrapper alone left the binary serving (and spinning a core) after Ctrl-C
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    url = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{port}/proxy"
+    # its log to a file: a pipe nobody reads fills (64 KiB) over a long --live session and stalls the viewer
+    log = tempfile.TemporaryFile("w+")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True)
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    url = f"http://{host}:{web_port}/?url=rerun%2Bhttp://{host}:{port}/proxy"
 
     def stop(signum, frame):
         raise KeyboardInterrupt
 
     # installed, not inherited: a shell starting this in the background leaves SIGINT ignored
     old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    print(f"serving {path}\nopen {url}\n(Ctrl-C to stop)", flush=True)
+    served = path if path is not None else f"runs streamed to {live_url(host, port)} (vform run SCENARIO --live)"
+    print(f"serving {served}\nopen {url}\n(Ctrl-C to stop)", flush=True)
     try:
         while wait and proc.poll() is None:
             time.sleep(0.2)
         if proc.poll() not in (None, 0):
-            print(f"vform: the viewer failed: {proc.stderr.read()[-500:]}", file=sys.stderr)
+            log.seek(0)
+            print(f"vform: the viewer failed: {log.read()[-500:]}", file=sys.stderr)
             return 1
     except KeyboardInterrupt:
         pass
@@ -55,6 +68,7 @@ def view(path: str, port: int, web_port: int, force_web: bool = False, wait: boo
             _end_group(proc)
         for sig, handler in old.items():
             signal.signal(sig, handler)
+        log.close()
     return 0
 
 

@@ -1,0 +1,48 @@
+"""--live: a run's recording streamed to a Rerun viewer while it is made. The viewer comes first (vform view
+--live, or Rerun's own `rerun`): it listens, and the run's logger pushes to it, so a lockstep run of a few seconds
+is seen whole, and a web viewer's proxy keeps it for a browser opened later."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+from urllib.parse import urlsplit
+
+DEFAULT_PORT = 9876  # Rerun's own: a bare `rerun` listens there
+SCHEMES = ("rerun", "rerun+http", "rerun+https")
+
+
+def live_url(host: str, port: int) -> str:
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+DEFAULT_URL = live_url("127.0.0.1", DEFAULT_PORT)
+
+
+def viewer_url(text: str) -> str:
+    """argparse type of --live: a port on this host, or a viewer's rerun+http://HOST:PORT/proxy."""
+    if text.isdigit():
+        port = int(text)
+        if not 1 <= port <= 65535:
+            raise argparse.ArgumentTypeError(f"the port must be 1..65535 (got {text})")
+        return live_url("127.0.0.1", port)
+    parts = urlsplit(text)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in SCHEMES or not parts.hostname or port is None or parts.path != "/proxy":
+        raise argparse.ArgumentTypeError(f"expected a port or a viewer's rerun+http://HOST:PORT/proxy (got {text!r})")
+    return text
+
+
+def viewer_missing(url: str, timeout_s: float = 2.0) -> str | None:
+    """Why nothing could take the stream at url (nothing listening there), or None. Checked before a run starts:
+    Rerun's SDK would retry in silence, then drop the stream at the end."""
+    parts = urlsplit(url)
+    try:
+        with socket.create_connection((parts.hostname, parts.port), timeout=timeout_s):
+            return None
+    except OSError as exc:
+        return (f"--live {url}: no viewer listening there ({exc.strerror or exc}); start one first with "
+                f"'vform view --live{'' if parts.port == DEFAULT_PORT else f' --port {parts.port}'}' (or 'rerun')")
