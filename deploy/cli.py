@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import signal
 import sys
 
@@ -95,11 +96,13 @@ def _check_counts(faults, s) -> None:
 def cmd_sim(args) -> int:
     from deploy.summary import format_summary
     from world.engine import run_inproc
+    from world.fingerprint import provenance
     from world.monitor import tracer
     from world.progress import Progress
 
     s = _scenario(args)
     faults = _faults(args, s)
+    made_by = {**provenance(args.scenario), "command": args.command_line}
     total = args.duration or s.time_limit_s
     bar = Progress(f"{s.name} seed {args.seed}", total)
     recorder = table = frames = None
@@ -108,7 +111,7 @@ def cmd_sim(args) -> int:
         from viz.record import inproc_recording
 
         _check_viewer(args.live)
-        recorder = inproc_recording(s, args.seed, args.record, args.live)
+        recorder = inproc_recording(s, args.seed, args.record, args.live, made_by)
         sinks.append(recorder.tick)
     if args.csv:
         from viz.trajectory_csv import TrajectoryCsv
@@ -138,6 +141,7 @@ def cmd_sim(args) -> int:
             faults=tuple(faults),
             stop=lambda: bool(interrupted),
         )
+        summary.update(made_by)
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
@@ -173,7 +177,7 @@ def cmd_run(args) -> int:
     faults = _faults(args, s)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
-                           keep_going=args.keep_going, csv=args.csv, live=args.live,
+                           keep_going=args.keep_going, csv=args.csv, live=args.live, command=args.command_line,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              *(a for c in args.set for a in ("--set", c)),
                                              "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
@@ -574,6 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     from world.scenario import ScenarioError
 
     args = build_parser().parse_args(argv)
+    args.command_line = shlex.join(["vform", *argv])  # in summaries: what to type to run it again
     if getattr(args, "variant", "x") is None:
         args.variant = ["default"]
     try:

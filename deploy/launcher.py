@@ -229,7 +229,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
            faults: list[Fault] = (), keep_going: bool = False, csv: bool = False,
-           live: str | None = None) -> tuple[int, dict]:
+           live: str | None = None, command: str | None = None) -> tuple[int, dict]:
     check_port_free(listen)
     if live:
         from viz.live import viewer_missing
@@ -346,6 +346,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         summary = _fallback_summary(scenario, seed, robots, mode, code, status)
     if record and ws.exists():
         summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
+    if command:
+        summary["command"] = command
     summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
                    robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
                                      and p.returncode not in (0, 4, -15)})

@@ -38,6 +38,9 @@ def format_summary(s: dict) -> str:
         n = s["recorded_ticks"]
         lines.append(f"  recorded       {n} of {s['ticks'] + 1} ticks" if n is not None else
                      "  recorded       ? (the logger gave no account)")
+    if "code" in s:  # what made the run (world/fingerprint.py): vform stats' word for the code
+        lines.append(f"  code           {s['code']}" + (f"  scenario {s['scenario_id']}" if "#" in s["scenario_id"]
+                                                        else ""))
     for key in ("processes_started", "processes_left", "missed_ticks", "bad_messages", "run_dir"):
         if key in s:
             lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")

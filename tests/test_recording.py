@@ -27,6 +27,7 @@ from viz.report import (
 )
 from viz.ticks import ranges_text
 from viz.view import rerun_exe
+from world.fingerprint import code_fingerprint, scenario_id
 
 
 def _message_at(data: bytes, offset: int) -> tuple[int, int]:
@@ -128,8 +129,11 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
     assert summary["success"] and summary["variant"] == "default k_phi_per_s=0.4"  # the recording says what ran
     r = report(str(tmp_path / "rep" / "run.rrd"))
     for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s", "variant",
-                "sensing_radius_m"):
+                "sensing_radius_m", "code", "scenario_id"):
         assert r[key] == summary[key], key
+    # what made it: this code, the file as it was (its content's hash), the command that ran it
+    assert summary["code"] == code_fingerprint() and summary["scenario_id"] == scenario_id(str(scen)) != str(scen)
+    assert summary["command"].startswith(f"vform run {scen} --listen")
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
     # a recording from before metrics/settled (made so with rerun's own filter) is settled by robot 0's distance
     # travelled: right on the straight, and said to be a guess on a route

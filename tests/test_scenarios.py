@@ -230,6 +230,11 @@ def test_sim_cli_json_is_one_object_with_the_summary_keys(vform, env):
     assert obj["mode"] == "inproc" and obj["seed"] == 2 and obj["sim_time_s"] == pytest.approx(5.0)
     assert len(obj["final_poses"]) == 7 and len(obj["final_poses"][0]) == 4
     assert sum(obj["out_of_slot"].values()) == obj["alive"] - 1 - obj["in_slot"] > 0  # 5 s in: not formed yet
+    # what made it: the code as vform stats knows it, the command to run it again
+    from world.fingerprint import code_fingerprint
+
+    assert obj["code"] == code_fingerprint() and obj["scenario_id"] == "obstacles"
+    assert obj["command"] == "vform sim obstacles --seed 2 --duration 5 --json"
 
 
 def test_sim_trace_says_who_is_in_slot_every_so_often_and_keeps_stdout_clean(vform, env):

@@ -183,7 +183,7 @@ def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
 def test_the_fingerprint_covers_what_the_engine_imports_and_not_the_process_code(tmp_path):
     """A tree where the engine imports a step module that imports the wire types: changing either changes the
     fingerprint, changing the world process (which no in-process run imports) does not."""
-    from deploy.stats import code_fingerprint, outcome_sources
+    from world.fingerprint import code_fingerprint, outcome_sources
 
     for pkg in ("agent", "world", "world/scenarios"):
         (tmp_path / pkg).mkdir()

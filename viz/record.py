@@ -25,9 +25,10 @@ class StateFeed:
             sink(msg)
 
 
-def inproc_recording(scenario, seed: int, path: str | None, live: str | None = None) -> RunLog:
+def inproc_recording(scenario, seed: int, path: str | None, live: str | None = None,
+                     provenance: dict | None = None) -> RunLog:
     """vform sim --record and --live: the logger process's recording layout, its scenario logged; feed it each
     tick's message."""
     log = RunLog("vformation", f"inproc-{scenario.name}-{seed}", path, live)
-    log.static(json.loads(scenario_reply(scenario, seed, "inproc")))
+    log.static(json.loads(scenario_reply(scenario, seed, "inproc", provenance=provenance)))
     return log

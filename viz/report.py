@@ -370,6 +370,9 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         "seed": info["seed"],
         "robots": info["robots"],
         "sensing_radius_m": info["sensing_radius_m"],
+        # what made it (world/fingerprint.py; None: recorded before the reply said so)
+        "code": info.get("code"), "scenario_id": info.get("scenario_id"),
+        **({"command": info["command"]} if "command" in info else {}),  # vform sim's own recordings
         "ticks": len(np.unique(ticks)),  # those it holds
         "last_tick": int(ticks[-1]),
         "missing_ticks": missing,

@@ -23,6 +23,7 @@ from agent.profiling import profiled
 from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, logger_of, router_config, token_of, zenoh_reason
 from agent.world_link import end_notice, hold_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
+from world.fingerprint import provenance
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
 from world.progress import Progress, add_trace_option
@@ -93,9 +94,11 @@ class LatencyLog:
             self.ms.append((c[1] - self.sent_at[c[0].tick]) * 1000.0)
 
 
-def scenario_reply(s: Scenario, seed: int, run_id: str, world_instance: int | None = None) -> bytes:
+def scenario_reply(s: Scenario, seed: int, run_id: str, world_instance: int | None = None,
+                   provenance: dict | None = None) -> bytes:
     """What world/scenario answers: enough for a robot to set itself up, and for a logger to draw. world_instance:
-    the world process's random number, which its world/state messages carry (a logger records only those)."""
+    the world process's random number, which its world/state messages carry (a logger records only those);
+    provenance: what made the run (world/fingerprint.py), so that its recording says so."""
     obstacles = []
     for o in s.all_obstacles:
         if isinstance(o, Circle):
@@ -109,7 +112,7 @@ def scenario_reply(s: Scenario, seed: int, run_id: str, world_instance: int | No
         "obstacles": obstacles, "params": params_to_dict(s.params),
         "time_limit_s": s.time_limit_s, "settle_after_leader_m": s.settle_after_leader_m,
         "formed_hold_s": s.formed_hold_s, "wire": WIRE_LAYOUT,
-        **({} if world_instance is None else {"world": world_instance}),
+        **({} if world_instance is None else {"world": world_instance}), **(provenance or {}),
     }).encode()
 
 
@@ -151,6 +154,7 @@ class World:
         self.wake = threading.Event()
         self.wake_at = 1  # robot messages queued before their callback wakes the world thread (_collect_lockstep)
         self.csv = None  # a viz.trajectory_csv.TrajectoryCsv (--csv-out): each tick's state as rows
+        self.provenance: dict = {}  # world/fingerprint.py: in the scenario reply and the summary
         self.inbox = Inbox(self.n, self.k["root"], s.params.v_max_mps, s.params.omega_max_radps, quiet)
         self.tokens: set[int] = set()
         self.lively: deque = deque()  # (up, id, instance) robot token changes from the Zenoh thread
@@ -249,7 +253,7 @@ class World:
 
     def open(self) -> None:
         z = self.session
-        reply = scenario_reply(self.s, self.seed, self.run_id, self.instance)
+        reply = scenario_reply(self.s, self.seed, self.run_id, self.instance, self.provenance)
         self._decls = [
             z.declare_subscriber(self.k["cmd_all"], self._on_msg("cmd")),
             z.declare_subscriber(self.k["bcast_all"], self._on_msg("bcast")),
@@ -591,6 +595,7 @@ def _main(argv: list[str] | None) -> int:
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
+    world.provenance = provenance(args.scenario)
     world.run_past_formation = args.run_past_formation
     world.faults = faults if args.mode == "lockstep" else []
     if args.csv_out:
@@ -613,7 +618,7 @@ def _main(argv: list[str] | None) -> int:
         summary = world.run(args.duration, lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/"
                                                                              f"{m.last.followers}"),
                             on_tick=tracer(args.trace, s.params.dt_s, bar.note) if args.trace else None)
-        summary["robots_up_s"] = round(robots_up_s, 3)
+        summary.update(robots_up_s=round(robots_up_s, 3), **world.provenance)
         bar.close()
         if args.summary_out:
             Path(args.summary_out).write_text(json.dumps(summary, indent=1))
