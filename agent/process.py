@@ -21,13 +21,23 @@ import traceback
 
 import zenoh
 
-from agent.argtypes import positive_seconds
+from agent.argtypes import positive_seconds, secret_file
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
-from agent.transport import DEFAULT_ENDPOINT, LEASE_MS, ONE_ZENOH_RUNTIME, client_config, keys, token_of, zenoh_reason
+from agent.transport import (
+    DEFAULT_ENDPOINT,
+    LEASE_MS,
+    ONE_ZENOH_RUNTIME,
+    SECRET_HELP,
+    client_config,
+    keys,
+    refused_hint,
+    token_of,
+    zenoh_reason,
+)
 from agent.warmup import warm_up
 from agent.wire import Command
 from agent.world_link import WorldLink
@@ -87,7 +97,7 @@ def wait_id_free(session, k: dict, robot_id: int, stop: threading.Event) -> int 
 
 
 def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
-        world_timeout_s: float = 5.0, rejoin: bool = False) -> int:
+        world_timeout_s: float = 5.0, rejoin: bool = False, secret_file: str | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
     # wakes the main loop: news of the world (its token, its end), a signal, a decision that failed
@@ -100,9 +110,10 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
-        session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000)))
+        session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000), secret_file=secret_file))
     except zenoh.ZError as exc:
-        log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)})")
+        log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)}"
+            f"{refused_hint(secret_file)})")
         return EXIT_NO_WORLD
     try:
         return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin)
@@ -374,6 +385,7 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
                     "but silent is waited for)")
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
+    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
     return ap
 
 
@@ -382,4 +394,4 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world,
-                                args.watchdog, args.world_timeout, args.rejoin), f"robot-{args.id}")
+                                args.watchdog, args.world_timeout, args.rejoin, args.secret_file), f"robot-{args.id}")

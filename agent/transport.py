@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import zenoh
 
@@ -66,14 +67,52 @@ def _base(mode: str, lease_ms: int) -> zenoh.Config:
 LEASE_MS = 2000
 
 
-def router_config(listen: list[str], lease_ms: int = LEASE_MS) -> zenoh.Config:
+SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes only clients signing in with one "
+               "of its lines, and a robot or logger signs in with the first line of its own (default: no sign-in; "
+               "on loopback, or on a network you trust)")
+
+
+def read_secret(path: str) -> tuple[str, str]:
+    """(user, password) of a --secret-file's first line. The file is Zenoh's usrpwd dictionary, which the router
+    reads whole: every line must be user:password."""
+    try:
+        lines = [(n, ln.strip()) for n, ln in enumerate(Path(path).read_text().splitlines(), 1) if ln.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not lines:
+        raise ValueError(f"{path}: no user:password line")
+    for n, line in lines:
+        user, sep, password = line.partition(":")
+        if not (sep and user and password):
+            raise ValueError(f"{path}:{n}: expected user:password")
+        if user != user.strip() or password != password.strip():  # Zenoh's router trims them: no sign-in would match
+            raise ValueError(f"{path}:{n}: no spaces around the ':' of user:password")
+    user, _, password = lines[0][1].partition(":")
+    return user, password
+
+
+def refused_hint(secret_file: str | None) -> str:
+    """Said with a failed connection: a router that wants a sign-in and a client without one (or the other way
+    round) just time out, with nothing in Zenoh's error to say why."""
+    return ("; is the world started with a --secret-file? then give this process one of its lines" if not secret_file
+            else f"; does the world take the first line of {secret_file} (its --secret-file)?")
+
+
+def router_config(listen: list[str], lease_ms: int = LEASE_MS, secret_file: str | None = None) -> zenoh.Config:
     c = _base("router", lease_ms)
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if secret_file:
+        c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(Path(secret_file).resolve())))
     return c
 
 
-def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = LEASE_MS) -> zenoh.Config:
+def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = LEASE_MS,
+                  secret_file: str | None = None) -> zenoh.Config:
     c = _base("client", lease_ms)
+    if secret_file:
+        user, password = read_secret(secret_file)
+        c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("connect/timeout_ms", str(timeout_ms))
     # a dropped link is retried every second, not with Zenoh's backoff to 4 s: a robot gives a lost world up

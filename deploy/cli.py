@@ -8,7 +8,7 @@ import shlex
 import signal
 import sys
 
-from agent.argtypes import non_negative_int, output_file, positive_int, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_int, positive_seconds, secret_file
 from agent.startup import whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
@@ -178,6 +178,7 @@ def cmd_run(args) -> int:
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going, csv=args.csv, live=args.live, command=args.command_line,
+                           secret_file=args.secret_file,
                            extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
                                              *(a for c in args.set for a in ("--set", c)),
                                              "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
@@ -456,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
 
-    from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S
+    from agent.transport import DEFAULT_ENDPOINT, SECRET_HELP, TICK_TIMEOUT_S
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
     _run_options(p)
@@ -470,6 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
     _live_option(p)
+    p.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
     p.add_argument("--csv", action="store_true", help="also write trajectory.csv into the run folder: every "
                    "robot's pose, speeds, role, state and target at every tick (exact, from the world)")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)

@@ -229,7 +229,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
            faults: list[Fault] = (), keep_going: bool = False, csv: bool = False,
-           live: str | None = None, command: str | None = None) -> tuple[int, dict]:
+           live: str | None = None, command: str | None = None, secret_file: str | None = None) -> tuple[int, dict]:
     check_port_free(listen)
     if live:
         from viz.live import viewer_missing
@@ -262,6 +262,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world_args += ["--radius", str(radius)]
     if duration is not None:
         world_args += ["--duration", str(duration)]
+    signed = ["--secret-file", secret_file] if secret_file else []  # the world's router takes only who signs in
+    world_args += signed
     status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
     status.unlink(missing_ok=True)  # a run id given again: its status says this run is under way
     world_args += ["--status-out", str(status)]
@@ -277,7 +279,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     def robot_args(i: int) -> list[str]:
         # a robot waits for the world as long as the world waits for it (python -m world's --wait-robots),
         # not its default 10 s: 201 robots starting on two cores are slow (once, robot 81 never came up)
-        return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id, "--wait-world", "60"]
+        return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id, "--wait-world", "60", *signed]
 
     pending = list(faults)
     fired: list = []
@@ -292,7 +294,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         if record:
             swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
                                    "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json"),
-                                   *(["--live", live] if live else [])])
+                                   *(["--live", live] if live else []), *signed])
         print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
         for i in range(robots):
             if interrupted or world.poll() is not None:

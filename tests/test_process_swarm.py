@@ -890,3 +890,62 @@ def test_a_realtime_world_is_not_woken_by_each_robot_message():
         assert world.wake.sets == 1
     finally:
         world.close()
+
+
+def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_path):
+    """--secret-file: Zenoh's user:password sign-in. The world's router refuses a client without a line of its file
+    or with another password; a robot so refused says what may be wrong; the robots signing in run as usual."""
+    import secrets
+
+    from tests.test_scenarios import STRAIGHT
+
+    secret, wrong = tmp_path / "secret", tmp_path / "wrong"
+    password = secrets.token_urlsafe(16)
+    secret.write_text(f"swarm:{password}\n")
+    secret.chmod(0o600)
+    wrong.write_text(f"swarm:{password}x\n")
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    run_id, ep = _endpoint("sec")
+    summary = tmp_path / "summary.json"
+    world = _world(env, ep, run_id, str(scen), "--secret-file", str(secret), "--summary-out", str(summary),
+                   "--wait-robots", "60", stderr=subprocess.PIPE)
+    robots = []
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000, secret_file=str(secret))) as z:  # the router is up
+            assert _robot_tokens(z, run_id) == 0
+        for stranger in (None, str(wrong)):
+            with pytest.raises(zenoh.ZError):
+                zenoh.open(client_config([ep], timeout_ms=1500, secret_file=stranger))
+        out = subprocess.run([sys.executable, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
+                              "--wait-world", "1.5"], capture_output=True, text=True, env=env, timeout=30)
+        assert out.returncode == 3 and "started with a --secret-file?" in out.stderr, out.stderr
+        robots = _robots(env, ep, run_id, 3, "--secret-file", str(secret))
+        assert world.wait(timeout=120) == 0
+        assert all(r.wait(timeout=30) in (0, 4) for r in robots)
+    finally:
+        for p in (world, *robots):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    s = json.loads(summary.read_text())
+    assert s["success"] and s["alive"] == 3 and not s["bad_messages"]
+    assert "can be read by others" not in world.stderr.read()
+
+
+def test_vform_run_signs_every_process_in_with_its_secret_file(vform, env, tmp_path):
+    """The launcher hands --secret-file to the world, the logger and each robot: the run and its recording are
+    whole (the router would refuse any of them without it)."""
+    from tests.test_scenarios import STRAIGHT
+
+    secret = tmp_path / "secret"
+    secret.write_text("swarm:correct-horse\n")
+    secret.chmod(0o644)
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    out, run_id = _run(vform, env, tmp_path, str(scen), "--secret-file", str(secret))
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert s["success"] and s["recorded_ticks"] == s["ticks"] + 1 and s["processes_left"] == 0
+    assert f"{secret} can be read by others than its owner" in out.stderr  # 0644: said once, by the world
+    assert out.stderr.count("can be read by others") == 1

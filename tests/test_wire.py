@@ -143,3 +143,18 @@ def test_bad_sense_frames_are_rejected():
         with pytest.raises(WireError, match=needle):
             unpack_observation(msgpack.packb(d, use_bin_type=True))
     assert unpack_observation(msgpack.packb(good, use_bin_type=True)).tick == 12
+
+
+def test_a_secret_file_is_read_as_zenohs_dictionary_and_its_faults_named(tmp_path):
+    from agent.transport import read_secret
+
+    f = tmp_path / "s"
+    f.write_text("\nswarm:a=b;c:d\nother:x\n")
+    assert read_secret(str(f)) == ("swarm", "a=b;c:d")  # the first line signs in; ':' past the first is password
+    for text, says in (("", "no user:password line"), ("swarm:ok\nnocolon\n", "s:2: expected user:password"),
+                       ("swarm: pw\n", "s:1: no spaces around"), (":pw\n", "s:1: expected")):
+        f.write_text(text)
+        with pytest.raises(ValueError, match=says):
+            read_secret(str(f))
+    with pytest.raises(ValueError, match="missing"):
+        read_secret(str(tmp_path / "missing"))

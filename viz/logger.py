@@ -15,9 +15,9 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from agent.argtypes import output_file, positive_seconds
+from agent.argtypes import output_file, positive_seconds, secret_file
 from agent.codec import WIRE_LAYOUT
-from agent.transport import DEFAULT_ENDPOINT, client_config, keys, zenoh_reason
+from agent.transport import DEFAULT_ENDPOINT, SECRET_HELP, client_config, keys, refused_hint, zenoh_reason
 from agent.world_link import WorldLink, notice
 from viz.live import viewer_missing, viewer_url
 from viz.rerun_log import RunLog
@@ -29,15 +29,16 @@ WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is wait
 
 
 def run(connect: list[str], run_id: str, save: str | None, wait_s: float, account: str | None = None,
-        live: str | None = None) -> int:
+        live: str | None = None, secret_file: str | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     try:
-        session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000)))
+        session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000), secret_file=secret_file))
     except zenoh.ZError as exc:
-        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}", file=sys.stderr)
+        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}{refused_hint(secret_file)}",
+              file=sys.stderr)
         return 3
     log = RunLog("vformation", run_id, save, live)
     recorded: set[int] = set()
@@ -176,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also stream it to the Rerun viewer listening there (a port on this host, or "
                          "rerun+http://HOST:PORT/proxy; start it first: vform view --live); --save, --live or both")
     ap.add_argument("--wait", type=positive_seconds, default=10.0, help="seconds to wait for the world (default 10)")
+    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
     return ap
@@ -189,4 +191,5 @@ def main(argv: list[str] | None = None) -> int:
     if args.live and (why := viewer_missing(args.live)):
         print(f"logger: {why}", file=sys.stderr)
         return 2
-    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account, args.live)
+    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account, args.live,
+               args.secret_file)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import signal
 import sys
@@ -16,11 +17,20 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.argtypes import non_negative_int, output_file, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_seconds, secret_file
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.transport import DEFAULT_ENDPOINT, TICK_TIMEOUT_S, keys, logger_of, router_config, token_of, zenoh_reason
+from agent.transport import (
+    DEFAULT_ENDPOINT,
+    SECRET_HELP,
+    TICK_TIMEOUT_S,
+    keys,
+    logger_of,
+    router_config,
+    token_of,
+    zenoh_reason,
+)
 from agent.world_link import end_notice, hold_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.fingerprint import provenance
@@ -143,7 +153,7 @@ def _write_status(path: Path, state, monitor: RunMonitor, request: dict | None =
 
 class World:
     def __init__(self, s: Scenario, seed: int, run_id: str, listen: list[str], mode: str,
-                 tick_timeout_s: float, quiet: bool):
+                 tick_timeout_s: float, quiet: bool, secret_file: str | None = None):
         self.s, self.seed, self.run_id, self.mode = s, seed, run_id, mode
         self.k = keys(run_id)
         self.cfg = WorldConfig.from_scenario(s)
@@ -159,7 +169,7 @@ class World:
         self.tokens: set[int] = set()
         self.lively: deque = deque()  # (up, id, instance) robot token changes from the Zenoh thread
         self.changes: deque = deque()  # (up, id): robots come alive or gone, by the token holding their id
-        self.session = zenoh.open(router_config(listen))
+        self.session = zenoh.open(router_config(listen, secret_file=secret_file))
         self.missed_ticks = 0
         self.instance = random.getrandbits(62)  # in world/state: a world started again under this run id is another
         self.loggers_up: set[int] = set()  # the instances of the loggers whose tokens are up
@@ -539,6 +549,7 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--run-id", default="default",
                     help="the run's id, the root of its keys: its robots and logger are given the same "
                     "(default 'default')")
+    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
     ap.add_argument("--wait-robots", type=positive_seconds, default=60.0,
                     help="seconds to wait for every robot before tick 0")
     ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
@@ -579,7 +590,7 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_USAGE
     try:
         world = World(s, args.seed, args.run_id, args.listen or [DEFAULT_ENDPOINT], args.mode, args.tick_timeout,
-                      args.quiet)
+                      args.quiet, args.secret_file)
     except zenoh.ZError as exc:
         print(f"world: error: cannot listen on {', '.join(args.listen or [DEFAULT_ENDPOINT])}: {zenoh_reason(exc)}",
               file=sys.stderr)
@@ -596,6 +607,9 @@ def _main(argv: list[str] | None) -> int:
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
     world.provenance = provenance(args.scenario)
+    if args.secret_file and os.stat(args.secret_file).st_mode & 0o077:
+        print(f"world: warning: {args.secret_file} can be read by others than its owner (chmod 600 it)",
+              file=sys.stderr)
     world.run_past_formation = args.run_past_formation
     world.faults = faults if args.mode == "lockstep" else []
     if args.csv_out:
