@@ -167,7 +167,7 @@ def test_table_only_runs_nothing_and_runs_from_other_code_are_flagged(vform, env
 
 
 def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
-    from deploy.stats import _meaning
+    from world.fingerprint import _meaning
 
     a, b, c = tmp_path / "a.py", tmp_path / "b.py", tmp_path / "c.py"
     a.write_text('def f(x):\n    """Doubles."""\n    return 2 * x  # why\n')
