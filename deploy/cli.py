@@ -289,7 +289,7 @@ def cmd_stats(args) -> int:
             plot_sweep(stats.sweep_points([r for r in rows if r["scenario"] == "large"], None), args.plot,
                        "sensing radius R (m)", "large: 201 robots",
                        {r: v[:2] for (s, r), v in stats.PAPER.items() if s == "large"})
-    print(json.dumps(rows) if args.json else md)
+    print(json.dumps(rows) if args.json else md + stats.failed_seeds(rows))
     return 0
 
 

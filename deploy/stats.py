@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shlex
 import signal
 import statistics
 import sys
@@ -59,10 +60,26 @@ class Condition:
                                   hang_leader=self.hang_leader))
 
 
-
-
 def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> str:
     return f"{scenario_id(scenario)}|{radius if radius is not None else '-'}|{variant}|{cond.label}|{seed}"
+
+
+def rerun_command(job: tuple, seed: int) -> str:
+    """The vform sim command that makes one run of a job again, the very run (an in-process run is deterministic):
+    to plot, record or trace a failed one."""
+    scenario, radius, variant = job[:3]
+    cond = job[4] if len(job) > 4 else Condition()
+    name, settings = _split_label(variant)
+    parts = ["vform", "sim", scenario, "--seed", str(seed)]
+    parts += ["--radius", f"{radius:g}"] if radius is not None else []
+    parts += ["--variant", name] if name != "default" else []
+    options = [("--set", settings), ("--channel", cond.channel), ("--kill-random", cond.kill_random),
+               ("--kill-leader", [cond.kill_leader] if cond.kill_leader is not None else []),
+               ("--hang-leader", [cond.hang_leader] if cond.hang_leader is not None else [])]
+    for opt, values in options:
+        for v in values:
+            parts += [opt, v]
+    return shlex.join(parts)
 
 
 def sweep_settings(items: list[str]) -> list[list[str]]:
@@ -272,17 +289,20 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
 
 def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
     groups: dict[tuple, list[dict]] = {}
+    job_of: dict[tuple, tuple] = {}  # a group's job, for the command that makes one of its runs again
     for j in jobs:
         r = done.get(job_key(*j))
         if r is not None:
             cond = j[4] if len(j) > 4 else Condition()
-            groups.setdefault((j[0], r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond),
-                              []).append(r)
+            group = (j[0], r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond)
+            groups.setdefault(group, []).append(r)
+            job_of.setdefault(group, j)
     files_of: dict[str, set] = {}
     for given, scen, *_ in groups:
         files_of.setdefault(scen, set()).add(given)
     rows = []
-    for (given, scen, radius, variant, robots, cond), rs in groups.items():
+    for group, rs in groups.items():
+        given, scen, radius, variant, robots, cond = group
         # two files of one name (a sweep by file): each row says which it is
         shown = f"{scen} ({given})" if len(files_of[scen]) > 1 else scen
         faulted = bool(cond.faults())
@@ -312,6 +332,9 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             # recorded it (runs written before results kept it did not)
             "failed_out_of_slot": _summed(known), "failed_out_of_slot_runs": len(known),
             "failed_runs": len(rs) - len(ok),
+            "failed_seeds": sorted(r["seed"] for r in rs if r not in ok),
+            "rerun_first_failed": rerun_command(job_of[group], min(r["seed"] for r in rs if r not in ok))
+            if len(ok) < len(rs) else None,
             "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
             "paper_runs": paper[2] if paper else None,
         })
@@ -331,6 +354,17 @@ def _why_failed(row: dict) -> str:
     if row["failed_out_of_slot_runs"] < row["failed_runs"]:
         text += f" ({row['failed_out_of_slot_runs']} of {row['failed_runs']} failed runs)"
     return text
+
+
+def failed_seeds(rows: list[dict], shown: int = 12) -> str:
+    """Below the table: each row's failed seeds, and the command that makes the first again."""
+    lines = []
+    for r in rows:
+        if r["failed_seeds"]:
+            seeds = ", ".join(map(str, r["failed_seeds"][:shown])) + (" ..." if len(r["failed_seeds"]) > shown else "")
+            lines.append(f"- {r['scenario']} R {r['radius_m']:g} {r['variant']}, {r['condition']}: "
+                         f"{r['failed_runs']} failed (seeds {seeds}); the first again: {r['rerun_first_failed']}")
+    return "\n".join(["", "Failed runs:", *lines]) if lines else ""
 
 
 def markdown(rows: list[dict]) -> str:

@@ -349,3 +349,32 @@ def test_a_channel_key_given_several_values_is_a_sweep_of_conditions(vform, env,
     bad = subprocess.run([*vform, "stats", str(f), "--results", str(tmp_path / "r.jsonl"),
                           "--channel", "broadcast_loss=0,1.5"], capture_output=True, text=True, env=env, timeout=60)
     assert bad.returncode == 2 and "broadcast_loss" in bad.stderr
+
+
+def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_path):
+    """Below the table, each row's failed seeds and the vform sim command of the first: run, it gives the stored
+    outcome field by field (160 deg of view: obstacles forms with no seed)."""
+    import shlex
+
+    from deploy.stats import Condition, rerun_command
+
+    results = tmp_path / "r.jsonl"
+    out = subprocess.run([*vform, "stats", "obstacles", "--seeds", "1", "--seed-start", "3", "--set", "fov_deg=160",
+                          "--results", str(results)], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    (line,) = [ln for ln in out.stdout.splitlines() if "the first again: " in ln]
+    assert "1 failed (seeds 3)" in line
+    command = line.split("the first again: ")[1]
+    assert command == "vform sim obstacles --seed 3 --set fov_deg=160.0"
+    again = subprocess.run([*vform, *shlex.split(command)[1:], "--json"], capture_output=True, text=True, env=env,
+                           timeout=300)
+    run, (stored,) = json.loads(again.stdout), [json.loads(x) for x in results.read_text().splitlines()]
+    for key in ("success", "formed_at_s", "sim_time_s", "in_slot", "out_of_slot", "left", "right", "contacts",
+                "min_separation_m", "start_apart"):
+        assert run[key] == stored[key], key
+    # every option of a sweep's job, in the form vform sim takes it
+    cond = Condition(kill_random=("2@formed",), kill_leader="100", channel=("broadcast_loss=0.1",),
+                     hang_leader="formed:30")
+    assert rerun_command(("my file.toml", 50.0, "even+placed k_l_per_s=0.4", 0, cond), 7) == (
+        "vform sim 'my file.toml' --seed 7 --radius 50 --variant even+placed --set k_l_per_s=0.4 --channel "
+        "broadcast_loss=0.1 --kill-random 2@formed --kill-leader 100 --hang-leader formed:30")
