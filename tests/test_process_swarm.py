@@ -924,10 +924,7 @@ def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_p
         assert world.wait(timeout=120) == 0
         assert all(r.wait(timeout=30) in (0, 4) for r in robots)
     finally:
-        for p in (world, *robots):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        _reap((world, *robots))
     s = json.loads(summary.read_text())
     assert s["success"] and s["alive"] == 3 and not s["bad_messages"]
     assert "can be read by others" not in world.stderr.read()

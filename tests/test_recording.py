@@ -426,6 +426,15 @@ def test_view_a_missing_file_or_one_that_is_no_recording(vform, env, tmp_path):
         assert out.returncode == 2 and f"{path}: {says}" in out.stderr, out.stderr
 
 
+def _interrupt(p: subprocess.Popen) -> None:
+    """Ctrl-C a vform view, and make sure it is gone."""
+    p.send_signal(signal.SIGINT)
+    try:
+        p.wait(timeout=20)
+    finally:
+        p.kill()
+
+
 def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
     rrd = tmp_path / "v.rrd"
     subprocess.run([*vform, "sim", "obstacles", "--duration", "2", "--record", str(rrd)], check=True, env=env,
@@ -449,11 +458,7 @@ def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
                 return False
         assert wait_until(up, 30)
     finally:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=20)
-        finally:
-            p.kill()
+        _interrupt(p)
     # the viewer is a wrapper script and the binary it starts: Ctrl-C must take both
     assert wait_until(lambda: not pids_with(str(rrd)), 10), pids_with(str(rrd))
 
@@ -542,10 +547,6 @@ def test_live_web_viewer_keeps_a_stream_for_a_viewer_opened_later(vform, env, tm
         finally:
             _end_group(viewer)
     finally:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=20)
-        finally:
-            p.kill()
+        _interrupt(p)
     assert "open http://127.0.0.1" in p.stdout.read()
     assert wait_until(lambda: not pids_with(f"--web-viewer-port {web}"), 10), pids_with(f"--web-viewer-port {web}")
