@@ -356,9 +356,9 @@ def cmd_view(args) -> int:
     from viz.view import view
     from world.scenario import ScenarioError
 
-    if (args.file is None) == (not args.live):
-        raise ScenarioError("give a recording to open (FILE.rrd) or --live: one of them")
-    return view(args.file, args.port, args.web_port, force_web=args.web, bind=args.bind)
+    if bool(args.files) == args.live:
+        raise ScenarioError("give recordings to open (FILE.rrd ...) or --live: one of them")
+    return view(args.files, args.port, args.web_port, force_web=args.web, bind=args.bind)
 
 
 def _live_option(p: argparse.ArgumentParser) -> None:
@@ -546,9 +546,10 @@ def build_parser() -> argparse.ArgumentParser:
     _snapshot_options(p)
     p.set_defaults(func=cmd_report)
 
-    p = _command(sub, "view", "open a recording, or (--live) wait for runs to stream theirs: the native viewer "
+    p = _command(sub, "view", "open recordings, or (--live) wait for runs to stream theirs: the native viewer "
                  "with a display, else the web viewer")
-    p.add_argument("file", metavar="FILE.rrd", nargs="?", help="the recording to open")
+    p.add_argument("files", metavar="FILE.rrd", nargs="*",
+                   help="the recordings to open (several: side by side in one viewer, each its own recording)")
     p.add_argument("--live", action="store_true",
                    help="open no file: listen on --port for runs started with --live (vform run, sim or viz)")
     p.add_argument("--bind", default="127.0.0.1",

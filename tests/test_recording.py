@@ -435,14 +435,16 @@ def _interrupt(p: subprocess.Popen) -> None:
         p.kill()
 
 
-def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
-    rrd = tmp_path / "v.rrd"
-    subprocess.run([*vform, "sim", "obstacles", "--duration", "2", "--record", str(rrd)], check=True, env=env,
-                   capture_output=True, timeout=120)
+def test_web_viewer_serves_recordings_side_by_side_on_loopback(vform, env, tmp_path):
+    """Two recordings in one viewer: a Rerun client of the served proxy gets both, each its own recording."""
+    rrds = [tmp_path / f"v{seed}.rrd" for seed in (0, 1)]
+    for seed, rrd in enumerate(rrds):
+        subprocess.run([*vform, "sim", "obstacles", "--seed", str(seed), "--duration", "2", "--record", str(rrd)],
+                       check=True, env=env, capture_output=True, timeout=120)
     import urllib.request
 
     port, web = free_port(), free_port()
-    p = subprocess.Popen([*vform, "view", str(rrd), "--web", "--port", str(port), "--web-port", str(web)],
+    p = subprocess.Popen([*vform, "view", *map(str, rrds), "--web", "--port", str(port), "--web-port", str(web)],
                          stdout=subprocess.PIPE, text=True, env=env)
     try:
         line = ""
@@ -457,10 +459,22 @@ def test_web_viewer_serves_on_loopback(vform, env, tmp_path):
             except OSError:
                 return False
         assert wait_until(up, 30)
+        got = tmp_path / "got.rrd"
+        client = _saving_client(got, live_url("127.0.0.1", port))
+        try:
+            def both():
+                if not got.exists():
+                    return False
+                text = subprocess.run([rerun_exe(), "rrd", "print", str(got)], capture_output=True, text=True,
+                                      timeout=60).stdout
+                return "inproc-obstacles-0" in text and "inproc-obstacles-1" in text
+            assert wait_until(both, 20, step_s=1.0)
+        finally:
+            _end_group(client)
     finally:
         _interrupt(p)
     # the viewer is a wrapper script and the binary it starts: Ctrl-C must take both
-    assert wait_until(lambda: not pids_with(str(rrd)), 10), pids_with(str(rrd))
+    assert wait_until(lambda: not pids_with(str(rrds[0])), 10), pids_with(str(rrds[0]))
 
 
 def _saving_viewer(path, port: int) -> subprocess.Popen:
@@ -469,6 +483,12 @@ def _saving_viewer(path, port: int) -> subprocess.Popen:
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     assert wait_until(lambda: viewer_missing(live_url("127.0.0.1", port)) is None, 30)
     return p
+
+
+def _saving_client(path, url: str) -> subprocess.Popen:
+    """A Rerun client of the server at url that saves what it is sent: what a viewer opened there would show."""
+    return subprocess.Popen([rerun_exe(), "--save", str(path), "--bind", "127.0.0.1", "--port", str(free_port()), url],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
 
 def _end_group(p: subprocess.Popen) -> None:
@@ -538,9 +558,7 @@ def test_live_web_viewer_keeps_a_stream_for_a_viewer_opened_later(vform, env, tm
         assert out.returncode == 0, out.stderr
         assert urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10).status == 200
         late = tmp_path / "late.rrd"
-        viewer = subprocess.Popen([rerun_exe(), "--save", str(late), "--bind", "127.0.0.1", "--port",
-                                   str(free_port()), live_url("127.0.0.1", port)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        viewer = _saving_client(late, live_url("127.0.0.1", port))
         try:
             ticks = report(str(own))["ticks"]
             assert wait_until(lambda: late.exists() and report(str(late))["ticks"] == ticks, 20)

@@ -19,10 +19,11 @@ def rerun_exe() -> str:
     return str(exe) if exe.exists() else (shutil.which("rerun") or "rerun")
 
 
-def view(path: str | None, port: int, web_port: int, force_web: bool = False, wait: bool = True,
+def view(paths: list[str], port: int, web_port: int, force_web: bool = False, wait: bool = True,
          bind: str = "127.0.0.1") -> int:
-    """Open the recording at path; with path None, listen on bind:port for runs streaming theirs (--live)."""
-    if path is not None:
+    """Open the recordings at paths, side by side in one viewer (say two variants' runs); with none, listen on
+    bind:port for runs streaming theirs (--live)."""
+    for path in paths:
         if not Path(path).exists():
             print(f"vform: error: {path}: no such recording", file=sys.stderr)
             return 2
@@ -33,12 +34,11 @@ def view(path: str | None, port: int, web_port: int, force_web: bool = False, wa
     exe = rerun_exe()
     env = dict(os.environ)
     subprocess.run([exe, "analytics", "disable"], capture_output=True, env=env, timeout=60)
-    what = [path] if path is not None else []
     if os.environ.get("DISPLAY") and not force_web:
-        if path is None:
+        if not paths:
             print(f"listening for runs on {live_url(bind, port)}: vform run SCENARIO --live", flush=True)
-        return subprocess.call([exe, "--bind", bind, "--port", str(port), *what], env=env)
-    cmd = [exe, "--serve-web", "--bind", bind, "--port", str(port), "--web-viewer-port", str(web_port), *what]
+        return subprocess.call([exe, "--bind", bind, "--port", str(port), *paths], env=env)
+    cmd = [exe, "--serve-web", "--bind", bind, "--port", str(port), "--web-viewer-port", str(web_port), *paths]
     # its own process group: `rerun` is a wrapper script that starts the real binary, and ending
     # the wrapper alone left the binary serving (and spinning a core) after Ctrl-C
     # its log to a file: a pipe nobody reads fills (64 KiB) over a long --live session and stalls the viewer
@@ -52,7 +52,7 @@ def view(path: str | None, port: int, web_port: int, force_web: bool = False, wa
 
     # installed, not inherited: a shell starting this in the background leaves SIGINT ignored
     old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    served = path if path is not None else f"runs streamed to {live_url(host, port)} (vform run SCENARIO --live)"
+    served = " and ".join(paths) or f"runs streamed to {live_url(host, port)} (vform run SCENARIO --live)"
     print(f"serving {served}\nopen {url}\n(Ctrl-C to stop)", flush=True)
     try:
         while wait and proc.poll() is None:
