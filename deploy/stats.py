@@ -290,12 +290,14 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
 def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
     groups: dict[tuple, list[dict]] = {}
     job_of: dict[tuple, tuple] = {}  # a group's job, for the command that makes one of its runs again
+    seeds: dict[tuple, list[int]] = {}  # its runs' seeds, in the order of its runs
     for j in jobs:
         r = done.get(job_key(*j))
         if r is not None:
             cond = j[4] if len(j) > 4 else Condition()
             group = (j[0], r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond)
             groups.setdefault(group, []).append(r)
+            seeds.setdefault(group, []).append(j[3])
             job_of.setdefault(group, j)
     files_of: dict[str, set] = {}
     for given, scen, *_ in groups:
@@ -313,6 +315,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
         lo, hi = wilson(len(ok), len(rs))
         known_starts = all(r.get("start_apart") is not None for r in rs)
         known = [r["out_of_slot"] for r in rs if r not in ok and r.get("out_of_slot") is not None]
+        failed = sorted(seed for seed, r in zip(seeds[group], rs, strict=True) if r not in ok)
         paper = PAPER.get((scen, radius))
         rows.append({
             "scenario": shown, "robots": robots, "radius_m": radius, "variant": variant, "condition": cond.label,
@@ -332,9 +335,8 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
             # recorded it (runs written before results kept it did not)
             "failed_out_of_slot": _summed(known), "failed_out_of_slot_runs": len(known),
             "failed_runs": len(rs) - len(ok),
-            "failed_seeds": sorted(r["seed"] for r in rs if r not in ok),
-            "rerun_first_failed": rerun_command(job_of[group], min(r["seed"] for r in rs if r not in ok))
-            if len(ok) < len(rs) else None,
+            "failed_seeds": failed,
+            "rerun_first_failed": rerun_command(job_of[group], failed[0]) if failed else None,
             "paper_success_pct": paper[0] if paper else None, "paper_mean_s": paper[1] if paper else None,
             "paper_runs": paper[2] if paper else None,
         })
