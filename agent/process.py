@@ -22,6 +22,7 @@ import traceback
 import zenoh
 
 from agent.argtypes import positive_seconds, secret_file
+from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
@@ -97,7 +98,8 @@ def wait_id_free(session, k: dict, robot_id: int, stop: threading.Event) -> int 
 
 
 def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
-        world_timeout_s: float = 5.0, rejoin: bool = False, secret_file: str | None = None) -> int:
+        world_timeout_s: float = 5.0, rejoin: bool = False, secret_file: str | None = None,
+        other_code: bool = False) -> int:
     k = keys(run_id)
     stop = threading.Event()
     # wakes the main loop: news of the world (its token, its end), a signal, a decision that failed
@@ -116,13 +118,13 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
             f"{refused_hint(secret_file)})")
         return EXIT_NO_WORLD
     try:
-        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin)
+        return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
     finally:
         session.close()
 
 
 def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,
-          stop: threading.Event, wake: queue.SimpleQueue, rejoin: bool = False) -> int:
+          stop: threading.Event, wake: queue.SimpleQueue, rejoin: bool = False, other_code: bool = False) -> int:
     try:
         setup = fetch_setup(session, k["scenario"], wait_world_s, stop)
         if setup is None:
@@ -131,6 +133,13 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
             log(robot_id, f"the world's messages are laid out otherwise ({setup.get('wire') or 'not said'}; this "
                 f"robot's: {WIRE_LAYOUT}): run one vformation version on every machine")
             return EXIT_BAD_SETUP
+        if (theirs := setup.get("agent_code")) != (mine := agent_code_id()):
+            text = (f"this machine's agent code ({mine}) is not the world's ({theirs or 'not said'}): its robots "
+                    "would run another controller than the run says")
+            if not other_code:
+                log(robot_id, f"{text}; run one vformation version on every machine (or --other-code)")
+                return EXIT_BAD_SETUP
+            log(robot_id, f"warning: {text} (--other-code: running anyway)")
         params = params_from_dict(setup["params"])
         if not 0 <= robot_id < int(setup["robots"]):
             log(robot_id, f"id out of range: this run has robots 0..{int(setup['robots']) - 1}")
@@ -369,8 +378,8 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, description="One robot of a vformation swarm, as its own process.",
         epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM; {EXIT_FAILED} a decision failed; {EXIT_BAD_SETUP} "
-        "unusable setup (id out of range, another vformation version's message layout, the id held by another "
-        f"process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world ended or is gone")
+        "unusable setup (id out of range, another vformation version's message layout or agent code, the id held by "
+        f"another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world ended or is gone")
     ap.add_argument("--id", type=int, required=True, help="robot id (0 is the leader)")
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT})")
@@ -386,6 +395,8 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
     ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
+    ap.add_argument("--other-code", action="store_true",
+                    help="run even though this machine's agent code differs from the world's (refused otherwise)")
     return ap
 
 
@@ -394,4 +405,5 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world,
-                                args.watchdog, args.world_timeout, args.rejoin, args.secret_file), f"robot-{args.id}")
+                                args.watchdog, args.world_timeout, args.rejoin, args.secret_file, args.other_code),
+                    f"robot-{args.id}")

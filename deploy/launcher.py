@@ -79,7 +79,8 @@ def child_python() -> tuple[list[str], dict]:
     here = str(Path(__file__).resolve().parent.parent)  # holds agent/, world/, viz/ (an editable install)
     paths = [p for p in sys.path if p and Path(p).is_dir()]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(dict.fromkeys([here, *paths])))
-    return [sys.executable, "-S"], env
+    # -P: not the current folder first on the path, where a folder of the user's named agent/ or world/ would win
+    return [sys.executable, "-S", "-P"], env
 
 
 class Swarm:

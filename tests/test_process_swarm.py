@@ -946,3 +946,64 @@ def test_vform_run_signs_every_process_in_with_its_secret_file(vform, env, tmp_p
     assert s["success"] and s["recorded_ticks"] == s["ticks"] + 1 and s["processes_left"] == 0
     assert f"{secret} can be read by others than its owner" in out.stderr  # 0644: said once, by the world
     assert out.stderr.count("can be read by others") == 1
+
+
+def test_a_robot_whose_agent_code_is_not_the_worlds_is_refused_unless_told(env, tmp_path):
+    """A robot on another machine with other agent code (here: a copy of the package with one comment more, as
+    after an edit on that host) would run another controller than the run says: it exits with code 2 naming both
+    codes. With --other-code it runs, and says so."""
+    import shutil
+    import site
+
+    from agent.code_id import agent_code_id
+    from tests.test_scenarios import STRAIGHT
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    other = tmp_path / "other"
+    shutil.copytree(os.path.join(here, "agent"), other / "agent", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(other / "agent" / "controller.py", "a") as f:
+        f.write("# edited on another host\n")
+    # without site (-S), whose editable-install finder would take `agent` from this tree whatever the path says,
+    # and away from this tree (cwd: the first place Python looks)
+    other_env = dict(env, PYTHONPATH=os.pathsep.join([str(other), *site.getsitepackages()]))
+    python = [sys.executable, "-S"]
+    theirs = subprocess.run([*python, "-c", "from agent.code_id import agent_code_id; print(agent_code_id())"],
+                            capture_output=True, text=True, env=other_env, check=True, cwd=tmp_path).stdout.strip()
+    assert theirs != agent_code_id()
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    run_id, ep = _endpoint("code")
+    summary = tmp_path / "summary.json"
+    world = _world(env, ep, run_id, str(scen), "--summary-out", str(summary), "--wait-robots", "60")
+    robots = []
+    try:
+        refused = subprocess.run([*python, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
+                                  "--wait-world", "20"], capture_output=True, text=True, env=other_env, timeout=60,
+                                 cwd=tmp_path)
+        assert refused.returncode == 2, refused.stderr
+        assert f"agent code ({theirs}) is not the world's ({agent_code_id()})" in refused.stderr
+        edited = subprocess.Popen([*python, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
+                                   "--other-code"], env=other_env, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+        robots = [_robot(env, ep, run_id, 0), edited, _robot(env, ep, run_id, 2)]
+        assert world.wait(timeout=120) == 0
+        assert "--other-code: running anyway" in robots[1].communicate(timeout=30)[1]
+    finally:
+        _reap((world, *robots))
+    assert json.loads(summary.read_text())["success"]
+
+
+def test_a_run_started_from_a_folder_holding_its_own_agent_and_world_imports_ours(vform, env, tmp_path):
+    """The processes a run starts put no current folder first on their path (-P): started from a project folder
+    with packages of its own named agent/ and world/, the world and the robots imported those (and failed)."""
+    from tests.test_scenarios import STRAIGHT
+
+    for pkg in ("agent", "world"):
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "__init__.py").write_text("raise SystemExit('not vformation')\n")
+    (tmp_path / "straight.toml").write_text(STRAIGHT)
+    port = free_port()
+    out = subprocess.run([*vform, "run", "straight.toml", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "here",
+                          "--json", "--no-record"], capture_output=True, text=True, env=env, timeout=120,
+                         cwd=tmp_path)
+    assert out.returncode == 0 and json.loads(out.stdout)["success"], out.stderr
+    assert "not vformation" not in out.stderr

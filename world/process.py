@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from agent.argtypes import non_negative_int, output_file, positive_seconds, secret_file
+from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
@@ -121,7 +122,7 @@ def scenario_reply(s: Scenario, seed: int, run_id: str, world_instance: int | No
         "arena": {"x_m": s.arena_x_m, "y_m": s.arena_y_m} if s.arena_x_m else None,
         "obstacles": obstacles, "params": params_to_dict(s.params),
         "time_limit_s": s.time_limit_s, "settle_after_leader_m": s.settle_after_leader_m,
-        "formed_hold_s": s.formed_hold_s, "wire": WIRE_LAYOUT,
+        "formed_hold_s": s.formed_hold_s, "wire": WIRE_LAYOUT, "agent_code": agent_code_id(),
         **({} if world_instance is None else {"world": world_instance}), **(provenance or {}),
     }).encode()
 
