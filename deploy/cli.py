@@ -247,8 +247,10 @@ def cmd_stats(args) -> int:
         radii = args.radius or [None]
         specs = [(s, r, args.seeds) for s in args.scenario for r in radii]
     # values of a --channel key joined by ',' sweep it, as --set's do: a condition for each
-    conds = [stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(combo), args.hang_leader)
+    conds = [stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(combo), args.hang_leader, args.mode)
              for combo in stats.sweep_settings(args.channel)]
+    # realtime runs share the machine's cores with each other: one at a time unless told
+    workers = args.workers or (1 if args.mode == "realtime" else 2)
     faults = conds[0].faults()  # fail early on a bad spec
     labels = {}  # scenario -> the variants run, with what --set sets (checked against each scenario's parameters)
     for s, r, _ in specs:  # and on a bad name, radius or setting
@@ -273,7 +275,7 @@ def cmd_stats(args) -> int:
     if args.plot and not swept and not any(s == "large" for s, _, _ in specs):
         raise ScenarioError("--plot draws the large swarm against R, or any scenario against a --set or --channel "
                             "key given several values: include 'large' (or use --paper), or sweep a key")
-    done = stats.run_all(jobs, Path(args.results), args.workers, progress=True, run=not args.table_only,
+    done = stats.run_all(jobs, Path(args.results), workers, progress=True, run=not args.table_only,
                          remeasure=args.remeasure)
     rows = stats.table(jobs, done)
     md = stats.markdown(rows)
@@ -492,7 +494,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the first seed (default 0): seeds SEED_START .. SEED_START + SEEDS - 1")
     p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
     _variant_option(p, repeatable=True)
-    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=positive_int,
+                   help="worker processes (default 2; with --mode realtime 1: its runs keep the wall clock)")
+    p.add_argument("--mode", choices=("inproc", "lockstep", "realtime"), default="inproc",
+                   help="inproc (default): the in-process engine; lockstep or realtime: each run as real processes, "
+                        "as vform run makes it (no recording), its row's faults column saying so")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
     p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")

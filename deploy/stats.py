@@ -41,10 +41,16 @@ class Condition:
     kill_leader: str | None = None
     channel: tuple[str, ...] = ()
     hang_leader: str | None = None  # T:S
+    mode: str = "inproc"  # or a run as real processes (vform run): "lockstep", "realtime"
+
+    @property
+    def processes(self) -> bool:
+        return self.mode != "inproc"
 
     @property
     def label(self) -> str:
-        parts = [f"kill-random {k}" for k in self.kill_random]
+        parts = [f"{self.mode} processes"] if self.processes else []
+        parts += [f"kill-random {k}" for k in self.kill_random]
         parts += [f"kill-leader @{self.kill_leader}"] if self.kill_leader is not None else []
         if self.hang_leader is not None:
             when, _, hold = self.hang_leader.partition(":")
@@ -68,9 +74,10 @@ def rerun_command(job: tuple, seed: int) -> str:
     """The vform sim command that makes one run of a job again, the very run (an in-process run is deterministic):
     to plot, record or trace a failed one."""
     scenario, radius, variant = job[:3]
-    cond = job[4] if len(job) > 4 else Condition()
+    cond = _condition(job)
     name, settings = _split_label(variant)
-    parts = ["vform", "sim", scenario, "--seed", str(seed)]
+    parts = ["vform", "run", scenario, "--mode", cond.mode] if cond.processes else ["vform", "sim", scenario]
+    parts += ["--seed", str(seed)]
     parts += ["--radius", f"{radius:g}"] if radius is not None else []
     parts += ["--variant", name] if name != "default" else []
     options = [("--set", settings), ("--channel", cond.channel), ("--kill-random", cond.kill_random),
@@ -126,22 +133,62 @@ def sweep_points(rows: list[dict], key: str | None) -> list[dict]:
     return points
 
 
+def _condition(job: tuple) -> Condition:
+    return job[4] if len(job) > 4 else Condition()
+
+
+def _process_run(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition) -> dict:
+    """A sweep's run as real processes, as vform run makes it (no recording). The launcher's and the world's words
+    go to a log of the run's own (fd 2, which the world inherits), read only if the run failed."""
+    import tempfile
+
+    from deploy.launcher import free_port, launch
+    from world.scenario import load_scenario
+
+    name, settings = _split_label(variant)
+    extra = ["--variant", name, *(a for c in cond.channel for a in ("--channel", c)),
+             *(a for s in settings for a in ("--set", s))]
+    with tempfile.TemporaryDirectory(prefix="vform-stats-") as tmp:
+        log_path = os.path.join(tmp, "run.log")
+        log, saved = os.open(log_path, os.O_WRONLY | os.O_CREAT, 0o600), os.dup(2)
+        os.dup2(log, 2)
+        try:
+            _, summary = launch(scenario, load_scenario(scenario).robots, seed, cond.mode,
+                                f"tcp/127.0.0.1:{free_port()}", "stats", radius, None, record=False, runs_dir=tmp,
+                                plot=False, extra_world_args=extra, faults=list(cond.faults()))
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(log)
+        if "error" in summary:
+            with open(log_path) as f:
+                said = f.read()[-1500:]
+            raise RuntimeError(f"{scenario} seed {seed} as {cond.mode} processes: {summary['error']}\n{said}")
+    return summary
+
+
 def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> dict:
     from world.engine import run_inproc
     from world.scenario import load_scenario
 
-    s = load_scenario(scenario)
-    if radius is not None:
-        s = s.with_radius(radius)
-    if cond.channel:
-        s = s.with_channel(list(cond.channel))
-    name, settings = _split_label(variant)
-    s = s.with_variant(name).with_settings(settings)
-    summary, _ = run_inproc(s, seed, faults=cond.faults())
+    if cond.processes:
+        summary = _process_run(scenario, radius, variant, seed, cond)
+    else:
+        s = load_scenario(scenario)
+        if radius is not None:
+            s = s.with_radius(radius)
+        if cond.channel:
+            s = s.with_channel(list(cond.channel))
+        name, settings = _split_label(variant)
+        s = s.with_variant(name).with_settings(settings)
+        summary, _ = run_inproc(s, seed, faults=cond.faults())
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
             "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot",
             "out_of_slot", "start_apart")
     out = {k: summary[k] for k in keep}
+    if "late_command_fraction" in summary:  # realtime: the robots that missed their tick
+        out["late_command_fraction"] = summary["late_command_fraction"]
     # re-formed after each robot lost, and after each one back (a hung one let go)
     reform = [d["time_to_reform_s"] for d in summary.get("disturbances", []) if d["kind"] in ("died", "rejoined")]
     out.update(variant=variant, condition=cond.label, key=job_key(scenario, radius, variant, seed, cond),
@@ -212,8 +259,9 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     done = load_results(results_path)
     key = {j: job_key(*j) for j in jobs}  # once each: a file scenario's key reads and hashes the file
     todo = [j for j in jobs if key[j] not in done]
-    code = code_fingerprint()
-    other = [j for j in jobs if key[j] in done and done[key[j]].get("code") != code]
+    codes = {p: code_fingerprint(processes=p) for p in {_condition(j).processes for j in jobs}}
+    code = {j: codes[_condition(j).processes] for j in jobs}
+    other = [j for j in jobs if key[j] in done and done[key[j]].get("code") != code[j]]
     if other and not (remeasure and run):
         print(f"vform stats: {len(other)} of the finished runs in {results_path} were measured with other code "
               f"(the controller, the world's engine or the scenarios changed since); they are used as they are. "
@@ -245,7 +293,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         futures = {pool.submit(run_job, *j): j for j in todo}
         try:
             for i, fut in enumerate(as_completed(futures), 1):
-                r = {**fut.result(), "code": code}
+                r = {**fut.result(), "code": code[futures[fut]]}
                 old = before.get(r["key"])
                 diff = changes(old, r) if old is not None else []
                 if old is not None:
@@ -294,7 +342,7 @@ def table(jobs: list[tuple], done: dict[str, dict]) -> list[dict]:
     for j in jobs:
         r = done.get(job_key(*j))
         if r is not None:
-            cond = j[4] if len(j) > 4 else Condition()
+            cond = _condition(j)
             group = (j[0], r["scenario"], r["sensing_radius_m"], r["variant"], r["robots"], cond)
             groups.setdefault(group, []).append(r)
             seeds.setdefault(group, []).append(j[3])
@@ -365,7 +413,9 @@ def failed_seeds(rows: list[dict], shown: int = 12) -> str:
         if r["failed_seeds"]:
             seeds = ", ".join(map(str, r["failed_seeds"][:shown])) + (" ..." if len(r["failed_seeds"]) > shown else "")
             lines.append(f"- {r['scenario']} R {r['radius_m']:g} {r['variant']}, {r['condition']}: "
-                         f"{r['failed_runs']} failed (seeds {seeds}); the first again: {r['rerun_first_failed']}")
+                         f"{r['failed_runs']} failed (seeds {seeds}); the first again"
+                         f"{' (a realtime run is never quite the same)' if 'realtime' in r['condition'] else ''}: "
+                         f"{r['rerun_first_failed']}")
     return "\n".join(["", "Failed runs:", *lines]) if lines else ""
 
 

@@ -378,3 +378,33 @@ def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_
     assert rerun_command(("my file.toml", 50.0, "even+placed k_l_per_s=0.4", 0, cond), 7) == (
         "vform sim 'my file.toml' --seed 7 --radius 50 --variant even+placed --set k_l_per_s=0.4 --channel "
         "broadcast_loss=0.1 --kill-random 2@formed --kill-leader 100 --hang-leader formed:30")
+
+
+def test_a_sweep_as_real_processes_in_lockstep_gives_the_in_process_runs(vform, env, tmp_path):
+    """--mode lockstep and realtime: each run as vform run makes it, its row's faults column saying so and its
+    results keyed and fingerprinted apart (the process code counts too). Lockstep gives the in-process run in every
+    outcome; realtime runs one at a time by default and keeps its lateness."""
+    from deploy.stats import NOT_OUTCOME
+    from tests.test_scenarios import STRAIGHT
+    from world.fingerprint import code_fingerprint
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    results = tmp_path / "r.jsonl"
+    said = {}
+    for mode in ("inproc", "lockstep", "realtime"):
+        out = subprocess.run([*vform, "stats", str(scen), "--seeds", "1", "--mode", mode, "--results", str(results),
+                              "--json"], capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stderr
+        (row,) = json.loads(out.stdout)
+        assert row["condition"] == ("none" if mode == "inproc" else f"{mode} processes") and row["successes"] == 1
+        said[mode] = out.stderr
+    runs = {r["condition"]: r for r in map(json.loads, results.read_text().splitlines())}
+    inproc, lockstep, realtime = runs["none"], runs["lockstep processes"], runs["realtime processes"]
+    for key in set(inproc) - NOT_OUTCOME - {"condition"}:
+        assert lockstep[key] == inproc[key], key
+    assert inproc["code"] == code_fingerprint() != lockstep["code"] == realtime["code"] == code_fingerprint(
+        processes=True)
+    assert 0 <= realtime["late_command_fraction"] < 0.5 and "late_command_fraction" not in lockstep
+    assert "on 1 worker" in said["realtime"] and "on 2 workers" in said["lockstep"]
+    assert realtime["wall_time_s"] >= 0.9 * realtime["sim_time_s"]  # the wall clock kept

@@ -31,11 +31,15 @@ def _meaning(path: Path) -> bytes:
 OUTCOME_PACKAGES = ("agent", "world")
 
 
-def outcome_sources(root: Path) -> list[Path]:
-    """The modules of agent/ and world/ that the in-process engine (world/engine.py, which runs every sweep)
-    imports, directly or not, and the scenario files. Transport and process code (the robot and world
-    processes, the inbox) cannot change an in-process run, so it is left out."""
-    todo, seen = [root / "world" / "engine.py"], set()
+ENGINE = ("world/engine.py",)
+PROCESSES = ("world/process.py", "agent/process.py")  # a run as real processes (vform stats --mode)
+
+
+def outcome_sources(root: Path, entries: tuple[str, ...] = ENGINE) -> list[Path]:
+    """The modules of agent/ and world/ that the entries (by default the in-process engine, world/engine.py, which
+    runs every in-process sweep) import, directly or not, and the scenario files. Transport and process code (the
+    robot and world processes, the inbox) cannot change an in-process run, so it is left out of its sources."""
+    todo, seen = [root / e for e in entries], set()
     while todo:
         f = todo.pop()
         if f in seen or not f.exists():
@@ -54,13 +58,13 @@ def outcome_sources(root: Path) -> list[Path]:
     return sorted([*seen, *root.glob("world/scenarios/*.toml")])
 
 
-def code_fingerprint(root: Path | None = None) -> str:
+def code_fingerprint(root: Path | None = None, processes: bool = False) -> str:
     """A short hash of what decides a run's outcome (outcome_sources: the controller, the world's step and
     metrics, the scenario files). Stored with every result, so a resumed sweep can tell runs measured
-    with other code."""
+    with other code. With processes, of a run as real processes: the process and transport code too."""
     root = root or Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for f in outcome_sources(root):
+    for f in outcome_sources(root, ENGINE + PROCESSES if processes else ENGINE):
         h.update(f.relative_to(root).as_posix().encode() + b"\0" + _meaning(f) + b"\0")
     return h.hexdigest()[:12]
 
