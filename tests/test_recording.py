@@ -132,7 +132,8 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
                 "sensing_radius_m", "code", "scenario_id"):
         assert r[key] == summary[key], key
     # what made it: this code, the file as it was (its content's hash), the command that ran it
-    assert summary["code"] == code_fingerprint() and summary["scenario_id"] == scenario_id(str(scen)) != str(scen)
+    assert summary["code"] == code_fingerprint(processes=True) and summary["scenario_id"] == scenario_id(str(scen))
+    assert summary["scenario_id"] != str(scen)
     assert summary["command"].startswith(f"vform run {scen} --listen")
     assert r["ticks"] == summary["ticks"] + 1 and not r["cut_short"]
     # a recording from before metrics/settled (made so with rerun's own filter) is settled by robot 0's distance

@@ -82,6 +82,7 @@ def scenario_id(scenario: str) -> str:
     return f"{scenario}#{hashlib.sha256(data.encode()).hexdigest()[:12]}"
 
 
-def provenance(scenario: str) -> dict:
-    """The summary's and the recording's word on what ran: the code's fingerprint, the scenario as stats keys it."""
-    return {"code": code_fingerprint(), "scenario_id": scenario_id(scenario)}
+def provenance(scenario: str, processes: bool = False) -> dict:
+    """The summary's and the recording's word on what ran: the code's fingerprint (of a run as real processes, the
+    process code's too, as vform stats --mode stores it), the scenario as stats keys it."""
+    return {"code": code_fingerprint(processes=processes), "scenario_id": scenario_id(scenario)}

@@ -607,7 +607,7 @@ def _main(argv: list[str] | None) -> int:
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
-    world.provenance = provenance(args.scenario)
+    world.provenance = provenance(args.scenario, processes=True)
     if args.secret_file and os.stat(args.secret_file).st_mode & 0o077:
         print(f"world: warning: {args.secret_file} can be read by others than its owner (chmod 600 it)",
               file=sys.stderr)
