@@ -389,7 +389,7 @@ def test_a_sweep_as_real_processes_in_lockstep_gives_the_in_process_runs(vform, 
     from world.fingerprint import code_fingerprint
 
     scen = tmp_path / "straight.toml"
-    scen.write_text(STRAIGHT)
+    scen.write_text(STRAIGHT.replace("robots = 3", "robots = 3\nformed_hold_s = 2.0"))  # ends at 4.7 s
     results = tmp_path / "r.jsonl"
     said = {}
     for mode in ("inproc", "lockstep", "realtime"):
