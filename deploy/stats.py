@@ -71,8 +71,9 @@ def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: 
 
 
 def rerun_command(job: tuple, seed: int) -> str:
-    """The vform sim command that makes one run of a job again, the very run (an in-process run is deterministic):
-    to plot, record or trace a failed one."""
+    """The command that makes one run of a job again, to plot, record or trace a failed one: vform sim, the very
+    run (an in-process run is deterministic), or for a run as processes vform run in its mode (in realtime, one
+    like it)."""
     scenario, radius, variant = job[:3]
     cond = _condition(job)
     name, settings = _split_label(variant)
@@ -195,8 +196,6 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
                reformed=bool(reform) and all(t is not None for t in reform),
                time_to_reform_s=max(reform) if reform and all(t is not None for t in reform) else None)
     return out
-
-
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
