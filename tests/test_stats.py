@@ -353,19 +353,22 @@ def test_a_channel_key_given_several_values_is_a_sweep_of_conditions(vform, env,
 
 def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_path):
     """Below the table, each row's failed seeds and the vform sim command of the first: run, it gives the stored
-    outcome field by field (160 deg of view: obstacles forms with no seed)."""
+    outcome field by field (a 2 s time limit: the three robots form at 2.7 s)."""
     import shlex
 
     from deploy.stats import Condition, rerun_command
+    from tests.test_scenarios import STRAIGHT
 
+    scen = tmp_path / "short.toml"
+    scen.write_text(STRAIGHT.replace("time_limit_s = 90.0", "time_limit_s = 2.0"))
     results = tmp_path / "r.jsonl"
-    out = subprocess.run([*vform, "stats", "obstacles", "--seeds", "1", "--seed-start", "3", "--set", "fov_deg=160",
+    out = subprocess.run([*vform, "stats", str(scen), "--seeds", "1", "--seed-start", "3", "--set", "fov_deg=200",
                           "--results", str(results)], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     (line,) = [ln for ln in out.stdout.splitlines() if "the first again: " in ln]
     assert "1 failed (seeds 3)" in line
     command = line.split("the first again: ")[1]
-    assert command == "vform sim obstacles --seed 3 --set fov_deg=160.0"
+    assert command == f"vform sim {scen} --seed 3 --set fov_deg=200.0"
     again = subprocess.run([*vform, *shlex.split(command)[1:], "--json"], capture_output=True, text=True, env=env,
                            timeout=300)
     run, (stored,) = json.loads(again.stdout), [json.loads(x) for x in results.read_text().splitlines()]
