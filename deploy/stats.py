@@ -7,11 +7,14 @@ import json
 import math
 import os
 import shlex
+import shutil
 import signal
 import statistics
 import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context, parent_process
 from pathlib import Path
@@ -141,15 +144,13 @@ def _condition(job: tuple) -> Condition:
 def _process_run(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition) -> dict:
     """A sweep's run as real processes, as vform run makes it (no recording). The launcher's and the world's words
     go to a log of the run's own (fd 2, which the world inherits), read only if the run failed."""
-    import tempfile
-
     from deploy.launcher import free_port, launch
     from world.scenario import load_scenario
 
     name, settings = _split_label(variant)
     extra = ["--variant", name, *(a for c in cond.channel for a in ("--channel", c)),
              *(a for s in settings for a in ("--set", s))]
-    with tempfile.TemporaryDirectory(prefix="vform-stats-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="vform-stats-", dir=_SCRATCH) as tmp:
         log_path = os.path.join(tmp, "run.log")
         log, saved = os.open(log_path, os.O_WRONLY | os.O_CREAT, 0o600), os.dup(2)
         os.dup2(log, 2)
@@ -231,7 +232,12 @@ def load_results(path: Path) -> dict[str, dict]:
     return done
 
 
-def _worker_start() -> None:
+_SCRATCH: str | None = None  # a worker's: where its runs as processes keep their folders (run_all removes it)
+
+
+def _worker_start(scratch: str | None = None) -> None:
+    global _SCRATCH
+    _SCRATCH = scratch
     die_with_parent()
     parent = parent_process()
     if parent is not None and os.getppid() != parent.pid:
@@ -245,6 +251,15 @@ NOT_OUTCOME = {"key", "wall_time_s", "code", "measured_at", "measured_as", "reme
 def changes(old: dict, new: dict) -> list[str]:
     """The outcome fields two results of one run disagree on, as 'field old -> new' (fields both hold)."""
     return [f"{k} {old[k]} -> {new[k]}" for k in sorted(set(old) & set(new) - NOT_OUTCOME) if old[k] != new[k]]
+
+
+@contextmanager
+def _removed(folder: str):
+    """folder, removed once the block is left, however (after the pool: its workers are gone by then)."""
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _workers(n: int) -> str:
@@ -286,9 +301,11 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         raise KeyboardInterrupt  # SIGTERM ends a sweep as Ctrl-C does: finished runs kept, workers stopped
 
     old_term = signal.signal(signal.SIGTERM, on_term)
+    # the folders of runs as processes: a worker killed mid-run (Ctrl-C) cannot remove its own
+    scratch = tempfile.mkdtemp(prefix="vform-stats-")
     # workers die with this process however it ends (even SIGKILL): a sweep leaves nothing running
-    with results_path.open("a") as out, ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                                                            initializer=_worker_start) as pool:
+    with _removed(scratch), results_path.open("a") as out, ProcessPoolExecutor(
+            workers, mp_context=get_context("spawn"), initializer=_worker_start, initargs=(scratch,)) as pool:
         futures = {pool.submit(run_job, *j): j for j in todo}
         try:
             for i, fut in enumerate(as_completed(futures), 1):

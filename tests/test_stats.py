@@ -411,3 +411,22 @@ def test_a_sweep_as_real_processes_in_lockstep_gives_the_in_process_runs(vform, 
     assert 0 <= realtime["late_command_fraction"] < 0.5 and "late_command_fraction" not in lockstep
     assert "on 1 worker" in said["realtime"] and "on 2 workers" in said["lockstep"]
     assert realtime["wall_time_s"] >= 0.9 * realtime["sim_time_s"]  # the wall clock kept
+
+
+def test_a_sweep_as_processes_stopped_by_ctrl_c_leaves_no_process_and_no_folder(vform, env, tmp_path):
+    """Ctrl-C kills the workers, and with them every process of their runs; the runs' folders, which a killed
+    worker cannot remove, go with the sweep's own."""
+    env = dict(env, TMPDIR=str(tmp_path))  # where the sweep keeps them
+    p = subprocess.Popen([*vform, "stats", "obstacles", "--seeds", "2", "--mode", "lockstep", "--results",
+                          str(tmp_path / "r.jsonl")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         env=env)
+    try:
+        assert wait_until(lambda: len(pids_with("--run-id stats")) >= 4, 60)  # robots of a run under way
+        assert any(tmp_path.glob("vform-stats-*"))
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=60) == 130
+    finally:
+        p.kill()
+        p.wait()
+    assert wait_until(lambda: not pids_with("--run-id stats"), 15), pids_with("--run-id stats")
+    assert not list(tmp_path.glob("vform-stats-*"))
