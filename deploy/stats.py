@@ -254,12 +254,13 @@ def changes(old: dict, new: dict) -> list[str]:
 
 
 @contextmanager
-def _removed(folder: str):
-    """folder, removed once the block is left, however (after the pool: its workers are gone by then)."""
+def _removed(folder: str | None):
+    """folder (if any), removed once the block is left, however (after the pool: its workers are gone by then)."""
     try:
         yield folder
     finally:
-        shutil.rmtree(folder, ignore_errors=True)
+        if folder:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _workers(n: int) -> str:
@@ -302,7 +303,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
 
     old_term = signal.signal(signal.SIGTERM, on_term)
     # the folders of runs as processes: a worker killed mid-run (Ctrl-C) cannot remove its own
-    scratch = tempfile.mkdtemp(prefix="vform-stats-")
+    scratch = tempfile.mkdtemp(prefix="vform-stats-") if any(_condition(j).processes for j in todo) else None
     # workers die with this process however it ends (even SIGKILL): a sweep leaves nothing running
     with _removed(scratch), results_path.open("a") as out, ProcessPoolExecutor(
             workers, mp_context=get_context("spawn"), initializer=_worker_start, initargs=(scratch,)) as pool:
