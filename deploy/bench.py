@@ -294,18 +294,12 @@ def bench_logger(seconds: float = 30.0, log=print, live: bool = False) -> dict:
     plain = _logger_run(seconds, log, None)
     if not live:
         return plain
-    from viz.live import live_url, viewer_missing
-    from viz.view import rerun_exe
+    from viz.live import live_url, saving_viewer
 
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
-        viewer = subprocess.Popen([rerun_exe(), "--save", str(Path(tmp) / "live.rrd"), "--bind", "127.0.0.1",
-                                   "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                  start_new_session=True)
+        viewer = saving_viewer(Path(tmp) / "live.rrd", port)
         try:
-            deadline = time.monotonic() + 30
-            while viewer_missing(live_url("127.0.0.1", port)) and time.monotonic() < deadline:
-                time.sleep(0.2)
             streamed = _logger_run(seconds, log, live_url("127.0.0.1", port))
         finally:
             os.killpg(viewer.pid, signal.SIGKILL)

@@ -108,9 +108,10 @@ def cmd_sim(args) -> int:
     recorder = table = frames = None
     sinks = []  # each tick's world/state message, made once for all of them
     if args.record or args.live:
+        from viz.live import require_viewer
         from viz.record import inproc_recording
 
-        _check_viewer(args.live)
+        require_viewer(args.live)
         recorder = inproc_recording(s, args.seed, args.record, args.live, made_by)
         sinks.append(recorder.tick)
     if args.csv:
@@ -178,10 +179,9 @@ def cmd_run(args) -> int:
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going, csv=args.csv, live=args.live, command=args.command_line,
-                           secret_file=args.secret_file,
-                           extra_world_args=[*(a for c in args.channel for a in ("--channel", c)),
-                                             *(a for c in args.set for a in ("--set", c)),
-                                             "--variant", args.variant, "--tick-timeout", str(args.tick_timeout),
+                           secret_file=args.secret_file, variant=args.variant, settings=args.set,
+                           channel=args.channel,
+                           extra_world_args=["--tick-timeout", str(args.tick_timeout),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
     if "error" in summary:  # the world wrote no summary (stopped before tick 0, or failed): --json still gets one
         print(f"vform: {summary['error']}; {summary['processes_left']} of {summary['processes_started']} processes "
@@ -372,14 +372,6 @@ def _live_option(p: argparse.ArgumentParser) -> None:
                         "rerun+http://HOST:PORT/proxy)")
 
 
-def _check_viewer(url: str | None) -> None:
-    from viz.live import viewer_missing
-    from world.scenario import ScenarioError
-
-    if url and (why := viewer_missing(url)):
-        raise ScenarioError(why)
-
-
 def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
     """A subcommand whose --help starts with what it does."""
     return sub.add_parser(name, help=text, description=text)
@@ -560,8 +552,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="open no file: listen on --port for runs started with --live (vform run, sim or viz)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the viewer listens on (default 127.0.0.1; 0.0.0.0 for runs on other machines)")
-    p.add_argument("--port", type=int, default=9876,
-                   help="gRPC port of the served recording, or the one --live listens on (default 9876)")
+    from viz.live import DEFAULT_PORT
+
+    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+                   help=f"gRPC port of the served recording, or the one --live listens on (default {DEFAULT_PORT})")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)

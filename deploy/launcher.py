@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -230,15 +231,15 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
            faults: list[Fault] = (), keep_going: bool = False, csv: bool = False,
-           live: str | None = None, command: str | None = None, secret_file: str | None = None) -> tuple[int, dict]:
+           live: str | None = None, command: str | None = None, secret_file: str | None = None,
+           variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = ()) -> tuple[int, dict]:
     check_port_free(listen)
+    if live and not record:
+        raise ScenarioError(f"--live {live} streams the recording: not with --no-record")
     if live:
-        from viz.live import viewer_missing
+        from viz.live import require_viewer
 
-        if not record:
-            raise ScenarioError(f"--live {live} streams the recording: not with --no-record")
-        if why := viewer_missing(live):
-            raise ScenarioError(why)
+        require_viewer(live)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
     try:
@@ -258,7 +259,9 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     connect = listen.replace("0.0.0.0", "127.0.0.1")
     world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
                   "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),
-                  "--trail-out", str(run_dir / "trail.npz"), *(extra_world_args or [])]
+                  "--trail-out", str(run_dir / "trail.npz"), "--variant", variant,
+                  *(a for c in channel for a in ("--channel", c)), *(a for s in settings for a in ("--set", s)),
+                  *(extra_world_args or [])]
     if radius is not None:
         world_args += ["--radius", str(radius)]
     if duration is not None:

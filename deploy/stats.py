@@ -148,8 +148,6 @@ def _process_run(scenario: str, radius: float | None, variant: str, seed: int, c
     from world.scenario import load_scenario
 
     name, settings = _split_label(variant)
-    extra = ["--variant", name, *(a for c in cond.channel for a in ("--channel", c)),
-             *(a for s in settings for a in ("--set", s))]
     with tempfile.TemporaryDirectory(prefix="vform-stats-", dir=_SCRATCH) as tmp:
         log_path = os.path.join(tmp, "run.log")
         log, saved = os.open(log_path, os.O_WRONLY | os.O_CREAT, 0o600), os.dup(2)
@@ -157,7 +155,8 @@ def _process_run(scenario: str, radius: float | None, variant: str, seed: int, c
         try:
             _, summary = launch(scenario, load_scenario(scenario).robots, seed, cond.mode,
                                 f"tcp/127.0.0.1:{free_port()}", "stats", radius, None, record=False, runs_dir=tmp,
-                                plot=False, extra_world_args=extra, faults=list(cond.faults()))
+                                plot=False, variant=name, settings=settings, channel=cond.channel,
+                                faults=list(cond.faults()))
         finally:
             sys.stderr.flush()
             os.dup2(saved, 2)

@@ -14,7 +14,7 @@ import pytest
 from deploy.launcher import free_port, sim_status
 from tests.procs import pid_alive, pids_with, wait_until
 from tests.test_scenarios import STRAIGHT, STRAIGHT_TURN
-from viz.live import live_url, viewer_missing
+from viz.live import live_url, saving_viewer, viewer_missing
 from viz.report import (
     _ROBOT_COLUMNS,
     VIEWER_ONLY,
@@ -479,10 +479,9 @@ def test_web_viewer_serves_recordings_side_by_side_on_loopback(vform, env, tmp_p
 
 
 def _saving_viewer(path, port: int) -> subprocess.Popen:
-    """A Rerun server on loopback that saves whatever runs stream to it: the viewer's end of --live, made readable."""
-    p = subprocess.Popen([rerun_exe(), "--save", str(path), "--bind", "127.0.0.1", "--port", str(port)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    assert wait_until(lambda: viewer_missing(live_url("127.0.0.1", port)) is None, 30)
+    """viz.live.saving_viewer, up: the viewer's end of --live, made readable."""
+    p = saving_viewer(path, port)
+    assert viewer_missing(live_url("127.0.0.1", port)) is None
     return p
 
 

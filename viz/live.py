@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import socket
+import subprocess
+import time
 from urllib.parse import urlsplit
 
 DEFAULT_PORT = 9876  # Rerun's own: a bare `rerun` listens there
@@ -46,3 +48,24 @@ def viewer_missing(url: str, timeout_s: float = 2.0) -> str | None:
     except OSError as exc:
         return (f"--live {url}: no viewer listening there ({exc.strerror or exc}); start one first with "
                 f"'vform view --live{'' if parts.port == DEFAULT_PORT else f' --port {parts.port}'}' (or 'rerun')")
+
+
+def require_viewer(url: str | None) -> None:
+    """A run given --live refuses to start with nothing listening there (ScenarioError, which the CLI prints)."""
+    from world.scenario import ScenarioError
+
+    if url and (why := viewer_missing(url)):
+        raise ScenarioError(why)
+
+
+def saving_viewer(path, port: int, wait_s: float = 30.0) -> subprocess.Popen:
+    """A Rerun server on loopback that saves whatever runs stream to it, started and listening: a viewer's end of
+    --live made readable (the logger bench, tests). Its own process group: end it with os.killpg."""
+    from viz.view import rerun_exe
+
+    p = subprocess.Popen([rerun_exe(), "--save", str(path), "--bind", "127.0.0.1", "--port", str(port)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + wait_s
+    while viewer_missing(live_url("127.0.0.1", port)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return p
