@@ -37,20 +37,6 @@ def positive_int(text: str) -> int:
     return _integer(text, 1)
 
 
-def secret_file(text: str) -> str:
-    """A --secret-file that reads as one (agent/transport.py), as an absolute path: processes started elsewhere
-    get it too."""
-    import os
-
-    from agent.transport import read_secret
-
-    try:
-        read_secret(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return os.path.abspath(text)
-
-
 def output_file(text: str) -> str:
     """A file the command will write: checked before the run, so that a mistyped folder is an error at once rather
     than a traceback after a long run (a --plot's was: the run's summary was lost with it)."""

@@ -21,7 +21,8 @@ import traceback
 
 import zenoh
 
-from agent.argtypes import positive_seconds, secret_file
+from agent.access import OPEN, Access, access_of, add_access_options
+from agent.argtypes import positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
@@ -30,12 +31,12 @@ from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
 from agent.transport import (
     DEFAULT_ENDPOINT,
+    DEFAULT_TLS_ENDPOINT,
     LEASE_MS,
     ONE_ZENOH_RUNTIME,
-    SECRET_HELP,
     client_config,
+    default_endpoint,
     keys,
-    refused_hint,
     token_of,
     zenoh_reason,
 )
@@ -98,8 +99,7 @@ def wait_id_free(session, k: dict, robot_id: int, stop: threading.Event) -> int 
 
 
 def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
-        world_timeout_s: float = 5.0, rejoin: bool = False, secret_file: str | None = None,
-        other_code: bool = False) -> int:
+        world_timeout_s: float = 5.0, rejoin: bool = False, access: Access = OPEN, other_code: bool = False) -> int:
     k = keys(run_id)
     stop = threading.Event()
     # wakes the main loop: news of the world (its token, its end), a signal, a decision that failed
@@ -112,10 +112,10 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
-        session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000), secret_file=secret_file))
+        session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000), access=access))
     except zenoh.ZError as exc:
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)}"
-            f"{refused_hint(secret_file)})")
+            f"{access.refused_hint()})")
         return EXIT_NO_WORLD
     try:
         return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
@@ -140,6 +140,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 log(robot_id, f"{text}; run one vformation version on every machine (or --other-code)")
                 return EXIT_BAD_SETUP
             log(robot_id, f"warning: {text} (--other-code: running anyway)")
+            for _ in session.get(f"{k['scenario']}?id={robot_id};other_code={mine}", timeout=2.0):
+                pass  # the world's summary names the robots running other code
         params = params_from_dict(setup["params"])
         if not 0 <= robot_id < int(setup["robots"]):
             log(robot_id, f"id out of range: this run has robots 0..{int(setup['robots']) - 1}")
@@ -382,7 +384,8 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
         f"another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world ended or is gone")
     ap.add_argument("--id", type=int, required=True, help="robot id (0 is the leader)")
     ap.add_argument("--connect", action="append", default=None,
-                    help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT})")
+                    help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT}, with --tls "
+                    f"{DEFAULT_TLS_ENDPOINT})")
     ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
     ap.add_argument("--wait-world", type=positive_seconds, default=10.0,
                     help="seconds to wait for the world (default 10)")
@@ -394,16 +397,23 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
                     "but silent is waited for)")
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
-    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
+    add_access_options(ap)
     ap.add_argument("--other-code", action="store_true",
                     help="run even though this machine's agent code differs from the world's (refused otherwise)")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    access = access_of(args)
+    connect = args.connect or [default_endpoint(access)]
+    try:
+        access.check_endpoints(connect, "--connect")
+    except ValueError as exc:
+        ap.error(str(exc))
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
-    return profiled(lambda: run(args.id, args.connect or [DEFAULT_ENDPOINT], args.run_id, args.wait_world,
-                                args.watchdog, args.world_timeout, args.rejoin, args.secret_file, args.other_code),
+    return profiled(lambda: run(args.id, connect, args.run_id, args.wait_world, args.watchdog, args.world_timeout,
+                                args.rejoin, access, args.other_code),
                     f"robot-{args.id}")

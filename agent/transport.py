@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import zenoh
 
+from agent.access import OPEN, Access
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
+
+
+def default_endpoint(access: Access) -> str:
+    return DEFAULT_TLS_ENDPOINT if access.tls_dir else DEFAULT_ENDPOINT
 # lockstep: how long the world waits for a live robot's command. Only a robot whose process is up but
 # stuck meets it (a dead or SIGSTOPped one loses its token with its lease), so a long wait costs a normal
 # run nothing and keeps a slow machine's run the in-process one
@@ -67,52 +73,23 @@ def _base(mode: str, lease_ms: int) -> zenoh.Config:
 LEASE_MS = 2000
 
 
-SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes only clients signing in with one "
-               "of its lines, and a robot or logger signs in with the first line of its own (default: no sign-in; "
-               "on loopback, or on a network you trust)")
+def _with(c: zenoh.Config, entries: dict[str, str]) -> zenoh.Config:
+    for path, value in entries.items():
+        c.insert_json5(path, value)
+    return c
 
 
-def read_secret(path: str) -> tuple[str, str]:
-    """(user, password) of a --secret-file's first line. The file is Zenoh's usrpwd dictionary, which the router
-    reads whole: every line must be user:password."""
-    try:
-        lines = [(n, ln.strip()) for n, ln in enumerate(Path(path).read_text().splitlines(), 1) if ln.strip()]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: {getattr(exc, 'strerror', None) or exc}") from None
-    if not lines:
-        raise ValueError(f"{path}: no user:password line")
-    for n, line in lines:
-        user, sep, password = line.partition(":")
-        if not (sep and user and password):
-            raise ValueError(f"{path}:{n}: expected user:password")
-        if user != user.strip() or password != password.strip():  # Zenoh's router trims them: no sign-in would match
-            raise ValueError(f"{path}:{n}: no spaces around the ':' of user:password")
-    user, _, password = lines[0][1].partition(":")
-    return user, password
-
-
-def refused_hint(secret_file: str | None) -> str:
-    """Said with a failed connection: a router that wants a sign-in and a client without one (or the other way
-    round) just time out, with nothing in Zenoh's error to say why."""
-    return ("; is the world started with a --secret-file? then give this process one of its lines" if not secret_file
-            else f"; does the world take the first line of {secret_file} (its --secret-file)?")
-
-
-def router_config(listen: list[str], lease_ms: int = LEASE_MS, secret_file: str | None = None) -> zenoh.Config:
-    c = _base("router", lease_ms)
+def router_config(listen: list[str], lease_ms: int = LEASE_MS, access: Access = OPEN) -> zenoh.Config:
+    access.check_endpoints(listen, "--listen")
+    c = _with(_base("router", lease_ms), access.router())
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    if secret_file:
-        c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(Path(secret_file).resolve())))
     return c
 
 
 def client_config(connect: list[str], timeout_ms: int = 10_000, lease_ms: int = LEASE_MS,
-                  secret_file: str | None = None) -> zenoh.Config:
-    c = _base("client", lease_ms)
-    if secret_file:
-        user, password = read_secret(secret_file)
-        c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-        c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+                  access: Access = OPEN) -> zenoh.Config:
+    access.check_endpoints(connect, "--connect")
+    c = _with(_base("client", lease_ms), access.client())
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("connect/timeout_ms", str(timeout_ms))
     # a dropped link is retried every second, not with Zenoh's backoff to 4 s: a robot gives a lost world up

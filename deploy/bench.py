@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+from agent.access import OPEN, Access
 from deploy.launcher import EXIT_INTERRUPTED, Swarm, free_port, launch, sim_status
 from world.engine import run_inproc
 from world.scenario import load_scenario
@@ -34,11 +35,12 @@ def _stop_if_interrupted(code: int) -> None:
         raise KeyboardInterrupt
 
 
-def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started=None) -> dict:
+def _launch(scenario: str, mode: str, duration: float, runs_dir: str, on_started=None, access: Access = OPEN) -> dict:
     port = free_port()
     run_id = f"bench-{mode}-{scenario}-{port}"
-    code, summary = launch(scenario, load_scenario(scenario).robots, 0, mode, f"tcp/127.0.0.1:{port}",
-                           run_id, None, duration, record=False, runs_dir=runs_dir, plot=False, on_started=on_started)
+    code, summary = launch(scenario, load_scenario(scenario).robots, 0, mode,
+                           f"{'tls' if access.tls_dir else 'tcp'}/127.0.0.1:{port}", run_id, None, duration,
+                           record=False, runs_dir=runs_dir, plot=False, on_started=on_started, access=access)
     _stop_if_interrupted(code)
     if "error" in summary:
         log = Path(runs_dir) / run_id / "processes.log"  # in a temporary folder: show its end before it goes
@@ -304,9 +306,39 @@ def bench_logger(seconds: float = 30.0, log=print, live: bool = False) -> dict:
         finally:
             os.killpg(viewer.pid, signal.SIGKILL)
             viewer.wait()
+    return side_by_side(plain, streamed, "live", ("logger_cpu_share_of_one_core", "logger_pss_mib"))
+
+
+def side_by_side(plain: dict, other: dict, label: str, ratios: tuple[str, ...]) -> dict:
+    """Each figure of two runs, the second's marked (label); for the keys in ratios, the second's over the first's."""
     out = {}
     for key, value in plain.items():
-        out[key], out[f"{key} (live)"] = value, streamed[key]
-        if key in ("logger_cpu_share_of_one_core", "logger_pss_mib") and value and streamed[key]:
-            out[f"{key}: live / file only"] = round(streamed[key] / value, 2)
+        out[key], out[f"{key} ({label})"] = value, other.get(key)
+        if key in ratios and value and other.get(key):
+            out[f"{key}: {label} / plain"] = round(other[key] / value, 2)
+    return out
+
+
+def bench_tls(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print) -> dict:
+    """The same runs over plain TCP and over TLS with certificates both ends check (--tls), one after the other in
+    one sitting: turn in lockstep, large in lockstep (launch to 201 alive) and large in realtime."""
+    from deploy.certs import make_certs
+
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tls = Access(tls_dir=str(make_certs(str(Path(tmp) / "tls"), [], days=1)["ca.pem"].parent))
+        stages = (("turn", "lockstep", turn_s), ("large", "lockstep", large_s), ("large", "realtime", realtime_s))
+        for n, (scenario, mode, seconds) in enumerate(stages, 1):
+            figures = []
+            for access in (OPEN, tls):
+                log(f"[{n}/{len(stages)}] {scenario}, {seconds:g} s, {mode}, over "
+                    f"{'TLS' if access.tls_dir else 'plain TCP'} ...")
+                s = _launch(scenario, mode, seconds, tmp, access=access)
+                fig = {"wall_s": round(s["wall_time_s"], 2), "robots_up_s": s.get("robots_up_s"),
+                       "alive": f"{s['alive']}/{s['robots']}", "processes_left": s["processes_left"]}
+                if mode == "realtime":
+                    fig |= {"late_command_fraction": s["late_command_fraction"], "latency_p99_ms": s["latency_p99_ms"]}
+                figures.append(fig)
+            pair = side_by_side(*figures, "tls", ("wall_s", "robots_up_s", "latency_p99_ms"))
+            out |= {f"{scenario} {mode} {k}": v for k, v in pair.items()}
     return out

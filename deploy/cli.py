@@ -8,7 +8,7 @@ import shlex
 import signal
 import sys
 
-from agent.argtypes import non_negative_int, output_file, positive_int, positive_seconds, secret_file
+from agent.argtypes import non_negative_int, output_file, positive_int, positive_seconds
 from agent.startup import whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
@@ -176,10 +176,15 @@ def cmd_run(args) -> int:
 
     s = _scenario(args)
     faults = _faults(args, s)
-    code, summary = launch(args.scenario, s.robots, args.seed, args.mode, args.listen, args.run_id, args.radius,
+    from agent.access import access_of
+    from agent.transport import default_endpoint
+
+    access = access_of(args)
+    listen = args.listen or default_endpoint(access)
+    code, summary = launch(args.scenario, s.robots, args.seed, args.mode, listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going, csv=args.csv, live=args.live, command=args.command_line,
-                           secret_file=args.secret_file, variant=args.variant, settings=args.set,
+                           access=access, variant=args.variant, settings=args.set,
                            channel=args.channel,
                            extra_world_args=["--tick-timeout", str(args.tick_timeout),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
@@ -205,6 +210,24 @@ def cmd_run(args) -> int:
 
 def _rest(args) -> list[str]:
     return args.rest[1:] if args.rest[:1] == ["--"] else args.rest
+
+
+def cmd_certs(args) -> int:
+    from deploy.certs import make_certs, names_of
+
+    try:
+        paths = make_certs(args.folder, args.host, args.days, args.force)
+    except (FileExistsError, OSError) as exc:
+        print(f"vform: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {', '.join(str(p) for p in paths.values())} (key.pem readable by you only)\n"
+          f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days\n"
+          f"copy {args.folder} to every machine of the run, then:\n"
+          f"  world:  vform world SCENARIO --listen tls/0.0.0.0:7447 --tls {args.folder}\n"
+          f"  robots: vform agent --id N --connect tls/{args.host[0] if args.host else 'localhost'}:7447 "
+          f"--tls {args.folder}\n"
+          f"  one host: vform run SCENARIO --tls {args.folder}")
+    return 0
 
 
 def cmd_world(args) -> int:
@@ -296,13 +319,14 @@ def cmd_stats(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from deploy.bench import bench_logger, bench_transport, format_bench
+    from deploy.bench import bench_logger, bench_tls, bench_transport, format_bench
 
     def log(m):
         print(m, file=sys.stderr, flush=True)
 
-    if args.what == "logger":
-        b = bench_logger(args.realtime_seconds, log=log, live=args.live)
+    if args.what in ("logger", "tls"):
+        b = (bench_logger(args.realtime_seconds, log=log, live=args.live) if args.what == "logger" else
+             bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log))
         width = max(map(len, b))
         print(json.dumps(b) if args.json else "\n".join(f"{k:<{width}}  {v}" for k, v in b.items()))
         return 0
@@ -451,13 +475,14 @@ def build_parser() -> argparse.ArgumentParser:
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
 
-    from agent.transport import DEFAULT_ENDPOINT, SECRET_HELP, TICK_TIMEOUT_S
+    from agent.access import add_access_options
+    from agent.transport import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, TICK_TIMEOUT_S
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
     _run_options(p)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
-    p.add_argument("--listen", default=DEFAULT_ENDPOINT, help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--listen", help=f"router endpoint (default {DEFAULT_ENDPOINT}, with --tls {DEFAULT_TLS_ENDPOINT})")
     p.add_argument("--tick-timeout", type=positive_seconds, default=TICK_TIMEOUT_S, metavar="S",
                    help="lockstep: seconds the world waits for a live robot's command before holding it still "
                    f"(default {TICK_TIMEOUT_S:g}; missed ticks are counted in the summary)")
@@ -465,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
     _live_option(p)
-    p.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
+    add_access_options(p)
     p.add_argument("--csv", action="store_true", help="also write trajectory.csv into the run folder: every "
                    "robot's pose, speeds, role, state and target at every tick (exact, from the world)")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE", help=CHANNEL_HELP)
@@ -514,8 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_stats)
 
     p = _command(sub, "bench", "benchmarks that print ratios side by side in one run")
-    p.add_argument("what", choices=["transport", "logger"],
-                   help="transport: in-process vs processes over Zenoh; logger: the recorder's cost at 201 robots")
+    p.add_argument("what", choices=["transport", "logger", "tls"],
+                   help="transport: in-process vs processes over Zenoh; logger: the recorder's cost at 201 robots; "
+                   "tls: the same runs over plain TCP and over TLS (--tls)")
     p.add_argument("--turn-seconds", type=positive_seconds, default=60.0, help="simulated seconds of turn (default 60)")
     p.add_argument("--large-seconds", type=positive_seconds, default=10.0,
                    help="simulated seconds of large lockstep (default 10)")
@@ -559,6 +585,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)
+
+    p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority and a certificate "
+                 "naming the world's hosts")
+    p.add_argument("folder", metavar="DIR", help="where ca.pem, cert.pem and key.pem go (made if missing)")
+    p.add_argument("--host", action="append", default=[], metavar="NAME",
+                   help="a name or address robots connect to the world by (repeatable; localhost, 127.0.0.1 "
+                   "and ::1 are always named)")
+    p.add_argument("--days", type=positive_int, default=365, help="how long they are valid (default 365)")
+    p.add_argument("--force", action="store_true", help="replace the folder's certificates")
+    p.set_defaults(func=cmd_certs)
 
     for name, text, func in (
             ("world", "the world process alone (for multi-host runs); see 'vform world -- --help'", cmd_world),

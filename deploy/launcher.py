@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
+from agent.access import OPEN, Access
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.scenario import ScenarioError
@@ -40,13 +41,14 @@ def die_with_parent() -> None:
 
 
 def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
-    if not endpoint.startswith("tcp/"):
-        raise ScenarioError(f"--listen {endpoint!r}: only tcp/HOST:PORT endpoints are supported")
+    """(host, port) of a tcp/ or tls/ endpoint (TLS runs over a TCP port)."""
+    if not endpoint.startswith(("tcp/", "tls/")):
+        raise ScenarioError(f"--listen {endpoint!r}: only tcp/HOST:PORT and tls/HOST:PORT endpoints are supported")
     host, _, port = endpoint[4:].rpartition(":")
     try:
         number = int(port)
     except ValueError:
-        raise ScenarioError(f"--listen {endpoint!r}: expected tcp/HOST:PORT") from None
+        raise ScenarioError(f"--listen {endpoint!r}: expected {endpoint[:3]}/HOST:PORT") from None
     if not 1 <= number <= 65535:  # 0 would be any port: the robots could not know which
         raise ScenarioError(f"--listen {endpoint!r}: the port must be 1..65535 (got {number})")
     return host.strip("[]"), number
@@ -231,8 +233,12 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
            faults: list[Fault] = (), keep_going: bool = False, csv: bool = False,
-           live: str | None = None, command: str | None = None, secret_file: str | None = None,
+           live: str | None = None, command: str | None = None, access: Access = OPEN,
            variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = ()) -> tuple[int, dict]:
+    try:
+        access.check_endpoints([listen], "--listen")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     check_port_free(listen)
     if live and not record:
         raise ScenarioError(f"--live {live} streams the recording: not with --no-record")
@@ -266,7 +272,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         world_args += ["--radius", str(radius)]
     if duration is not None:
         world_args += ["--duration", str(duration)]
-    signed = ["--secret-file", secret_file] if secret_file else []  # the world's router takes only who signs in
+    signed = access.args()  # the world's router takes only who signs in, and with TLS who shows a certificate
     world_args += signed
     status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
     status.unlink(missing_ok=True)  # a run id given again: its status says this run is under way

@@ -252,6 +252,24 @@ def changes(old: dict, new: dict) -> list[str]:
     return [f"{k} {old[k]} -> {new[k]}" for k in sorted(set(old) & set(new) - NOT_OUTCOME) if old[k] != new[k]]
 
 
+def remove_stale_scratch() -> list[str]:
+    """Remove the scratch folders of sweeps SIGKILLed (nothing of theirs ran to remove them): each is named by its
+    sweep's pid, and is left alone while a process of that pid is there. Returns the folders removed."""
+    gone = []
+    for d in Path(tempfile.gettempdir()).glob("vform-stats-*-*"):
+        pid = d.name.split("-")[2]
+        if not (pid.isdecimal() and d.is_dir() and d.stat().st_uid == os.getuid()):
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+            gone.append(str(d))
+        except PermissionError:  # someone else's process has that pid now: the folder may be its
+            pass
+    return gone
+
+
 @contextmanager
 def _removed(folder: str | None):
     """folder (if any), removed once the block is left, however (after the pool: its workers are gone by then)."""
@@ -301,8 +319,12 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         raise KeyboardInterrupt  # SIGTERM ends a sweep as Ctrl-C does: finished runs kept, workers stopped
 
     old_term = signal.signal(signal.SIGTERM, on_term)
-    # the folders of runs as processes: a worker killed mid-run (Ctrl-C) cannot remove its own
-    scratch = tempfile.mkdtemp(prefix="vform-stats-") if any(_condition(j).processes for j in todo) else None
+    # the folders of runs as processes: a worker killed mid-run (Ctrl-C) cannot remove its own; named by this
+    # sweep's pid, so that the next sweep removes it if this one is SIGKILLed
+    scratch = None
+    if any(_condition(j).processes for j in todo):
+        remove_stale_scratch()
+        scratch = tempfile.mkdtemp(prefix=f"vform-stats-{os.getpid()}-")
     # workers die with this process however it ends (even SIGKILL): a sweep leaves nothing running
     with _removed(scratch), results_path.open("a") as out, ProcessPoolExecutor(
             workers, mp_context=get_context("spawn"), initializer=_worker_start, initargs=(scratch,)) as pool:

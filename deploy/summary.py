@@ -41,6 +41,8 @@ def format_summary(s: dict) -> str:
     if "code" in s:  # what made the run (world/fingerprint.py): vform stats' word for the code
         lines.append(f"  code           {s['code']}" + (f"  scenario {s['scenario_id']}" if "#" in s["scenario_id"]
                                                         else ""))
+    if s.get("other_code_robots"):  # started with --other-code: the run is not all of the code above
+        lines.append("  other code     " + ", ".join(f"robot {i} ({c})" for i, c in s["other_code_robots"].items()))
     for key in ("processes_started", "processes_left", "missed_ticks", "bad_messages", "run_dir"):
         if key in s:
             lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")

@@ -139,3 +139,12 @@ def test_ctrl_c_ends_the_bench_not_just_its_run(vform, env):
     assert p.returncode == 130 and "vform: interrupted" in err, err
     assert "[3/5]" not in err and "measure" not in out
     assert wait_until(lambda: not pids_with("bench-lockstep-turn"), 10)
+
+
+def test_side_by_side_marks_the_second_run_and_divides_only_the_asked_figures():
+    from deploy.bench import side_by_side
+
+    got = side_by_side({"wall_s": 2.0, "alive": "7/7", "robots_up_s": None}, {"wall_s": 3.0, "alive": "7/7"}, "tls",
+                       ("wall_s", "robots_up_s"))
+    assert got == {"wall_s": 2.0, "wall_s (tls)": 3.0, "wall_s: tls / plain": 1.5, "alive": "7/7",
+                   "alive (tls)": "7/7", "robots_up_s": None, "robots_up_s (tls)": None}

@@ -26,10 +26,10 @@ from world.monitor import tracer
 from world.scenario import load_scenario
 
 
-def _run(vform, env, tmp_path, *args, timeout=300):
+def _run(vform, env, tmp_path, *args, timeout=300, scheme="tcp"):
     port = free_port()
     run_id = f"t{port}"
-    cmd = [*vform, "run", *args, "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+    cmd = [*vform, "run", *args, "--listen", f"{scheme}/127.0.0.1:{port}", "--run-id", run_id,
            "--runs-dir", str(tmp_path), "--json"]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     return out, run_id
@@ -897,6 +897,7 @@ def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_p
     or with another password; a robot so refused says what may be wrong; the robots signing in run as usual."""
     import secrets
 
+    from agent.access import Access
     from tests.test_scenarios import STRAIGHT
 
     secret, wrong = tmp_path / "secret", tmp_path / "wrong"
@@ -912,11 +913,11 @@ def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_p
                    "--wait-robots", "60", stderr=subprocess.PIPE)
     robots = []
     try:
-        with zenoh.open(client_config([ep], timeout_ms=20_000, secret_file=str(secret))) as z:  # the router is up
+        with zenoh.open(client_config([ep], timeout_ms=20_000, access=Access(str(secret)))) as z:  # the router is up
             assert _robot_tokens(z, run_id) == 0
         for stranger in (None, str(wrong)):
             with pytest.raises(zenoh.ZError):
-                zenoh.open(client_config([ep], timeout_ms=1500, secret_file=stranger))
+                zenoh.open(client_config([ep], timeout_ms=1500, access=Access(stranger)))
         out = subprocess.run([sys.executable, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
                               "--wait-world", "1.5"], capture_output=True, text=True, env=env, timeout=30)
         assert out.returncode == 3 and "started with a --secret-file?" in out.stderr, out.stderr
@@ -930,28 +931,71 @@ def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_p
     assert "can be read by others" not in world.stderr.read()
 
 
-def test_vform_run_signs_every_process_in_with_its_secret_file(vform, env, tmp_path):
-    """The launcher hands --secret-file to the world, the logger and each robot: the run and its recording are
-    whole (the router would refuse any of them without it)."""
+def test_vform_run_hands_its_secret_file_and_tls_folder_to_every_process(vform, env, tmp_path):
+    """The launcher hands --secret-file and --tls to the world, the logger and each robot: the run and its recording
+    are whole (the router would refuse any of them without either)."""
+    from deploy.certs import make_certs
     from tests.test_scenarios import STRAIGHT
 
     secret = tmp_path / "secret"
     secret.write_text("swarm:correct-horse\n")
     secret.chmod(0o644)
+    make_certs(str(tmp_path / "tls"), [], days=1)
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
-    out, run_id = _run(vform, env, tmp_path, str(scen), "--secret-file", str(secret))
+    out, run_id = _run(vform, env, tmp_path, str(scen), "--secret-file", str(secret), "--tls", str(tmp_path / "tls"),
+                       scheme="tls")
     assert out.returncode == 0, out.stderr
     s = json.loads(out.stdout)
     assert s["success"] and s["recorded_ticks"] == s["ticks"] + 1 and s["processes_left"] == 0
     assert f"{secret} can be read by others than its owner" in out.stderr  # 0644: said once, by the world
-    assert out.stderr.count("can be read by others") == 1
+    assert out.stderr.count("can be read by others") == 1  # key.pem is the owner's only
+
+
+def test_a_world_over_tls_takes_only_processes_with_a_certificate_of_its_authority(env, tmp_path):
+    """--tls DIR: every link is TLS and both ends show a certificate of the folder's authority. Refused: a plain TCP
+    client, a client with another authority's folder, and one reaching the router by a name its certificate does not
+    give; a robot so refused says what may be wrong; the robots with the folder run as usual."""
+    from agent.access import Access
+    from deploy.certs import make_certs
+    from tests.test_scenarios import STRAIGHT
+
+    ours, theirs = str(tmp_path / "ours"), str(tmp_path / "theirs")
+    make_certs(ours, [], days=1)
+    make_certs(theirs, [], days=1)
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port = free_port()
+    run_id, ep = f"tls{port}", f"tls/127.0.0.1:{port}"
+    unnamed = f"tls/127.0.0.2:{port}"  # loopback too, but not among the names the certificate gives
+    summary = tmp_path / "summary.json"
+    world = _world(env, ep, run_id, str(scen), "--tls", ours, "--listen", unnamed, "--summary-out", str(summary),
+                   "--wait-robots", "60")
+    robots = []
+    try:
+        with zenoh.open(client_config([ep], timeout_ms=20_000, access=Access(tls_dir=ours))) as z:  # the router is up
+            assert _robot_tokens(z, run_id) == 0
+        for endpoint, access in ((f"tcp/127.0.0.1:{port}", Access()), (ep, Access(tls_dir=theirs)),
+                                 (unnamed, Access(tls_dir=ours))):
+            with pytest.raises(zenoh.ZError):
+                zenoh.open(client_config([endpoint], timeout_ms=1500, access=access))
+        out = subprocess.run([sys.executable, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
+                              "--wait-world", "1.5", "--tls", theirs], capture_output=True, text=True, env=env,
+                             timeout=30)
+        assert out.returncode == 3 and "from the same vform certs" in out.stderr, out.stderr
+        robots = _robots(env, ep, run_id, 3, "--tls", ours)
+        assert world.wait(timeout=120) == 0
+        assert all(r.wait(timeout=30) in (0, 4) for r in robots)
+    finally:
+        _reap((world, *robots))
+    s = json.loads(summary.read_text())
+    assert s["success"] and s["alive"] == 3 and not s["bad_messages"]
 
 
 def test_a_robot_whose_agent_code_is_not_the_worlds_is_refused_unless_told(env, tmp_path):
     """A robot on another machine with other agent code (here: a copy of the package with one comment more, as
     after an edit on that host) would run another controller than the run says: it exits with code 2 naming both
-    codes. With --other-code it runs, and says so."""
+    codes. With --other-code it runs, says so, and the world's summary names it."""
     import shutil
     import site
 
@@ -977,7 +1021,12 @@ def test_a_robot_whose_agent_code_is_not_the_worlds_is_refused_unless_told(env, 
     world = _world(env, ep, run_id, str(scen), "--summary-out", str(summary), "--wait-robots", "60")
     robots = []
     try:
-        refused = subprocess.run([*python, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
+        with zenoh.open(client_config([ep], timeout_ms=20_000)) as z:  # garbage the summary must not take
+            assert wait_until(lambda: list(z.get(keys(run_id)["scenario"], timeout=1.0)), 20)  # the world answers
+            for params in ("id=x;other_code=abcdefabcdef", "id=0;other_code=ZZ", "id=3;other_code=abcdefabcdef",
+                           "other_code=abcdefabcdef", "id=1"):
+                assert len(list(z.get(f"{keys(run_id)['scenario']}?{params}", timeout=5.0))) == 1
+        refused = subprocess.run([*python, "-m", "agent", "--id", "2", "--connect", ep, "--run-id", run_id,
                                   "--wait-world", "20"], capture_output=True, text=True, env=other_env, timeout=60,
                                  cwd=tmp_path)
         assert refused.returncode == 2, refused.stderr
@@ -989,7 +1038,8 @@ def test_a_robot_whose_agent_code_is_not_the_worlds_is_refused_unless_told(env, 
         assert "--other-code: running anyway" in robots[1].communicate(timeout=30)[1]
     finally:
         _reap((world, *robots))
-    assert json.loads(summary.read_text())["success"]
+    s = json.loads(summary.read_text())
+    assert s["success"] and s["other_code_robots"] == {"1": theirs}  # the one run with it, not the one refused
 
 
 def test_a_run_started_from_a_folder_holding_its_own_agent_and_world_imports_ours(vform, env, tmp_path):

@@ -430,3 +430,22 @@ def test_a_sweep_as_processes_stopped_by_ctrl_c_leaves_no_process_and_no_folder(
         p.wait()
     assert wait_until(lambda: not pids_with("--run-id stats"), 15), pids_with("--run-id stats")
     assert not list(tmp_path.glob("vform-stats-*"))
+
+
+def test_a_sweep_removes_the_scratch_folders_of_sweeps_sigkilled_and_only_theirs(tmp_path, monkeypatch):
+    """A SIGKILLed sweep cannot remove its scratch folder; the next sweep as processes does, by the pid in its name,
+    and leaves those of a sweep still running (and anything else) alone."""
+    import os
+    import tempfile
+
+    from deploy.stats import remove_stale_scratch
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # its pid is free now
+    killed, running = tmp_path / f"vform-stats-{dead.pid}-abc", tmp_path / f"vform-stats-{os.getpid()}-def"
+    other = tmp_path / "vform-stats-xyz"  # not named by a pid
+    for d in (killed, running, other):
+        (d / "stats").mkdir(parents=True)
+    assert remove_stale_scratch() == [str(killed)]
+    assert not killed.exists() and running.exists() and other.exists()

@@ -146,7 +146,7 @@ def test_bad_sense_frames_are_rejected():
 
 
 def test_a_secret_file_is_read_as_zenohs_dictionary_and_its_faults_named(tmp_path):
-    from agent.transport import read_secret
+    from agent.access import read_secret
 
     f = tmp_path / "s"
     f.write_text("\nswarm:a=b;c:d\nother:x\n")

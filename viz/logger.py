@@ -15,9 +15,17 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from agent.argtypes import output_file, positive_seconds, secret_file
+from agent.access import OPEN, Access, access_of, add_access_options
+from agent.argtypes import output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT
-from agent.transport import DEFAULT_ENDPOINT, SECRET_HELP, client_config, keys, refused_hint, zenoh_reason
+from agent.transport import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_TLS_ENDPOINT,
+    client_config,
+    default_endpoint,
+    keys,
+    zenoh_reason,
+)
 from agent.world_link import WorldLink, notice
 from viz.live import viewer_missing, viewer_url
 from viz.rerun_log import RunLog
@@ -29,15 +37,15 @@ WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is wait
 
 
 def run(connect: list[str], run_id: str, save: str | None, wait_s: float, account: str | None = None,
-        live: str | None = None, secret_file: str | None = None) -> int:
+        live: str | None = None, access: Access = OPEN) -> int:
     k = keys(run_id)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     try:
-        session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000), secret_file=secret_file))
+        session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000), access=access))
     except zenoh.ZError as exc:
-        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}{refused_hint(secret_file)}",
+        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}{access.refused_hint()}",
               file=sys.stderr)
         return 3
     log = RunLog("vformation", run_id, save, live)
@@ -170,14 +178,15 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vform viz", description="Record a running swarm's world/state into a .rrd.")
-    ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    ap.add_argument("--connect", action="append",
+                    help=f"router endpoint (default {DEFAULT_ENDPOINT}, with --tls {DEFAULT_TLS_ENDPOINT})")
     ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
     ap.add_argument("--save", type=output_file, metavar="FILE.rrd", help="the recording to write")
     ap.add_argument("--live", type=viewer_url, metavar="PORT|URL",
                     help="also stream it to the Rerun viewer listening there (a port on this host, or "
                          "rerun+http://HOST:PORT/proxy; start it first: vform view --live); --save, --live or both")
     ap.add_argument("--wait", type=positive_seconds, default=10.0, help="seconds to wait for the world (default 10)")
-    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
+    add_access_options(ap)
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
     return ap
@@ -191,5 +200,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.live and (why := viewer_missing(args.live)):
         print(f"logger: {why}", file=sys.stderr)
         return 2
-    return run(args.connect or [DEFAULT_ENDPOINT], args.run_id, args.save, args.wait, args.account, args.live,
-               args.secret_file)
+    access = access_of(args)
+    connect = args.connect or [default_endpoint(access)]
+    try:
+        access.check_endpoints(connect, "--connect")
+    except ValueError as exc:
+        ap.error(str(exc))
+    return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access)

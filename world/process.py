@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
+import re
 import signal
 import sys
 import threading
@@ -17,15 +17,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.argtypes import non_negative_int, output_file, positive_seconds, secret_file
+from agent.access import OPEN, Access, access_of, add_access_options
+from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
 from agent.transport import (
     DEFAULT_ENDPOINT,
-    SECRET_HELP,
+    DEFAULT_TLS_ENDPOINT,
     TICK_TIMEOUT_S,
+    default_endpoint,
     keys,
     logger_of,
     router_config,
@@ -154,7 +156,7 @@ def _write_status(path: Path, state, monitor: RunMonitor, request: dict | None =
 
 class World:
     def __init__(self, s: Scenario, seed: int, run_id: str, listen: list[str], mode: str,
-                 tick_timeout_s: float, quiet: bool, secret_file: str | None = None):
+                 tick_timeout_s: float, quiet: bool, access: Access = OPEN):
         self.s, self.seed, self.run_id, self.mode = s, seed, run_id, mode
         self.k = keys(run_id)
         self.cfg = WorldConfig.from_scenario(s)
@@ -168,9 +170,10 @@ class World:
         self.provenance: dict = {}  # world/fingerprint.py: in the scenario reply and the summary
         self.inbox = Inbox(self.n, self.k["root"], s.params.v_max_mps, s.params.omega_max_radps, quiet)
         self.tokens: set[int] = set()
+        self.other_code: dict[int, str] = {}  # robots that said they run with other agent code (--other-code)
         self.lively: deque = deque()  # (up, id, instance) robot token changes from the Zenoh thread
         self.changes: deque = deque()  # (up, id): robots come alive or gone, by the token holding their id
-        self.session = zenoh.open(router_config(listen, secret_file=secret_file))
+        self.session = zenoh.open(router_config(listen, access=access))
         self.missed_ticks = 0
         self.instance = random.getrandbits(62)  # in world/state: a world started again under this run id is another
         self.loggers_up: set[int] = set()  # the instances of the loggers whose tokens are up
@@ -216,6 +219,14 @@ class World:
         if token is not None:
             self.lively.append((sample.kind == zenoh.SampleKind.PUT, *token))
             self.wake.set()
+
+    def _on_scenario(self, query, reply: bytes) -> None:
+        """world/scenario: the setup reply. Asked with ?id=N;other_code=CODE, a robot says it runs with other agent
+        code than the world's (--other-code), and the summary names it; parameters that are not that are ignored."""
+        code, robot = query.parameters.get("other_code"), query.parameters.get("id")
+        if code and robot and re.fullmatch(r"[0-9a-f]{12}", code) and robot.isdecimal() and int(robot) < self.n:
+            self.other_code[int(robot)] = code
+        query.reply(query.key_expr, reply)
 
     def _on_history(self, query) -> None:
         """world/history?from=A;to=B: the states of ticks A..B still kept, one reply each, oldest first."""
@@ -269,7 +280,7 @@ class World:
             z.declare_subscriber(self.k["cmd_all"], self._on_msg("cmd")),
             z.declare_subscriber(self.k["bcast_all"], self._on_msg("bcast")),
             z.liveliness().declare_subscriber(self.k["alive_all"], self._on_alive, history=True),
-            z.declare_queryable(self.k["scenario"], lambda q: q.reply(q.key_expr, reply)),
+            z.declare_queryable(self.k["scenario"], lambda q: self._on_scenario(q, reply)),
             z.declare_queryable(self.k["history"], self._on_history),
             z.declare_subscriber(self.k["logger_done"], self._on_logger_done),
         ]
@@ -422,6 +433,7 @@ class World:
         summary["interrupted"] = self.stop.is_set()
         summary["bad_messages"] = dict(self.inbox.bad)
         summary["missed_ticks"] = self.missed_ticks
+        summary["other_code_robots"] = {str(i): code for i, code in sorted(self.other_code.items())}
         if self.mode == "realtime":
             summary["late_command_fraction"] = round(self.late_cmds / max(1, self.expected_cmds), 5)
             summary["unanswered_frame_fraction"] = round(max(0, 1 - self.inbox.answers / max(1, self.frames_out)), 5)
@@ -546,11 +558,13 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
                     "(repeatable); the robots take their parameters from the world")
     ap.add_argument("--mode", choices=MODES, default="lockstep",
                     help="lockstep (deterministic, default) or realtime (wall-clock ticks)")
-    ap.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
+    ap.add_argument("--listen", action="append",
+                    help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT}, with --tls "
+                    f"{DEFAULT_TLS_ENDPOINT})")
     ap.add_argument("--run-id", default="default",
                     help="the run's id, the root of its keys: its robots and logger are given the same "
                     "(default 'default')")
-    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
+    add_access_options(ap)
     ap.add_argument("--wait-robots", type=positive_seconds, default=60.0,
                     help="seconds to wait for every robot before tick 0")
     ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
@@ -577,7 +591,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    access = access_of(args)
+    listen = args.listen or [default_endpoint(access)]
+    try:
+        access.check_endpoints(listen, "--listen")
+    except ValueError as exc:
+        ap.error(str(exc))
     try:
         s = load_scenario(args.scenario)
         if args.radius is not None:
@@ -590,10 +611,9 @@ def _main(argv: list[str] | None) -> int:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        world = World(s, args.seed, args.run_id, args.listen or [DEFAULT_ENDPOINT], args.mode, args.tick_timeout,
-                      args.quiet, args.secret_file)
+        world = World(s, args.seed, args.run_id, listen, args.mode, args.tick_timeout, args.quiet, access)
     except zenoh.ZError as exc:
-        print(f"world: error: cannot listen on {', '.join(args.listen or [DEFAULT_ENDPOINT])}: {zenoh_reason(exc)}",
+        print(f"world: error: cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}",
               file=sys.stderr)
         return EXIT_USAGE
 
@@ -608,9 +628,8 @@ def _main(argv: list[str] | None) -> int:
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
     world.provenance = provenance(args.scenario, processes=True)
-    if args.secret_file and os.stat(args.secret_file).st_mode & 0o077:
-        print(f"world: warning: {args.secret_file} can be read by others than its owner (chmod 600 it)",
-              file=sys.stderr)
+    for f in access.unsafe_files():
+        print(f"world: warning: {f} can be read by others than its owner (chmod 600 it)", file=sys.stderr)
     world.run_past_formation = args.run_past_formation
     world.faults = faults if args.mode == "lockstep" else []
     if args.csv_out:

@@ -1,0 +1,154 @@
+"""Who may join a run and how its links are kept: Zenoh's user:password sign-in (--secret-file) and TLS with
+certificates both ends check (--tls DIR, made by `vform certs`). One Access is handed from the command line to the
+session configs (agent/transport.py) and on to the processes a launcher starts. Thin; no Zenoh calls."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes only clients signing in with one "
+               "of its lines, and a robot or logger signs in with the first line of its own (default: no sign-in; "
+               "on loopback, or on a network you trust)")
+TLS_HELP = ("a folder made by `vform certs` (ca.pem, cert.pem, key.pem): every link is TLS, and the world's router "
+            "and each process prove to each other that they hold a certificate of that authority; endpoints are "
+            "then tls/HOST:PORT (default: plain TCP)")
+TLS_FILES = ("ca.pem", "cert.pem", "key.pem")
+
+
+def read_secret(path: str) -> tuple[str, str]:
+    """(user, password) of a --secret-file's first line. The file is Zenoh's usrpwd dictionary, which the router
+    reads whole: every line must be user:password."""
+    try:
+        lines = [(n, ln.strip()) for n, ln in enumerate(Path(path).read_text().splitlines(), 1) if ln.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not lines:
+        raise ValueError(f"{path}: no user:password line")
+    for n, line in lines:
+        user, sep, password = line.partition(":")
+        if not (sep and user and password):
+            raise ValueError(f"{path}:{n}: expected user:password")
+        if user != user.strip() or password != password.strip():  # Zenoh's router trims them: no sign-in would match
+            raise ValueError(f"{path}:{n}: no spaces around the ':' of user:password")
+    user, _, password = lines[0][1].partition(":")
+    return user, password
+
+
+def read_tls_dir(path: str) -> dict[str, str]:
+    """The absolute paths of a --tls folder's three PEM files, each checked to be there and to read as PEM (Zenoh
+    only says "Timeout" or names a Rust type when one is wrong)."""
+    folder = Path(path)
+    if not folder.is_dir():
+        raise ValueError(f"{path}: not a folder (make one with: vform certs {path} --host HOST)")
+    files = {}
+    for name in TLS_FILES:
+        f = folder / name
+        try:
+            head = f.read_text()[:100]
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{f}: {getattr(exc, 'strerror', None) or exc} (vform certs writes {', '.join(TLS_FILES)})"
+                             ) from None
+        if not head.lstrip().startswith("-----BEGIN "):
+            raise ValueError(f"{f}: not a PEM file")
+        files[name] = str(f.resolve())
+    return files
+
+
+@dataclass(frozen=True)
+class Access:
+    secret_file: str | None = None  # absolute, as the argtypes give it: children started elsewhere read it too
+    tls_dir: str | None = None
+
+    def args(self) -> list[str]:
+        """The options that give a started process the same access."""
+        return ([*(("--secret-file", self.secret_file) if self.secret_file else ()),
+                 *(("--tls", self.tls_dir) if self.tls_dir else ())])
+
+    def check_endpoints(self, endpoints: list[str], option: str) -> None:
+        """With TLS every endpoint must be tls/ (a tcp/ one beside it would carry the run in the clear), and a tls/
+        one needs the certificates."""
+        for e in endpoints:
+            if self.tls_dir and not e.startswith("tls/"):
+                raise ValueError(f"{option} {e}: with --tls, endpoints are tls/HOST:PORT")
+            if not self.tls_dir and e.startswith("tls/"):
+                raise ValueError(f"{option} {e}: a tls/ endpoint needs --tls DIR (made by vform certs)")
+
+    def router(self) -> dict[str, str]:
+        """Zenoh config entries (path: JSON) for the world's router."""
+        c = {}
+        if self.secret_file:
+            c["transport/auth/usrpwd/dictionary_file"] = json.dumps(self.secret_file)
+        if self.tls_dir:
+            f = read_tls_dir(self.tls_dir)
+            c |= {"transport/link/tls/listen_certificate": json.dumps(f["cert.pem"]),
+                  "transport/link/tls/listen_private_key": json.dumps(f["key.pem"]),
+                  "transport/link/tls/root_ca_certificate": json.dumps(f["ca.pem"]),
+                  "transport/link/tls/enable_mtls": "true"}  # a client must show a certificate of the same authority
+        return c
+
+    def client(self) -> dict[str, str]:
+        """Zenoh config entries (path: JSON) for a robot, a logger or a test joining the world."""
+        c = {}
+        if self.secret_file:
+            user, password = read_secret(self.secret_file)
+            c |= {"transport/auth/usrpwd/user": json.dumps(user),
+                  "transport/auth/usrpwd/password": json.dumps(password)}
+        if self.tls_dir:
+            f = read_tls_dir(self.tls_dir)
+            c |= {"transport/link/tls/root_ca_certificate": json.dumps(f["ca.pem"]),
+                  "transport/link/tls/connect_certificate": json.dumps(f["cert.pem"]),
+                  "transport/link/tls/connect_private_key": json.dumps(f["key.pem"]),
+                  "transport/link/tls/enable_mtls": "true"}
+        return c
+
+    def refused_hint(self) -> str:
+        """Said with a failed connection: a router that wants a sign-in or a certificate and a client without one
+        (or the other way round) just time out, with nothing in Zenoh's error to say why."""
+        said = ["is the world started with a --secret-file? then give this process one of its lines"
+                if not self.secret_file else f"does the world take the first line of {self.secret_file} (its "
+                "--secret-file)?"]
+        if self.tls_dir:
+            said.append(f"are the world's certificates from the same vform certs as {self.tls_dir}, and does its "
+                        "cert.pem name the host in the endpoint (vform certs --host)?")
+        return "; " + "; ".join(said)
+
+    def unsafe_files(self) -> list[str]:
+        """The files holding a secret that others than their owner can read."""
+        files = [self.secret_file] if self.secret_file else []
+        if self.tls_dir:
+            files.append(read_tls_dir(self.tls_dir)["key.pem"])
+        return [f for f in files if os.stat(f).st_mode & 0o077]
+
+
+OPEN = Access()
+
+
+def secret_file(text: str) -> str:
+    """A --secret-file that reads as one, as an absolute path: processes started elsewhere get it too."""
+    try:
+        read_secret(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return os.path.abspath(text)
+
+
+def tls_dir(text: str) -> str:
+    """A --tls folder holding the three PEM files, as an absolute path."""
+    try:
+        read_tls_dir(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return os.path.abspath(text)
+
+
+def add_access_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
+    ap.add_argument("--tls", type=tls_dir, metavar="DIR", help=TLS_HELP)
+
+
+def access_of(args: argparse.Namespace) -> Access:
+    return Access(args.secret_file, args.tls)
