@@ -47,15 +47,24 @@ def two_hosts():
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts):
+@pytest.mark.parametrize("scheme", ["tcp", "tls"])
+def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts, scheme):
+    """Also over TLS, with a certificate naming the world's address (vform certs --host)."""
     a, b, _ = two_hosts
     run_id = f"mh{uuid.uuid4().hex[:6]}"
     summary = tmp_path / "summary.json"
+    tls = []
+    if scheme == "tls":
+        from deploy.certs import make_certs
+
+        make_certs(str(tmp_path / "tls"), ["10.201.0.1"], days=1)
+        tls = ["--tls", str(tmp_path / "tls")]
+    ep = f"{scheme}/10.201.0.1:7447"
     world = subprocess.Popen(["ip", "netns", "exec", a, sys.executable, "-m", "world", "obstacles", "--seed", "2",
-                              "--duration", "20", "--listen", "tcp/10.201.0.1:7447", "--run-id", run_id,
+                              "--duration", "20", "--listen", ep, "--run-id", run_id, *tls,
                               "--summary-out", str(summary), "--quiet"], env=env, stderr=subprocess.PIPE, text=True)
     robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "agent", "--id", str(i),
-                                "--connect", "tcp/10.201.0.1:7447", "--run-id", run_id], env=env,
+                                "--connect", ep, "--run-id", run_id, *tls], env=env,
                                stderr=subprocess.DEVNULL) for i in range(7)]
     try:
         assert world.wait(timeout=120) == 0, world.stderr.read()
