@@ -5,6 +5,7 @@ session configs (agent/transport.py) and on to the processes a launcher starts. 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 from dataclasses import dataclass
@@ -56,6 +57,46 @@ def read_tls_dir(path: str) -> dict[str, str]:
             raise ValueError(f"{f}: not a PEM file")
         files[name] = str(f.resolve())
     return files
+
+
+def tls_problems(path: str, now: datetime.datetime | None = None) -> list[str]:
+    """What in a --tls folder would make every link fail with nothing but Zenoh's timeout: a certificate outside its
+    dates, one its folder's authority did not sign, a key that is not the certificate's. The world checks (a robot
+    does not: importing cryptography would cost each of 201 robots 60 ms of CPU at launch)."""
+    from cryptography import x509
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives import serialization
+
+    files = read_tls_dir(path)
+    now = now or datetime.datetime.now(datetime.UTC)
+    found, certs = [], {}
+    for name in ("ca.pem", "cert.pem"):
+        try:
+            certs[name] = x509.load_pem_x509_certificate(Path(files[name]).read_bytes())
+        except ValueError:
+            found.append(f"{files[name]}: not a certificate")
+    key = None
+    try:
+        key = serialization.load_pem_private_key(Path(files["key.pem"]).read_bytes(), password=None)
+    except (ValueError, TypeError):  # TypeError: a key locked with a password, which Zenoh cannot open either
+        found.append(f"{files['key.pem']}: not a private key without a password")
+    if found:
+        return found
+    again = f"make new ones: vform certs {path} --force"
+    for name, cert in certs.items():
+        if cert.not_valid_after_utc < now:
+            found.append(f"{files[name]}: expired on {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC ({again})")
+        elif cert.not_valid_before_utc > now:
+            found.append(f"{files[name]}: not valid before {cert.not_valid_before_utc:%Y-%m-%d %H:%M} UTC (is this "
+                         "machine's clock right?)")
+    try:
+        certs["cert.pem"].verify_directly_issued_by(certs["ca.pem"])
+    except (ValueError, TypeError, InvalidSignature):
+        found.append(f"{files['cert.pem']}: not signed by {files['ca.pem']} (the two are from different vform certs)")
+    raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    if key.public_key().public_bytes(*raw) != certs["cert.pem"].public_key().public_bytes(*raw):
+        found.append(f"{files['key.pem']}: not the key of {files['cert.pem']} (the two are from different vform certs)")
+    return found
 
 
 @dataclass(frozen=True)
@@ -112,8 +153,8 @@ class Access:
                 if not self.secret_file else f"does the world take the first line of {self.secret_file} (its "
                 "--secret-file)?"]
         if self.tls_dir:
-            said.append(f"are the world's certificates from the same vform certs as {self.tls_dir}, and does its "
-                        "cert.pem name the host in the endpoint (vform certs --host)?")
+            said.append(f"are the world's certificates from the same vform certs as {self.tls_dir}, still valid, and "
+                        "does its cert.pem name the host in the endpoint (vform certs --host)?")
         return "; " + "; ".join(said)
 
     def unsafe_files(self) -> list[str]:

@@ -79,3 +79,31 @@ def test_the_secrets_others_can_read_are_named(tmp_path):
     (tmp_path / "tls" / "key.pem").chmod(0o640)
     secret.chmod(0o604)
     assert access.unsafe_files() == [str(secret), str(tmp_path / "tls" / "key.pem")]
+
+
+def test_the_world_names_what_in_a_tls_folder_would_fail_every_link_in_silence(tmp_path, capsys):
+    """Certificates out of date, from two vform certs, a key not the certificate's: Zenoh's links would only time
+    out. The world refuses to start, naming the file."""
+    import datetime
+    import shutil
+
+    from agent.access import tls_problems
+    from world.process import _main
+
+    ours, theirs = tmp_path / "ours", tmp_path / "theirs"
+    make_certs(str(ours), [], days=2)
+    make_certs(str(theirs), [], days=2)
+    assert tls_problems(str(ours)) == []
+    now = datetime.datetime.now(datetime.UTC)
+    later = tls_problems(str(ours), now + datetime.timedelta(days=3))
+    assert len(later) == 2 and all("expired on" in p and "--force" in p for p in later)
+    assert "not valid before" in tls_problems(str(ours), now - datetime.timedelta(days=1))[0]
+    shutil.copy(theirs / "key.pem", ours / "key.pem")
+    assert tls_problems(str(ours)) == [f"{ours / 'key.pem'}: not the key of {ours / 'cert.pem'} (the two are from "
+                                       "different vform certs)"]
+    shutil.copy(theirs / "ca.pem", ours / "ca.pem")
+    assert tls_problems(str(ours))[0].startswith(f"{ours / 'cert.pem'}: not signed by {ours / 'ca.pem'}")
+    (ours / "cert.pem").write_text((ours / "key.pem").read_text())  # PEM, but a key
+    assert tls_problems(str(ours)) == [f"{ours / 'cert.pem'}: not a certificate"]
+    assert _main(["obstacles", "--tls", str(ours), "--listen", "tls/127.0.0.1:1"]) == 2
+    assert f"world: error: {ours / 'cert.pem'}: not a certificate" in capsys.readouterr().err

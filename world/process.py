@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.access import OPEN, Access, access_of, add_access_options
+from agent.access import OPEN, Access, access_of, add_access_options, tls_problems
 from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
@@ -599,6 +599,9 @@ def _main(argv: list[str] | None) -> int:
         access.check_endpoints(listen, "--listen")
     except ValueError as exc:
         ap.error(str(exc))
+    if access.tls_dir and (problems := tls_problems(access.tls_dir)):
+        print("\n".join(f"world: error: {p}" for p in problems), file=sys.stderr)
+        return EXIT_USAGE
     try:
         s = load_scenario(args.scenario)
         if args.radius is not None:
