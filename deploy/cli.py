@@ -8,7 +8,7 @@ import shlex
 import signal
 import sys
 
-from agent.argtypes import non_negative_int, output_file, positive_int, positive_seconds
+from agent.argtypes import non_negative_int, non_negative_number, output_file, positive_int, positive_seconds
 from agent.startup import whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
@@ -212,13 +212,34 @@ def _rest(args) -> list[str]:
     return args.rest[1:] if args.rest[:1] == ["--"] else args.rest
 
 
+def cmd_compare(args) -> int:
+    from viz.compare import compare, format_comparison, plot_comparison
+    from viz.report import ReportError
+
+    try:
+        c = compare(args.a, args.b, args.tolerance, progress=True)
+    except ReportError as exc:
+        print(f"vform: error: {exc}", file=sys.stderr)
+        return 2
+    if args.plot:
+        plot_comparison(c, args.plot)
+    series = c.pop("series")
+    print(json.dumps(c) if args.json else format_comparison(c))
+    if args.plot:
+        print(f"vform: wrote {args.plot} ({len(series)} ticks)", file=sys.stderr)
+    return 0 if c["identical"] else 1
+
+
 def cmd_certs(args) -> int:
     from deploy.certs import make_certs, names_of
 
     try:
         paths = make_certs(args.folder, args.host, args.days, args.force)
-    except (FileExistsError, OSError) as exc:
+    except FileExistsError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"vform: error: cannot write the certificates into {args.folder}: {exc.strerror}", file=sys.stderr)
         return 2
     print(f"wrote {', '.join(str(p) for p in paths.values())} (key.pem readable by you only)\n"
           f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days\n"
@@ -585,6 +606,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)
+
+    p = _command(sub, "compare", "two runs tick by tick, from recordings or trajectory CSVs: the same run, or where "
+                 "they part and by how much (exit code 0 the same, 1 not)")
+    p.add_argument("a", metavar="A", help="a run's recording (.rrd) or trajectory CSV (vform sim/run/report --csv)")
+    p.add_argument("b", metavar="B", help="the other run's, either kind")
+    p.add_argument("--tolerance", type=non_negative_number, default=0.0, metavar="X",
+                   help="pose numbers (metres, radians) differing by no more than X are equal (default 0: exactly)")
+    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="also plot the distance over time")
+    p.add_argument("--json", action="store_true", help="print the comparison as one JSON object on stdout")
+    p.set_defaults(func=cmd_compare)
 
     p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority and a certificate "
                  "naming the world's hosts")
