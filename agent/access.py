@@ -168,22 +168,18 @@ class Access:
 OPEN = Access()
 
 
-def secret_file(text: str) -> str:
-    """A --secret-file that reads as one, as an absolute path: processes started elsewhere get it too."""
-    try:
-        read_secret(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return os.path.abspath(text)
+def _checked(read):
+    """An argparse type: a path that read accepts, made absolute (processes started elsewhere get it too)."""
+    def check(text: str) -> str:
+        try:
+            read(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return os.path.abspath(text)
+    return check
 
 
-def tls_dir(text: str) -> str:
-    """A --tls folder holding the three PEM files, as an absolute path."""
-    try:
-        read_tls_dir(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return os.path.abspath(text)
+secret_file, tls_dir = _checked(read_secret), _checked(read_tls_dir)
 
 
 def add_access_options(ap: argparse.ArgumentParser) -> None:

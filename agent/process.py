@@ -21,7 +21,7 @@ import traceback
 
 import zenoh
 
-from agent.access import OPEN, Access, access_of, add_access_options
+from agent.access import OPEN, Access, add_access_options
 from agent.argtypes import positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
@@ -35,7 +35,7 @@ from agent.transport import (
     LEASE_MS,
     ONE_ZENOH_RUNTIME,
     client_config,
-    default_endpoint,
+    endpoints_and_access,
     keys,
     token_of,
     zenoh_reason,
@@ -406,12 +406,7 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    access = access_of(args)
-    connect = args.connect or [default_endpoint(access)]
-    try:
-        access.check_endpoints(connect, "--connect")
-    except ValueError as exc:
-        ap.error(str(exc))
+    connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, connect, args.run_id, args.wait_world, args.watchdog, args.world_timeout,

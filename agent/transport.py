@@ -7,7 +7,7 @@ import re
 
 import zenoh
 
-from agent.access import OPEN, Access
+from agent.access import OPEN, Access, access_of
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
@@ -15,6 +15,18 @@ DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 
 def default_endpoint(access: Access) -> str:
     return DEFAULT_TLS_ENDPOINT if access.tls_dir else DEFAULT_ENDPOINT
+
+
+def endpoints_and_access(ap, args, given: list[str] | None, option: str) -> tuple[list[str], Access]:
+    """A process's endpoints (default: loopback, tls/ with --tls) and access, checked together before any session
+    opens: a mismatch is the parser's error, naming the option."""
+    access = access_of(args)
+    endpoints = given or [default_endpoint(access)]
+    try:
+        access.check_endpoints(endpoints, option)
+    except ValueError as exc:
+        ap.error(str(exc))
+    return endpoints, access
 # lockstep: how long the world waits for a live robot's command. Only a robot whose process is up but
 # stuck meets it (a dead or SIGSTOPped one loses its token with its lease), so a long wait costs a normal
 # run nothing and keeps a slow machine's run the in-process one

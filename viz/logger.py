@@ -15,14 +15,14 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from agent.access import OPEN, Access, access_of, add_access_options
+from agent.access import OPEN, Access, add_access_options
 from agent.argtypes import output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
     client_config,
-    default_endpoint,
+    endpoints_and_access,
     keys,
     zenoh_reason,
 )
@@ -200,10 +200,5 @@ def main(argv: list[str] | None = None) -> int:
     if args.live and (why := viewer_missing(args.live)):
         print(f"logger: {why}", file=sys.stderr)
         return 2
-    access = access_of(args)
-    connect = args.connect or [default_endpoint(access)]
-    try:
-        access.check_endpoints(connect, "--connect")
-    except ValueError as exc:
-        ap.error(str(exc))
+    connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
     return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access)

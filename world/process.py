@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.access import OPEN, Access, access_of, add_access_options, tls_problems
+from agent.access import OPEN, Access, add_access_options, tls_problems
 from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
@@ -27,7 +27,7 @@ from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
     TICK_TIMEOUT_S,
-    default_endpoint,
+    endpoints_and_access,
     keys,
     logger_of,
     router_config,
@@ -593,12 +593,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    access = access_of(args)
-    listen = args.listen or [default_endpoint(access)]
-    try:
-        access.check_endpoints(listen, "--listen")
-    except ValueError as exc:
-        ap.error(str(exc))
+    listen, access = endpoints_and_access(ap, args, args.listen, "--listen")
     if access.tls_dir and (problems := tls_problems(access.tls_dir)):
         print("\n".join(f"world: error: {p}" for p in problems), file=sys.stderr)
         return EXIT_USAGE
