@@ -109,14 +109,19 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         stop.set()
         wake.put(WAKE)  # SimpleQueue.put is reentrant, safe in a signal handler
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    # while it connects there is nothing to close, and a handler would run only once zenoh.open returns (up to
+    # --wait-world later: vform robots waited its 5 s grace and killed robots waiting for a world): the signals'
+    # default ends it at once
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000), access=access))
     except zenoh.ZError as exc:
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)}"
             f"{access.refused_hint()})")
         return EXIT_NO_WORLD
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
         return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
     finally:

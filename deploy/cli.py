@@ -212,6 +212,12 @@ def _rest(args) -> list[str]:
     return args.rest[1:] if args.rest[:1] == ["--"] else args.rest
 
 
+def cmd_robots(args) -> int:
+    from deploy.robots import main
+
+    return main(args)
+
+
 def cmd_compare(args) -> int:
     from viz.compare import compare, format_comparison, plot_comparison
     from viz.report import ReportError
@@ -607,6 +613,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)
 
+    from deploy.robots import parse_ids
+
+    p = _command(sub, "robots", "several robot processes on this host for a world elsewhere: started, watched, "
+                 "stopped together on Ctrl-C (vform robots 0-3,7 -- --connect tcp/HOST:7447 --run-id ID ...)")
+    p.usage = "vform robots [-h] [--runs-dir RUNS_DIR] IDS -- ROBOT_OPTIONS..."
+    p.add_argument("ids", type=parse_ids, metavar="IDS", help="robot ids, as 0-3,7")
+    p.add_argument("--runs-dir", default="runs",
+                   help="where the robots' pids go, in RUN_ID-robots-PID/ (default ./runs), for vform kill")
+    p.epilog = ("after '--': every robot's options, the same for each (vform agent -- --help): --connect, --run-id, "
+                "--tls, --secret-file, ...; exit code 0 when every robot stopped or ended with its world")
+    p.set_defaults(func=cmd_robots, rest=[])
+
     p = _command(sub, "compare", "two runs tick by tick, from recordings or trajectory CSVs: the same run, or where "
                  "they part and by how much (exit code 0 the same, 1 not)")
     p.add_argument("a", metavar="A", help="a run's recording (.rrd) or trajectory CSV (vform sim/run/report --csv)")
@@ -647,7 +665,18 @@ def main(argv: list[str] | None = None) -> int:
         return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
     from world.scenario import ScenarioError
 
-    args = build_parser().parse_args(argv)
+    rest = None
+    if argv[:1] == ["robots"] and "--" in argv:  # what follows is every robot's, for the robots' own parser
+        argv, rest = argv[:argv.index("--")], argv[argv.index("--") + 1:]
+    args, unknown = build_parser().parse_known_args(argv)
+    if unknown and getattr(args, "func", None) is cmd_robots:
+        print(f"vform robots: error: {' '.join(unknown)}: the robots' options go after '--' (vform robots IDS -- "
+              "--connect ...)", file=sys.stderr)
+        return 2
+    if unknown:
+        build_parser().parse_args(argv)  # argparse's own error for them
+    if rest is not None:
+        args.rest = rest
     args.command_line = shlex.join(["vform", *argv])  # in summaries: what to type to run it again
     if getattr(args, "variant", "x") is None:
         args.variant = ["default"]

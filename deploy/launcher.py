@@ -89,8 +89,9 @@ def child_python() -> tuple[list[str], dict]:
 class Swarm:
     """The child processes of one run."""
 
-    def __init__(self, run_dir: Path, robots_idle: bool = False):
+    def __init__(self, run_dir: Path, robots_idle: bool = False, run_id: str | None = None):
         self.run_dir = run_dir
+        self.run_id = run_id or run_dir.name  # the robots' --run-id, by which vform kill knows them
         # robots run SCHED_IDLE once the run is under way (idle_robots): only on CPU time the world leaves
         self.robots_idle = robots_idle
         self.robots_are_idle = False
@@ -143,7 +144,7 @@ class Swarm:
         """runs/<run_id>/pids.json: what `vform kill` signals (it checks each pid's command line first)."""
         pids = {n: p.pid for n, p in self.procs.items() if "-until-" not in n}
         tmp = self.run_dir / "pids.json.tmp"
-        tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": self.run_dir.name, "pids": pids}))
+        tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": self.run_id, "pids": pids}))
         tmp.replace(self.run_dir / "pids.json")
 
     def wait_exit(self, name: str, timeout_s: float) -> None:

@@ -49,7 +49,8 @@ def two_hosts():
 
 @pytest.mark.parametrize("scheme", ["tcp", "tls"])
 def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts, scheme):
-    """Also over TLS, with a certificate naming the world's address (vform certs --host)."""
+    """Also over TLS, with a certificate naming the world's address (vform certs --host), the robots started by
+    one vform robots."""
     a, b, _ = two_hosts
     run_id = f"mh{uuid.uuid4().hex[:6]}"
     summary = tmp_path / "summary.json"
@@ -63,13 +64,17 @@ def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts
     world = subprocess.Popen(["ip", "netns", "exec", a, sys.executable, "-m", "world", "obstacles", "--seed", "2",
                               "--duration", "20", "--listen", ep, "--run-id", run_id, *tls,
                               "--summary-out", str(summary), "--quiet"], env=env, stderr=subprocess.PIPE, text=True)
-    robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "agent", "--id", str(i),
-                                "--connect", ep, "--run-id", run_id, *tls], env=env,
-                               stderr=subprocess.DEVNULL) for i in range(7)]
+    if scheme == "tcp":
+        robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "agent", "--id", str(i),
+                                    "--connect", ep, "--run-id", run_id], env=env,
+                                   stderr=subprocess.DEVNULL) for i in range(7)]
+    else:  # the seven from one command on their host
+        robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "deploy.cli", "robots", "0-6",
+                                    "--runs-dir", str(tmp_path), "--", "--connect", ep, "--run-id", run_id, *tls],
+                                   env=env, stderr=subprocess.DEVNULL)]
     try:
         assert world.wait(timeout=120) == 0, world.stderr.read()
-        for r in robots:
-            r.wait(timeout=30)
+        assert all(r.wait(timeout=30) in (0, 4) for r in robots)
     finally:
         for p in (world, *robots):
             if p.poll() is None:

@@ -1,0 +1,99 @@
+"""vform robots: several robot processes on this host, for a run whose world is elsewhere (DESIGN's several
+machines). Each is `python -m agent --id N` with the same options; this process watches them, passes Ctrl-C and
+SIGTERM on, and says how each ended. Their pids go in a run folder, so `vform kill` on this host finds them."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+from agent.process import EXIT_BAD_SETUP, EXIT_FAILED, EXIT_NO_WORLD, EXIT_OK, EXIT_WORLD_GONE
+from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
+
+ENDED = {EXIT_OK: "stopped", EXIT_WORLD_GONE: "ended with their world", EXIT_NO_WORLD: "found no world",
+         EXIT_BAD_SETUP: "refused the world's setup", EXIT_FAILED: "failed"}
+
+
+def _ended(code: int) -> str:
+    try:
+        return f"killed by {signal.Signals(-code).name}" if code < 0 else "ended"
+    except ValueError:
+        return "ended"
+
+
+def parse_ids(text: str) -> list[int]:
+    """Robot ids as '0-3,7': each once, in order."""
+    ids: list[int] = []
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo, hi = int(first), int(last) if dash else int(first)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r} in {text!r}: expected an id or a range A-B") from None
+        if lo < 0 or hi < lo:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r} in {text!r}: ids are >= 0, a range A-B has A <= B")
+        ids += [i for i in range(lo, hi + 1) if i not in ids]
+    return ids
+
+
+def robot_options(rest: list[str]) -> argparse.Namespace:
+    """The robots' own options, checked once here (else each robot would print the same error)."""
+    from agent.process import build_parser
+
+    rest = rest[1:] if rest[:1] == ["--"] else rest
+    if "--id" in rest or any(a.startswith("--id=") for a in rest):
+        print("vform robots: error: give the ids before '--', not --id", file=sys.stderr)
+        raise SystemExit(2)
+    return build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
+
+
+def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=print) -> int:
+    rest = rest[1:] if rest[:1] == ["--"] else rest
+    run_id = robot_options(rest).run_id
+    run_dir = Path(runs_dir) / f"{run_id}-robots-{os.getpid()}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    swarm = Swarm(run_dir, run_id=run_id)
+    stop: list[int] = []
+
+    def on_signal(signum, frame):
+        stop.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for i in ids:
+            swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), *rest], inherit_stderr=True, nice=ROBOT_NICE)
+        log(f"vform robots: {len(ids)} robot processes of run {run_id} (pids in {run_dir}/pids.json: vform kill "
+            f"finds them)")
+        while swarm.alive() and not stop:
+            time.sleep(0.2)
+    finally:
+        swarm.stop_all()  # a no-op once they all ended
+        for s, h in old.items():
+            signal.signal(s, h)
+    codes = {name: p.returncode for name, p in swarm.procs.items()}
+    by_code = Counter(codes.values())
+    said = ", ".join(f"{n} {ENDED.get(c) or _ended(c)} (exit {c})" for c, n in sorted(by_code.items()))
+    log(f"vform robots: {len(codes)} robots: {said}" + (" (interrupted)" if stop else ""))
+    bad = sorted((int(n.split("-")[1]), c) for n, c in codes.items() if c not in (EXIT_OK, EXIT_WORLD_GONE))
+    if bad and not stop:
+        log(f"vform robots: see robots {', '.join(str(i) for i, _ in bad)} above")
+    swarm.close()
+    if not (run_dir / "processes.log").stat().st_size:  # nothing said on stdout: the folder's pids are of the past
+        shutil.rmtree(run_dir, ignore_errors=True)
+    if stop:
+        return EXIT_INTERRUPTED
+    return bad[0][1] if bad else 0
+
+
+def main(args) -> int:
+    try:
+        return run_robots(args.ids, args.rest, args.runs_dir, log=lambda m: print(m, file=sys.stderr, flush=True))
+    except OSError as exc:
+        print(f"vform robots: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,84 @@
+"""vform robots: several robot processes on one host for a world elsewhere (deploy/robots.py)."""
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from deploy.launcher import free_port
+from deploy.robots import parse_ids
+from tests.procs import pids_with, wait_until
+
+
+def test_ids_read_as_ranges_and_lists():
+    assert parse_ids("0-3,7") == [0, 1, 2, 3, 7]
+    assert parse_ids("5, 2-3,3") == [5, 2, 3]  # each once, in the order given
+    for bad, says in (("a", "expected an id or a range"), ("3-1", "A <= B"), ("-1", "expected"), ("1,,2", "''")):
+        with pytest.raises(argparse.ArgumentTypeError, match=says):
+            parse_ids(bad)
+
+
+def test_robots_of_one_host_run_with_a_world_of_another_process_and_say_how_they_ended(vform, env, tmp_path):
+    from tests.test_scenarios import STRAIGHT
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port = free_port()
+    run_id, ep = f"rb{port}", f"tcp/127.0.0.1:{port}"
+    summary = tmp_path / "summary.json"
+    world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--listen", ep, "--run-id", run_id, "--quiet",
+                              "--summary-out", str(summary)], env=env)
+    try:
+        out = subprocess.run([*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect", ep,
+                              "--run-id", run_id], capture_output=True, text=True, env=env, timeout=120)
+        assert world.wait(timeout=60) == 0
+    finally:
+        if world.poll() is None:
+            world.kill()
+            world.wait()
+    assert out.returncode == 0, out.stderr
+    assert "3 robots: 3 ended with their world (exit 4)" in out.stderr
+    s = json.loads(summary.read_text())
+    assert s["success"] and s["alive"] == 3
+    assert not list(tmp_path.glob("*-robots-*"))  # nothing said on stdout: the pids' folder went with them
+    assert not pids_with(run_id)
+
+
+def test_ctrl_c_stops_every_robot_and_a_vform_kill_finds_them(vform, env, tmp_path):
+    """No world: the robots wait for one. vform kill on this host signals one of them by id; Ctrl-C then stops
+    the rest, and none is left."""
+    run_id = f"rbc{free_port()}"
+    p = subprocess.Popen([*vform, "robots", "0-3", "--runs-dir", str(tmp_path), "--", "--connect",
+                          f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id, "--wait-world", "60"],
+                         stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        ours = f"--run-id {run_id}"  # in the four robots' command lines and in vform robots' own
+        assert wait_until(lambda: len(pids_with(ours)) == 5, 30), pids_with(ours)
+        killed = subprocess.run([*vform, "kill", "2", "--runs-dir", str(tmp_path)], capture_output=True, text=True,
+                                env=env, timeout=30)
+        assert killed.returncode == 0 and "SIGKILL to robot 2" in killed.stdout, killed.stderr
+        assert wait_until(lambda: len(pids_with(ours)) == 4, 10)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    # still connecting, the three are ended by their SIGTERM at once; robot 2 by vform kill's SIGKILL
+    assert "4 robots: 3 killed by SIGTERM (exit -15), 1 killed by SIGKILL (exit -9) (interrupted)" in err
+    assert not pids_with(run_id)
+
+
+def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_path):
+    for args, says in ((["0-1", "--connect", "x"], "the robots' options go after '--'"),
+                       (["0-1", "--", "--id", "3"], "give the ids before '--'"),
+                       (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds")):
+        out = subprocess.run([*vform, "robots", *args, "--runs-dir", str(tmp_path)] if "--" not in args else
+                             [*vform, "robots", "--runs-dir", str(tmp_path), *args], capture_output=True, text=True,
+                             env=env, timeout=30)
+        assert out.returncode == 2 and says in out.stderr, out.stderr
+        assert "robot processes of run" not in out.stderr and not list(tmp_path.iterdir())
