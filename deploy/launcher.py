@@ -31,13 +31,16 @@ LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write 
 _PR_SET_PDEATHSIG = 1
 
 
-def die_with_parent() -> None:
+def die_with_parent(parent_pid: int | None = None) -> None:
     """Ask Linux to SIGKILL this process when its parent dies (robots: between fork and exec, before any
-    Zenoh session; stats workers: at start)."""
+    Zenoh session; stats workers: at start). With parent_pid, a parent already gone by then (it died between the
+    fork and the ask: no signal will come) ends this process at once."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
         pass
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
 
 
 def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
@@ -102,8 +105,11 @@ class Swarm:
 
     def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0,
               idle: bool = False) -> subprocess.Popen:
+        parent = os.getpid()
+
         def before_exec():
-            die_with_parent()
+            # a stats worker killed by Ctrl-C while it started a robot left that robot waiting 60 s for its world
+            die_with_parent(parent)
             if nice:
                 os.nice(nice)
             if idle:

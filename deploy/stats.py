@@ -237,10 +237,8 @@ _SCRATCH: str | None = None  # a worker's: where its runs as processes keep thei
 def _worker_start(scratch: str | None = None) -> None:
     global _SCRATCH
     _SCRATCH = scratch
-    die_with_parent()
     parent = parent_process()
-    if parent is not None and os.getppid() != parent.pid:
-        os._exit(1)  # the sweep died before this worker could ask to die with it
+    die_with_parent(parent.pid if parent is not None else None)  # the sweep may die before this worker asks
 
 
 # what a stored run says of how it was measured, not of what came out
