@@ -82,3 +82,17 @@ def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_
                              env=env, timeout=30)
         assert out.returncode == 2 and says in out.stderr, out.stderr
         assert "robot processes of run" not in out.stderr and not list(tmp_path.iterdir())
+
+
+def test_a_world_shared_beyond_loopback_says_how_robots_join_it():
+    import socket
+
+    from agent.access import Access
+    from world.process import join_hint
+
+    assert join_hint(["tcp/127.0.0.1:7447"], 7, "demo", Access()) is None  # vform run starts its own
+    assert join_hint(["tcp/127.0.0.1:7447", "tcp/0.0.0.0:7448"], 7, "demo", Access()) == (
+        f"world: robots join with: vform robots 0-6 -- --connect tcp/{socket.gethostname()}:7448 --run-id demo")
+    assert join_hint(["tls/10.0.0.5:7447"], 201, "my run", Access("/s", "/tls")) == (
+        "world: robots join with: vform robots 0-200 -- --connect tls/10.0.0.5:7447 --run-id 'my run' "
+        "--secret-file /s --tls /tls")

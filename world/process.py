@@ -6,7 +6,9 @@ import argparse
 import json
 import random
 import re
+import shlex
 import signal
+import socket
 import sys
 import threading
 import time
@@ -542,6 +544,20 @@ class World:
         self.latency.take(self.inbox.cmd, np.flatnonzero(live).tolist())
 
 
+def join_hint(listen: list[str], robots: int, run_id: str, access: Access) -> str | None:
+    """What to type on another machine to start this world's robots there (None for a world on loopback only: vform
+    run starts its own). A world listening on every address is named by this host's name."""
+    shared = [e for e in listen if not e.split("/", 1)[-1].startswith(("127.", "localhost:", "[::1]:"))]
+    if not shared:
+        return None
+    scheme, _, where = shared[0].partition("/")
+    host, _, port = where.rpartition(":")
+    if host.strip("[]") in ("0.0.0.0", "::"):
+        host = socket.gethostname()
+    return (f"world: robots join with: vform robots 0-{robots - 1} -- --connect {scheme}/{host}:{port} --run-id "
+            f"{shlex.quote(run_id)}" + "".join(f" {a}" for a in map(shlex.quote, access.args())))
+
+
 def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description="The world process of a vformation run: embedded Zenoh "
                                  "router, physics, field-of-view-limited sensing and broadcast relay.")
@@ -636,6 +652,8 @@ def _main(argv: list[str] | None) -> int:
         world.csv = TrajectoryCsv(args.csv_out)
     try:
         world.open()
+        if not args.quiet and (hint := join_hint(listen, s.robots, args.run_id, access)):
+            print(hint, file=sys.stderr, flush=True)
         t_open = time.monotonic()
         missing = world.wait_for_robots(args.wait_robots, logger=args.wait_logger)
         robots_up_s = time.monotonic() - t_open
