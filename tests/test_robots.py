@@ -96,3 +96,23 @@ def test_a_world_shared_beyond_loopback_says_how_robots_join_it():
     assert join_hint(["tls/10.0.0.5:7447"], 201, "my run", Access("/s", "/tls")) == (
         "world: robots join with: vform robots 0-200 -- --connect tls/10.0.0.5:7447 --run-id 'my run' "
         "--secret-file /s --tls /tls")
+
+
+def test_a_child_whose_parent_died_before_it_asked_to_die_with_it_ends_at_once():
+    """Linux sends the parent-death signal only if the parent dies after the ask: a robot started by a stats worker
+    killed between the fork and the ask stayed, waiting for its world (one full test run's leftover). The ask now
+    looks at who its parent is."""
+    import os
+
+    from deploy.launcher import die_with_parent
+
+    orphan = subprocess.Popen(["sleep", "30"], preexec_fn=lambda: die_with_parent(-1))  # no process is its parent
+    assert orphan.wait(timeout=10) == 1
+    parent = os.getpid()
+    child = subprocess.Popen(["sleep", "30"], preexec_fn=lambda: die_with_parent(parent))
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            child.wait(timeout=0.5)  # its parent is there: it runs
+    finally:
+        child.kill()
+        child.wait()
