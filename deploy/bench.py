@@ -319,15 +319,18 @@ def side_by_side(plain: dict, other: dict, label: str, ratios: tuple[str, ...]) 
     return out
 
 
-def bench_tls(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print) -> dict:
+def bench_tls(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print,
+              stages: tuple | None = None) -> dict:
     """The same runs over plain TCP and over TLS with certificates both ends check (--tls), one after the other in
-    one sitting: turn in lockstep, large in lockstep (launch to 201 alive) and large in realtime."""
+    one sitting: turn in lockstep, large in lockstep (launch to 201 alive) and large in realtime (or the stages
+    given, as (scenario, mode, seconds))."""
     from deploy.certs import make_certs
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         tls = Access(tls_dir=str(make_certs(str(Path(tmp) / "tls"), [], days=1)["ca.pem"].parent))
-        stages = (("turn", "lockstep", turn_s), ("large", "lockstep", large_s), ("large", "realtime", realtime_s))
+        stages = stages or (("turn", "lockstep", turn_s), ("large", "lockstep", large_s),
+                            ("large", "realtime", realtime_s))
         for n, (scenario, mode, seconds) in enumerate(stages, 1):
             figures = []
             for access in (OPEN, tls):

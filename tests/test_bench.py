@@ -148,3 +148,14 @@ def test_side_by_side_marks_the_second_run_and_divides_only_the_asked_figures():
                        ("wall_s", "robots_up_s"))
     assert got == {"wall_s": 2.0, "wall_s (tls)": 3.0, "wall_s: tls / plain": 1.5, "alive": "7/7",
                    "alive (tls)": "7/7", "robots_up_s": None, "robots_up_s (tls)": None}
+
+
+def test_the_tls_bench_runs_each_stage_over_plain_tcp_and_over_tls(tmp_path):
+    """A small version of vform bench tls: one short lockstep stage, both runs whole, their ratio said."""
+    from deploy.bench import bench_tls
+
+    b = bench_tls(stages=(("obstacles", "lockstep", 3.0),), log=lambda m: None)
+    assert b["obstacles lockstep alive"] == b["obstacles lockstep alive (tls)"] == "7/7"
+    assert b["obstacles lockstep processes_left"] == b["obstacles lockstep processes_left (tls)"] == 0
+    assert b["obstacles lockstep wall_s: tls / plain"] == round(
+        b["obstacles lockstep wall_s (tls)"] / b["obstacles lockstep wall_s"], 2)
