@@ -91,10 +91,16 @@ def _with(c: zenoh.Config, entries: dict[str, str]) -> zenoh.Config:
     return c
 
 
-def router_config(listen: list[str], lease_ms: int = LEASE_MS, access: Access = OPEN) -> zenoh.Config:
+def router_config(listen: list[str], lease_ms: int = LEASE_MS, access: Access = OPEN,
+                  connect: list[str] = ()) -> zenoh.Config:
+    """The world's router, or one of the user's (vform router); connect: other routers it links up with."""
     access.check_endpoints(listen, "--listen")
+    access.check_endpoints(connect, "--connect")
     c = _with(_base("router", lease_ms), access.router())
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        c.insert_json5("connect/retry", "{period_init_ms: 500, period_max_ms: 1000, period_increase_factor: 2}")
     return c
 
 

@@ -212,6 +212,12 @@ def _rest(args) -> list[str]:
     return args.rest[1:] if args.rest[:1] == ["--"] else args.rest
 
 
+def cmd_router(args) -> int:
+    from deploy.router import main
+
+    return main(args)
+
+
 def cmd_robots(args) -> int:
     from deploy.robots import main
 
@@ -612,6 +618,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)
+
+    p = _command(sub, "router", "a Zenoh router alone, for a world that joins routers of your own "
+                 "(vform world -- --connect) instead of hosting one")
+    p.add_argument("--listen", action="append", help="endpoint to listen on (repeatable; default "
+                   "tcp/127.0.0.1:7447, with --tls tls/127.0.0.1:7447)")
+    p.add_argument("--connect", action="append", default=[],
+                   help="another router to link up with (repeatable): one router per site, say")
+    add_access_options(p)
+    p.set_defaults(func=cmd_router)
 
     from deploy.robots import parse_ids
 

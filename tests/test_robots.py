@@ -116,3 +116,39 @@ def test_a_child_whose_parent_died_before_it_asked_to_die_with_it_ends_at_once()
     finally:
         child.kill()
         child.wait()
+
+
+def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process_run(vform, env, tmp_path):
+    """The world hosts no router (vform world --connect): it joins router A, the robots join router B, linked to A
+    (vform router), as on sites with routers of their own. The lockstep run is the in-process one; Ctrl-C ends
+    each router."""
+    from tests.test_scenarios import STRAIGHT
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    a, b = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    run_id, summary = f"two{free_port()}", tmp_path / "summary.json"
+    routers = [subprocess.Popen([*vform, "router", "--listen", a], stderr=subprocess.PIPE, text=True, env=env)]
+    routers.append(subprocess.Popen([*vform, "router", "--listen", b, "--connect", a], stderr=subprocess.PIPE,
+                                    text=True, env=env))
+    world = None
+    try:
+        world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--connect", a, "--run-id", run_id,
+                                  "--quiet", "--summary-out", str(summary)], env=env)
+        robots = subprocess.run([*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect", b,
+                                 "--run-id", run_id], capture_output=True, text=True, env=env, timeout=120)
+        assert robots.returncode == 0, robots.stderr
+        assert world.wait(timeout=60) == 0
+        for r in routers:
+            r.send_signal(signal.SIGINT)
+            assert r.wait(timeout=20) == 0 and "vform router: closed" in r.communicate()[1]
+    finally:
+        for p in (world, *routers):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    ref, _ = run_inproc(load_scenario(str(scen)), 0)
+    s = json.loads(summary.read_text())
+    assert s["success"] and s["final_poses"] == ref["final_poses"] and s["formed_at_s"] == ref["formed_at_s"]

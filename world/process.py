@@ -29,6 +29,7 @@ from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
     TICK_TIMEOUT_S,
+    client_config,
     endpoints_and_access,
     keys,
     logger_of,
@@ -158,7 +159,7 @@ def _write_status(path: Path, state, monitor: RunMonitor, request: dict | None =
 
 class World:
     def __init__(self, s: Scenario, seed: int, run_id: str, listen: list[str], mode: str,
-                 tick_timeout_s: float, quiet: bool, access: Access = OPEN):
+                 tick_timeout_s: float, quiet: bool, access: Access = OPEN, connect: list[str] = ()):
         self.s, self.seed, self.run_id, self.mode = s, seed, run_id, mode
         self.k = keys(run_id)
         self.cfg = WorldConfig.from_scenario(s)
@@ -175,7 +176,9 @@ class World:
         self.other_code: dict[int, str] = {}  # robots that said they run with other agent code (--other-code)
         self.lively: deque = deque()  # (up, id, instance) robot token changes from the Zenoh thread
         self.changes: deque = deque()  # (up, id): robots come alive or gone, by the token holding their id
-        self.session = zenoh.open(router_config(listen, access=access))
+        # its own router by default; with connect, a client of routers the user runs (zenohd, vform router)
+        self.session = zenoh.open(client_config(connect, access=access) if connect else
+                                  router_config(listen, access=access))
         self.missed_ticks = 0
         self.instance = random.getrandbits(62)  # in world/state: a world started again under this run id is another
         self.loggers_up: set[int] = set()  # the instances of the loggers whose tokens are up
@@ -577,6 +580,9 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--listen", action="append",
                     help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT}, with --tls "
                     f"{DEFAULT_TLS_ENDPOINT})")
+    ap.add_argument("--connect", action="append",
+                    help="join Zenoh routers of your own (zenohd, vform router; repeatable) instead of hosting one: "
+                    "the robots and loggers then connect to those routers too")
     ap.add_argument("--run-id", default="default",
                     help="the run's id, the root of its keys: its robots and logger are given the same "
                     "(default 'default')")
@@ -609,7 +615,12 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    listen, access = endpoints_and_access(ap, args, args.listen, "--listen")
+    if args.listen and args.connect:
+        ap.error("--listen or --connect: the world hosts a router, or joins routers of your own")
+    if args.connect:
+        listen, access = endpoints_and_access(ap, args, args.connect, "--connect")
+    else:
+        listen, access = endpoints_and_access(ap, args, args.listen, "--listen")
     if access.tls_dir and (problems := tls_problems(access.tls_dir)):
         print("\n".join(f"world: error: {p}" for p in problems), file=sys.stderr)
         return EXIT_USAGE
@@ -625,9 +636,11 @@ def _main(argv: list[str] | None) -> int:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        world = World(s, args.seed, args.run_id, listen, args.mode, args.tick_timeout, args.quiet, access)
+        world = World(s, args.seed, args.run_id, listen, args.mode, args.tick_timeout, args.quiet, access,
+                      connect=args.connect or ())
     except zenoh.ZError as exc:
-        print(f"world: error: cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}",
+        print(f"world: error: cannot {'reach the routers at' if args.connect else 'listen on'} {', '.join(listen)}: "
+              f"{zenoh_reason(exc)}{access.refused_hint() if args.connect else ''}",
               file=sys.stderr)
         return EXIT_USAGE
 

@@ -1,0 +1,49 @@
+"""vform router: a Zenoh router alone, for runs across machines whose world does not host the router (vform world
+--connect): on a host every machine reaches, or one per site, linked to the others with --connect. The same as
+zenohd for this purpose, with the swarm's own settings (lease, no scouting, no shared memory) and access."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+import zenoh
+
+from agent.transport import router_config, zenoh_reason
+
+
+def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
+    try:
+        session = zenoh.open(router_config(listen, access=access, connect=connect))
+    except zenoh.ZError as exc:
+        log(f"vform router: error: cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}")
+        return 2
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *a: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        linked = f", linked to {', '.join(connect)}" if connect else ""
+        log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")
+        while not stop.wait(1.0):
+            pass
+        return 0
+    finally:
+        session.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+        log("vform router: closed")
+
+
+def main(args) -> int:
+    from agent.access import access_of
+    from agent.transport import default_endpoint
+
+    access = access_of(args)
+    listen = args.listen or [default_endpoint(access)]
+    try:
+        access.check_endpoints(listen, "--listen")
+        access.check_endpoints(args.connect, "--connect")
+    except ValueError as exc:
+        print(f"vform router: error: {exc}", file=sys.stderr)
+        return 2
+    return run_router(listen, args.connect, access, log=lambda m: print(m, file=sys.stderr, flush=True))
