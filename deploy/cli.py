@@ -585,7 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     p.set_defaults(func=cmd_bench)
 
-    p = _command(sub, "kill", "signal robots of a running swarm (started by vform run on this host) by id")
+    p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) by id")
     p.add_argument("robots", type=int, nargs="+", metavar="ID", help="robot ids to signal (0 is the leader)")
     p.add_argument("--run", metavar="RUN_ID", help="the run's id or folder (default: the newest run still going)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
@@ -602,6 +602,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the recorded trajectories, a row per robot per tick (float32 poses, as recorded)")
     _snapshot_options(p)
     p.set_defaults(func=cmd_report)
+
+    p = _command(sub, "compare", "two runs tick by tick, from recordings or trajectory CSVs: the same run, or where "
+                 "they part and by how much (exit code 0 the same, 1 not)")
+    p.add_argument("a", metavar="A", help="a run's recording (.rrd) or trajectory CSV (vform sim/run/report --csv)")
+    p.add_argument("b", metavar="B", help="the other run's, either kind")
+    p.add_argument("--tolerance", type=non_negative_number, default=0.0, metavar="X",
+                   help="pose numbers (metres, radians) differing by no more than X are equal (default 0: exactly)")
+    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="also plot the distance over time")
+    p.add_argument("--json", action="store_true", help="print the comparison as one JSON object on stdout")
+    p.set_defaults(func=cmd_compare)
 
     p = _command(sub, "view", "open recordings, or (--live) wait for runs to stream theirs: the native viewer "
                  "with a display, else the web viewer")
@@ -639,16 +649,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.epilog = ("after '--': every robot's options, the same for each (vform agent -- --help): --connect, --run-id, "
                 "--tls, --secret-file, ...; exit code 0 when every robot stopped or ended with its world")
     p.set_defaults(func=cmd_robots, rest=[])
-
-    p = _command(sub, "compare", "two runs tick by tick, from recordings or trajectory CSVs: the same run, or where "
-                 "they part and by how much (exit code 0 the same, 1 not)")
-    p.add_argument("a", metavar="A", help="a run's recording (.rrd) or trajectory CSV (vform sim/run/report --csv)")
-    p.add_argument("b", metavar="B", help="the other run's, either kind")
-    p.add_argument("--tolerance", type=non_negative_number, default=0.0, metavar="X",
-                   help="pose numbers (metres, radians) differing by no more than X are equal (default 0: exactly)")
-    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="also plot the distance over time")
-    p.add_argument("--json", action="store_true", help="print the comparison as one JSON object on stdout")
-    p.set_defaults(func=cmd_compare)
 
     p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority and a certificate "
                  "naming the world's hosts")
