@@ -585,7 +585,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     p.set_defaults(func=cmd_bench)
 
-    p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) by id")
+    p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) "
+                 "by id")
     p.add_argument("robots", type=int, nargs="+", metavar="ID", help="robot ids to signal (0 is the leader)")
     p.add_argument("--run", metavar="RUN_ID", help="the run's id or folder (default: the newest run still going)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
