@@ -78,3 +78,20 @@ def names_of(cert_pem: Path) -> list[str]:
     cert = x509.load_pem_x509_certificate(cert_pem.read_bytes())
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     return [str(n.value) for n in san]
+
+
+def describe(folder: str) -> tuple[list[str], list[str]]:
+    """(what a --tls folder holds, what in it would fail every link): the names its certificate gives and when it
+    is valid; the world's own checks (agent.access.tls_problems)."""
+    from cryptography import x509
+
+    from agent.access import read_tls_dir, tls_problems
+
+    files = read_tls_dir(folder)
+    problems = tls_problems(folder)
+    if any("not a certificate" in p for p in problems):
+        return [], problems
+    cert = x509.load_pem_x509_certificate(Path(files["cert.pem"]).read_bytes())
+    return [f"{files['cert.pem']} names {', '.join(names_of(Path(files['cert.pem'])))}",
+            f"valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC"
+            ], problems

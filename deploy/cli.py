@@ -243,8 +243,17 @@ def cmd_compare(args) -> int:
 
 
 def cmd_certs(args) -> int:
-    from deploy.certs import make_certs, names_of
+    from deploy.certs import describe, make_certs, names_of
 
+    if args.check:
+        try:
+            held, problems = describe(args.folder)
+        except ValueError as exc:
+            print(f"vform: error: {exc}", file=sys.stderr)
+            return 2
+        print("\n".join([*held, *(f"problem: {p}" for p in problems)] or ["nothing"]))
+        print("fine: the world takes it" if not problems else "the world refuses it", file=sys.stderr)
+        return 1 if problems else 0
     try:
         paths = make_certs(args.folder, args.host, args.days, args.force)
     except FileExistsError as exc:
@@ -257,7 +266,7 @@ def cmd_certs(args) -> int:
           f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days\n"
           f"copy {args.folder} to every machine of the run, then:\n"
           f"  world:  vform world SCENARIO --listen tls/0.0.0.0:7447 --tls {args.folder}\n"
-          f"  robots: vform agent --id N --connect tls/{args.host[0] if args.host else 'localhost'}:7447 "
+          f"  robots: vform robots IDS -- --connect tls/{args.host[0] if args.host else 'localhost'}:7447 "
           f"--tls {args.folder}\n"
           f"  one host: vform run SCENARIO --tls {args.folder}")
     return 0
@@ -606,7 +615,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "compare", "two runs tick by tick, from recordings or trajectory CSVs: the same run, or where "
                  "they part and by how much (exit code 0 the same, 1 not)")
-    p.add_argument("a", metavar="A", help="a run's recording (.rrd) or trajectory CSV (vform sim/run/report --csv)")
+    p.add_argument("a", metavar="A", help="a run's recording (.rrd) or trajectory CSV (vform sim/run/report --csv), "
+                   "or a vform run folder (its trajectory.csv, else its run.rrd)")
     p.add_argument("b", metavar="B", help="the other run's, either kind")
     p.add_argument("--tolerance", type=non_negative_number, default=0.0, metavar="X",
                    help="pose numbers (metres, radians) differing by no more than X are equal (default 0: exactly)")
@@ -659,6 +669,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "and ::1 are always named)")
     p.add_argument("--days", type=positive_int, default=365, help="how long they are valid (default 365)")
     p.add_argument("--force", action="store_true", help="replace the folder's certificates")
+    p.add_argument("--check", action="store_true",
+                   help="make nothing: say what DIR's certificate names, until when, and what in it the world would "
+                   "refuse (exit code 1 then)")
     p.set_defaults(func=cmd_certs)
 
     for name, text, func in (

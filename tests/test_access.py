@@ -107,3 +107,20 @@ def test_the_world_names_what_in_a_tls_folder_would_fail_every_link_in_silence(t
     assert tls_problems(str(ours)) == [f"{ours / 'cert.pem'}: not a certificate"]
     assert _main(["obstacles", "--tls", str(ours), "--listen", "tls/127.0.0.1:1"]) == 2
     assert f"world: error: {ours / 'cert.pem'}: not a certificate" in capsys.readouterr().err
+
+
+def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_refuse(tmp_path, capsys):
+    import shutil
+
+    from deploy.cli import main
+
+    ours, theirs = tmp_path / "ours", tmp_path / "theirs"
+    make_certs(str(ours), ["world.lab"], days=3)
+    make_certs(str(theirs), [], days=3)
+    assert main(["certs", str(ours), "--check"]) == 0
+    out = capsys.readouterr()
+    assert "names world.lab, localhost, 127.0.0.1, ::1" in out.out and "fine" in out.err
+    shutil.copy(theirs / "ca.pem", ours / "ca.pem")
+    assert main(["certs", str(ours), "--check"]) == 1
+    assert f"problem: {ours / 'cert.pem'}: not signed by" in capsys.readouterr().out
+    assert main(["certs", str(tmp_path / "none"), "--check"]) == 2

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -71,6 +72,17 @@ def _rrd_ticks(path: str) -> Iterator[Tick]:
                    np.array(msg["alive"], bool))
 
 
+def run_file(path: str) -> str:
+    """A run's file: the path itself, or in a run's folder (vform run's) its exact trajectory.csv, else its run.rrd."""
+    if not os.path.isdir(path):
+        return path
+    for name in ("trajectory.csv", "run.rrd"):
+        if os.path.exists(os.path.join(path, name)):
+            return os.path.join(path, name)
+    raise ReportError(f"{path}: a folder without trajectory.csv or run.rrd (vform run --csv writes the one, its "
+                      "logger the other)")
+
+
 def run_ticks(path: str) -> Iterator[Tick]:
     """A run's ticks in order, from its recording or its trajectory CSV."""
     return _rrd_ticks(path) if path.endswith(".rrd") else _csv_ticks(path)
@@ -100,6 +112,7 @@ def compare(path_a: str, path_b: str, tolerance: float = 0.0, progress: bool = F
     stderr (two whole `large` runs are 30,000 ticks of 201 robots each)."""
     from world.progress import Progress
 
+    path_a, path_b = run_file(path_a), run_file(path_b)
     as32 = path_a.endswith(".rrd") or path_b.endswith(".rrd")
     out = {"a": path_a, "b": path_b, "tolerance": tolerance, "as_float32": as32, "common_ticks": 0,
            "only_a_ticks": 0, "only_b_ticks": 0, "robots": None, "identical": None, "first_difference": None,
