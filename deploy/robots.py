@@ -46,7 +46,6 @@ def robot_options(rest: list[str]) -> argparse.Namespace:
     """The robots' own options, checked once here (else each robot would print the same error)."""
     from agent.process import build_parser
 
-    rest = rest[1:] if rest[:1] == ["--"] else rest
     if "--id" in rest or any(a.startswith("--id=") for a in rest):
         print("vform robots: error: give the ids before '--', not --id", file=sys.stderr)
         raise SystemExit(2)
