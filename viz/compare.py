@@ -42,13 +42,14 @@ def _csv_ticks(path: str) -> Iterator[Tick]:
         at, time_s, poses, alive = None, 0.0, [], []
         for n, row in enumerate(rows, 2):
             try:
-                tick, pose, up = int(row[0]), (float(row[4]), float(row[5]), float(row[6])), row[3] == "1"
-                if tick != at and at is not None:
-                    yield Tick(at, time_s, np.array(poses), np.array(alive))
-                    poses, alive = [], []
-                at, time_s = tick, float(row[1])
+                tick, t, pose, up = int(row[0]), float(row[1]), (float(row[4]), float(row[5]), float(row[6])), \
+                    row[3] == "1"
             except (IndexError, ValueError):
                 raise ReportError(f"{path}:{n}: not a row of {','.join(COLUMNS)}") from None
+            if tick != at and at is not None:
+                yield Tick(at, time_s, np.array(poses), np.array(alive))
+                poses, alive = [], []
+            at, time_s = tick, t
             poses.append(pose)
             alive.append(up)
         if at is not None:
