@@ -642,8 +642,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "router", "a Zenoh router alone, for a world that joins routers of your own "
                  "(vform world -- --connect) instead of hosting one")
-    p.add_argument("--listen", action="append", help="endpoint to listen on (repeatable; default "
-                   "tcp/127.0.0.1:7447, with --tls tls/127.0.0.1:7447)")
+    p.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT}, "
+                   f"with --tls {DEFAULT_TLS_ENDPOINT})")
     p.add_argument("--connect", action="append", default=[],
                    help="another router to link up with (repeatable): one router per site, say")
     add_access_options(p)

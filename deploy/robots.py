@@ -13,9 +13,9 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from agent.process import EXIT_BAD_SETUP, EXIT_FAILED, EXIT_NO_WORLD, EXIT_OK, EXIT_WORLD_GONE
-from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
-
+# the robot's exit codes (agent/process.py), not imported from there: the vform command line builds its parser
+# with parse_ids, and would import Zenoh for every command
+EXIT_OK, EXIT_FAILED, EXIT_BAD_SETUP, EXIT_NO_WORLD, EXIT_WORLD_GONE = 0, 1, 2, 3, 4
 ENDED = {EXIT_OK: "stopped", EXIT_WORLD_GONE: "ended with their world", EXIT_NO_WORLD: "found no world",
          EXIT_BAD_SETUP: "refused the world's setup", EXIT_FAILED: "failed"}
 
@@ -53,6 +53,8 @@ def robot_options(rest: list[str]) -> argparse.Namespace:
 
 
 def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=print) -> int:
+    from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
+
     rest = rest[1:] if rest[:1] == ["--"] else rest
     run_id = robot_options(rest).run_id
     run_dir = Path(runs_dir) / f"{run_id}-robots-{os.getpid()}"

@@ -152,3 +152,12 @@ def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process
     ref, _ = run_inproc(load_scenario(str(scen)), 0)
     s = json.loads(summary.read_text())
     assert s["success"] and s["final_poses"] == ref["final_poses"] and s["formed_at_s"] == ref["formed_at_s"]
+
+
+def test_the_robots_exit_codes_are_the_robot_process_s():
+    """vform robots names them without importing the robot process (and Zenoh with it) for every vform command."""
+    import agent.process as robot
+    import deploy.robots as robots
+
+    for name in ("EXIT_OK", "EXIT_FAILED", "EXIT_BAD_SETUP", "EXIT_NO_WORLD", "EXIT_WORLD_GONE"):
+        assert getattr(robots, name) == getattr(robot, name), name
