@@ -319,11 +319,28 @@ def side_by_side(plain: dict, other: dict, label: str, ratios: tuple[str, ...]) 
     return out
 
 
+def _merged(figures: list[dict]) -> dict:
+    """Several rounds' figures of one kind of run as one: numbers as their mean (and each), processes left summed,
+    the rest joined."""
+    if len(figures) == 1:
+        return figures[0]
+    out: dict = {}
+    for key in figures[0]:
+        values = [f[key] for f in figures]
+        if key == "processes_left":
+            out[key] = sum(values)
+        elif all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            out[key], out[f"{key} each"] = round(statistics.mean(values), 4), values
+        else:
+            out[key] = ", ".join(map(str, values))
+    return out
+
+
 def bench_tls(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print,
-              stages: tuple | None = None) -> dict:
-    """The same runs over plain TCP and over TLS with certificates both ends check (--tls), one after the other in
-    one sitting: turn in lockstep, large in lockstep (launch to 201 alive) and large in realtime (or the stages
-    given, as (scenario, mode, seconds))."""
+              stages: tuple | None = None, rounds: int = 1) -> dict:
+    """The same runs over plain TCP and over TLS with certificates both ends check (--tls), in one sitting: turn
+    in lockstep, large in lockstep (launch to 201 alive) and large in realtime (or the stages given, as (scenario,
+    mode, seconds)). With several rounds, which of the two goes first alternates, so that the order is no cause."""
     from deploy.certs import make_certs
 
     out: dict = {}
@@ -332,16 +349,19 @@ def bench_tls(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 2
         stages = stages or (("turn", "lockstep", turn_s), ("large", "lockstep", large_s),
                             ("large", "realtime", realtime_s))
         for n, (scenario, mode, seconds) in enumerate(stages, 1):
-            figures = []
-            for access in (OPEN, tls):
-                log(f"[{n}/{len(stages)}] {scenario}, {seconds:g} s, {mode}, over "
-                    f"{'TLS' if access.tls_dir else 'plain TCP'} ...")
-                s = _launch(scenario, mode, seconds, tmp, access=access)
-                fig = {"wall_s": round(s["wall_time_s"], 2), "robots_up_s": s.get("robots_up_s"),
-                       "alive": f"{s['alive']}/{s['robots']}", "processes_left": s["processes_left"]}
-                if mode == "realtime":
-                    fig |= {"late_command_fraction": s["late_command_fraction"], "latency_p99_ms": s["latency_p99_ms"]}
-                figures.append(fig)
-            pair = side_by_side(*figures, "tls", ("wall_s", "robots_up_s", "latency_p99_ms"))
+            runs: dict[bool, list] = {False: [], True: []}  # by over TLS or not: a round's figures each
+            for r in range(rounds):
+                for access in ((OPEN, tls) if r % 2 == 0 else (tls, OPEN)):
+                    log(f"[{n}/{len(stages)}] {scenario}, {seconds:g} s, {mode}, round {r + 1}/{rounds}, over "
+                        f"{'TLS' if access.tls_dir else 'plain TCP'} ...")
+                    s = _launch(scenario, mode, seconds, tmp, access=access)
+                    fig = {"wall_s": round(s["wall_time_s"], 2), "robots_up_s": s.get("robots_up_s"),
+                           "alive": f"{s['alive']}/{s['robots']}", "processes_left": s["processes_left"]}
+                    if mode == "realtime":
+                        fig |= {"late_command_fraction": s["late_command_fraction"],
+                                "latency_p99_ms": s["latency_p99_ms"]}
+                    runs[bool(access.tls_dir)].append(fig)
+            pair = side_by_side(_merged(runs[False]), _merged(runs[True]), "tls",
+                                ("wall_s", "robots_up_s", "latency_p99_ms", "late_command_fraction"))
             out |= {f"{scenario} {mode} {k}": v for k, v in pair.items()}
     return out

@@ -368,7 +368,7 @@ def cmd_bench(args) -> int:
 
     if args.what in ("logger", "tls"):
         b = (bench_logger(args.realtime_seconds, log=log, live=args.live) if args.what == "logger" else
-             bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log))
+             bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log, rounds=args.rounds))
         width = max(map(len, b))
         print(json.dumps(b) if args.json else "\n".join(f"{k:<{width}}  {v}" for k, v in b.items()))
         return 0
@@ -591,6 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds of large in realtime mode (default 20)")
     p.add_argument("--live", action="store_true",
                    help="logger: a second run streaming live to a viewer too (--live), beside the first")
+    p.add_argument("--rounds", type=positive_int, default=1,
+                   help="tls: pairs of runs per stage, which goes first alternating (default 1: plain first)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     p.set_defaults(func=cmd_bench)
 

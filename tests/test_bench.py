@@ -150,12 +150,17 @@ def test_side_by_side_marks_the_second_run_and_divides_only_the_asked_figures():
                    "alive (tls)": "7/7", "robots_up_s": None, "robots_up_s (tls)": None}
 
 
-def test_the_tls_bench_runs_each_stage_over_plain_tcp_and_over_tls(tmp_path):
-    """A small version of vform bench tls: one short lockstep stage, both runs whole, their ratio said."""
+def test_the_tls_bench_runs_each_stage_over_plain_tcp_and_over_tls_first_one_then_the_other(tmp_path):
+    """A small version of vform bench tls: one short lockstep stage, two rounds, each run whole, the first round
+    plain first and the second TLS first, the means and their ratio said."""
     from deploy.bench import bench_tls
 
-    b = bench_tls(stages=(("obstacles", "lockstep", 3.0),), log=lambda m: None)
-    assert b["obstacles lockstep alive"] == b["obstacles lockstep alive (tls)"] == "7/7"
+    said = []
+    b = bench_tls(stages=(("obstacles", "lockstep", 2.0),), log=said.append, rounds=2)
+    assert [m.split("over ")[1] for m in said] == ["plain TCP ...", "TLS ...", "TLS ...", "plain TCP ..."]
+    assert b["obstacles lockstep alive"] == b["obstacles lockstep alive (tls)"] == "7/7, 7/7"
     assert b["obstacles lockstep processes_left"] == b["obstacles lockstep processes_left (tls)"] == 0
-    assert b["obstacles lockstep wall_s: tls / plain"] == round(
-        b["obstacles lockstep wall_s (tls)"] / b["obstacles lockstep wall_s"], 2)
+    plain, tls = b["obstacles lockstep wall_s each"], b["obstacles lockstep wall_s each (tls)"]
+    assert len(plain) == len(tls) == 2 and b["obstacles lockstep wall_s"] == round(sum(plain) / 2, 4)
+    assert b["obstacles lockstep wall_s: tls / plain"] == round(b["obstacles lockstep wall_s (tls)"] /
+                                                              b["obstacles lockstep wall_s"], 2)
