@@ -16,6 +16,9 @@ from agent.transport import router_config, zenoh_reason
 def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
     try:
         session = zenoh.open(router_config(listen, access=access, connect=connect))
+    except ValueError as exc:  # an endpoint that does not fit --tls (router_config checks them)
+        log(f"vform router: error: {exc}")
+        return 2
     except zenoh.ZError as exc:
         log(f"vform router: error: cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}")
         return 2
@@ -39,11 +42,5 @@ def main(args) -> int:
     from agent.transport import default_endpoint
 
     access = access_of(args)
-    listen = args.listen or [default_endpoint(access)]
-    try:
-        access.check_endpoints(listen, "--listen")
-        access.check_endpoints(args.connect, "--connect")
-    except ValueError as exc:
-        print(f"vform router: error: {exc}", file=sys.stderr)
-        return 2
-    return run_router(listen, args.connect, access, log=lambda m: print(m, file=sys.stderr, flush=True))
+    return run_router(args.listen or [default_endpoint(access)], args.connect, access,
+                      log=lambda m: print(m, file=sys.stderr, flush=True))
