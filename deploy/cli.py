@@ -699,13 +699,14 @@ def main(argv: list[str] | None = None) -> int:
     rest = None
     if argv[:1] == ["robots"] and "--" in argv:  # what follows is every robot's, for the robots' own parser
         argv, rest = argv[:argv.index("--")], argv[argv.index("--") + 1:]
-    args, unknown = build_parser().parse_known_args(argv)
+    ap = build_parser()
+    args, unknown = ap.parse_known_args(argv)
     if unknown and getattr(args, "func", None) is cmd_robots:
         print(f"vform robots: error: {' '.join(unknown)}: the robots' options go after '--' (vform robots IDS -- "
               "--connect ...)", file=sys.stderr)
         return 2
     if unknown:
-        build_parser().parse_args(argv)  # argparse's own error for them
+        ap.error(f"unrecognized arguments: {' '.join(unknown)}")  # as parse_args says it
     if rest is not None:
         args.rest = rest
     args.command_line = shlex.join(["vform", *argv])  # in summaries: what to type to run it again
