@@ -8,7 +8,8 @@ import argparse
 import datetime
 import json
 import os
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes only clients signing in with one "
@@ -16,8 +17,33 @@ SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes 
                "on loopback, or on a network you trust)")
 TLS_HELP = ("a folder made by `vform certs` (ca.pem, cert.pem, key.pem): every link is TLS, and the world's router "
             "and each process prove to each other that they hold a certificate of that authority; endpoints are "
-            "then tls/HOST:PORT (default: plain TCP)")
+            "then tls/HOST:PORT (default: plain TCP). A robot takes DIR/robot-ID/ instead when there is one, a logger "
+            "DIR/logger/ (vform certs --robots, --logger): a certificate of its own, with which it may do only its "
+            "part")
 TLS_FILES = ("ca.pem", "cert.pem", "key.pem")
+# vform certs --robots/--logger: which certificate is whose, for the world's router (agent/transport.py, identity_acl)
+IDENTITIES_FILE = "identities.json"
+TRUSTED_NAME = "vformation world"  # the common name of the world's certificate (its hosts are alternative names)
+LOGGER_NAME, LOGGER_FOLDER = "vformation logger", "logger"
+_ROBOT_FOLDER = re.compile(r"robot-(\d+)")
+
+
+def robot_name(robot_id: int) -> str:
+    """The common name of robot robot_id's own certificate (a space: no host name is one)."""
+    return f"vformation robot {robot_id}"
+
+
+def robot_folder(tls_dir: str, robot_id: int) -> str:
+    return os.path.join(tls_dir, f"robot-{robot_id}")
+
+
+def robot_folders(tls_dir: str) -> list[int]:
+    """The ids of the robot-N/ folders in a --tls folder."""
+    try:
+        found = [m for d in os.scandir(tls_dir) if d.is_dir() and (m := _ROBOT_FOLDER.fullmatch(d.name))]
+    except OSError:
+        return []
+    return sorted(int(m.group(1)) for m in found)
 
 
 def read_secret(path: str) -> tuple[str, str]:
@@ -59,6 +85,40 @@ def read_tls_dir(path: str) -> dict[str, str]:
     return files
 
 
+@dataclass(frozen=True)
+class Identities:
+    """Whose certificate is whose (common names): the world's, each robot's own, the logger's own."""
+    trusted: str
+    robots: dict[int, str]
+    logger: str | None = None
+
+
+def read_identities(path: str) -> Identities | None:
+    """A --tls folder's identities.json; None when it has none (one certificate for every process)."""
+    f = Path(path) / IDENTITIES_FILE
+    if not f.exists():
+        return None
+    try:
+        d = json.loads(f.read_text())
+        ids = Identities(d["trusted"], {int(i): n for i, n in d["robots"].items()}, d.get("logger"))
+        if not all(isinstance(n, str) for n in (ids.trusted, *ids.robots.values(), ids.logger or "")):
+            raise TypeError
+    except OSError as exc:
+        raise ValueError(f"{f}: {exc.strerror}") from None
+    except (ValueError, TypeError, KeyError, AttributeError):
+        raise ValueError(f"{f}: not what vform certs --robots writes ({{\"trusted\": NAME, \"robots\": {{ID: NAME}}, "
+                         "\"logger\": NAME})") from None
+    return ids
+
+
+def identities_said(tls_dir: str | None) -> str | None:
+    """What a router whose folder has identities.json says once up (its access control is on)."""
+    if not (tls_dir and (ids := read_identities(tls_dir))):
+        return None
+    who = [*([f"robots {id_ranges(sorted(ids.robots))}"] if ids.robots else []), *(["a logger"] if ids.logger else [])]
+    return f"{' and '.join(who)} have certificates of their own: the router lets each do only its part"
+
+
 def tls_problems(path: str, now: datetime.datetime | None = None) -> list[str]:
     """What in a --tls folder would make every link fail with nothing but Zenoh's timeout: a certificate outside its
     dates, one its folder's authority did not sign, a key that is not the certificate's. The world checks (a robot
@@ -70,6 +130,10 @@ def tls_problems(path: str, now: datetime.datetime | None = None) -> list[str]:
     files = read_tls_dir(path)
     now = now or datetime.datetime.now(datetime.UTC)
     found, certs = [], {}
+    try:
+        read_identities(path)
+    except ValueError as exc:
+        found.append(str(exc))
     for name in ("ca.pem", "cert.pem"):
         try:
             certs[name] = x509.load_pem_x509_certificate(Path(files[name]).read_bytes())
@@ -104,6 +168,31 @@ class Access:
     secret_file: str | None = None  # absolute, as the argtypes give it: children started elsewhere read it too
     tls_dir: str | None = None
 
+    def for_robot(self, robot_id: int) -> Access:
+        """A robot's access: its own certificate (DIR/robot-ID/) when the folder has one, else the folder's. A folder
+        named for another robot is refused: the world's router would let that certificate speak only as the other."""
+        if self.tls_dir and (m := _ROBOT_FOLDER.fullmatch(Path(self.tls_dir).name)) and int(m.group(1)) != robot_id:
+            raise ValueError(f"{self.tls_dir}: robot {m.group(1)}'s certificate, not robot {robot_id}'s (give the "
+                             f"folder above it, or {robot_folder(str(Path(self.tls_dir).parent), robot_id)})")
+        return self._own(f"robot-{robot_id}")
+
+    def for_logger(self) -> Access:
+        """A logger's access: DIR/logger/ when there is one (it may only listen to the world), else the folder's."""
+        return self._own(LOGGER_FOLDER)
+
+    def _own(self, part: str) -> Access:
+        if not self.tls_dir:
+            return self
+        own = os.path.join(self.tls_dir, part)
+        if os.path.isdir(own):
+            read_tls_dir(own)
+            return replace(self, tls_dir=os.path.abspath(own))
+        if not _has_own_files(self.tls_dir) and (held := _parts(self.tls_dir)):
+            raise ValueError(f"{self.tls_dir}: no {part}/ (it holds the certificates of {held}), and no certificate "
+                             "of its own")
+        read_tls_dir(self.tls_dir)
+        return self
+
     def args(self) -> list[str]:
         """The options that give a started process the same access."""
         return ([*(("--secret-file", self.secret_file) if self.secret_file else ()),
@@ -127,6 +216,9 @@ class Access:
             f = read_tls_dir(self.tls_dir)
             c |= {"transport/link/tls/listen_certificate": json.dumps(f["cert.pem"]),
                   "transport/link/tls/listen_private_key": json.dumps(f["key.pem"]),
+                  # shown to the routers it links to (--connect), which ask for it as the world's router does
+                  "transport/link/tls/connect_certificate": json.dumps(f["cert.pem"]),
+                  "transport/link/tls/connect_private_key": json.dumps(f["key.pem"]),
                   "transport/link/tls/root_ca_certificate": json.dumps(f["ca.pem"]),
                   "transport/link/tls/enable_mtls": "true"}  # a client must show a certificate of the same authority
         return c
@@ -179,12 +271,42 @@ def _checked(read):
     return check
 
 
-secret_file, tls_dir = _checked(read_secret), _checked(read_tls_dir)
+def id_ranges(ids: list[int]) -> str:
+    """0-3,7 for [0, 1, 2, 3, 7] (as vform robots takes them)."""
+    runs: list[list[int]] = []
+    for i in ids:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ",".join(f"{a}-{b}" if b > a else f"{a}" for a, b in runs)
 
 
-def add_access_options(ap: argparse.ArgumentParser) -> None:
+def _has_own_files(path: str) -> bool:
+    return any((Path(path) / n).exists() for n in TLS_FILES)
+
+
+def _parts(path: str) -> str:
+    """Whose own certificates a --tls folder holds, as said: 'robots 0-3,7 and the logger'."""
+    ids = robot_folders(path)
+    return " and ".join([*([f"robots {id_ranges(ids)}"] if ids else []),
+                         *(["the logger"] if os.path.isdir(os.path.join(path, LOGGER_FOLDER)) else [])])
+
+
+def _read_part_tls_dir(path: str) -> None:
+    """A robot's or a logger's --tls folder: its own three files, or (on a robots' or a logger's host) only robot-N/
+    and logger/ folders, of which each process takes its own (Access.for_robot, Access.for_logger)."""
+    if _has_own_files(path) or not _parts(path):
+        read_tls_dir(path)
+
+
+secret_file, tls_dir, part_tls_dir = _checked(read_secret), _checked(read_tls_dir), _checked(_read_part_tls_dir)
+
+
+def add_access_options(ap: argparse.ArgumentParser, part: bool = False) -> None:
+    """part: a robot's or a logger's options, whose --tls folder may hold only their own certificates."""
     ap.add_argument("--secret-file", type=secret_file, metavar="FILE", help=SECRET_HELP)
-    ap.add_argument("--tls", type=tls_dir, metavar="DIR", help=TLS_HELP)
+    ap.add_argument("--tls", type=part_tls_dir if part else tls_dir, metavar="DIR", help=TLS_HELP)
 
 
 def access_of(args: argparse.Namespace) -> Access:

@@ -402,7 +402,7 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
                     "but silent is waited for)")
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
-    add_access_options(ap)
+    add_access_options(ap, part=True)
     ap.add_argument("--other-code", action="store_true",
                     help="run even though this machine's agent code differs from the world's (refused otherwise)")
     return ap
@@ -412,6 +412,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
+    try:
+        access = access.for_robot(args.id)  # its own certificate, if the folder has one
+    except ValueError as exc:
+        ap.error(f"--tls {exc}")
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, connect, args.run_id, args.wait_world, args.watchdog, args.world_timeout,

@@ -7,7 +7,7 @@ import re
 
 import zenoh
 
-from agent.access import OPEN, Access, access_of
+from agent.access import OPEN, Access, Identities, access_of, read_identities
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
@@ -91,12 +91,75 @@ def _with(c: zenoh.Config, entries: dict[str, str]) -> zenoh.Config:
     return c
 
 
+def identity_acl(ids: Identities) -> dict:
+    """Zenoh access control for a router whose TLS folder gives robots or a logger certificates of their own (vform
+    certs --robots, --logger): the holder of robot N's may publish only robot N's command and broadcast, hear only its
+    own frames and the world's word to all, ask only for the scenario, and hold only robot N's token. So a robot's
+    stolen folder neither steers, hears nor stands in for another. The logger's may hear the world's state and end,
+    ask for the scenario and the history, and say it is done: it records, it cannot steer. The world's certificate
+    (other routers, processes without one of their own) may do anything; any other is refused everything. Any run:
+    its id is the key's ** (which may hold a '/')."""
+    k = keys("**")
+
+    def rule(rid: str, flow: str, allowed: dict[str, list[str]]) -> list[dict]:
+        return [{"id": f"{rid}-{flow}-{m}", "messages": [m], "flows": [flow], "permission": "allow", "key_exprs": e}
+                for m, e in allowed.items()]
+
+    everything = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+                  "declare_liveliness_subscriber", "liveliness_query"]
+    rules = [{"id": "trusted", "messages": everything, "flows": ["ingress", "egress"], "permission": "allow",
+              "key_exprs": ["**"]}]
+    subjects = [{"id": "trusted", "cert_common_names": [ids.trusted]}]
+    policies = [{"rules": ["trusted"], "subjects": ["trusted"]}]
+
+    def grant(who: str, name: str, mine: list[dict]) -> None:
+        rules.extend(mine)
+        subjects.append({"id": who, "cert_common_names": [name]})
+        policies.append({"rules": [r["id"] for r in mine], "subjects": [who]})
+
+    if ids.logger:
+        logger_alive = k["logger_alive"].format(instance="*")
+        grant("logger", ids.logger, [*rule("logger", "ingress", {
+            "put": [k["logger_done"]],
+            "declare_subscriber": [k["state"], k["end"]],
+            "query": [k["scenario"], k["history"]],
+            "liveliness_token": [logger_alive],
+            "declare_liveliness_subscriber": [k["world_alive"]],
+        }), *rule("logger", "egress", {
+            "put": [k["state"], k["end"]],
+            "reply": [k["scenario"], k["history"]],
+            "declare_subscriber": [k["logger_done"]],  # the world's, without which the logger's put goes nowhere
+            "declare_queryable": [k["scenario"], k["history"]],
+            "liveliness_token": [k["world_alive"]],
+        })])
+    for i, name in sorted(ids.robots.items()):
+        own = {n: k[n].format(id=i, instance="*") for n in ("sense", "cmd", "bcast", "alive")}
+        grant(f"robot-{i}", name, [*rule(f"robot-{i}", "ingress", {
+            "put": [own["cmd"], own["bcast"]],
+            "declare_subscriber": [own["sense"], k["end"], k["hold"]],
+            "query": [k["scenario"]],
+            "liveliness_token": [own["alive"]],
+            "declare_liveliness_subscriber": [k["world_alive"]],
+            "liveliness_query": [own["alive"]],
+        }), *rule(f"robot-{i}", "egress", {
+            "put": [own["sense"], k["end"], k["hold"]],
+            "reply": [k["scenario"]],
+            # the world's subscribers, to all robots' commands: a publisher that knows of none sends nothing
+            "declare_subscriber": [k["cmd_all"], k["bcast_all"]],
+            "declare_queryable": [k["scenario"]],
+            "liveliness_token": [k["world_alive"], own["alive"]],
+        })])
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
 def router_config(listen: list[str], lease_ms: int = LEASE_MS, access: Access = OPEN,
                   connect: list[str] = ()) -> zenoh.Config:
     """The world's router, or one of the user's (vform router); connect: other routers it links up with."""
     access.check_endpoints(listen, "--listen")
     access.check_endpoints(connect, "--connect")
     c = _with(_base("router", lease_ms), access.router())
+    if access.tls_dir and (identities := read_identities(access.tls_dir)):
+        c.insert_json5("access_control", json.dumps(identity_acl(identities)))
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         c.insert_json5("connect/endpoints", json.dumps(list(connect)))

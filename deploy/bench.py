@@ -309,13 +309,14 @@ def bench_logger(seconds: float = 30.0, log=print, live: bool = False) -> dict:
     return side_by_side(plain, streamed, "live", ("logger_cpu_share_of_one_core", "logger_pss_mib"))
 
 
-def side_by_side(plain: dict, other: dict, label: str, ratios: tuple[str, ...]) -> dict:
-    """Each figure of two runs, the second's marked (label); for the keys in ratios, the second's over the first's."""
+def side_by_side(plain: dict, other: dict, label: str, ratios: tuple[str, ...], base: str = "plain") -> dict:
+    """Each figure of two runs, the second's marked (label); for the keys in ratios, the second's over the first's
+    (base names the first)."""
     out = {}
     for key, value in plain.items():
         out[key], out[f"{key} ({label})"] = value, other.get(key)
         if key in ratios and value and other.get(key):
-            out[f"{key}: {label} / plain"] = round(other[key] / value, 2)
+            out[f"{key}: {label} / {base}"] = round(other[key] / value, 2)
     return out
 
 
@@ -337,31 +338,39 @@ def _merged(figures: list[dict]) -> dict:
 
 
 def bench_tls(turn_s: float = 60.0, large_s: float = 10.0, realtime_s: float = 20.0, log=print,
-              stages: tuple | None = None, rounds: int = 1) -> dict:
+              stages: tuple | None = None, rounds: int = 1, robot_certs: bool = False) -> dict:
     """The same runs over plain TCP and over TLS with certificates both ends check (--tls), in one sitting: turn
     in lockstep, large in lockstep (launch to 201 alive) and large in realtime (or the stages given, as (scenario,
-    mode, seconds)). With several rounds, which of the two goes first alternates, so that the order is no cause."""
+    mode, seconds)). With several rounds, which of the two goes first alternates, so that the order is no cause.
+    With robot_certs, TLS with one certificate for all against TLS with the robots' own (vform certs --robots), under
+    which the router checks each message against its access control."""
     from deploy.certs import make_certs
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        tls = Access(tls_dir=str(make_certs(str(Path(tmp) / "tls"), [], days=1)["ca.pem"].parent))
+        def certs(name: str, robots=()) -> Access:
+            return Access(tls_dir=str(make_certs(str(Path(tmp) / name), [], days=1, robots=robots)["ca.pem"].parent))
+
+        first, second = (certs("tls"), certs("own", range(201))) if robot_certs else (OPEN, certs("tls"))
+        said = {first: "TLS" if robot_certs else "plain TCP",
+                second: "TLS, robots' own certificates" if robot_certs else "TLS"}
         stages = stages or (("turn", "lockstep", turn_s), ("large", "lockstep", large_s),
                             ("large", "realtime", realtime_s))
         for n, (scenario, mode, seconds) in enumerate(stages, 1):
-            runs: dict[bool, list] = {False: [], True: []}  # by over TLS or not: a round's figures each
+            runs: dict[Access, list] = {first: [], second: []}  # a round's figures each
             for r in range(rounds):
-                for access in ((OPEN, tls) if r % 2 == 0 else (tls, OPEN)):
+                for access in ((first, second) if r % 2 == 0 else (second, first)):
                     log(f"[{n}/{len(stages)}] {scenario}, {seconds:g} s, {mode}, round {r + 1}/{rounds}, over "
-                        f"{'TLS' if access.tls_dir else 'plain TCP'} ...")
+                        f"{said[access]} ...")
                     s = _launch(scenario, mode, seconds, tmp, access=access)
                     fig = {"wall_s": round(s["wall_time_s"], 2), "robots_up_s": s.get("robots_up_s"),
                            "alive": f"{s['alive']}/{s['robots']}", "processes_left": s["processes_left"]}
                     if mode == "realtime":
                         fig |= {"late_command_fraction": s["late_command_fraction"],
                                 "latency_p99_ms": s["latency_p99_ms"]}
-                    runs[bool(access.tls_dir)].append(fig)
-            pair = side_by_side(_merged(runs[False]), _merged(runs[True]), "tls",
-                                ("wall_s", "robots_up_s", "latency_p99_ms", "late_command_fraction"))
+                    runs[access].append(fig)
+            pair = side_by_side(_merged(runs[first]), _merged(runs[second]), "own" if robot_certs else "tls",
+                                ("wall_s", "robots_up_s", "latency_p99_ms", "late_command_fraction"),
+                                base="tls" if robot_certs else "plain")
             out |= {f"{scenario} {mode} {k}": v for k, v in pair.items()}
     return out

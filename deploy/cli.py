@@ -243,6 +243,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_certs(args) -> int:
+    from agent.access import identities_said
     from deploy.certs import describe, make_certs, names_of
 
     if args.check:
@@ -252,10 +253,11 @@ def cmd_certs(args) -> int:
             print(f"vform: error: {exc}", file=sys.stderr)
             return 2
         print("\n".join([*held, *(f"problem: {p}" for p in problems)] or ["nothing"]))
-        print("fine: the world takes it" if not problems else "the world refuses it", file=sys.stderr)
+        print("fine: the world takes it" if not problems else
+              "refused: the world would not start, or the robots named not get in", file=sys.stderr)
         return 1 if problems else 0
     try:
-        paths = make_certs(args.folder, args.host, args.days, args.force)
+        paths = make_certs(args.folder, args.host, args.days, args.force, args.robots, args.logger)
     except FileExistsError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
@@ -263,9 +265,15 @@ def cmd_certs(args) -> int:
         print(f"vform: error: cannot write the certificates into {args.folder}: {exc.strerror}", file=sys.stderr)
         return 2
     print(f"wrote {', '.join(str(p) for p in paths.values())} (key.pem readable by you only)\n"
-          f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days\n"
-          f"copy {args.folder} to every machine of the run, then:\n"
-          f"  world:  vform world SCENARIO --listen tls/0.0.0.0:7447 --tls {args.folder}\n"
+          f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days")
+    if said := identities_said(args.folder):
+        own = [*(["robot-ID"] if args.robots else []), *(["logger"] if args.logger else [])]
+        print(f"{said} (in {' and '.join(f'{args.folder}/{p}/' for p in own)})\n"
+              f"copy {args.folder} to the world's machine, and to each other machine only the folders of its robots "
+              f"(or logger), into a folder {args.folder} (each process takes its own in it), then:")
+    else:
+        print(f"copy {args.folder} to every machine of the run, then:")
+    print(f"  world:  vform world SCENARIO --listen tls/0.0.0.0:7447 --tls {args.folder}\n"
           f"  robots: vform robots IDS -- --connect tls/{args.host[0] if args.host else 'localhost'}:7447 "
           f"--tls {args.folder}\n"
           f"  one host: vform run SCENARIO --tls {args.folder}")
@@ -368,7 +376,8 @@ def cmd_bench(args) -> int:
 
     if args.what in ("logger", "tls"):
         b = (bench_logger(args.realtime_seconds, log=log, live=args.live) if args.what == "logger" else
-             bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log, rounds=args.rounds))
+             bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log, rounds=args.rounds,
+                       robot_certs=args.robot_certs))
         width = max(map(len, b))
         print(json.dumps(b) if args.json else "\n".join(f"{k:<{width}}  {v}" for k, v in b.items()))
         return 0
@@ -593,6 +602,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="logger: a second run streaming live to a viewer too (--live), beside the first")
     p.add_argument("--rounds", type=positive_int, default=1,
                    help="tls: pairs of runs per stage, which goes first alternating (default 1: plain first)")
+    p.add_argument("--robot-certs", action="store_true",
+                   help="tls: TLS with one certificate for all against TLS with each robot's own (vform certs "
+                   "--robots), whose messages the router checks against its access control")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     p.set_defaults(func=cmd_bench)
 
@@ -670,7 +682,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a name or address robots connect to the world by (repeatable; localhost, 127.0.0.1 "
                    "and ::1 are always named)")
     p.add_argument("--days", type=positive_int, default=365, help="how long they are valid (default 365)")
-    p.add_argument("--force", action="store_true", help="replace the folder's certificates")
+    p.add_argument("--robots", type=parse_ids, default=[], metavar="IDS",
+                   help="also a certificate of its own for each of these robots (as 0-30 or 0-3,7), in DIR/robot-ID/: "
+                   "the world's router then lets the holder speak only as that robot, and refuses certificates of "
+                   "this authority other than the world's and theirs")
+    p.add_argument("--logger", action="store_true",
+                   help="also a certificate for loggers, in DIR/logger/: the world's router then lets its holder only "
+                   "record (hear the world's state, ask for its history), not steer or hear the robots")
+    p.add_argument("--force", action="store_true", help="replace the folder's certificates (robot and logger folders "
+                   "too)")
     p.add_argument("--check", action="store_true",
                    help="make nothing: say what DIR's certificate names, until when, and what in it the world would "
                    "refuse (exit code 1 then)")

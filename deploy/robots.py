@@ -42,21 +42,30 @@ def parse_ids(text: str) -> list[int]:
     return ids
 
 
-def robot_options(rest: list[str]) -> argparse.Namespace:
-    """The robots' own options, checked once here (else each robot would print the same error)."""
+def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
+    """The robots' own options, checked once here (else each robot would print the same error), and with --tls that
+    each of ids has a certificate there."""
+    from agent.access import access_of
     from agent.process import build_parser
 
     if "--id" in rest or any(a.startswith("--id=") for a in rest):
         print("vform robots: error: give the ids before '--', not --id", file=sys.stderr)
         raise SystemExit(2)
-    return build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
+    options = build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
+    try:
+        for i in ids:
+            access_of(options).for_robot(i)
+    except ValueError as exc:
+        print(f"vform robots: error: --tls {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return options
 
 
 def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=print) -> int:
     from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
 
     rest = rest[1:] if rest[:1] == ["--"] else rest
-    run_id = robot_options(rest).run_id
+    run_id = robot_options(rest, ids).run_id
     run_dir = Path(runs_dir) / f"{run_id}-robots-{os.getpid()}"
     run_dir.mkdir(parents=True, exist_ok=True)
     swarm = Swarm(run_dir, run_id=run_id)

@@ -10,6 +10,7 @@ import threading
 
 import zenoh
 
+from agent.access import identities_said
 from agent.transport import router_config, zenoh_reason
 
 
@@ -27,6 +28,8 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
     try:
         linked = f", linked to {', '.join(connect)}" if connect else ""
         log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")
+        if said := identities_said(access.tls_dir):
+            log(f"vform router: {said}")
         while not stop.wait(1.0):
             pass
         return 0

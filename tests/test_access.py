@@ -2,6 +2,8 @@
 certificates vform certs makes (deploy/certs.py). The links themselves are tested with real processes in
 test_process_swarm.py."""
 
+import argparse
+
 import pytest
 
 from agent.access import Access, read_tls_dir
@@ -124,3 +126,114 @@ def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_ref
     assert main(["certs", str(ours), "--check"]) == 1
     assert f"problem: {ours / 'cert.pem'}: not signed by" in capsys.readouterr().out
     assert main(["certs", str(tmp_path / "none"), "--check"]) == 2
+    capsys.readouterr()
+    make_certs(str(ours), [], days=3, force=True, robots=[0, 1])
+    make_certs(str(theirs), [], days=3, force=True, robots=[1])
+    shutil.rmtree(ours / "robot-1")
+    shutil.copytree(theirs / "robot-1", ours / "robot-1")  # self-consistent, but of the other authority
+    assert main(["certs", str(ours), "--check"]) == 1
+    out = capsys.readouterr().out
+    assert "robots 0-1 have certificates of their own" in out
+    assert f"problem: {ours / 'robot-1'}: of another authority than {ours / 'ca.pem'}" in out
+
+
+def test_vform_certs_robots_gives_each_robot_a_folder_of_its_own_and_force_replaces_them_all(tmp_path):
+    """--robots: robot-N/ holds the authority, a client certificate named for robot N alone and its key (owner-only);
+    --logger the same in logger/; identities.json says whose is whose. Without --force nothing is replaced; with it
+    an earlier run's robot and logger folders go too (their authority is gone)."""
+    import json
+
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    from agent.access import Identities, read_identities, robot_folders
+
+    folder = tmp_path / "tls"
+    make_certs(str(folder), ["world.lab"], days=3, robots=[0, 1, 2, 5], logger=True)
+    assert robot_folders(str(folder)) == [0, 1, 2, 5]
+    assert read_identities(str(folder)) == Identities("vformation world",
+                                                      {i: f"vformation robot {i}" for i in (0, 1, 2, 5)},
+                                                      "vformation logger")
+    logger = x509.load_pem_x509_certificate((folder / "logger" / "cert.pem").read_bytes())
+    assert logger.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "vformation logger"
+    cert = x509.load_pem_x509_certificate((folder / "robot-5" / "cert.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "vformation robot 5"
+    assert list(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value) == [
+        ExtendedKeyUsageOID.CLIENT_AUTH]  # it cannot pass for the router
+    assert (folder / "robot-5" / "ca.pem").read_bytes() == (folder / "ca.pem").read_bytes()
+    assert (folder / "robot-5" / "key.pem").stat().st_mode & 0o777 == 0o600
+    with pytest.raises(FileExistsError, match="already there"):
+        make_certs(str(folder / "robot-5" / ".."), [], days=3, robots=[7])
+    make_certs(str(folder), [], days=3, force=True, robots=[7])
+    assert robot_folders(str(folder)) == [7] and not (folder / "logger").exists()
+    assert json.loads((folder / "identities.json").read_text()) == {
+        "trusted": "vformation world", "robots": {"7": "vformation robot 7"}, "logger": None}
+    make_certs(str(folder), [], days=3, force=True)  # one certificate for all again: nothing says otherwise
+    assert robot_folders(str(folder)) == [] and read_identities(str(folder)) is None
+
+
+def test_a_robot_or_a_logger_takes_its_own_certificate_and_no_other_robots(tmp_path):
+    """--tls DIR: robot N takes DIR/robot-N/ if there, a logger DIR/logger/, else DIR's own. A robots' host may hold
+    only robot folders (not the world's key); a robot without one there, or given another robot's folder, is told
+    before it connects, and so is a logger without its own."""
+    import shutil
+
+    from agent.access import part_tls_dir, tls_dir
+
+    full, host = tmp_path / "tls", tmp_path / "robots-host"
+    make_certs(str(full), [], days=1, robots=[0, 1, 2], logger=True)
+    assert Access(tls_dir=str(full)).for_robot(1).tls_dir == str(full / "robot-1")
+    assert Access(tls_dir=str(full)).for_robot(4).tls_dir == str(full)  # no folder of its own: the world's
+    assert Access(tls_dir=str(full)).for_logger().tls_dir == str(full / "logger")
+    for i in (0, 2):
+        shutil.copytree(full / f"robot-{i}", host / f"robot-{i}")
+    assert part_tls_dir(str(host)) == str(host)  # a robot's (or logger's) option: only their folders is fine
+    with pytest.raises(argparse.ArgumentTypeError, match="cert.pem"):
+        tls_dir(str(host))  # the world's and a router's: they need the world's certificate
+    assert Access(tls_dir=str(host)).for_robot(2).client()["transport/link/tls/connect_certificate"] == (
+        f'"{host / "robot-2" / "cert.pem"}"')
+    with pytest.raises(ValueError, match=f"{host}: no robot-1/ .*robots 0,2\\), and no certificate of its own"):
+        Access(tls_dir=str(host)).for_robot(1)
+    with pytest.raises(ValueError, match="no logger/ \\(it holds the certificates of robots 0,2\\)"):
+        Access(tls_dir=str(host)).for_logger()
+    with pytest.raises(ValueError, match="robot 0's certificate, not robot 2's"):
+        Access(tls_dir=str(host / "robot-0")).for_robot(2)
+    assert Access(tls_dir=str(host / "robot-0")).for_robot(0).tls_dir == str(host / "robot-0")
+    with pytest.raises(argparse.ArgumentTypeError, match="cert.pem"):
+        part_tls_dir(str(tmp_path))  # neither the three files nor robot folders
+
+
+def test_a_broken_identities_json_is_named_by_the_world(tmp_path):
+    from agent.access import tls_problems
+
+    make_certs(str(tmp_path), [], days=1, robots=[0])
+    (tmp_path / "identities.json").write_text('{"trusted": "vformation world", "robots": ["0"]}')
+    assert tls_problems(str(tmp_path)) == [f"{tmp_path / 'identities.json'}: not what vform certs --robots writes "
+                                           '({"trusted": NAME, "robots": {ID: NAME}, "logger": NAME})']
+
+
+def test_the_access_control_lets_robot_n_speak_only_as_robot_n():
+    """identity_acl, read as a table: every key a robot's certificate is let at holds its own id or is the world's word
+    to all; the world's certificate is let at everything."""
+    from agent.access import Identities
+    from agent.transport import identity_acl
+
+    acl = identity_acl(Identities("vformation world", {3: "vformation robot 3", 4: "vformation robot 4"}))
+    assert acl["default_permission"] == "deny"
+    by_id = {r["id"]: r for r in acl["rules"]}
+    policy = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
+    subject = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subject == {"trusted": ["vformation world"], "robot-3": ["vformation robot 3"],
+                       "robot-4": ["vformation robot 4"]}
+    assert by_id["trusted"]["key_exprs"] == ["**"] and policy["trusted"] == ["trusted"]
+    three = {(by_id[r]["flows"][0], by_id[r]["messages"][0]): by_id[r]["key_exprs"] for r in policy["robot-3"]}
+    assert three[("ingress", "put")] == ["vform/**/agent/3/cmd", "vform/**/agent/3/bcast"]
+    assert three[("egress", "put")] == ["vform/**/agent/3/sense", "vform/**/world/end", "vform/**/world/hold"]
+    assert three[("ingress", "liveliness_token")] == ["vform/**/alive/3/*"]
+    for (flow, message), exprs in three.items():
+        for e in exprs:
+            own = "/agent/3/" in e or "/alive/3/" in e
+            worlds = "/world/" in e or e.endswith("/alive/world")
+            # told of the world's subscribers, to every robot's commands (without, its publishers send nothing)
+            told = (flow, message) == ("egress", "declare_subscriber") and e.endswith(("agent/*/cmd", "agent/*/bcast"))
+            assert own or worlds or told, (flow, message, e)

@@ -164,3 +164,15 @@ def test_the_tls_bench_runs_each_stage_over_plain_tcp_and_over_tls_first_one_the
     assert len(plain) == len(tls) == 2 and b["obstacles lockstep wall_s"] == round(sum(plain) / 2, 4)
     assert b["obstacles lockstep wall_s: tls / plain"] == round(b["obstacles lockstep wall_s (tls)"] /
                                                               b["obstacles lockstep wall_s"], 2)
+
+
+def test_the_tls_bench_with_robot_certs_sets_one_certificate_for_all_against_each_robots_own():
+    from deploy.bench import bench_tls
+
+    said = []
+    b = bench_tls(stages=(("obstacles", "lockstep", 2.0),), log=said.append, robot_certs=True)
+    assert [m.split("over ")[1] for m in said] == ["TLS ...", "TLS, robots' own certificates ..."]
+    assert b["obstacles lockstep alive"] == b["obstacles lockstep alive (own)"] == "7/7"
+    assert b["obstacles lockstep processes_left"] == b["obstacles lockstep processes_left (own)"] == 0
+    assert b["obstacles lockstep wall_s: own / tls"] == round(b["obstacles lockstep wall_s (own)"] /
+                                                            b["obstacles lockstep wall_s"], 2)

@@ -74,14 +74,26 @@ def test_ctrl_c_stops_every_robot_and_a_vform_kill_finds_them(vform, env, tmp_pa
 
 
 def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_path):
+    """Among them, that each robot has a certificate in a --tls folder holding only robots' own (vform certs
+    --robots, copied to a robots' host)."""
+    import shutil
+
+    from deploy.certs import make_certs
+
+    runs, tls = tmp_path / "runs", tmp_path / "tls"
+    make_certs(str(tmp_path / "all"), [], days=1, robots=[0, 1])
+    shutil.copytree(tmp_path / "all" / "robot-1", tls / "robot-1")
+    tls_only_1 = ["--connect", "tls/127.0.0.1:1", "--tls", str(tls)]
     for args, says in ((["0-1", "--connect", "x"], "the robots' options go after '--'"),
                        (["0-1", "--", "--id", "3"], "give the ids before '--'"),
-                       (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds")):
-        out = subprocess.run([*vform, "robots", *args, "--runs-dir", str(tmp_path)] if "--" not in args else
-                             [*vform, "robots", "--runs-dir", str(tmp_path), *args], capture_output=True, text=True,
+                       (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds"),
+                       (["0-1", "--", *tls_only_1], f"--tls {tls}: no robot-0/ (it holds the certificates of robots 1")
+                       ):
+        out = subprocess.run([*vform, "robots", *args, "--runs-dir", str(runs)] if "--" not in args else
+                             [*vform, "robots", "--runs-dir", str(runs), *args], capture_output=True, text=True,
                              env=env, timeout=30)
         assert out.returncode == 2 and says in out.stderr, out.stderr
-        assert "robot processes of run" not in out.stderr and not list(tmp_path.iterdir())
+        assert "robot processes of run" not in out.stderr and not runs.exists()
 
 
 def test_a_world_shared_beyond_loopback_says_how_robots_join_it():
@@ -118,32 +130,41 @@ def test_a_child_whose_parent_died_before_it_asked_to_die_with_it_ends_at_once()
         child.wait()
 
 
-def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process_run(vform, env, tmp_path):
+@pytest.mark.parametrize("scheme", ["tcp", "tls"])
+def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process_run(vform, env, tmp_path, scheme):
     """The world hosts no router (vform world --connect): it joins router A, the robots join router B, linked to A
     (vform router), as on sites with routers of their own. The lockstep run is the in-process one; Ctrl-C ends
-    each router."""
+    each router. Over TLS the robots hold certificates of their own, which router B checks them against (the link
+    between the routers shows the world's)."""
     from tests.test_scenarios import STRAIGHT
     from world.engine import run_inproc
     from world.scenario import load_scenario
 
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
-    a, b = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    a, b = (f"{scheme}/127.0.0.1:{free_port()}" for _ in range(2))
+    tls = []
+    if scheme == "tls":
+        from deploy.certs import make_certs
+
+        make_certs(str(tmp_path / "tls"), [], days=1, robots=[0, 1, 2])
+        tls = ["--tls", str(tmp_path / "tls")]
     run_id, summary = f"two{free_port()}", tmp_path / "summary.json"
-    routers = [subprocess.Popen([*vform, "router", "--listen", a], stderr=subprocess.PIPE, text=True, env=env)]
-    routers.append(subprocess.Popen([*vform, "router", "--listen", b, "--connect", a], stderr=subprocess.PIPE,
+    routers = [subprocess.Popen([*vform, "router", "--listen", a, *tls], stderr=subprocess.PIPE, text=True, env=env)]
+    routers.append(subprocess.Popen([*vform, "router", "--listen", b, "--connect", a, *tls], stderr=subprocess.PIPE,
                                     text=True, env=env))
     world = None
     try:
         world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--connect", a, "--run-id", run_id,
-                                  "--quiet", "--summary-out", str(summary)], env=env)
+                                  "--quiet", "--summary-out", str(summary), *tls], env=env)
         robots = subprocess.run([*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect", b,
-                                 "--run-id", run_id], capture_output=True, text=True, env=env, timeout=120)
+                                 "--run-id", run_id, *tls], capture_output=True, text=True, env=env, timeout=120)
         assert robots.returncode == 0, robots.stderr
         assert world.wait(timeout=60) == 0
         for r in routers:
             r.send_signal(signal.SIGINT)
-            assert r.wait(timeout=20) == 0 and "vform router: closed" in r.communicate()[1]
+            assert r.wait(timeout=20) == 0 and "vform router: closed" in (said := r.communicate()[1])
+            assert ("robots 0-2 have certificates of their own" in said) == (scheme == "tls")
     finally:
         for p in (world, *routers):
             if p is not None and p.poll() is None:

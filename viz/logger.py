@@ -186,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also stream it to the Rerun viewer listening there (a port on this host, or "
                          "rerun+http://HOST:PORT/proxy; start it first: vform view --live); --save, --live or both")
     ap.add_argument("--wait", type=positive_seconds, default=10.0, help="seconds to wait for the world (default 10)")
-    add_access_options(ap)
+    add_access_options(ap, part=True)
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
     return ap
@@ -201,4 +201,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"logger: {why}", file=sys.stderr)
         return 2
     connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
+    try:
+        access = access.for_logger()  # its own certificate, if the folder has one
+    except ValueError as exc:
+        ap.error(f"--tls {exc}")
     return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.access import OPEN, Access, add_access_options, tls_problems
+from agent.access import OPEN, Access, add_access_options, identities_said, tls_problems
 from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
@@ -667,6 +667,8 @@ def _main(argv: list[str] | None) -> int:
         world.open()
         if not args.quiet and (hint := join_hint(listen, s.robots, args.run_id, access)):
             print(hint, file=sys.stderr, flush=True)
+        if not (args.quiet or args.connect) and (said := identities_said(access.tls_dir)):
+            print(f"world: {said}", file=sys.stderr, flush=True)
         t_open = time.monotonic()
         missing = world.wait_for_robots(args.wait_robots, logger=args.wait_logger)
         robots_up_s = time.monotonic() - t_open
