@@ -14,7 +14,8 @@ from pathlib import Path
 
 SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes only clients signing in with one "
                "of its lines, and a robot or logger signs in with the first line of its own (default: no sign-in; "
-               "on loopback, or on a network you trust)")
+               "on loopback, or on a network you trust). Lines named robot-N and logger are those parts' own, and "
+               "the router then lets each do only its part")
 TLS_HELP = ("a folder made by `vform certs` (ca.pem, cert.pem, key.pem): every link is TLS, and the world's router "
             "and each process prove to each other that they hold a certificate of that authority; endpoints are "
             "then tls/HOST:PORT (default: plain TCP). A robot takes DIR/robot-ID/ instead when there is one, a logger "
@@ -46,8 +47,8 @@ def robot_folders(tls_dir: str) -> list[int]:
     return sorted(int(m.group(1)) for m in found)
 
 
-def read_secret(path: str) -> tuple[str, str]:
-    """(user, password) of a --secret-file's first line. The file is Zenoh's usrpwd dictionary, which the router
+def read_secret_lines(path: str) -> list[tuple[str, str]]:
+    """(user, password) of each line of a --secret-file. The file is Zenoh's usrpwd dictionary, which the router
     reads whole: every line must be user:password."""
     try:
         lines = [(n, ln.strip()) for n, ln in enumerate(Path(path).read_text().splitlines(), 1) if ln.strip()]
@@ -61,8 +62,24 @@ def read_secret(path: str) -> tuple[str, str]:
             raise ValueError(f"{path}:{n}: expected user:password")
         if user != user.strip() or password != password.strip():  # Zenoh's router trims them: no sign-in would match
             raise ValueError(f"{path}:{n}: no spaces around the ':' of user:password")
-    user, _, password = lines[0][1].partition(":")
-    return user, password
+    return [(user, password) for user, _, password in (line.partition(":") for _, line in lines)]
+
+
+def _is_part(name: str) -> bool:
+    """A user or folder named for a part of the run (robot-N, logger), not the world's."""
+    return name == LOGGER_FOLDER or _ROBOT_FOLDER.fullmatch(name) is not None
+
+
+def read_secret(path: str, part: str | None = None) -> tuple[str, str]:
+    """(user, password) a process signs in with: the line of its part (robot-N, logger) if the file has one, else the
+    first of the world's (a user not named for a part)."""
+    lines = read_secret_lines(path)
+    own = [line for line in lines if part is not None and line[0] == part]
+    world = [line for line in lines if not _is_part(line[0])]
+    if own or world:
+        return (own or world)[0]
+    users = ", ".join(u for u, _ in lines)
+    raise ValueError(f"{path}: no {part + ' line and no ' if part else ''}line of the world's (it holds {users})")
 
 
 def read_tls_dir(path: str) -> dict[str, str]:
@@ -87,36 +104,49 @@ def read_tls_dir(path: str) -> dict[str, str]:
 
 @dataclass(frozen=True)
 class Identities:
-    """Whose certificate is whose (common names): the world's, each robot's own, the logger's own."""
-    trusted: str
-    robots: dict[int, str]
-    logger: str | None = None
+    """Who is who at a router with access control: the subject (in Zenoh's terms: certificate common names, sign-in
+    user names) of the world's processes, of each robot with an identity of its own, of loggers with one."""
+    trusted: dict[str, list[str]] | None
+    robots: dict[int, dict[str, list[str]]]
+    logger: dict[str, list[str]] | None = None
 
 
-def read_identities(path: str) -> Identities | None:
-    """A --tls folder's identities.json; None when it has none (one certificate for every process)."""
+def read_identities(path: str) -> tuple[str, dict[int, str], str | None] | None:
+    """(the world's certificate's common name, each robot's own, the logger's own) from a --tls folder's
+    identities.json; None when it has none (one certificate for every process)."""
     f = Path(path) / IDENTITIES_FILE
     if not f.exists():
         return None
     try:
         d = json.loads(f.read_text())
-        ids = Identities(d["trusted"], {int(i): n for i, n in d["robots"].items()}, d.get("logger"))
-        if not all(isinstance(n, str) for n in (ids.trusted, *ids.robots.values(), ids.logger or "")):
+        names = d["trusted"], {int(i): n for i, n in d["robots"].items()}, d.get("logger")
+        if not all(isinstance(n, str) for n in (names[0], *names[1].values(), names[2] or "")):
             raise TypeError
     except OSError as exc:
         raise ValueError(f"{f}: {exc.strerror}") from None
     except (ValueError, TypeError, KeyError, AttributeError):
         raise ValueError(f"{f}: not what vform certs --robots writes ({{\"trusted\": NAME, \"robots\": {{ID: NAME}}, "
                          "\"logger\": NAME})") from None
-    return ids
+    return names
 
 
-def identities_said(tls_dir: str | None) -> str | None:
-    """What a router whose folder has identities.json says once up (its access control is on)."""
-    if not (tls_dir and (ids := read_identities(tls_dir))):
+def secret_identities(path: str) -> tuple[list[str], dict[int, str], str | None] | None:
+    """(the world's users, each robot's own, the logger's) of a --secret-file with lines named for parts (robot-N,
+    logger); None when it has none (every process signs in alike)."""
+    users = [u for u, _ in read_secret_lines(path)]
+    robots = {int(m.group(1)): u for u in users if (m := _ROBOT_FOLDER.fullmatch(u))}
+    logger = LOGGER_FOLDER if LOGGER_FOLDER in users else None
+    if not (robots or logger):
+        return None
+    return [u for u in users if not _is_part(u)], robots, logger
+
+
+def identities_said(access: Access) -> str | None:
+    """What a router with access control says once up."""
+    if not (ids := access.identities()):
         return None
     who = [*([f"robots {id_ranges(sorted(ids.robots))}"] if ids.robots else []), *(["a logger"] if ids.logger else [])]
-    return f"{' and '.join(who)} have certificates of their own: the router lets each do only its part"
+    return f"{' and '.join(who)} have identities of their own: the router lets each do only its part"
 
 
 def tls_problems(path: str, now: datetime.datetime | None = None) -> list[str]:
@@ -167,6 +197,7 @@ def tls_problems(path: str, now: datetime.datetime | None = None) -> list[str]:
 class Access:
     secret_file: str | None = None  # absolute, as the argtypes give it: children started elsewhere read it too
     tls_dir: str | None = None
+    part: str | None = None  # robot-N or logger: whose sign-in line the process takes (for_robot, for_logger)
 
     def for_robot(self, robot_id: int) -> Access:
         """A robot's access: its own certificate (DIR/robot-ID/) when the folder has one, else the folder's. A folder
@@ -177,21 +208,45 @@ class Access:
         return self._own(f"robot-{robot_id}")
 
     def for_logger(self) -> Access:
-        """A logger's access: DIR/logger/ when there is one (it may only listen to the world), else the folder's."""
+        """A logger's access: DIR/logger/ and the secret file's logger line when there are (it may only listen to the
+        world), else the world's."""
         return self._own(LOGGER_FOLDER)
 
     def _own(self, part: str) -> Access:
+        """The part's own certificate and sign-in line where there are, checked to be there."""
+        if self.secret_file:
+            read_secret(self.secret_file, part)
         if not self.tls_dir:
-            return self
+            return replace(self, part=part)
         own = os.path.join(self.tls_dir, part)
         if os.path.isdir(own):
             read_tls_dir(own)
-            return replace(self, tls_dir=os.path.abspath(own))
+            return replace(self, tls_dir=os.path.abspath(own), part=part)
         if not _has_own_files(self.tls_dir) and (held := _parts(self.tls_dir)):
             raise ValueError(f"{self.tls_dir}: no {part}/ (it holds the certificates of {held}), and no certificate "
                              "of its own")
         read_tls_dir(self.tls_dir)
-        return self
+        return replace(self, part=part)
+
+    def identities(self) -> Identities | None:
+        """Who is who at this router, by the world's --tls folder (identities.json) and --secret-file (lines named
+        robot-N, logger); None when neither names a part (no access control: everyone may do anything)."""
+        certs = read_identities(self.tls_dir) if self.tls_dir else None
+        users = secret_identities(self.secret_file) if self.secret_file else None
+        if not (certs or users):
+            return None
+
+        def subject(name: str | None, user: str | None) -> dict[str, list[str]] | None:
+            # both, when both name the part: a process must show the part's certificate and sign in as it
+            s = {**({"cert_common_names": [name]} if name else {}), **({"usernames": [user]} if user else {})}
+            return s or None
+
+        cert_robots, user_robots = (certs[1] if certs else {}), (users[1] if users else {})
+        robots = {i: subject(cert_robots.get(i), user_robots.get(i)) for i in sorted({*cert_robots, *user_robots})}
+        trusted = {**({"cert_common_names": [certs[0]]} if certs else {}), **({"usernames": users[0]} if users else {})}
+        # a secret file without a line of the world's: no one is the world's (no user names would be no condition)
+        return Identities(None if users and not users[0] else trusted, robots,
+                          subject(certs[2] if certs else None, users[2] if users else None))
 
     def args(self) -> list[str]:
         """The options that give a started process the same access."""
@@ -212,6 +267,10 @@ class Access:
         c = {}
         if self.secret_file:
             c["transport/auth/usrpwd/dictionary_file"] = json.dumps(self.secret_file)
+            try:  # to sign in to the routers it links to (--connect), which ask for it as the world's router does
+                c |= self._sign_in(None)
+            except ValueError:  # no line of the world's: it links to none
+                pass
         if self.tls_dir:
             f = read_tls_dir(self.tls_dir)
             c |= {"transport/link/tls/listen_certificate": json.dumps(f["cert.pem"]),
@@ -227,9 +286,7 @@ class Access:
         """Zenoh config entries (path: JSON) for a robot, a logger or a test joining the world."""
         c = {}
         if self.secret_file:
-            user, password = read_secret(self.secret_file)
-            c |= {"transport/auth/usrpwd/user": json.dumps(user),
-                  "transport/auth/usrpwd/password": json.dumps(password)}
+            c |= self._sign_in(self.part)
         if self.tls_dir:
             f = read_tls_dir(self.tls_dir)
             c |= {"transport/link/tls/root_ca_certificate": json.dumps(f["ca.pem"]),
@@ -238,12 +295,18 @@ class Access:
                   "transport/link/tls/enable_mtls": "true"}
         return c
 
+    def _sign_in(self, part: str | None) -> dict[str, str]:
+        user, password = read_secret(self.secret_file, part)
+        return {"transport/auth/usrpwd/user": json.dumps(user), "transport/auth/usrpwd/password": json.dumps(password)}
+
     def refused_hint(self) -> str:
         """Said with a failed connection: a router that wants a sign-in or a certificate and a client without one
         (or the other way round) just time out, with nothing in Zenoh's error to say why."""
-        said = ["is the world started with a --secret-file? then give this process one of its lines"
-                if not self.secret_file else f"does the world take the first line of {self.secret_file} (its "
-                "--secret-file)?"]
+        if self.secret_file:
+            user = read_secret(self.secret_file, self.part)[0]
+            said = [f"does the world take the line of {user} in {self.secret_file} (its --secret-file)?"]
+        else:
+            said = ["is the world started with a --secret-file? then give this process one of its lines"]
         if self.tls_dir:
             said.append(f"are the world's certificates from the same vform certs as {self.tls_dir}, still valid, and "
                         "does its cert.pem name the host in the endpoint (vform certs --host)?")

@@ -7,7 +7,7 @@ import re
 
 import zenoh
 
-from agent.access import OPEN, Access, Identities, access_of, read_identities
+from agent.access import OPEN, Access, Identities, access_of, secret_identities
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
@@ -92,13 +92,13 @@ def _with(c: zenoh.Config, entries: dict[str, str]) -> zenoh.Config:
 
 
 def identity_acl(ids: Identities) -> dict:
-    """Zenoh access control for a router whose TLS folder gives robots or a logger certificates of their own (vform
-    certs --robots, --logger): the holder of robot N's may publish only robot N's command and broadcast, hear only its
-    own frames and the world's word to all, ask only for the scenario, and hold only robot N's token. So a robot's
-    stolen folder neither steers, hears nor stands in for another. The logger's may hear the world's state and end,
-    ask for the scenario and the history, and say it is done: it records, it cannot steer. The world's certificate
-    (other routers, processes without one of their own) may do anything; any other is refused everything. Any run:
-    its id is the key's ** (which may hold a '/')."""
+    """Zenoh access control for a router at which robots or a logger have identities of their own (certificates:
+    vform certs --robots, --logger; sign-in lines named robot-N, logger): robot N's may publish only robot N's
+    command and broadcast, hear only its own frames and the world's word to all, ask only for the scenario, and hold
+    only robot N's token. So a robot's stolen folder or line neither steers, hears nor stands in for another. The
+    logger's may hear the world's state and end, ask for the scenario and the history, and say it is done: it
+    records, it cannot steer. The world's (other routers, processes without one of their own) may do anything; any
+    other is refused everything. Any run: its id is the key's ** (which may hold a '/')."""
     k = keys("**")
 
     def rule(rid: str, flow: str, allowed: dict[str, list[str]]) -> list[dict]:
@@ -107,15 +107,18 @@ def identity_acl(ids: Identities) -> dict:
 
     everything = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
                   "declare_liveliness_subscriber", "liveliness_query"]
-    rules = [{"id": "trusted", "messages": everything, "flows": ["ingress", "egress"], "permission": "allow",
-              "key_exprs": ["**"]}]
-    subjects = [{"id": "trusted", "cert_common_names": [ids.trusted]}]
-    policies = [{"rules": ["trusted"], "subjects": ["trusted"]}]
+    rules: list[dict] = []
+    subjects: list[dict] = []
+    policies: list[dict] = []
 
-    def grant(who: str, name: str, mine: list[dict]) -> None:
+    def grant(who: str, subject: dict[str, list[str]], mine: list[dict]) -> None:
         rules.extend(mine)
-        subjects.append({"id": who, "cert_common_names": [name]})
+        subjects.append({"id": who, **subject})
         policies.append({"rules": [r["id"] for r in mine], "subjects": [who]})
+
+    if ids.trusted:
+        grant("trusted", ids.trusted, [{"id": "trusted", "messages": everything, "flows": ["ingress", "egress"],
+                                        "permission": "allow", "key_exprs": ["**"]}])
 
     if ids.logger:
         logger_alive = k["logger_alive"].format(instance="*")
@@ -132,9 +135,9 @@ def identity_acl(ids: Identities) -> dict:
             "declare_queryable": [k["scenario"], k["history"]],
             "liveliness_token": [k["world_alive"]],
         })])
-    for i, name in sorted(ids.robots.items()):
+    for i, subject in sorted(ids.robots.items()):
         own = {n: k[n].format(id=i, instance="*") for n in ("sense", "cmd", "bcast", "alive")}
-        grant(f"robot-{i}", name, [*rule(f"robot-{i}", "ingress", {
+        grant(f"robot-{i}", subject, [*rule(f"robot-{i}", "ingress", {
             "put": [own["cmd"], own["bcast"]],
             "declare_subscriber": [own["sense"], k["end"], k["hold"]],
             "query": [k["scenario"]],
@@ -158,7 +161,12 @@ def router_config(listen: list[str], lease_ms: int = LEASE_MS, access: Access = 
     access.check_endpoints(listen, "--listen")
     access.check_endpoints(connect, "--connect")
     c = _with(_base("router", lease_ms), access.router())
-    if access.tls_dir and (identities := read_identities(access.tls_dir)):
+    if identities := access.identities():
+        if connect and access.secret_file and secret_identities(access.secret_file):
+            # the router it links to does not sign in to it: the access control would take it for no one's
+            raise ValueError(f"--connect: with lines named for robots or loggers in {access.secret_file}, a router "
+                             "cannot link to another (a sign-in goes one way); give the robots certificates of their "
+                             "own instead (vform certs --robots, --tls), whose both ends show theirs")
         c.insert_json5("access_control", json.dumps(identity_acl(identities)))
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:

@@ -136,7 +136,7 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
     of each robot-N/ and logger/, whose authority must be the folder's."""
     from cryptography import x509
 
-    from agent.access import identities_said, read_tls_dir, tls_problems
+    from agent.access import Access, identities_said, read_tls_dir, tls_problems
 
     files = read_tls_dir(folder)
     problems = tls_problems(folder)
@@ -145,7 +145,7 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
     cert = x509.load_pem_x509_certificate(Path(files["cert.pem"]).read_bytes())
     held = [f"{files['cert.pem']} names {', '.join(names_of(Path(files['cert.pem'])))}",
             f"valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC"]
-    if not problems and (said := identities_said(folder)):
+    if not problems and (said := identities_said(Access(tls_dir=folder))):
         held.append(said)
     for part in _parts(Path(files["ca.pem"]).parent):
         try:

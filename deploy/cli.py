@@ -243,7 +243,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_certs(args) -> int:
-    from agent.access import identities_said
+    from agent.access import Access, identities_said
     from deploy.certs import describe, make_certs, names_of
 
     if args.check:
@@ -266,7 +266,7 @@ def cmd_certs(args) -> int:
         return 2
     print(f"wrote {', '.join(str(p) for p in paths.values())} (key.pem readable by you only)\n"
           f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days")
-    if said := identities_said(args.folder):
+    if said := identities_said(Access(tls_dir=args.folder)):
         own = [*(["robot-ID"] if args.robots else []), *(["logger"] if args.logger else [])]
         print(f"{said} (in {' and '.join(f'{args.folder}/{p}/' for p in own)})\n"
               f"copy {args.folder} to the world's machine, and to each other machine only the folders of its robots "

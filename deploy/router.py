@@ -28,7 +28,7 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
     try:
         linked = f", linked to {', '.join(connect)}" if connect else ""
         log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")
-        if said := identities_said(access.tls_dir):
+        if said := identities_said(access):
             log(f"vform router: {said}")
         while not stop.wait(1.0):
             pass

@@ -133,7 +133,7 @@ def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_ref
     shutil.copytree(theirs / "robot-1", ours / "robot-1")  # self-consistent, but of the other authority
     assert main(["certs", str(ours), "--check"]) == 1
     out = capsys.readouterr().out
-    assert "robots 0-1 have certificates of their own" in out
+    assert "robots 0-1 have identities of their own" in out
     assert f"problem: {ours / 'robot-1'}: of another authority than {ours / 'ca.pem'}" in out
 
 
@@ -146,14 +146,13 @@ def test_vform_certs_robots_gives_each_robot_a_folder_of_its_own_and_force_repla
     from cryptography import x509
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-    from agent.access import Identities, read_identities, robot_folders
+    from agent.access import read_identities, robot_folders
 
     folder = tmp_path / "tls"
     make_certs(str(folder), ["world.lab"], days=3, robots=[0, 1, 2, 5], logger=True)
     assert robot_folders(str(folder)) == [0, 1, 2, 5]
-    assert read_identities(str(folder)) == Identities("vformation world",
-                                                      {i: f"vformation robot {i}" for i in (0, 1, 2, 5)},
-                                                      "vformation logger")
+    assert read_identities(str(folder)) == ("vformation world", {i: f"vformation robot {i}" for i in (0, 1, 2, 5)},
+                                            "vformation logger")
     logger = x509.load_pem_x509_certificate((folder / "logger" / "cert.pem").read_bytes())
     assert logger.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "vformation logger"
     cert = x509.load_pem_x509_certificate((folder / "robot-5" / "cert.pem").read_bytes())
@@ -218,11 +217,12 @@ def test_the_access_control_lets_robot_n_speak_only_as_robot_n():
     from agent.access import Identities
     from agent.transport import identity_acl
 
-    acl = identity_acl(Identities("vformation world", {3: "vformation robot 3", 4: "vformation robot 4"}))
+    acl = identity_acl(Identities({"cert_common_names": ["vformation world"]},
+                                  {i: {"cert_common_names": [f"vformation robot {i}"]} for i in (3, 4)}))
     assert acl["default_permission"] == "deny"
     by_id = {r["id"]: r for r in acl["rules"]}
     policy = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
-    subject = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    subject = {s.pop("id"): s["cert_common_names"] for s in acl["subjects"]}
     assert subject == {"trusted": ["vformation world"], "robot-3": ["vformation robot 3"],
                        "robot-4": ["vformation robot 4"]}
     assert by_id["trusted"]["key_exprs"] == ["**"] and policy["trusted"] == ["trusted"]
@@ -237,3 +237,56 @@ def test_the_access_control_lets_robot_n_speak_only_as_robot_n():
             # told of the world's subscribers, to every robot's commands (without, its publishers send nothing)
             told = (flow, message) == ("egress", "declare_subscriber") and e.endswith(("agent/*/cmd", "agent/*/bcast"))
             assert own or worlds or told, (flow, message, e)
+
+
+def test_a_secret_file_with_lines_named_for_parts_gives_each_its_own_sign_in(tmp_path):
+    """Lines robot-N and logger are those parts' own: each signs in with its line where there is one, else with the
+    first of the world's (a user named for no part); a file with neither is refused naming what it holds."""
+    from agent.access import read_secret, secret_identities
+
+    f = tmp_path / "secret"
+    f.write_text("robot-0:p0\nswarm:pw\nrobot-2:p2\nlogger:pl\nlab:pw2\n")
+    assert read_secret(str(f)) == ("swarm", "pw")  # the world's, not robot 0's first line
+    assert read_secret(str(f), "robot-2") == ("robot-2", "p2") and read_secret(str(f), "robot-1") == ("swarm", "pw")
+    assert read_secret(str(f), "logger") == ("logger", "pl")
+    assert secret_identities(str(f)) == (["swarm", "lab"], {0: "robot-0", 2: "robot-2"}, "logger")
+    access = Access(secret_file=str(f))
+    assert access.for_robot(2).client()["transport/auth/usrpwd/user"] == '"robot-2"'
+    assert access.for_logger().client()["transport/auth/usrpwd/user"] == '"logger"'
+    assert access.router()["transport/auth/usrpwd/user"] == '"swarm"'  # to routers it links to
+    host = tmp_path / "robots-host"
+    host.write_text("robot-0:p0\n")  # a robots' host: only its robots' lines
+    with pytest.raises(ValueError, match="no robot-1 line and no line of the world's \\(it holds robot-0\\)"):
+        Access(secret_file=str(host)).for_robot(1)
+    assert "transport/auth/usrpwd/user" not in Access(secret_file=str(host)).router()  # it signs in nowhere
+    from agent.transport import router_config
+
+    with pytest.raises(ValueError, match="--connect: with lines named for robots or loggers in .*a sign-in goes one"):
+        router_config(["tcp/127.0.0.1:1"], access=access, connect=["tcp/127.0.0.1:2"])  # before any session opens
+    f.write_text("swarm:pw\n")
+    assert secret_identities(str(f)) is None  # every process alike: no access control
+
+
+def test_who_is_who_at_the_router_by_certificate_by_sign_in_or_by_both(tmp_path):
+    """Access.identities: a part named by both must show its certificate and sign in as itself; by one, that one.
+    The world's processes are those with the world's certificate and a line of the world's; a secret file without one
+    makes no one the world's (an empty list of user names would be no condition)."""
+    from agent.access import Identities
+
+    make_certs(str(tmp_path / "tls"), [], days=1, robots=[0, 1], logger=True)
+    tls, secret = str(tmp_path / "tls"), tmp_path / "secret"
+    secret.write_text("swarm:pw\nrobot-1:p1\nrobot-2:p2\n")
+    cn = {"cert_common_names": ["vformation world"]}
+    assert Access(tls_dir=tls).identities() == Identities(cn, {
+        0: {"cert_common_names": ["vformation robot 0"]}, 1: {"cert_common_names": ["vformation robot 1"]}},
+        {"cert_common_names": ["vformation logger"]})
+    assert Access(secret_file=str(secret)).identities() == Identities(
+        {"usernames": ["swarm"]}, {1: {"usernames": ["robot-1"]}, 2: {"usernames": ["robot-2"]}}, None)
+    assert Access(str(secret), tls).identities() == Identities(cn | {"usernames": ["swarm"]}, {
+        0: {"cert_common_names": ["vformation robot 0"]},
+        1: {"cert_common_names": ["vformation robot 1"], "usernames": ["robot-1"]},
+        2: {"usernames": ["robot-2"]}}, {"cert_common_names": ["vformation logger"]})
+    secret.write_text("robot-1:p1\n")
+    assert Access(secret_file=str(secret)).identities().trusted is None
+    secret.write_text("swarm:pw\n")
+    assert Access(secret_file=str(secret)).identities() is None and Access(str(secret)).for_robot(1).part == "robot-1"

@@ -934,13 +934,13 @@ def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_p
 def test_vform_run_hands_its_secret_file_and_tls_folder_to_every_process(vform, env, tmp_path):
     """The launcher hands --secret-file and --tls to the world, the logger and each robot: the run and its recording
     are whole (the router would refuse any of them without either). Robots 0 and 1 and the logger have certificates
-    of their own (vform certs --robots --logger) and the router's access control lets each do its part; robot 2 shows
-    the world's."""
+    of their own (vform certs --robots --logger), robot 0 and the logger sign-in lines of their own too, and the
+    router's access control lets each do its part; robot 2 shows the world's certificate and signs in as the world."""
     from deploy.certs import make_certs
     from tests.test_scenarios import STRAIGHT
 
     secret = tmp_path / "secret"
-    secret.write_text("swarm:correct-horse\n")
+    secret.write_text("swarm:correct-horse\nrobot-0:battery-staple\nlogger:tr0ub4dor\n")
     secret.chmod(0o644)
     make_certs(str(tmp_path / "tls"), [], days=1, robots=[0, 1], logger=True)
     scen = tmp_path / "straight.toml"
@@ -948,7 +948,7 @@ def test_vform_run_hands_its_secret_file_and_tls_folder_to_every_process(vform, 
     out, run_id = _run(vform, env, tmp_path, str(scen), "--secret-file", str(secret), "--tls", str(tmp_path / "tls"),
                        scheme="tls")
     assert out.returncode == 0, out.stderr
-    assert "world: robots 0-1 and a logger have certificates of their own" in out.stderr
+    assert "world: robots 0-1 and a logger have identities of their own" in out.stderr
     s = json.loads(out.stdout)
     assert s["success"] and s["recorded_ticks"] == s["ticks"] + 1 and s["processes_left"] == 0
     assert f"{secret} can be read by others than its owner" in out.stderr  # 0644: said once, by the world
@@ -995,25 +995,32 @@ def test_a_world_over_tls_takes_only_processes_with_a_certificate_of_its_authori
     assert s["success"] and s["alive"] == 3 and not s["bad_messages"]
 
 
-def test_a_robots_or_loggers_own_certificate_lets_it_do_only_its_part(tmp_path):
-    """vform certs --robots --logger: at a router with identities.json in its folder, the holder of robot 3's
-    certificate reaches robot 3's keys and the world's word to all, and nothing else: not robot 4's commands, frames
-    or token, not the world's state or its end as a publisher, not the kept history. The logger's hears the world's
-    state and end, asks for the history and says it is done, and neither steers nor hears a robot. A certificate of
-    the authority that identities.json does not name is refused everything; the world's own is let at everything."""
+@pytest.mark.parametrize("how", ["tls", "secret"])
+def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how):
+    """Identities of their own: certificates (vform certs --robots --logger, a router with identities.json in its
+    folder) or sign-in lines named robot-N and logger (a router's --secret-file, over plain TCP). Robot 3's reaches
+    robot 3's keys and the world's word to all, and nothing else: not robot 4's commands, frames or token, not the
+    world's state or its end as a publisher, not the kept history. The logger's hears the world's state and end,
+    asks for the history and says it is done, and neither steers nor hears a robot. A certificate of the authority
+    that identities.json does not name is refused everything; the world's own is let at everything."""
     import json as json_
 
     from agent.access import Access
     from agent.transport import router_config
     from deploy.certs import make_certs
 
-    tls = tmp_path / "tls"
-    make_certs(str(tls), [], days=1, robots=[3, 4, 5], logger=True)
-    names = json_.loads((tls / "identities.json").read_text())
-    del names["robots"]["5"]  # as if robot 5's certificate were not the world's to know
-    (tls / "identities.json").write_text(json_.dumps(names))
     port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
+    if how == "tls":
+        tls = tmp_path / "tls"
+        make_certs(str(tls), [], days=1, robots=[3, 4, 5], logger=True)
+        names = json_.loads((tls / "identities.json").read_text())
+        del names["robots"]["5"]  # as if robot 5's certificate were not the world's to know
+        (tls / "identities.json").write_text(json_.dumps(names))
+        ep, world = f"tls/127.0.0.1:{port}", Access(tls_dir=str(tls))
+    else:
+        secret = tmp_path / "secret"
+        secret.write_text("robot-3:p3\nswarm:pw\nrobot-4:p4\nlogger:pl\n")
+        ep, world = f"tcp/127.0.0.1:{port}", Access(secret_file=str(secret))
     k = keys("r1")
     heard: dict[str, list[str]] = {"router": [], "trusted": [], "3": [], "5": [], "logger": []}
 
@@ -1021,29 +1028,31 @@ def test_a_robots_or_loggers_own_certificate_lets_it_do_only_its_part(tmp_path):
         return lambda sample: heard[who].append(str(sample.key_expr)) if sample.payload.to_bytes() != who.encode() \
             else None
 
-    router = zenoh.open(router_config([ep], access=Access(tls_dir=str(tls))))
+    router = zenoh.open(router_config([ep], access=world))
     sessions = []
     try:
         for key in (k["cmd_all"], k["state"], k["end"], k["logger_done"]):
             router.declare_subscriber(key, note("router"))
         router.declare_queryable(k["scenario"], lambda q: q.reply(k["scenario"], b"{}"))
         router.declare_queryable(k["history"], lambda q: q.reply(k["history"], b"{}"))
-        trusted, three, five, logger = (zenoh.open(client_config([ep], access=Access(tls_dir=str(d))))
-                                        for d in (tls, tls / "robot-3", tls / "robot-5", tls / "logger"))
-        sessions = [trusted, three, five, logger]
+        # robot 5 only with certificates: a sign-in line robot-5 would be robot 5's identity
+        parts = (world, world.for_robot(3), world.for_robot(5) if how == "tls" else None, world.for_logger())
+        trusted, three, five, logger = (a and zenoh.open(client_config([ep], access=a)) for a in parts)
+        sessions = [z for z in (trusted, three, five, logger) if z]
         trusted.declare_subscriber("vform/r1/**", note("trusted"))
         for key in (k["sense"].format(id=3), k["sense"].format(id=4), k["end"], k["state"]):
             three.declare_subscriber(key, note("3"))
             logger.declare_subscriber(key, note("logger"))
-        five.declare_subscriber(k["sense"].format(id=5), note("5"))
         tokens = [three.liveliness().declare_token(k["alive"].format(id=i, instance=1)) for i in (3, 4)]
-        tokens.append(five.liveliness().declare_token(k["alive"].format(id=5, instance=1)))
+        if five:
+            five.declare_subscriber(k["sense"].format(id=5), note("5"))
+            tokens.append(five.liveliness().declare_token(k["alive"].format(id=5, instance=1)))
+            five.put(k["cmd"].format(id=5), b"5")
         tokens.append(logger.liveliness().declare_token(k["logger_alive"].format(instance=1)))
         tokens.append(logger.liveliness().declare_token(k["alive"].format(id=6, instance=1)))
         time.sleep(0.5)  # the declarations reach the router
         for key in (k["cmd"].format(id=3), k["cmd"].format(id=4), k["bcast"].format(id=4), k["state"], k["end"]):
             three.put(key, b"3")
-        five.put(k["cmd"].format(id=5), b"5")
         for key in (k["cmd"].format(id=6), k["state"], k["logger_done"]):
             logger.put(key, b"logger")
         for key in (*(k["sense"].format(id=i) for i in (3, 4, 5)), k["end"], k["state"]):

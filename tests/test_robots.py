@@ -130,25 +130,28 @@ def test_a_child_whose_parent_died_before_it_asked_to_die_with_it_ends_at_once()
         child.wait()
 
 
-@pytest.mark.parametrize("scheme", ["tcp", "tls"])
+@pytest.mark.parametrize("scheme", ["tcp", "tls", "secret"])
 def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process_run(vform, env, tmp_path, scheme):
     """The world hosts no router (vform world --connect): it joins router A, the robots join router B, linked to A
     (vform router), as on sites with routers of their own. The lockstep run is the in-process one; Ctrl-C ends
-    each router. Over TLS the robots hold certificates of their own, which router B checks them against (the link
-    between the routers shows the world's)."""
+    each router. Over TLS the robots hold certificates of their own, which router B checks them against; the link
+    between the routers shows the world's. With a secret file (plain TCP) router B signs in to router A."""
     from tests.test_scenarios import STRAIGHT
     from world.engine import run_inproc
     from world.scenario import load_scenario
 
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
-    a, b = (f"{scheme}/127.0.0.1:{free_port()}" for _ in range(2))
-    tls = []
+    a, b = (f"{'tls' if scheme == 'tls' else 'tcp'}/127.0.0.1:{free_port()}" for _ in range(2))
+    tls = []  # the access options of every process
     if scheme == "tls":
         from deploy.certs import make_certs
 
         make_certs(str(tmp_path / "tls"), [], days=1, robots=[0, 1, 2])
         tls = ["--tls", str(tmp_path / "tls")]
+    elif scheme == "secret":
+        (tmp_path / "secret").write_text("swarm:pw\n")
+        tls = ["--secret-file", str(tmp_path / "secret")]
     run_id, summary = f"two{free_port()}", tmp_path / "summary.json"
     routers = [subprocess.Popen([*vform, "router", "--listen", a, *tls], stderr=subprocess.PIPE, text=True, env=env)]
     routers.append(subprocess.Popen([*vform, "router", "--listen", b, "--connect", a, *tls], stderr=subprocess.PIPE,
@@ -164,7 +167,7 @@ def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process
         for r in routers:
             r.send_signal(signal.SIGINT)
             assert r.wait(timeout=20) == 0 and "vform router: closed" in (said := r.communicate()[1])
-            assert ("robots 0-2 have certificates of their own" in said) == (scheme == "tls")
+            assert ("robots 0-2 have identities of their own" in said) == (scheme == "tls")
     finally:
         for p in (world, *routers):
             if p is not None and p.poll() is None:

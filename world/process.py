@@ -667,7 +667,7 @@ def _main(argv: list[str] | None) -> int:
         world.open()
         if not args.quiet and (hint := join_hint(listen, s.robots, args.run_id, access)):
             print(hint, file=sys.stderr, flush=True)
-        if not (args.quiet or args.connect) and (said := identities_said(access.tls_dir)):
+        if not (args.quiet or args.connect) and (said := identities_said(access)):
             print(f"world: {said}", file=sys.stderr, flush=True)
         t_open = time.monotonic()
         missing = world.wait_for_robots(args.wait_robots, logger=args.wait_logger)
