@@ -363,7 +363,8 @@ def _read_part_tls_dir(path: str) -> None:
         read_tls_dir(path)
 
 
-secret_file, tls_dir, part_tls_dir = _checked(read_secret), _checked(read_tls_dir), _checked(_read_part_tls_dir)
+# a secret file as an option need not have a line of the world's: a robots' host may hold only its robots' lines
+secret_file, tls_dir, part_tls_dir = _checked(read_secret_lines), _checked(read_tls_dir), _checked(_read_part_tls_dir)
 
 
 def add_access_options(ap: argparse.ArgumentParser, part: bool = False) -> None:

@@ -242,7 +242,7 @@ def test_the_access_control_lets_robot_n_speak_only_as_robot_n():
 def test_a_secret_file_with_lines_named_for_parts_gives_each_its_own_sign_in(tmp_path):
     """Lines robot-N and logger are those parts' own: each signs in with its line where there is one, else with the
     first of the world's (a user named for no part); a file with neither is refused naming what it holds."""
-    from agent.access import read_secret, secret_identities
+    from agent.access import access_of, read_secret, secret_identities
 
     f = tmp_path / "secret"
     f.write_text("robot-0:p0\nswarm:pw\nrobot-2:p2\nlogger:pl\nlab:pw2\n")
@@ -256,6 +256,10 @@ def test_a_secret_file_with_lines_named_for_parts_gives_each_its_own_sign_in(tmp
     assert access.router()["transport/auth/usrpwd/user"] == '"swarm"'  # to routers it links to
     host = tmp_path / "robots-host"
     host.write_text("robot-0:p0\n")  # a robots' host: only its robots' lines
+    from agent.process import build_parser
+
+    args = build_parser().parse_args(["--id", "0", "--secret-file", str(host)])  # an option it takes
+    assert access_of(args).for_robot(0).client()["transport/auth/usrpwd/user"] == '"robot-0"'
     with pytest.raises(ValueError, match="no robot-1 line and no line of the world's \\(it holds robot-0\\)"):
         Access(secret_file=str(host)).for_robot(1)
     assert "transport/auth/usrpwd/user" not in Access(secret_file=str(host)).router()  # it signs in nowhere

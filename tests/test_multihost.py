@@ -50,7 +50,8 @@ def two_hosts():
 @pytest.mark.parametrize("scheme", ["tcp", "tls"])
 def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts, scheme):
     """Also over TLS, with a certificate naming the world's address (vform certs --host), the robots started by
-    one vform robots. Their host holds only the robots' own certificates (vform certs --robots), not the world's key."""
+    one vform robots. Their host holds only the robots' own certificates (vform certs --robots), not the world's key,
+    and only their own sign-in lines of the world's secret file."""
     a, b, _ = two_hosts
     run_id = f"mh{uuid.uuid4().hex[:6]}"
     summary = tmp_path / "summary.json"
@@ -61,7 +62,10 @@ def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts
         from deploy.certs import make_certs
 
         make_certs(str(tmp_path / "tls"), ["10.201.0.1"], days=1, robots=list(range(7)))
-        tls = ["--tls", str(tmp_path / "tls")]
+        lines = ["swarm:pw", *(f"robot-{i}:p{i}" for i in range(7))]
+        (tmp_path / "secret").write_text("\n".join(lines) + "\n")
+        (tmp_path / "robots-secret").write_text("\n".join(lines[1:]) + "\n")
+        tls = ["--tls", str(tmp_path / "tls"), "--secret-file", str(tmp_path / "secret")]
         for i in range(7):
             shutil.copytree(tmp_path / "tls" / f"robot-{i}", tmp_path / "robots-host" / f"robot-{i}")
     ep = f"{scheme}/10.201.0.1:7447"
@@ -75,7 +79,8 @@ def test_robots_on_another_host_equal_the_inprocess_run(env, tmp_path, two_hosts
     else:  # the seven from one command on their host
         robots = [subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-m", "deploy.cli", "robots", "0-6",
                                     "--runs-dir", str(tmp_path), "--", "--connect", ep, "--run-id", run_id,
-                                    "--tls", str(tmp_path / "robots-host")],
+                                    "--tls", str(tmp_path / "robots-host"), "--secret-file",
+                                    str(tmp_path / "robots-secret")],
                                    env=env, stderr=subprocess.DEVNULL)]
     try:
         assert world.wait(timeout=120) == 0, world.stderr.read()
