@@ -254,7 +254,7 @@ def cmd_certs(args) -> int:
             return 2
         print("\n".join([*held, *(f"problem: {p}" for p in problems)] or ["nothing"]))
         print("fine: the world takes it" if not problems else
-              "refused: the world would not start, or the robots named not get in", file=sys.stderr)
+              "refused: the world would not start, or the parts named would not get in", file=sys.stderr)
         return 1 if problems else 0
     try:
         paths = make_certs(args.folder, args.host, args.days, args.force, args.robots, args.logger)

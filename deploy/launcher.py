@@ -43,6 +43,21 @@ def die_with_parent(parent_pid: int | None = None) -> None:
         os._exit(1)
 
 
+def _threads(pid: int) -> list[str]:
+    try:
+        return os.listdir(f"/proc/{pid}/task")
+    except OSError:  # gone meanwhile
+        return []
+
+
+def _idle(threads: list[str]) -> None:
+    for tid in threads:
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
+        except OSError:  # a thread gone meanwhile
+            pass
+
+
 def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
     """(host, port) of a tcp/ or tls/ endpoint (TLS runs over a TCP port)."""
     if not endpoint.startswith(("tcp/", "tls/")):
@@ -98,13 +113,13 @@ class Swarm:
         # robots run SCHED_IDLE once the run is under way (idle_robots): only on CPU time the world leaves
         self.robots_idle = robots_idle
         self.robots_are_idle = False
+        self.to_idle: set[str] = set()  # robots started since (a respawn): idle once their session is open
         self.procs: dict[str, subprocess.Popen] = {}
         self.log = open(run_dir / "processes.log", "ab")
         self.started = 0
         self.python, self.env = child_python()
 
-    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0,
-              idle: bool = False) -> subprocess.Popen:
+    def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0) -> subprocess.Popen:
         parent = os.getpid()
 
         def before_exec():
@@ -112,8 +127,6 @@ class Swarm:
             die_with_parent(parent)
             if nice:
                 os.nice(nice)
-            if idle:
-                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
         p = subprocess.Popen(
             [*self.python, *argv], env=self.env, stdin=subprocess.DEVNULL, stdout=self.log,
@@ -125,26 +138,31 @@ class Swarm:
         return p
 
     def spawn_robot(self, name: str, argv: list[str]) -> subprocess.Popen:
-        return self.spawn(name, argv, nice=ROBOT_NICE, idle=self.robots_are_idle)
+        p = self.spawn(name, argv, nice=ROBOT_NICE)
+        if self.robots_are_idle:
+            self.to_idle.add(name)
+        return p
 
     def idle_robots(self) -> None:
         """Every thread of every robot to SCHED_IDLE (threads started later inherit it). Not before the run is
         under way: started idle, robots got no CPU at all while anything else kept the cores busy (a sweep
         beside the run, say), never came up, and the world gave up on them after 60 s. Robots started from
-        now on (a respawn) start idle."""
+        now on (a respawn) go idle once they are up (idle_started)."""
         self.robots_are_idle = True
         for name, proc in self.procs.items():
-            if not name.startswith("robot-") or proc.poll() is not None:
-                continue
-            try:
-                threads = os.listdir(f"/proc/{proc.pid}/task")
-            except OSError:  # gone meanwhile
-                continue
-            for tid in threads:
-                try:
-                    os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
-                except OSError:  # a thread gone meanwhile
-                    pass
+            if name.startswith("robot-") and proc.poll() is None:
+                _idle(_threads(proc.pid))
+
+    def idle_started(self) -> None:
+        """The robots started since idle_robots to SCHED_IDLE once their Zenoh session is open (a thread beside the
+        main one): the imports before it, most of a robot's start, at nice 10 like the first robots'."""
+        for name in list(self.to_idle):
+            proc = self.procs[name]
+            if proc.poll() is not None:
+                self.to_idle.discard(name)
+            elif len(threads := _threads(proc.pid)) > 1:
+                _idle(threads)
+                self.to_idle.discard(name)
 
     def _write_pids(self) -> None:
         """runs/<run_id>/pids.json: what `vform kill` signals (it checks each pid's command line first)."""
@@ -325,6 +343,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             time.sleep(0.02)
             if swarm.robots_idle and not swarm.robots_are_idle and status.exists():  # tick 0 served: all are up
                 swarm.idle_robots()
+            if swarm.to_idle:
+                swarm.idle_started()
             if logger is not None and logger.poll() is not None and status.exists():
                 # the world would keep its router up for a logger that cannot answer (it cannot tell a dead one from
                 # one hung past the lease, which it waits for). It has its SIGUSR1 handler once it writes its status

@@ -717,7 +717,8 @@ def _policies(pid: int) -> set[int]:
 
 def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
     """Robots at nice 10 (and in realtime SCHED_IDLE once the run is under way, every thread: the world's clock
-    held 10 Hz only so), each in a process group of its own (Ctrl-C at a terminal reaches the launcher alone) but
+    held 10 Hz only so; a robot respawned later once its session is up, for started idle beside a busy core it would
+    never come up), each in a process group of its own (Ctrl-C at a terminal reaches the launcher alone) but
     in the launcher's session: a session of its own is an autogroup of its own, where nice does nothing against
     the world."""
     from deploy.launcher import Swarm
@@ -732,10 +733,15 @@ def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
             assert wait_until(lambda pid=robot.pid: len(os.listdir(f"/proc/{pid}/task")) == 2, 10)  # its thread is up
             assert os.getpriority(os.PRIO_PROCESS, world.pid) == 0
             assert _policies(robot.pid) == {os.SCHED_OTHER}  # starting up: a robot idle from the start never did
-            if idle:  # under way: idle, every thread, and a robot started from now on idle from the start
+            if idle:  # under way: idle, every thread; a robot started from now on (a respawn) once it is up
                 swarm.idle_robots()
-                later = swarm.spawn_robot("robot-1", sleeper)
-                assert _policies(robot.pid) == {os.SCHED_IDLE} == {os.sched_getscheduler(later.pid)}
+                # as a robot: its second thread only once its imports are done (1 s here)
+                later = swarm.spawn_robot("robot-1", ["-c", "import time; time.sleep(1); " + sleeper[1]])
+                swarm.idle_started()  # starting up: as the first ones did
+                assert _policies(robot.pid) == {os.SCHED_IDLE} and _policies(later.pid) == {os.SCHED_OTHER}
+                assert wait_until(lambda pid=later.pid: len(os.listdir(f"/proc/{pid}/task")) == 2, 10)
+                swarm.idle_started()
+                assert _policies(later.pid) == {os.SCHED_IDLE} and not swarm.to_idle
                 assert _policies(world.pid) == {os.SCHED_OTHER}
             assert os.getpriority(os.PRIO_PROCESS, robot.pid) == 10
             for p in (world, robot):
