@@ -262,6 +262,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = ()) -> tuple[int, dict]:
     try:
         access.check_endpoints([listen], "--listen")
+        for i in range(robots):  # each its own certificate and sign-in line, or the world's: else it would not start
+            access.for_robot(i)
+        if record:
+            access.for_logger()
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     check_port_free(listen)

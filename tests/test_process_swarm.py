@@ -961,6 +961,20 @@ def test_vform_run_hands_its_secret_file_and_tls_folder_to_every_process(vform, 
     assert out.stderr.count("can be read by others") == 1  # key.pem is the owner's only
 
 
+def test_vform_run_refuses_a_secret_file_without_a_sign_in_for_each_robot_before_starting_any(vform, env, tmp_path):
+    from tests.test_scenarios import STRAIGHT
+
+    secret = tmp_path / "secret"
+    secret.write_text("robot-0:p0\nrobot-2:p2\n")  # robot 1 has no line of its own, and there is none of the world's
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    out = subprocess.run([*vform, "run", str(scen), "--secret-file", str(secret), "--runs-dir", str(tmp_path / "runs"),
+                          "--listen", f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 2 and f"{secret}: no robot-1 line and no line of the world's" in out.stderr, out.stderr
+    assert not (tmp_path / "runs").exists()
+
+
 def test_a_world_over_tls_takes_only_processes_with_a_certificate_of_its_authority(env, tmp_path):
     """--tls DIR: every link is TLS and both ends show a certificate of the folder's authority. Refused: a plain TCP
     client, a client with another authority's folder, and one reaching the router by a name its certificate does not
