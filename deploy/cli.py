@@ -675,8 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
                 "--tls, --secret-file, ...; exit code 0 when every robot stopped or ended with its world")
     p.set_defaults(func=cmd_robots, rest=[])
 
-    p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority and a certificate "
-                 "naming the world's hosts")
+    p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority, a certificate "
+                 "naming the world's hosts, and (--robots, --logger) robots' and loggers' own")
     p.add_argument("folder", metavar="DIR", help="where ca.pem, cert.pem and key.pem go (made if missing)")
     p.add_argument("--host", action="append", default=[], metavar="NAME",
                    help="a name or address robots connect to the world by (repeatable; localhost, 127.0.0.1 "
