@@ -203,8 +203,8 @@ class Access:
         """A robot's access: its own certificate (DIR/robot-ID/) when the folder has one, else the folder's. A folder
         named for another robot is refused: the world's router would let that certificate speak only as the other."""
         if self.tls_dir and (m := _ROBOT_FOLDER.fullmatch(Path(self.tls_dir).name)) and int(m.group(1)) != robot_id:
-            raise ValueError(f"{self.tls_dir}: robot {m.group(1)}'s certificate, not robot {robot_id}'s (give the "
-                             f"folder above it, or {robot_folder(str(Path(self.tls_dir).parent), robot_id)})")
+            raise ValueError(f"--tls {self.tls_dir}: robot {m.group(1)}'s certificate, not robot {robot_id}'s (give "
+                             f"the folder above it, or {robot_folder(str(Path(self.tls_dir).parent), robot_id)})")
         return self._own(f"robot-{robot_id}")
 
     def for_logger(self) -> Access:
@@ -213,20 +213,30 @@ class Access:
         return self._own(LOGGER_FOLDER)
 
     def _own(self, part: str) -> Access:
-        """The part's own certificate and sign-in line where there are, checked to be there."""
+        """The part's own certificate and sign-in line where there are, checked to be there (an error names the
+        option)."""
         if self.secret_file:
-            read_secret(self.secret_file, part)
+            try:
+                read_secret(self.secret_file, part)
+            except ValueError as exc:
+                raise ValueError(f"--secret-file {exc}") from None
         if not self.tls_dir:
             return replace(self, part=part)
+        try:
+            return replace(self, tls_dir=self._own_tls_dir(part), part=part)
+        except ValueError as exc:
+            raise ValueError(f"--tls {exc}") from None
+
+    def _own_tls_dir(self, part: str) -> str:
         own = os.path.join(self.tls_dir, part)
         if os.path.isdir(own):
             read_tls_dir(own)
-            return replace(self, tls_dir=os.path.abspath(own), part=part)
+            return os.path.abspath(own)
         if not _has_own_files(self.tls_dir) and (held := _parts(self.tls_dir)):
             raise ValueError(f"{self.tls_dir}: no {part}/ (it holds the certificates of {held}), and no certificate "
                              "of its own")
         read_tls_dir(self.tls_dir)
-        return replace(self, part=part)
+        return self.tls_dir
 
     def identities(self) -> Identities | None:
         """Who is who at this router, by the world's --tls folder (identities.json) and --secret-file (lines named

@@ -415,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         access = access.for_robot(args.id)  # its own certificate, if the folder has one
     except ValueError as exc:
-        ap.error(f"--tls {exc}")
+        ap.error(str(exc))
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, connect, args.run_id, args.wait_world, args.watchdog, args.world_timeout,

@@ -14,7 +14,16 @@ import json
 import os
 from pathlib import Path
 
-from agent.access import IDENTITIES_FILE, LOGGER_FOLDER, LOGGER_NAME, TLS_FILES, TRUSTED_NAME, robot_folder, robot_name
+from agent.access import (
+    IDENTITIES_FILE,
+    LOGGER_FOLDER,
+    LOGGER_NAME,
+    TLS_FILES,
+    TRUSTED_NAME,
+    robot_folder,
+    robot_folders,
+    robot_name,
+)
 
 LOOPBACK = ("localhost", "127.0.0.1", "::1")  # vform run's own processes connect over loopback
 
@@ -40,7 +49,9 @@ def _write_key(path: Path, key) -> None:
 
 
 def _parts(folder: Path) -> list[Path]:
-    return [d for d in (*folder.glob("robot-*"), folder / LOGGER_FOLDER) if d.is_dir()]
+    """The robot-N/ and logger/ folders in folder."""
+    return [d for d in (*(Path(robot_folder(str(folder), i)) for i in robot_folders(str(folder))),
+                        folder / LOGGER_FOLDER) if d.is_dir()]
 
 
 def _ours(folder: Path, robots: list[int], logger: bool) -> list[Path]:

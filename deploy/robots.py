@@ -43,8 +43,8 @@ def parse_ids(text: str) -> list[int]:
 
 
 def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
-    """The robots' own options, checked once here (else each robot would print the same error), and with --tls that
-    each of ids has a certificate there."""
+    """The robots' own options, checked once here (else each robot would print the same error), and that each of ids
+    has a certificate and a sign-in line with --tls and --secret-file."""
     from agent.access import access_of
     from agent.process import build_parser
 
@@ -56,7 +56,7 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
         for i in ids:
             access_of(options).for_robot(i)
     except ValueError as exc:
-        print(f"vform robots: error: --tls {exc}", file=sys.stderr)
+        print(f"vform robots: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     return options
 

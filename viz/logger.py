@@ -204,5 +204,5 @@ def main(argv: list[str] | None = None) -> int:
     try:
         access = access.for_logger()  # its own certificate, if the folder has one
     except ValueError as exc:
-        ap.error(f"--tls {exc}")
+        ap.error(str(exc))
     return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access)
