@@ -3,8 +3,9 @@ host given; the world's router shows it to the robots and each robot shows it ba
 is what lets a process join. With --robots, each of those robots gets a certificate of its own too (DIR/robot-N/, a
 --tls folder by itself), by which the world's router lets it speak only as robot N; with --logger, a logger gets one
 (DIR/logger/) by which it may only record (agent/transport.py, identity_acl).
-The authority's private key is not kept: to name another host or robot, make a new folder and copy it to every
-machine again."""
+The authority's private key is dropped unless --authority-key FILE keeps it (outside DIR, which goes to every machine);
+with it, --add gives robots that join later, a logger or another host certificates of the same authority, and every
+certificate made before still holds."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from agent.access import (
     LOGGER_NAME,
     TLS_FILES,
     TRUSTED_NAME,
+    read_identities,
     robot_folder,
     robot_folders,
     robot_name,
@@ -63,20 +65,73 @@ def _ours(folder: Path, robots: list[int], logger: bool) -> list[Path]:
     return [*files, *(d / n for d in parts for n in TLS_FILES)]
 
 
+def _usages(server: bool) -> list:
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    return [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH] if server else [
+        ExtendedKeyUsageOID.CLIENT_AUTH]
+
+
+def _issue(where: Path, ca, ca_key, common_name: str, names: list[str], until: datetime.datetime) -> dict[str, Path]:
+    """ca.pem, cert.pem (common_name, the hosts names if any) and key.pem (owner-only) in where. A certificate naming
+    hosts is the world's: its router shows it as a server, the world's loggers and other routers as clients; one naming
+    none only connects (a robot's, a logger's)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+    key = ec.generate_private_key(ec.SECP256R1())
+    builder = (x509.CertificateBuilder()
+               .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
+               .issuer_name(ca.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
+               .not_valid_before(now).not_valid_after(until)
+               .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+               .add_extension(x509.ExtendedKeyUsage(_usages(bool(names))), critical=False))
+    if names:  # what a client checks the router's certificate against
+        builder = builder.add_extension(x509.SubjectAlternativeName([_name(h) for h in names]), critical=False)
+    pem = serialization.Encoding.PEM
+    paths = {name: where / name for name in TLS_FILES}
+    where.mkdir(parents=True, exist_ok=True)
+    paths["ca.pem"].write_bytes(ca.public_bytes(pem))
+    paths["cert.pem"].write_bytes(builder.sign(ca_key, hashes.SHA256()).public_bytes(pem))
+    _write_key(paths["key.pem"], key)
+    return paths
+
+
+def _write_identities(folder: Path, robots: dict[int, str], logger: str | None) -> Path:
+    path = folder / IDENTITIES_FILE
+    path.write_text(json.dumps({"trusted": TRUSTED_NAME, "robots": {str(i): robots[i] for i in sorted(robots)},
+                                "logger": logger}, indent=1))
+    return path
+
+
+def _outside(folder: Path, authority_key: str) -> Path:
+    """The authority's key file, refused inside folder: that is what goes to every machine."""
+    key = Path(authority_key)
+    if key.resolve().is_relative_to(folder.resolve()):
+        raise ValueError(f"--authority-key {authority_key}: inside {folder}, which is copied to the machines of a run; "
+                         "keep the authority's key elsewhere (offline, best)")
+    return key
+
+
 def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
-               robots: list[int] = (), logger: bool = False) -> dict[str, Path]:
+               robots: list[int] = (), logger: bool = False, authority_key: str | None = None) -> dict[str, Path]:
     """Write ca.pem, cert.pem and key.pem (owner-only) into folder; the certificate names hosts and loopback. With
     robots, also robot-N/ for each (the authority, a certificate named for robot N alone, its key), with logger
     logger/ the same, and identities.json, which tells the world's router whose certificate is whose. With force, the
     files of an earlier make_certs go first, robot and logger folders among them: a certificate of the old authority
-    would no longer be taken anyway."""
+    would no longer be taken anyway. With authority_key, the authority's private key is kept there (owner-only), for
+    add_certs."""
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    from cryptography.x509.oid import NameOID
 
     out = Path(folder)
-    there = sorted({str(p) for p in _ours(out, list(robots), logger) if p.exists()})
+    kept = authority_key and _outside(out, authority_key)
+    there = sorted({str(p) for p in [*_ours(out, list(robots), logger), *([kept] if kept else [])] if p.exists()})
     if there and not force:
         shown = ", ".join(there[:4]) + (f" and {len(there) - 4} more" if len(there) > 4 else "")
         raise FileExistsError(f"{shown} already there (--force makes new ones: every machine then needs the new "
@@ -98,37 +153,72 @@ def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
                                        data_encipherment=False, key_agreement=False, key_cert_sign=True, crl_sign=True,
                                        encipher_only=False, decipher_only=False), critical=True)
           .sign(ca_key, hashes.SHA256()))
-    pem = serialization.Encoding.PEM
-
-    def issue(where: Path, common_name: str, names: list[str], usages: list) -> dict[str, Path]:
-        key = ec.generate_private_key(ec.SECP256R1())
-        builder = (x509.CertificateBuilder()
-                   .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
-                   .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
-                   .not_valid_before(now).not_valid_after(until)
-                   .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                   .add_extension(x509.ExtendedKeyUsage(usages), critical=False))
-        if names:  # what a client checks the router's certificate against
-            builder = builder.add_extension(x509.SubjectAlternativeName([_name(h) for h in names]), critical=False)
-        paths = {name: where / name for name in TLS_FILES}
-        where.mkdir(parents=True, exist_ok=True)
-        paths["ca.pem"].write_bytes(ca.public_bytes(pem))
-        paths["cert.pem"].write_bytes(builder.sign(ca_key, hashes.SHA256()).public_bytes(pem))
-        _write_key(paths["key.pem"], key)
-        return paths
-
-    # the world's: the router shows it as a server, the world's loggers and other routers as clients. Its common name
-    # is what the router's access control trusts with every key (the hosts are in its alternative names)
-    paths = issue(out, TRUSTED_NAME, list(dict.fromkeys([*hosts, *LOOPBACK])),
-                  [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH])
-    for i in robots:  # a robot only connects: a client certificate naming no host
-        issue(Path(robot_folder(folder, i)), robot_name(i), [], [ExtendedKeyUsageOID.CLIENT_AUTH])
+    # the world's common name is what the router's access control trusts with every key (hosts are alternative names)
+    paths = _issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *LOOPBACK])), until)
+    for i in robots:
+        _issue(Path(robot_folder(folder, i)), ca, ca_key, robot_name(i), [], until)
     if logger:
-        issue(out / LOGGER_FOLDER, LOGGER_NAME, [], [ExtendedKeyUsageOID.CLIENT_AUTH])
+        _issue(out / LOGGER_FOLDER, ca, ca_key, LOGGER_NAME, [], until)
     if robots or logger:
-        paths[IDENTITIES_FILE] = out / IDENTITIES_FILE
-        paths[IDENTITIES_FILE].write_text(json.dumps({"trusted": TRUSTED_NAME, "robots": {
-            str(i): robot_name(i) for i in robots}, "logger": LOGGER_NAME if logger else None}, indent=1))
+        paths[IDENTITIES_FILE] = _write_identities(out, {i: robot_name(i) for i in robots},
+                                                   LOGGER_NAME if logger else None)
+    if kept:
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        _write_key(kept, ca_key)
+        paths["authority key"] = kept
+    return paths
+
+
+def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (), robots: list[int] = (),
+              logger: bool = False, force: bool = False) -> dict[str, Path]:
+    """Certificates of folder's own authority (its key kept by make_certs in authority_key) for robots that join
+    later, a logger, or (hosts) the world's certificate again naming these hosts too; identities.json gains the new
+    parts. Every certificate made before still holds: the world's machine needs the new identities.json (its router
+    reads it at start), each new part only its folder. None outlives the authority."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    out = Path(folder)
+    ca_pem = out / "ca.pem"
+    try:
+        ca = x509.load_pem_x509_certificate(ca_pem.read_bytes())
+    except FileNotFoundError:
+        raise ValueError(f"{ca_pem}: no such file (--add adds to a folder vform certs made)") from None
+    except ValueError:
+        raise ValueError(f"{ca_pem}: not a certificate") from None
+    key_path = _outside(out, authority_key)
+    try:
+        ca_key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+    except FileNotFoundError:
+        raise ValueError(f"--authority-key {authority_key}: no such file") from None
+    except (ValueError, TypeError):
+        raise ValueError(f"--authority-key {authority_key}: not a private key without a password") from None
+    raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    if ca_key.public_key().public_bytes(*raw) != ca.public_key().public_bytes(*raw):
+        raise ValueError(f"--authority-key {authority_key}: not the key of {ca_pem} (another vform certs' authority)")
+    if not (hosts or robots or logger):
+        raise ValueError("--add: nothing to add (give --robots, --logger or --host)")
+    named = read_identities(folder)  # ValueError naming the file when broken
+    _, own, logger_name = named or (TRUSTED_NAME, {}, None)
+    parts = [*(Path(robot_folder(folder, i)) for i in robots), *([out / LOGGER_FOLDER] if logger else [])]
+    there = [str(d) for d in parts if d.exists()]
+    if there and not force:
+        raise FileExistsError(f"{', '.join(there)} already there (--force gives them new certificates)")
+    now = datetime.datetime.now(datetime.UTC)
+    until = min(now + datetime.timedelta(days=days), ca.not_valid_after_utc)  # a certificate dies with its authority
+    paths = {}
+    if hosts:
+        world = out / "cert.pem"
+        names = names_of(world) if world.exists() else list(LOOPBACK)
+        paths.update(_issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *names])), until))
+    for i in robots:
+        paths[f"robot-{i}"] = _issue(Path(robot_folder(folder, i)), ca, ca_key, robot_name(i), [], until)["cert.pem"]
+    if logger:
+        paths["logger"] = _issue(out / LOGGER_FOLDER, ca, ca_key, LOGGER_NAME, [], until)["cert.pem"]
+        logger_name = LOGGER_NAME
+    if robots or logger:
+        paths[IDENTITIES_FILE] = _write_identities(out, {**own, **{i: robot_name(i) for i in robots}}, logger_name)
+    paths["until"] = until
     return paths
 
 

@@ -244,7 +244,7 @@ def cmd_compare(args) -> int:
 
 def cmd_certs(args) -> int:
     from agent.access import Access, identities_said
-    from deploy.certs import describe, make_certs, names_of
+    from deploy.certs import add_certs, describe, make_certs, names_of
 
     if args.check:
         try:
@@ -256,16 +256,29 @@ def cmd_certs(args) -> int:
         print("fine: the world takes it" if not problems else
               "refused: the world would not start, or the parts named would not get in", file=sys.stderr)
         return 1 if problems else 0
+    if args.add and not args.authority_key:
+        print("vform: error: --add needs --authority-key FILE (the authority's key that vform certs "
+              "--authority-key kept)", file=sys.stderr)
+        return 2
     try:
-        paths = make_certs(args.folder, args.host, args.days, args.force, args.robots, args.logger)
-    except FileExistsError as exc:
+        if args.add:
+            return _added(args, add_certs(args.folder, args.authority_key, args.days, args.host, args.robots,
+                                          args.logger, args.force))
+        paths = make_certs(args.folder, args.host, args.days, args.force, args.robots, args.logger,
+                           args.authority_key)
+    except (FileExistsError, ValueError) as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"vform: error: cannot write the certificates into {args.folder}: {exc.strerror}", file=sys.stderr)
         return 2
+    kept = paths.pop("authority key", None)
     print(f"wrote {', '.join(str(p) for p in paths.values())} (key.pem readable by you only)\n"
           f"the certificate names: {', '.join(names_of(paths['cert.pem']))}; valid {args.days} days")
+    if kept:
+        print(f"kept the authority's key in {kept} (readable by you only; keep it off the machines of a run): "
+              f"vform certs {args.folder} --add --authority-key {kept} --robots IDS gives robots that join later "
+              "certificates of their own")
     if said := identities_said(Access(tls_dir=args.folder)):
         own = [*(["robot-ID"] if args.robots else []), *(["logger"] if args.logger else [])]
         print(f"{said} (in {' and '.join(f'{args.folder}/{p}/' for p in own)})\n"
@@ -277,6 +290,20 @@ def cmd_certs(args) -> int:
           f"  robots: vform robots IDS -- --connect tls/{args.host[0] if args.host else 'localhost'}:7447 "
           f"--tls {args.folder}\n"
           f"  one host: vform run SCENARIO --tls {args.folder}")
+    return 0
+
+
+def _added(args, paths: dict) -> int:
+    """What vform certs --add wrote, and where it goes."""
+    until = paths.pop("until")
+    paths.pop("ca.pem", None)  # written again as it was
+    print(f"wrote {', '.join(str(p) for p in paths.values())}; valid to {until:%Y-%m-%d %H:%M} UTC")
+    if world := [str(paths[p]) for p in ("cert.pem", "key.pem", "identities.json") if p in paths]:
+        print(f"copy {', '.join(world)} to the world's machine (its router reads them when it starts)")
+    own = [*(f"robot-{i}" for i in args.robots), *(["logger"] if args.logger else [])]
+    if own:
+        print(f"copy {', '.join(f'{args.folder}/{p}/' for p in own)} to the machines of those parts; "
+              "the certificates made before still hold")
     return 0
 
 
@@ -690,7 +717,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also a certificate for loggers, in DIR/logger/: the world's router then lets its holder only "
                    "record (hear the world's state, ask for its history), not steer or hear the robots")
     p.add_argument("--force", action="store_true", help="replace the folder's certificates (robot and logger folders "
-                   "too)")
+                   "too; with --add, only those named)")
+    p.add_argument("--authority-key", metavar="FILE",
+                   help="keep the authority's private key in FILE (owner-only; not in DIR, which goes to every "
+                   "machine), for --add; without it the key is dropped")
+    p.add_argument("--add", action="store_true",
+                   help="add to DIR, signed by its authority (--authority-key FILE): certificates for --robots that "
+                   "join later or a --logger, and with --host the world's certificate again naming those hosts too; "
+                   "identities.json gains them and every certificate made before still holds")
     p.add_argument("--check", action="store_true",
                    help="make nothing: say what DIR's certificate names, until when, and what in it the world would "
                    "refuse (exit code 1 then)")

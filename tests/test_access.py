@@ -171,6 +171,55 @@ def test_vform_certs_robots_gives_each_robot_a_folder_of_its_own_and_force_repla
     assert robot_folders(str(folder)) == [] and read_identities(str(folder)) is None
 
 
+def test_vform_certs_add_gives_parts_that_join_later_certificates_of_the_same_authority(tmp_path):
+    """--authority-key keeps the authority's key (owner-only, never inside DIR); --add then signs robots that join
+    later, a logger and the world's certificate naming another host with it. The certificates made before still hold
+    (same ca.pem), identities.json gains the new parts, and nothing outlives the authority. Refused, naming the file:
+    another authority's key, a key inside DIR, a part already there (unless --force), nothing to add."""
+    import datetime
+    import json
+
+    from cryptography import x509
+
+    from agent.access import read_identities, robot_folders, tls_problems
+    from deploy.certs import add_certs, describe
+
+    folder, key = tmp_path / "tls", tmp_path / "offline" / "ca.key"
+    with pytest.raises(ValueError, match="inside .*tls, which is copied"):
+        make_certs(str(folder), [], days=3, authority_key=str(folder / "ca.key"))
+    make_certs(str(folder), ["a.lab"], days=3, robots=[0, 1], authority_key=str(key))
+    assert key.stat().st_mode & 0o777 == 0o600
+    ca, robot_0 = ((folder / n).read_bytes() for n in ("ca.pem", "robot-0/cert.pem"))
+    paths = add_certs(str(folder), str(key), days=30, hosts=["b.lab"], robots=[2, 7], logger=True)
+    assert robot_folders(str(folder)) == [0, 1, 2, 7]
+    assert (folder / "ca.pem").read_bytes() == ca and (folder / "robot-0/cert.pem").read_bytes() == robot_0
+    assert read_identities(str(folder)) == ("vformation world", {i: f"vformation robot {i}" for i in (0, 1, 2, 7)},
+                                            "vformation logger")
+    assert names_of(folder / "cert.pem") == ["b.lab", "a.lab", "localhost", "127.0.0.1", "::1"]
+    authority = x509.load_pem_x509_certificate(ca)
+    for part in ("robot-7", "logger", "."):
+        x509.load_pem_x509_certificate((folder / part / "cert.pem").read_bytes()).verify_directly_issued_by(authority)
+        assert (folder / part / "ca.pem").read_bytes() == ca
+        assert (folder / part / "key.pem").stat().st_mode & 0o777 == 0o600
+    assert paths["until"] == authority.not_valid_after_utc < datetime.datetime.now(datetime.UTC) + \
+        datetime.timedelta(days=4)  # asked for 30 days: cut to the authority's 3
+    assert tls_problems(str(folder)) == [] and describe(str(folder))[1] == []
+    before = (folder / "robot-7/cert.pem").read_bytes()
+    with pytest.raises(FileExistsError, match="robot-7 already there"):
+        add_certs(str(folder), str(key), days=3, robots=[7, 8])
+    assert not (folder / "robot-8").exists()
+    add_certs(str(folder), str(key), days=3, robots=[7], force=True)
+    assert (folder / "robot-7/cert.pem").read_bytes() != before
+    make_certs(str(tmp_path / "other"), [], days=3, authority_key=str(tmp_path / "other.key"))
+    with pytest.raises(ValueError, match="other.key: not the key of .*ca.pem"):
+        add_certs(str(folder), str(tmp_path / "other.key"), days=3, robots=[9])
+    with pytest.raises(ValueError, match="nothing to add"):
+        add_certs(str(folder), str(key), days=3)
+    with pytest.raises(ValueError, match="ca.pem: no such file"):
+        add_certs(str(tmp_path / "none"), str(key), days=3, robots=[9])
+    assert json.loads((folder / "identities.json").read_text())["logger"] == "vformation logger"
+
+
 def test_a_robot_or_a_logger_takes_its_own_certificate_and_no_other_robots(tmp_path):
     """--tls DIR: robot N takes DIR/robot-N/ if there, a logger DIR/logger/, else DIR's own. A robots' host may hold
     only robot folders (not the world's key); a robot without one there, or given another robot's folder, is told

@@ -1015,24 +1015,29 @@ def test_a_world_over_tls_takes_only_processes_with_a_certificate_of_its_authori
     assert s["success"] and s["alive"] == 3 and not s["bad_messages"]
 
 
-@pytest.mark.parametrize("how", ["tls", "secret"])
+@pytest.mark.parametrize("how", ["tls", "tls-grown", "secret"])
 def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how):
     """Identities of their own: certificates (vform certs --robots --logger, a router with identities.json in its
     folder) or sign-in lines named robot-N and logger (a router's --secret-file, over plain TCP). Robot 3's reaches
     robot 3's keys and the world's word to all, and nothing else: not robot 4's commands, frames or token, not the
     world's state or its end as a publisher, not the kept history. The logger's hears the world's state and end,
     asks for the history and says it is done, and neither steers nor hears a robot. A certificate of the authority
-    that identities.json does not name is refused everything; the world's own is let at everything."""
+    that identities.json does not name is refused everything; the world's own is let at everything. tls-grown: robot
+    3's and the logger's certificates, and the world's naming one host more, were added later (vform certs --add)."""
     import json as json_
 
     from agent.access import Access
     from agent.transport import router_config
-    from deploy.certs import make_certs
+    from deploy.certs import add_certs, make_certs
 
     port = free_port()
-    if how == "tls":
+    if how.startswith("tls"):
         tls = tmp_path / "tls"
-        make_certs(str(tls), [], days=1, robots=[3, 4, 5], logger=True)
+        if how == "tls":
+            make_certs(str(tls), [], days=1, robots=[3, 4, 5], logger=True)
+        else:
+            make_certs(str(tls), [], days=1, robots=[4, 5], authority_key=str(tmp_path / "ca.key"))
+            add_certs(str(tls), str(tmp_path / "ca.key"), days=1, hosts=["world.lab"], robots=[3], logger=True)
         names = json_.loads((tls / "identities.json").read_text())
         del names["robots"]["5"]  # as if robot 5's certificate were not the world's to know
         (tls / "identities.json").write_text(json_.dumps(names))
@@ -1056,7 +1061,7 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
         router.declare_queryable(k["scenario"], lambda q: q.reply(k["scenario"], b"{}"))
         router.declare_queryable(k["history"], lambda q: q.reply(k["history"], b"{}"))
         # robot 5 only with certificates: a sign-in line robot-5 would be robot 5's identity
-        parts = (world, world.for_robot(3), world.for_robot(5) if how == "tls" else None, world.for_logger())
+        parts = (world, world.for_robot(3), world.for_robot(5) if how != "secret" else None, world.for_logger())
         trusted, three, five, logger = (a and zenoh.open(client_config([ep], access=a)) for a in parts)
         sessions = [z for z in (trusted, three, five, logger) if z]
         trusted.declare_subscriber("vform/r1/**", note("trusted"))
