@@ -146,6 +146,8 @@ def identities_said(access: Access) -> str | None:
     if not (ids := access.identities()):
         return None
     who = [*([f"robots {id_ranges(sorted(ids.robots))}"] if ids.robots else []), *(["a logger"] if ids.logger else [])]
+    if not who:  # every part's identity revoked (vform certs --revoke)
+        return "no part has an identity of its own any more: the router lets only the world's processes in"
     return f"{' and '.join(who)} have identities of their own: the router lets each do only its part"
 
 

@@ -5,7 +5,8 @@ is what lets a process join. With --robots, each of those robots gets a certific
 (DIR/logger/) by which it may only record (agent/transport.py, identity_acl).
 The authority's private key is dropped unless --authority-key FILE keeps it (outside DIR, which goes to every machine);
 with it, --add gives robots that join later, a logger or another host certificates of the same authority, and every
-certificate made before still holds."""
+certificate made before still holds. --revoke takes a lost or stolen part's identity away (by its name, which is all the
+router knows of a certificate: a part made again gets a new one)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from agent.access import (
     LOGGER_NAME,
     TLS_FILES,
     TRUSTED_NAME,
+    id_ranges,
     read_identities,
     robot_folder,
     robot_folders,
@@ -100,11 +102,32 @@ def _issue(where: Path, ca, ca_key, common_name: str, names: list[str], until: d
     return paths
 
 
-def _write_identities(folder: Path, robots: dict[int, str], logger: str | None) -> Path:
+def _write_identities(folder: Path, robots: dict[int, str], logger: str | None, revoked: list[str] = ()) -> Path:
+    """identities.json. revoked: names no certificate made from here on takes (the router ignores the list: a name
+    it is not given gets nothing)."""
     path = folder / IDENTITIES_FILE
     path.write_text(json.dumps({"trusted": TRUSTED_NAME, "robots": {str(i): robots[i] for i in sorted(robots)},
-                                "logger": logger}, indent=1))
+                                "logger": logger, **({"revoked": sorted(revoked)} if revoked else {})}, indent=1))
     return path
+
+
+def _named(folder: str) -> tuple[dict[int, str], str | None, list[str]]:
+    """(each robot's name, the logger's, the names revoked) of a folder's identities.json; none when it has none."""
+    named = read_identities(folder)  # ValueError naming the file when broken
+    if named is None:
+        return {}, None, []
+    revoked = json.loads((Path(folder) / IDENTITIES_FILE).read_text()).get("revoked", [])
+    return named[1], named[2], [n for n in revoked if isinstance(n, str)]
+
+
+def _fresh(base: str, taken: set[str]) -> str:
+    """base, or base #2, #3...: the first not taken. A certificate made again for a part must not bear the name of
+    one that may be lost or stolen (the router knows a certificate by its name alone)."""
+    name, n = base, 1
+    while name in taken:
+        n += 1
+        name = f"{base} #{n}"
+    return name
 
 
 def _outside(folder: Path, authority_key: str) -> Path:
@@ -198,12 +221,13 @@ def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (),
         raise ValueError(f"--authority-key {authority_key}: not the key of {ca_pem} (another vform certs' authority)")
     if not (hosts or robots or logger):
         raise ValueError("--add: nothing to add (give --robots, --logger or --host)")
-    named = read_identities(folder)  # ValueError naming the file when broken
-    _, own, logger_name = named or (TRUSTED_NAME, {}, None)
+    own, logger_name, revoked = _named(folder)
     parts = [*(Path(robot_folder(folder, i)) for i in robots), *([out / LOGGER_FOLDER] if logger else [])]
     there = [str(d) for d in parts if d.exists()]
     if there and not force:
-        raise FileExistsError(f"{', '.join(there)} already there (--force gives them new certificates)")
+        raise FileExistsError(f"{', '.join(there)} already there (--force gives them new certificates, and the "
+                              "router then refuses the old ones)")
+    taken = {*own.values(), *([logger_name] if logger_name else []), *revoked}
     now = datetime.datetime.now(datetime.UTC)
     until = min(now + datetime.timedelta(days=days), ca.not_valid_after_utc)  # a certificate dies with its authority
     paths = {}
@@ -212,14 +236,40 @@ def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (),
         names = names_of(world) if world.exists() else list(LOOPBACK)
         paths.update(_issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *names])), until))
     for i in robots:
-        paths[f"robot-{i}"] = _issue(Path(robot_folder(folder, i)), ca, ca_key, robot_name(i), [], until)["cert.pem"]
+        if i in own:  # made again: the old certificate's name is given to no one from here on
+            revoked.append(own[i])
+        own[i] = _fresh(robot_name(i), taken)
+        paths[f"robot-{i}"] = _issue(Path(robot_folder(folder, i)), ca, ca_key, own[i], [], until)["cert.pem"]
     if logger:
-        paths["logger"] = _issue(out / LOGGER_FOLDER, ca, ca_key, LOGGER_NAME, [], until)["cert.pem"]
-        logger_name = LOGGER_NAME
+        revoked += [logger_name] if logger_name else []
+        logger_name = _fresh(LOGGER_NAME, taken)
+        paths["logger"] = _issue(out / LOGGER_FOLDER, ca, ca_key, logger_name, [], until)["cert.pem"]
     if robots or logger:
-        paths[IDENTITIES_FILE] = _write_identities(out, {**own, **{i: robot_name(i) for i in robots}}, logger_name)
+        paths[IDENTITIES_FILE] = _write_identities(out, own, logger_name, revoked)
     paths["until"] = until
     return paths
+
+
+def revoke_certs(folder: str, robots: list[int] = (), logger: bool = False) -> dict[str, Path]:
+    """Take these parts' certificates away: identities.json names them no more (the world's router, started with it,
+    then refuses them everything, as any certificate it is not told of) and lists their names as revoked, so that
+    add_certs never gives a name of theirs again; their folders here go too. Needs no authority key."""
+    import shutil
+
+    own, logger_name, revoked = _named(folder)
+    if not own and not logger_name:
+        raise ValueError(f"{Path(folder) / IDENTITIES_FILE}: no robot or logger has an identity of its own to revoke")
+    unknown = [i for i in robots if i not in own]
+    if unknown or (logger and not logger_name):
+        who = [*([f"robot{'s' * (len(unknown) > 1)} {id_ranges(unknown)}"] if unknown else []),
+               *(["a logger"] if logger and not logger_name else [])]
+        raise ValueError(f"{Path(folder) / IDENTITIES_FILE} names no certificate of {' or '.join(who)}")
+    if not (robots or logger):
+        raise ValueError("--revoke: nothing to revoke (give --robots or --logger)")
+    revoked += [own.pop(i) for i in robots] + ([logger_name] if logger else [])
+    for d in [*(Path(robot_folder(folder, i)) for i in robots), *([Path(folder) / LOGGER_FOLDER] if logger else [])]:
+        shutil.rmtree(d, ignore_errors=True)
+    return {IDENTITIES_FILE: _write_identities(Path(folder), own, None if logger else logger_name, revoked)}
 
 
 def names_of(cert_pem: Path) -> list[str]:
@@ -248,6 +298,8 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
             f"valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC"]
     if not problems and (said := identities_said(Access(tls_dir=folder))):
         held.append(said)
+        if revoked := _named(folder)[2]:
+            held.append(f"revoked (refused by the router): {', '.join(revoked)}")
     for part in _parts(Path(files["ca.pem"]).parent):
         try:
             problems += tls_problems(str(part))

@@ -243,8 +243,8 @@ def cmd_compare(args) -> int:
 
 
 def cmd_certs(args) -> int:
-    from agent.access import Access, identities_said
-    from deploy.certs import add_certs, describe, make_certs, names_of
+    from agent.access import Access, id_ranges, identities_said
+    from deploy.certs import add_certs, describe, make_certs, names_of, revoke_certs
 
     if args.check:
         try:
@@ -256,6 +256,18 @@ def cmd_certs(args) -> int:
         print("fine: the world takes it" if not problems else
               "refused: the world would not start, or the parts named would not get in", file=sys.stderr)
         return 1 if problems else 0
+    if args.revoke:
+        try:
+            paths = revoke_certs(args.folder, args.robots, args.logger)
+        except (ValueError, OSError) as exc:
+            print(f"vform: error: {getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+            return 2
+        gone = [*([f"robot{'s' * (len(args.robots) > 1)} {id_ranges(args.robots)}"] if args.robots else []),
+                *(["the logger"] if args.logger else [])]
+        print(f"wrote {paths['identities.json']}: {' and '.join(gone)} revoked\n"
+              f"copy it to the world's machine and start the world again: its router then refuses their old "
+              f"certificates everything (vform certs {args.folder} --add ... gives them new ones)")
+        return 0
     if args.add and not args.authority_key:
         print("vform: error: --add needs --authority-key FILE (the authority's key that vform certs "
               "--authority-key kept)", file=sys.stderr)
@@ -303,7 +315,8 @@ def _added(args, paths: dict) -> int:
     own = [*(f"robot-{i}" for i in args.robots), *(["logger"] if args.logger else [])]
     if own:
         print(f"copy {', '.join(f'{args.folder}/{p}/' for p in own)} to the machines of those parts; "
-              "the certificates made before still hold")
+              + ("a part's old certificate is refused from then on (if it had one), the others made before still "
+                 "hold" if args.force else "the certificates made before still hold"))
     return 0
 
 
@@ -721,13 +734,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--authority-key", metavar="FILE",
                    help="keep the authority's private key in FILE (owner-only; not in DIR, which goes to every "
                    "machine), for --add; without it the key is dropped")
-    p.add_argument("--add", action="store_true",
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--add", action="store_true",
                    help="add to DIR, signed by its authority (--authority-key FILE): certificates for --robots that "
                    "join later or a --logger, and with --host the world's certificate again naming those hosts too; "
-                   "identities.json gains them and every certificate made before still holds")
-    p.add_argument("--check", action="store_true",
+                   "identities.json gains them and every certificate made before still holds (with --force, a part "
+                   "given a new one: its old one is then refused)")
+    mode.add_argument("--check", action="store_true",
                    help="make nothing: say what DIR's certificate names, until when, and what in it the world would "
                    "refuse (exit code 1 then)")
+    mode.add_argument("--revoke", action="store_true",
+                   help="take away the certificates of --robots IDS (or --logger), lost or stolen: identities.json "
+                   "names them no more, so the world's router started with it refuses them everything, and their "
+                   "names are never given again; needs no authority key")
     p.set_defaults(func=cmd_certs)
 
     for name, text, func in (

@@ -220,6 +220,38 @@ def test_vform_certs_add_gives_parts_that_join_later_certificates_of_the_same_au
     assert json.loads((folder / "identities.json").read_text())["logger"] == "vformation logger"
 
 
+def test_vform_certs_revoke_and_a_certificate_made_again_leave_no_old_name_let_in(tmp_path):
+    """The router knows a certificate by its name alone. So --revoke takes a part's name out of identities.json (no
+    authority key needed) and lists it as revoked, a part made again (--add --force) gets a new name (robot 3 #2), and
+    a revoked name is never given again: a lost or stolen certificate stays refused."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    from agent.access import identities_said, read_identities
+    from deploy.certs import add_certs, describe, revoke_certs
+
+    folder, key = tmp_path / "tls", str(tmp_path / "ca.key")
+    make_certs(str(folder), [], days=3, robots=[0, 3], logger=True, authority_key=key)
+    revoke_certs(str(folder), robots=[3])
+    assert read_identities(str(folder))[1] == {0: "vformation robot 0"} and not (folder / "robot-3").exists()
+    add_certs(str(folder), key, days=3, robots=[3])  # back: under a name the revoked certificate does not bear
+    add_certs(str(folder), key, days=3, robots=[0], logger=True, force=True)  # made again: the old ones refused
+    trusted, robots, logger = read_identities(str(folder))
+    assert robots == {0: "vformation robot 0 #2", 3: "vformation robot 3 #2"} and logger == "vformation logger #2"
+    cert = x509.load_pem_x509_certificate((folder / "robot-3" / "cert.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "vformation robot 3 #2"
+    assert "revoked (refused by the router): vformation logger, vformation robot 0, vformation robot 3" in \
+        describe(str(folder))[0]
+    with pytest.raises(ValueError, match="names no certificate of robot 5$"):
+        revoke_certs(str(folder), robots=[0, 5])
+    assert 0 in read_identities(str(folder))[1]  # nothing revoked
+    revoke_certs(str(folder), robots=[0, 3], logger=True)
+    assert read_identities(str(folder))[1:] == ({}, None)  # the access control stays on: only the world's get in
+    assert identities_said(Access(tls_dir=str(folder))).startswith("no part has an identity of its own")
+    with pytest.raises(ValueError, match="no robot or logger has an identity of its own to revoke"):
+        revoke_certs(str(folder), robots=[0])
+
+
 def test_a_robot_or_a_logger_takes_its_own_certificate_and_no_other_robots(tmp_path):
     """--tls DIR: robot N takes DIR/robot-N/ if there, a logger DIR/logger/, else DIR's own. A robots' host may hold
     only robot folders (not the world's key); a robot without one there, or given another robot's folder, is told

@@ -1023,7 +1023,8 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
     world's state or its end as a publisher, not the kept history. The logger's hears the world's state and end,
     asks for the history and says it is done, and neither steers nor hears a robot. A certificate of the authority
     that identities.json does not name is refused everything; the world's own is let at everything. tls-grown: robot
-    3's and the logger's certificates, and the world's naming one host more, were added later (vform certs --add)."""
+    3's certificate was made again (as for one stolen) and the logger's added later, and the world's again naming one
+    host more (vform certs --add): robot 3's old certificate is refused everything."""
     import json as json_
 
     from agent.access import Access
@@ -1036,8 +1037,12 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
         if how == "tls":
             make_certs(str(tls), [], days=1, robots=[3, 4, 5], logger=True)
         else:
-            make_certs(str(tls), [], days=1, robots=[4, 5], authority_key=str(tmp_path / "ca.key"))
-            add_certs(str(tls), str(tmp_path / "ca.key"), days=1, hosts=["world.lab"], robots=[3], logger=True)
+            import shutil
+
+            make_certs(str(tls), [], days=1, robots=[3, 4, 5], authority_key=str(tmp_path / "ca.key"))
+            shutil.copytree(tls / "robot-3", tmp_path / "stolen" / "robot-3")
+            add_certs(str(tls), str(tmp_path / "ca.key"), days=1, hosts=["world.lab"], robots=[3], logger=True,
+                      force=True)
         names = json_.loads((tls / "identities.json").read_text())
         del names["robots"]["5"]  # as if robot 5's certificate were not the world's to know
         (tls / "identities.json").write_text(json_.dumps(names))
@@ -1047,7 +1052,7 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
         secret.write_text("robot-3:p3\nswarm:pw\nrobot-4:p4\nlogger:pl\n")
         ep, world = f"tcp/127.0.0.1:{port}", Access(secret_file=str(secret))
     k = keys("r1")
-    heard: dict[str, list[str]] = {"router": [], "trusted": [], "3": [], "5": [], "logger": []}
+    heard: dict[str, list[str]] = {"router": [], "trusted": [], "3": [], "5": [], "logger": [], "stolen": []}
 
     def note(who):  # what came from elsewhere: a session hears its own puts without the router
         return lambda sample: heard[who].append(str(sample.key_expr)) if sample.payload.to_bytes() != who.encode() \
@@ -1073,6 +1078,12 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
             five.declare_subscriber(k["sense"].format(id=5), note("5"))
             tokens.append(five.liveliness().declare_token(k["alive"].format(id=5, instance=1)))
             five.put(k["cmd"].format(id=5), b"5")
+        if how == "tls-grown":  # robot 3's certificate before it was made again
+            stolen = zenoh.open(client_config([ep], access=Access(tls_dir=str(tmp_path / "stolen")).for_robot(3)))
+            sessions.append(stolen)
+            stolen.declare_subscriber(k["sense"].format(id=3), note("stolen"))
+            tokens.append(stolen.liveliness().declare_token(k["alive"].format(id=3, instance=2)))
+            stolen.put(k["cmd"].format(id=3), b"stolen")
         tokens.append(logger.liveliness().declare_token(k["logger_alive"].format(instance=1)))
         tokens.append(logger.liveliness().declare_token(k["alive"].format(id=6, instance=1)))
         time.sleep(0.5)  # the declarations reach the router
@@ -1095,7 +1106,7 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
     assert sorted(heard["router"]) == sorted([k["cmd"].format(id=3), k["logger_done"]])
     assert sorted(heard["3"]) == sorted([k["sense"].format(id=3), k["end"]])
     assert sorted(heard["logger"]) == sorted([k["end"], k["state"]])
-    assert heard["5"] == []
+    assert heard["5"] == [] == heard["stolen"]
     assert held == sorted([k["alive"].format(id=3, instance=1), k["logger_alive"].format(instance=1)])
     assert asked == {("3", k["scenario"]): 1, ("3", k["history"]): 0, ("logger", k["scenario"]): 1,
                      ("logger", k["history"]): 1}
