@@ -178,9 +178,12 @@ def cmd_run(args) -> int:
     faults = _faults(args, s)
     from agent.access import access_of
     from agent.transport import default_endpoint
+    from viz.live import in_the_clear
 
     access = access_of(args)
     listen = args.listen or default_endpoint(access)
+    if args.live and (warning := in_the_clear(args.live, bool(access.secret_file or access.tls_dir))):
+        print(f"vform: warning: {warning}", file=sys.stderr)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
                            keep_going=args.keep_going, csv=args.csv, live=args.live, command=args.command_line,

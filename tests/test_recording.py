@@ -540,6 +540,34 @@ def test_live_with_no_viewer_there_is_refused_before_anything_starts(vform, env,
     assert out.returncode == 2 and "'nonsense'" in out.stderr
 
 
+def test_a_guarded_run_streaming_live_off_this_host_is_warned_that_the_stream_is_plain(vform, env, tmp_path):
+    """Rerun's stream has no encryption or sign-in: a run with --tls or --secret-file told to stream to a viewer off
+    this host says so, with the tunnel to use, in vform run and in the logger alone; not for an open run, a viewer
+    on this host (by name or address) or rerun+https."""
+    import socket
+
+    from deploy.certs import make_certs
+    from viz.live import in_the_clear
+
+    off = "rerun+http://viewer.invalid:9876/proxy"  # .invalid never resolves: refused with no viewer there, at once
+    assert "ssh -N -L 9876:127.0.0.1:9876 viewer.invalid" in in_the_clear(off, True)
+    assert in_the_clear(off, False) is None and in_the_clear("rerun+https://viewer.invalid:9876/proxy", True) is None
+    for here in ("127.0.0.1", "[::1]", "localhost", socket.gethostname()):
+        assert in_the_clear(f"rerun+http://{here}:9876/proxy", True) is None, here
+    make_certs(str(tmp_path / "tls"), [], days=1)
+    secret = tmp_path / "secret"
+    secret.write_text("swarm:pw\n")
+    secret.chmod(0o600)
+    for args in (["run", "obstacles", "--runs-dir", str(tmp_path), "--tls", str(tmp_path / "tls")],
+                 ["viz", "--", "--run-id", "x", "--secret-file", str(secret)]):
+        out = subprocess.run([*vform, *args, "--live", off], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2 and "warning: the live stream to viewer.invalid is plain" in out.stderr, out.stderr
+        assert "no viewer listening there" in out.stderr
+    out = subprocess.run([*vform, "run", "obstacles", "--runs-dir", str(tmp_path), "--live", off],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "warning" not in out.stderr, out.stderr
+
+
 def test_live_web_viewer_keeps_a_stream_for_a_viewer_opened_later(vform, env, tmp_path):
     """vform view --live (the web viewer here: no display): its proxy takes a run's stream, and a viewer connecting
     after the run has ended still gets all of it. Ctrl-C ends the whole viewer."""

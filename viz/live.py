@@ -21,6 +21,31 @@ def live_url(host: str, port: int) -> str:
 DEFAULT_URL = live_url("127.0.0.1", DEFAULT_PORT)
 
 
+def in_the_clear(url: str, guarded: bool) -> str | None:
+    """The warning for a live stream of a run kept from eavesdroppers (--tls, --secret-file) to a viewer off this
+    host over rerun+http: Rerun's stream has neither encryption nor sign-in, so anyone on the way sees the run, and
+    anyone who reaches the viewer may push to it. None when the run is open anyway, the viewer's host is this one
+    (every address it resolves to is loopback), or the stream goes over rerun+https."""
+    parts = urlsplit(url)
+    host = parts.hostname or ""
+    if not guarded or parts.scheme == "rerun+https" or _loopback(host):
+        return None
+    port = parts.port or DEFAULT_PORT
+    return (f"the live stream to {host} is plain Rerun gRPC, neither encrypted nor signed in, unlike the run: "
+            f"anyone on the way sees it. Across a network you do not trust, tunnel it: ssh -N -L "
+            f"{port}:127.0.0.1:{port} {host} here, with the viewer there on 127.0.0.1, then --live {port}")
+
+
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    try:
+        addresses = {a[4][0] for a in socket.getaddrinfo(host, None)}
+    except OSError:  # unknown: said of a host off this one
+        return False
+    return all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addresses)
+
+
 def viewer_url(text: str) -> str:
     """argparse type of --live: a port on this host, or a viewer's rerun+http://HOST:PORT/proxy."""
     if text.isdigit():

@@ -27,7 +27,7 @@ from agent.transport import (
     zenoh_reason,
 )
 from agent.world_link import WorldLink, notice
-from viz.live import viewer_missing, viewer_url
+from viz.live import in_the_clear, viewer_missing, viewer_url
 from viz.rerun_log import RunLog
 from viz.ticks import missing_ticks, tick_ranges
 
@@ -197,12 +197,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (args.save or args.live):
         ap.error("give --save FILE.rrd, --live PORT|URL or both")
-    if args.live and (why := viewer_missing(args.live)):
-        print(f"logger: {why}", file=sys.stderr)
-        return 2
     connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
     try:
         access = access.for_logger()  # its own certificate, if the folder has one
     except ValueError as exc:
         ap.error(str(exc))
+    if args.live and (warning := in_the_clear(args.live, bool(access.secret_file or access.tls_dir))):
+        print(f"logger: warning: {warning}", file=sys.stderr)
+    if args.live and (why := viewer_missing(args.live)):
+        print(f"logger: {why}", file=sys.stderr)
+        return 2
     return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access)
