@@ -281,31 +281,61 @@ def names_of(cert_pem: Path) -> list[str]:
     return [str(n.value) for n in san]
 
 
+SOON_DAYS = 30  # --check says when a certificate ends within this many days
+
+
+def _ends(cert_pem: Path, now: datetime.datetime) -> tuple[datetime.datetime, str | None]:
+    """When a certificate ends, and a line saying so if that is within SOON_DAYS (not yet a problem: tls_problems says
+    it once it has ended)."""
+    from cryptography import x509
+
+    until = x509.load_pem_x509_certificate(cert_pem.read_bytes()).not_valid_after_utc
+    left = until - now
+    soon = (f"soon: {cert_pem} ends on {until:%Y-%m-%d %H:%M} UTC, in {round(left / datetime.timedelta(days=1))} days"
+            if datetime.timedelta(0) < left < datetime.timedelta(days=SOON_DAYS) else None)
+    return until, soon
+
+
 def describe(folder: str) -> tuple[list[str], list[str]]:
     """(what a --tls folder holds, what in it would fail every link): the names its certificate gives and when it
-    is valid, who has a certificate of their own; the world's own checks (agent.access.tls_problems), and the same
-    of each robot-N/ and logger/, whose authority must be the folder's."""
+    is valid, who has a certificate of their own, certificates ending soon; the world's own checks
+    (agent.access.tls_problems), and the same of each robot-N/ and logger/, whose authority must be the folder's.
+    A robots' (or a logger's) host holds only their folders: each is checked, and all must be of one authority."""
     from cryptography import x509
 
     from agent.access import Access, identities_said, read_tls_dir, tls_problems
 
-    files = read_tls_dir(folder)
-    problems = tls_problems(folder)
-    if any("not a certificate" in p for p in problems):
-        return [], problems
-    cert = x509.load_pem_x509_certificate(Path(files["cert.pem"]).read_bytes())
-    held = [f"{files['cert.pem']} names {', '.join(names_of(Path(files['cert.pem'])))}",
-            f"valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC"]
-    if not problems and (said := identities_said(Access(tls_dir=folder))):
-        held.append(said)
-        if revoked := _named(folder)[2]:
-            held.append(f"revoked (refused by the router): {', '.join(revoked)}")
-    for part in _parts(Path(files["ca.pem"]).parent):
+    now = datetime.datetime.now(datetime.UTC)
+    root, held, problems = Path(folder), [], []
+    parts = _parts(root)
+    if parts and not any((root / n).exists() for n in TLS_FILES):
+        held.append(f"{folder} holds the certificates of {', '.join(d.name for d in parts)} (and not the world's)")
+        reference = parts[0] / "ca.pem"  # a folder without one is named by tls_problems below
+    else:
+        files = read_tls_dir(folder)
+        problems = tls_problems(folder)
+        if any("not a certificate" in p for p in problems):
+            return [], problems
+        cert = x509.load_pem_x509_certificate(Path(files["cert.pem"]).read_bytes())
+        held += [f"{files['cert.pem']} names {', '.join(names_of(Path(files['cert.pem'])))}",
+                 f"valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to "
+                 f"{cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC"]
+        held += [soon for f in ("ca.pem", "cert.pem") if (soon := _ends(Path(files[f]), now)[1])]
+        if not problems and (said := identities_said(Access(tls_dir=folder))):
+            held.append(said)
+            if revoked := _named(folder)[2]:
+                held.append(f"revoked (refused by the router): {', '.join(revoked)}")
+        reference = Path(files["ca.pem"])
+        parts = _parts(reference.parent)
+    for part in parts:
         try:
-            problems += tls_problems(str(part))
+            found = tls_problems(str(part))
         except ValueError as exc:
             problems.append(str(exc))
             continue
-        if (part / "ca.pem").read_bytes() != Path(files["ca.pem"]).read_bytes():
-            problems.append(f"{part}: of another authority than {files['ca.pem']} (from another vform certs)")
+        problems += found
+        if (part / "ca.pem").read_bytes() != reference.read_bytes():
+            problems.append(f"{part}: of another authority than {reference} (from another vform certs)")
+        if not found and (soon := _ends(part / "cert.pem", now)[1]):
+            held.append(soon)
     return held, problems

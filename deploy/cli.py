@@ -256,7 +256,7 @@ def cmd_certs(args) -> int:
             print(f"vform: error: {exc}", file=sys.stderr)
             return 2
         print("\n".join([*held, *(f"problem: {p}" for p in problems)] or ["nothing"]))
-        print("fine: the world takes it" if not problems else
+        print("fine: nothing in it would be refused" if not problems else
               "refused: the world would not start, or the parts named would not get in", file=sys.stderr)
         return 1 if problems else 0
     if args.revoke:

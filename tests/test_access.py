@@ -137,6 +137,32 @@ def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_ref
     assert f"problem: {ours / 'robot-1'}: of another authority than {ours / 'ca.pem'}" in out
 
 
+def test_vform_certs_check_takes_a_robots_hosts_folder_and_says_what_ends_soon(tmp_path, capsys):
+    """A robots' host holds only its robots' folders: --check checks each, and names one of another authority.
+    Certificates ending within 30 days are said (soon, not yet a problem); a year's are not."""
+    import shutil
+
+    from deploy.cli import main
+
+    full, other, host = tmp_path / "tls", tmp_path / "other", tmp_path / "host"
+    make_certs(str(full), [], days=5, robots=[1, 2])
+    make_certs(str(other), [], days=365, robots=[5])
+    for i in (1, 2):
+        shutil.copytree(full / f"robot-{i}", host / f"robot-{i}")
+    assert main(["certs", str(host), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert f"{host} holds the certificates of robot-1, robot-2 (and not the world's)" in out
+    assert f"soon: {host / 'robot-2' / 'cert.pem'} ends on " in out and "in 5 days" in out
+    shutil.copytree(other / "robot-5", host / "robot-5")
+    assert main(["certs", str(host), "--check"]) == 1
+    assert f"problem: {host / 'robot-5'}: of another authority than {host / 'robot-1' / 'ca.pem'}" in \
+        capsys.readouterr().out
+    assert main(["certs", str(full), "--check"]) == 0
+    assert capsys.readouterr().out.count("soon: ") == 4  # the authority, the world's and both robots'
+    assert main(["certs", str(other), "--check"]) == 0
+    assert "soon" not in capsys.readouterr().out
+
+
 def test_vform_certs_robots_gives_each_robot_a_folder_of_its_own_and_force_replaces_them_all(tmp_path):
     """--robots: robot-N/ holds the authority, a client certificate named for robot N alone and its key (owner-only);
     --logger the same in logger/; identities.json says whose is whose. Without --force nothing is replaced; with it
