@@ -27,6 +27,7 @@ IDENTITIES_FILE = "identities.json"
 TRUSTED_NAME = "vformation world"  # the common name of the world's certificate (its hosts are alternative names)
 LOGGER_NAME, LOGGER_FOLDER = "vformation logger", "logger"
 _ROBOT_FOLDER = re.compile(r"robot-(\d+)")
+_LOGGER_FOLDER = re.compile(r"logger(?:-([A-Za-z0-9_.-]+))?")  # logger/, or logger-NAME/ for a logger named NAME
 
 
 def robot_name(robot_id: int) -> str:
@@ -36,6 +37,33 @@ def robot_name(robot_id: int) -> str:
 
 def robot_folder(tls_dir: str, robot_id: int) -> str:
     return os.path.join(tls_dir, f"robot-{robot_id}")
+
+
+def logger_part(name: str = "") -> str:
+    """A logger's folder in a --tls folder and its sign-in user: logger, or logger-NAME for one named NAME (vform certs
+    --loggers, vform viz --logger-name), so that several loggers are told apart and each can be revoked alone."""
+    return f"{LOGGER_FOLDER}-{name}" if name else LOGGER_FOLDER
+
+
+def logger_name_arg(text: str) -> str:
+    """argparse type of a logger's name: what a folder name and a sign-in user may hold."""
+    if not _LOGGER_FOLDER.fullmatch(logger_part(text)) or not text:
+        raise argparse.ArgumentTypeError(f"{text!r}: a logger's name is letters, digits, '_', '.' and '-'")
+    return text
+
+
+def logger_name(name: str = "") -> str:
+    """The common name of a logger's own certificate."""
+    return f"{LOGGER_NAME} {name}" if name else LOGGER_NAME
+
+
+def logger_folders(tls_dir: str) -> list[str]:
+    """The names of the loggers whose folders a --tls folder holds ("" for logger/)."""
+    try:
+        found = [m for d in os.scandir(tls_dir) if d.is_dir() and (m := _LOGGER_FOLDER.fullmatch(d.name))]
+    except OSError:
+        return []
+    return sorted(m.group(1) or "" for m in found)
 
 
 def robot_folders(tls_dir: str) -> list[int]:
@@ -66,8 +94,8 @@ def read_secret_lines(path: str) -> list[tuple[str, str]]:
 
 
 def _is_part(name: str) -> bool:
-    """A user or folder named for a part of the run (robot-N, logger), not the world's."""
-    return name == LOGGER_FOLDER or _ROBOT_FOLDER.fullmatch(name) is not None
+    """A user or folder named for a part of the run (robot-N, logger, logger-NAME), not the world's."""
+    return _LOGGER_FOLDER.fullmatch(name) is not None or _ROBOT_FOLDER.fullmatch(name) is not None
 
 
 def read_secret(path: str, part: str | None = None) -> tuple[str, str]:
@@ -108,19 +136,20 @@ class Identities:
     user names) of the world's processes, of each robot with an identity of its own, of loggers with one."""
     trusted: dict[str, list[str]] | None
     robots: dict[int, dict[str, list[str]]]
-    logger: dict[str, list[str]] | None = None
+    logger: dict[str, list[str]] | None = None  # every logger's (one rule set: loggers may do alike)
 
 
-def read_identities(path: str) -> tuple[str, dict[int, str], str | None] | None:
-    """(the world's certificate's common name, each robot's own, the logger's own) from a --tls folder's
-    identities.json; None when it has none (one certificate for every process)."""
+def read_identities(path: str) -> tuple[str, dict[int, str], list[str]] | None:
+    """(the world's certificate's common name, each robot's own, the loggers' own: the logger's and those of loggers
+    with names) from a --tls folder's identities.json; None when it has none (one certificate for every process)."""
     f = Path(path) / IDENTITIES_FILE
     if not f.exists():
         return None
     try:
         d = json.loads(f.read_text())
-        names = d["trusted"], {int(i): n for i, n in d["robots"].items()}, d.get("logger")
-        if not all(isinstance(n, str) for n in (names[0], *names[1].values(), names[2] or "")):
+        loggers = [*([d["logger"]] if d.get("logger") is not None else []), *d.get("loggers", {}).values()]
+        names = d["trusted"], {int(i): n for i, n in d["robots"].items()}, loggers
+        if not all(isinstance(n, str) for n in (names[0], *names[1].values(), *loggers)):
             raise TypeError
     except OSError as exc:
         raise ValueError(f"{f}: {exc.strerror}") from None
@@ -130,22 +159,24 @@ def read_identities(path: str) -> tuple[str, dict[int, str], str | None] | None:
     return names
 
 
-def secret_identities(path: str) -> tuple[list[str], dict[int, str], str | None] | None:
-    """(the world's users, each robot's own, the logger's) of a --secret-file with lines named for parts (robot-N,
-    logger); None when it has none (every process signs in alike)."""
+def secret_identities(path: str) -> tuple[list[str], dict[int, str], list[str]] | None:
+    """(the world's users, each robot's own, the loggers') of a --secret-file with lines named for parts (robot-N,
+    logger, logger-NAME); None when it has none (every process signs in alike)."""
     users = [u for u, _ in read_secret_lines(path)]
     robots = {int(m.group(1)): u for u in users if (m := _ROBOT_FOLDER.fullmatch(u))}
-    logger = LOGGER_FOLDER if LOGGER_FOLDER in users else None
-    if not (robots or logger):
+    loggers = [u for u in users if _LOGGER_FOLDER.fullmatch(u)]
+    if not (robots or loggers):
         return None
-    return [u for u in users if not _is_part(u)], robots, logger
+    return [u for u in users if not _is_part(u)], robots, loggers
 
 
 def identities_said(access: Access) -> str | None:
     """What a router with access control says once up."""
     if not (ids := access.identities()):
         return None
-    who = [*([f"robots {id_ranges(sorted(ids.robots))}"] if ids.robots else []), *(["a logger"] if ids.logger else [])]
+    loggers = max((len(names) for names in (ids.logger or {}).values()), default=0)
+    who = [*([f"robots {id_ranges(sorted(ids.robots))}"] if ids.robots else []),
+           *([f"{loggers} loggers" if loggers > 1 else "a logger"] if loggers else [])]
     if not who:  # every part's identity revoked (vform certs --revoke)
         return "no part has an identity of its own any more: the router lets only the world's processes in"
     return f"{' and '.join(who)} have identities of their own: the router lets each do only its part"
@@ -209,10 +240,10 @@ class Access:
                              f"the folder above it, or {robot_folder(str(Path(self.tls_dir).parent), robot_id)})")
         return self._own(f"robot-{robot_id}")
 
-    def for_logger(self) -> Access:
+    def for_logger(self, name: str = "") -> Access:
         """A logger's access: DIR/logger/ and the secret file's logger line when there are (it may only listen to the
-        world), else the world's."""
-        return self._own(LOGGER_FOLDER)
+        world), else the world's; for a logger named NAME, DIR/logger-NAME/ and the line logger-NAME."""
+        return self._own(logger_part(name))
 
     def _own(self, part: str) -> Access:
         """The part's own certificate and sign-in line where there are, checked to be there (an error names the
@@ -248,17 +279,18 @@ class Access:
         if not (certs or users):
             return None
 
-        def subject(name: str | None, user: str | None) -> dict[str, list[str]] | None:
+        def subject(names: list[str], users: list[str]) -> dict[str, list[str]] | None:
             # both, when both name the part: a process must show the part's certificate and sign in as it
-            s = {**({"cert_common_names": [name]} if name else {}), **({"usernames": [user]} if user else {})}
+            s = {**({"cert_common_names": names} if names else {}), **({"usernames": users} if users else {})}
             return s or None
 
         cert_robots, user_robots = (certs[1] if certs else {}), (users[1] if users else {})
-        robots = {i: subject(cert_robots.get(i), user_robots.get(i)) for i in sorted({*cert_robots, *user_robots})}
+        robots = {i: subject([cert_robots[i]] if i in cert_robots else [], [user_robots[i]] if i in user_robots else [])
+                  for i in sorted({*cert_robots, *user_robots})}
         trusted = {**({"cert_common_names": [certs[0]]} if certs else {}), **({"usernames": users[0]} if users else {})}
         # a secret file without a line of the world's: no one is the world's (no user names would be no condition)
         return Identities(None if users and not users[0] else trusted, robots,
-                          subject(certs[2] if certs else None, users[2] if users else None))
+                          subject(certs[2] if certs else [], users[2] if users else []))
 
     def args(self) -> list[str]:
         """The options that give a started process the same access."""
@@ -363,9 +395,9 @@ def _has_own_files(path: str) -> bool:
 
 def _parts(path: str) -> str:
     """Whose own certificates a --tls folder holds, as said: 'robots 0-3,7 and the logger'."""
-    ids = robot_folders(path)
+    ids, loggers = robot_folders(path), logger_folders(path)
     return " and ".join([*([f"robots {id_ranges(ids)}"] if ids else []),
-                         *(["the logger"] if os.path.isdir(os.path.join(path, LOGGER_FOLDER)) else [])])
+                         *(f"the logger {n}".rstrip() for n in loggers)])
 
 
 def _read_part_tls_dir(path: str) -> None:

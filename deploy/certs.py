@@ -2,7 +2,8 @@
 host given; the world's router shows it to the robots and each robot shows it back (mutual TLS), so holding the folder
 is what lets a process join. With --robots, each of those robots gets a certificate of its own too (DIR/robot-N/, a
 --tls folder by itself), by which the world's router lets it speak only as robot N; with --logger, a logger gets one
-(DIR/logger/) by which it may only record (agent/transport.py, identity_acl).
+(DIR/logger/) by which it may only record (agent/transport.py, identity_acl), and with --loggers each logger named
+(DIR/logger-NAME/), so that loggers are told apart.
 The authority's private key is dropped unless --authority-key FILE keeps it (outside DIR, which goes to every machine);
 with it, --add gives robots that join later, a logger or another host certificates of the same authority, and every
 certificate made before still holds. --revoke takes a lost or stolen part's identity away (by its name, which is all the
@@ -18,11 +19,12 @@ from pathlib import Path
 
 from agent.access import (
     IDENTITIES_FILE,
-    LOGGER_FOLDER,
-    LOGGER_NAME,
     TLS_FILES,
     TRUSTED_NAME,
     id_ranges,
+    logger_folders,
+    logger_name,
+    logger_part,
     read_identities,
     robot_folder,
     robot_folders,
@@ -53,18 +55,26 @@ def _write_key(path: Path, key) -> None:
 
 
 def _parts(folder: Path) -> list[Path]:
-    """The robot-N/ and logger/ folders in folder."""
-    return [d for d in (*(Path(robot_folder(str(folder), i)) for i in robot_folders(str(folder))),
-                        folder / LOGGER_FOLDER) if d.is_dir()]
+    """The robot-N/, logger/ and logger-NAME/ folders in folder."""
+    return [*(Path(robot_folder(str(folder), i)) for i in robot_folders(str(folder))),
+            *(folder / logger_part(n) for n in logger_folders(str(folder)))]
 
 
-def _ours(folder: Path, robots: list[int], logger: bool) -> list[Path]:
-    """The files make_certs would write or replace in folder: its own three, identities.json, every robot-N/'s and
-    the logger/'s."""
+def _loggers(logger: bool, loggers: list[str]) -> list[str]:
+    """The loggers asked for by name, "" for the logger without one."""
+    return list(dict.fromkeys([*([""] if logger else []), *loggers]))
+
+
+def _part_folders(folder: Path, robots: list[int], loggers: list[str]) -> list[Path]:
+    return [*(Path(robot_folder(str(folder), i)) for i in robots), *(folder / logger_part(n) for n in loggers)]
+
+
+def _ours(folder: Path, robots: list[int], loggers: list[str]) -> list[Path]:
+    """The files make_certs would write or replace in folder: its own three, identities.json, every robot's and
+    logger's folder's."""
     files = [folder / n for n in (*TLS_FILES, IDENTITIES_FILE)]
     files += [f for d in _parts(folder) for f in d.iterdir() if f.name in TLS_FILES]
-    parts = [*(Path(robot_folder(str(folder), i)) for i in robots), *([folder / LOGGER_FOLDER] if logger else [])]
-    return [*files, *(d / n for d in parts for n in TLS_FILES)]
+    return [*files, *(d / n for d in _part_folders(folder, robots, loggers) for n in TLS_FILES)]
 
 
 def _usages(server: bool) -> list:
@@ -102,22 +112,27 @@ def _issue(where: Path, ca, ca_key, common_name: str, names: list[str], until: d
     return paths
 
 
-def _write_identities(folder: Path, robots: dict[int, str], logger: str | None, revoked: list[str] = ()) -> Path:
-    """identities.json. revoked: names no certificate made from here on takes (the router ignores the list: a name
-    it is not given gets nothing)."""
+def _write_identities(folder: Path, robots: dict[int, str], loggers: dict[str, str], revoked: list[str] = ()
+                      ) -> Path:
+    """identities.json: "logger" the logger's without a name, "loggers" those of loggers by name. revoked: names no
+    certificate made from here on takes (the router ignores the list: a name it is not given gets nothing)."""
     path = folder / IDENTITIES_FILE
+    named = {n: loggers[n] for n in sorted(loggers) if n}
     path.write_text(json.dumps({"trusted": TRUSTED_NAME, "robots": {str(i): robots[i] for i in sorted(robots)},
-                                "logger": logger, **({"revoked": sorted(revoked)} if revoked else {})}, indent=1))
+                                "logger": loggers.get(""), **({"loggers": named} if named else {}),
+                                **({"revoked": sorted(revoked)} if revoked else {})}, indent=1))
     return path
 
 
-def _named(folder: str) -> tuple[dict[int, str], str | None, list[str]]:
-    """(each robot's name, the logger's, the names revoked) of a folder's identities.json; none when it has none."""
-    named = read_identities(folder)  # ValueError naming the file when broken
-    if named is None:
-        return {}, None, []
-    revoked = json.loads((Path(folder) / IDENTITIES_FILE).read_text()).get("revoked", [])
-    return named[1], named[2], [n for n in revoked if isinstance(n, str)]
+def _named(folder: str) -> tuple[dict[int, str], dict[str, str], list[str]]:
+    """(each robot's name, each logger's by its name ("" for the logger without one), the names revoked) of a
+    folder's identities.json; none when it has none."""
+    if read_identities(folder) is None:  # ValueError naming the file when broken
+        return {}, {}, []
+    d = json.loads((Path(folder) / IDENTITIES_FILE).read_text())
+    loggers = {**({"": d["logger"]} if d.get("logger") else {}), **d.get("loggers", {})}
+    return ({int(i): n for i, n in d["robots"].items()}, loggers,
+            [n for n in d.get("revoked", []) if isinstance(n, str)])
 
 
 def _fresh(base: str, taken: set[str]) -> str:
@@ -140,13 +155,14 @@ def _outside(folder: Path, authority_key: str) -> Path:
 
 
 def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
-               robots: list[int] = (), logger: bool = False, authority_key: str | None = None) -> dict[str, Path]:
+               robots: list[int] = (), logger: bool = False, authority_key: str | None = None,
+               loggers: list[str] = ()) -> dict[str, Path]:
     """Write ca.pem, cert.pem and key.pem (owner-only) into folder; the certificate names hosts and loopback. With
     robots, also robot-N/ for each (the authority, a certificate named for robot N alone, its key), with logger
-    logger/ the same, and identities.json, which tells the world's router whose certificate is whose. With force, the
-    files of an earlier make_certs go first, robot and logger folders among them: a certificate of the old authority
-    would no longer be taken anyway. With authority_key, the authority's private key is kept there (owner-only), for
-    add_certs."""
+    logger/ the same, with loggers logger-NAME/ for each name, and identities.json, which tells the world's router
+    whose certificate is whose. With force, the files of an earlier make_certs go first, robot and logger folders among
+    them: a certificate of the old authority would no longer be taken anyway. With authority_key, the authority's
+    private key is kept there (owner-only), for add_certs."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -154,7 +170,8 @@ def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
 
     out = Path(folder)
     kept = authority_key and _outside(out, authority_key)
-    there = sorted({str(p) for p in [*_ours(out, list(robots), logger), *([kept] if kept else [])] if p.exists()})
+    named = _loggers(logger, list(loggers))
+    there = sorted({str(p) for p in [*_ours(out, list(robots), named), *([kept] if kept else [])] if p.exists()})
     if there and not force:
         shown = ", ".join(there[:4]) + (f" and {len(there) - 4} more" if len(there) > 4 else "")
         raise FileExistsError(f"{shown} already there (--force makes new ones: every machine then needs the new "
@@ -180,11 +197,11 @@ def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
     paths = _issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *LOOPBACK])), until)
     for i in robots:
         _issue(Path(robot_folder(folder, i)), ca, ca_key, robot_name(i), [], until)
-    if logger:
-        _issue(out / LOGGER_FOLDER, ca, ca_key, LOGGER_NAME, [], until)
-    if robots or logger:
+    for n in named:
+        _issue(out / logger_part(n), ca, ca_key, logger_name(n), [], until)
+    if robots or named:
         paths[IDENTITIES_FILE] = _write_identities(out, {i: robot_name(i) for i in robots},
-                                                   LOGGER_NAME if logger else None)
+                                                   {n: logger_name(n) for n in named})
     if kept:
         kept.parent.mkdir(parents=True, exist_ok=True)
         _write_key(kept, ca_key)
@@ -193,11 +210,11 @@ def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
 
 
 def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (), robots: list[int] = (),
-              logger: bool = False, force: bool = False) -> dict[str, Path]:
+              logger: bool = False, force: bool = False, loggers: list[str] = ()) -> dict[str, Path]:
     """Certificates of folder's own authority (its key kept by make_certs in authority_key) for robots that join
-    later, a logger, or (hosts) the world's certificate again naming these hosts too; identities.json gains the new
-    parts. Every certificate made before still holds: the world's machine needs the new identities.json (its router
-    reads it at start), each new part only its folder. None outlives the authority."""
+    later, a logger, loggers by name, or (hosts) the world's certificate again naming these hosts too;
+    identities.json gains the new parts. Every certificate made before still holds: the world's machine needs the new
+    identities.json (its router reads it at start), each new part only its folder. None outlives the authority."""
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
 
@@ -219,15 +236,15 @@ def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (),
     raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
     if ca_key.public_key().public_bytes(*raw) != ca.public_key().public_bytes(*raw):
         raise ValueError(f"--authority-key {authority_key}: not the key of {ca_pem} (another vform certs' authority)")
-    if not (hosts or robots or logger):
-        raise ValueError("--add: nothing to add (give --robots, --logger or --host)")
-    own, logger_name, revoked = _named(folder)
-    parts = [*(Path(robot_folder(folder, i)) for i in robots), *([out / LOGGER_FOLDER] if logger else [])]
-    there = [str(d) for d in parts if d.exists()]
+    named = _loggers(logger, list(loggers))
+    if not (hosts or robots or named):
+        raise ValueError("--add: nothing to add (give --robots, --logger, --loggers or --host)")
+    own, logger_names, revoked = _named(folder)
+    there = [str(d) for d in _part_folders(out, list(robots), named) if d.exists()]
     if there and not force:
         raise FileExistsError(f"{', '.join(there)} already there (--force gives them new certificates, and the "
                               "router then refuses the old ones)")
-    taken = {*own.values(), *([logger_name] if logger_name else []), *revoked}
+    taken = {*own.values(), *logger_names.values(), *revoked}
     now = datetime.datetime.now(datetime.UTC)
     until = min(now + datetime.timedelta(days=days), ca.not_valid_after_utc)  # a certificate dies with its authority
     paths = {}
@@ -240,36 +257,39 @@ def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (),
             revoked.append(own[i])
         own[i] = _fresh(robot_name(i), taken)
         paths[f"robot-{i}"] = _issue(Path(robot_folder(folder, i)), ca, ca_key, own[i], [], until)["cert.pem"]
-    if logger:
-        revoked += [logger_name] if logger_name else []
-        logger_name = _fresh(LOGGER_NAME, taken)
-        paths["logger"] = _issue(out / LOGGER_FOLDER, ca, ca_key, logger_name, [], until)["cert.pem"]
-    if robots or logger:
-        paths[IDENTITIES_FILE] = _write_identities(out, own, logger_name, revoked)
+    for n in named:
+        if n in logger_names:
+            revoked.append(logger_names[n])
+        logger_names[n] = _fresh(logger_name(n), taken)
+        paths[logger_part(n)] = _issue(out / logger_part(n), ca, ca_key, logger_names[n], [], until)["cert.pem"]
+    if robots or named:
+        paths[IDENTITIES_FILE] = _write_identities(out, own, logger_names, revoked)
     paths["until"] = until
     return paths
 
 
-def revoke_certs(folder: str, robots: list[int] = (), logger: bool = False) -> dict[str, Path]:
+def revoke_certs(folder: str, robots: list[int] = (), logger: bool = False, loggers: list[str] = ()
+                 ) -> dict[str, Path]:
     """Take these parts' certificates away: identities.json names them no more (the world's router, started with it,
     then refuses them everything, as any certificate it is not told of) and lists their names as revoked, so that
     add_certs never gives a name of theirs again; their folders here go too. Needs no authority key."""
     import shutil
 
-    own, logger_name, revoked = _named(folder)
-    if not own and not logger_name:
+    own, logger_names, revoked = _named(folder)
+    named = _loggers(logger, list(loggers))
+    if not own and not logger_names:
         raise ValueError(f"{Path(folder) / IDENTITIES_FILE}: no robot or logger has an identity of its own to revoke")
-    unknown = [i for i in robots if i not in own]
-    if unknown or (logger and not logger_name):
+    unknown, strangers = [i for i in robots if i not in own], [n for n in named if n not in logger_names]
+    if unknown or strangers:
         who = [*([f"robot{'s' * (len(unknown) > 1)} {id_ranges(unknown)}"] if unknown else []),
-               *(["a logger"] if logger and not logger_name else [])]
+               *(f"logger {n}".rstrip() for n in strangers)]
         raise ValueError(f"{Path(folder) / IDENTITIES_FILE} names no certificate of {' or '.join(who)}")
-    if not (robots or logger):
-        raise ValueError("--revoke: nothing to revoke (give --robots or --logger)")
-    revoked += [own.pop(i) for i in robots] + ([logger_name] if logger else [])
-    for d in [*(Path(robot_folder(folder, i)) for i in robots), *([Path(folder) / LOGGER_FOLDER] if logger else [])]:
+    if not (robots or named):
+        raise ValueError("--revoke: nothing to revoke (give --robots, --logger or --loggers)")
+    revoked += [own.pop(i) for i in robots] + [logger_names.pop(n) for n in named]
+    for d in _part_folders(Path(folder), list(robots), named):
         shutil.rmtree(d, ignore_errors=True)
-    return {IDENTITIES_FILE: _write_identities(Path(folder), own, None if logger else logger_name, revoked)}
+    return {IDENTITIES_FILE: _write_identities(Path(folder), own, logger_names, revoked)}
 
 
 def names_of(cert_pem: Path) -> list[str]:

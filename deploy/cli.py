@@ -261,12 +261,12 @@ def cmd_certs(args) -> int:
         return 1 if problems else 0
     if args.revoke:
         try:
-            paths = revoke_certs(args.folder, args.robots, args.logger)
+            paths = revoke_certs(args.folder, args.robots, args.logger, args.loggers)
         except (ValueError, OSError) as exc:
             print(f"vform: error: {getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
             return 2
         gone = [*([f"robot{'s' * (len(args.robots) > 1)} {id_ranges(args.robots)}"] if args.robots else []),
-                *(["the logger"] if args.logger else [])]
+                *(["the logger"] if args.logger else []), *(f"logger {n}" for n in args.loggers)]
         print(f"wrote {paths['identities.json']}: {' and '.join(gone)} revoked\n"
               f"copy it to the world's machine and start the world again: its router then refuses their old "
               f"certificates everything (vform certs {args.folder} --add ... gives them new ones)")
@@ -278,9 +278,9 @@ def cmd_certs(args) -> int:
     try:
         if args.add:
             return _added(args, add_certs(args.folder, args.authority_key, args.days, args.host, args.robots,
-                                          args.logger, args.force))
+                                          args.logger, args.force, args.loggers))
         paths = make_certs(args.folder, args.host, args.days, args.force, args.robots, args.logger,
-                           args.authority_key)
+                           args.authority_key, args.loggers)
     except (FileExistsError, ValueError) as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
@@ -295,7 +295,8 @@ def cmd_certs(args) -> int:
               f"vform certs {args.folder} --add --authority-key {kept} --robots IDS gives robots that join later "
               "certificates of their own")
     if said := identities_said(Access(tls_dir=args.folder)):
-        own = [*(["robot-ID"] if args.robots else []), *(["logger"] if args.logger else [])]
+        own = [*(["robot-ID"] if args.robots else []), *(["logger"] if args.logger else []),
+               *(["logger-NAME"] if args.loggers else [])]
         print(f"{said} (in {' and '.join(f'{args.folder}/{p}/' for p in own)})\n"
               f"copy {args.folder} to the world's machine, and to each other machine only the folders of its robots "
               f"(or logger), into a folder {args.folder} (each process takes its own in it), then:")
@@ -315,12 +316,19 @@ def _added(args, paths: dict) -> int:
     print(f"wrote {', '.join(str(p) for p in paths.values())}; valid to {until:%Y-%m-%d %H:%M} UTC")
     if world := [str(paths[p]) for p in ("cert.pem", "key.pem", "identities.json") if p in paths]:
         print(f"copy {', '.join(world)} to the world's machine (its router reads them when it starts)")
-    own = [*(f"robot-{i}" for i in args.robots), *(["logger"] if args.logger else [])]
+    own = [*(f"robot-{i}" for i in args.robots), *(["logger"] if args.logger else []),
+           *(f"logger-{n}" for n in args.loggers)]
     if own:
         print(f"copy {', '.join(f'{args.folder}/{p}/' for p in own)} to the machines of those parts; "
               + ("a part's old certificate is refused from then on (if it had one), the others made before still "
                  "hold" if args.force else "the certificates made before still hold"))
     return 0
+
+
+def _logger_names(text: str) -> list[str]:
+    from agent.access import logger_name_arg
+
+    return list(dict.fromkeys(logger_name_arg(n.strip()) for n in text.split(",")))
 
 
 def cmd_world(args) -> int:
@@ -732,6 +740,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logger", action="store_true",
                    help="also a certificate for loggers, in DIR/logger/: the world's router then lets its holder only "
                    "record (hear the world's state, ask for its history), not steer or hear the robots")
+    p.add_argument("--loggers", type=_logger_names, default=[], metavar="NAMES",
+                   help="also a certificate for each logger named (as observer,lab), in DIR/logger-NAME/, with a "
+                   "logger's rights: loggers told apart, each revoked alone (vform viz -- --logger-name NAME)")
     p.add_argument("--force", action="store_true", help="replace the folder's certificates (robot and logger folders "
                    "too; with --add, only those named)")
     p.add_argument("--authority-key", metavar="FILE",

@@ -178,7 +178,7 @@ def test_vform_certs_robots_gives_each_robot_a_folder_of_its_own_and_force_repla
     make_certs(str(folder), ["world.lab"], days=3, robots=[0, 1, 2, 5], logger=True)
     assert robot_folders(str(folder)) == [0, 1, 2, 5]
     assert read_identities(str(folder)) == ("vformation world", {i: f"vformation robot {i}" for i in (0, 1, 2, 5)},
-                                            "vformation logger")
+                                            ["vformation logger"])
     logger = x509.load_pem_x509_certificate((folder / "logger" / "cert.pem").read_bytes())
     assert logger.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "vformation logger"
     cert = x509.load_pem_x509_certificate((folder / "robot-5" / "cert.pem").read_bytes())
@@ -220,7 +220,7 @@ def test_vform_certs_add_gives_parts_that_join_later_certificates_of_the_same_au
     assert robot_folders(str(folder)) == [0, 1, 2, 7]
     assert (folder / "ca.pem").read_bytes() == ca and (folder / "robot-0/cert.pem").read_bytes() == robot_0
     assert read_identities(str(folder)) == ("vformation world", {i: f"vformation robot {i}" for i in (0, 1, 2, 7)},
-                                            "vformation logger")
+                                            ["vformation logger"])
     assert names_of(folder / "cert.pem") == ["b.lab", "a.lab", "localhost", "127.0.0.1", "::1"]
     authority = x509.load_pem_x509_certificate(ca)
     for part in ("robot-7", "logger", "."):
@@ -262,8 +262,8 @@ def test_vform_certs_revoke_and_a_certificate_made_again_leave_no_old_name_let_i
     assert read_identities(str(folder))[1] == {0: "vformation robot 0"} and not (folder / "robot-3").exists()
     add_certs(str(folder), key, days=3, robots=[3])  # back: under a name the revoked certificate does not bear
     add_certs(str(folder), key, days=3, robots=[0], logger=True, force=True)  # made again: the old ones refused
-    trusted, robots, logger = read_identities(str(folder))
-    assert robots == {0: "vformation robot 0 #2", 3: "vformation robot 3 #2"} and logger == "vformation logger #2"
+    trusted, robots, loggers = read_identities(str(folder))
+    assert robots == {0: "vformation robot 0 #2", 3: "vformation robot 3 #2"} and loggers == ["vformation logger #2"]
     cert = x509.load_pem_x509_certificate((folder / "robot-3" / "cert.pem").read_bytes())
     assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "vformation robot 3 #2"
     assert "revoked (refused by the router): vformation logger, vformation robot 0, vformation robot 3" in \
@@ -272,10 +272,44 @@ def test_vform_certs_revoke_and_a_certificate_made_again_leave_no_old_name_let_i
         revoke_certs(str(folder), robots=[0, 5])
     assert 0 in read_identities(str(folder))[1]  # nothing revoked
     revoke_certs(str(folder), robots=[0, 3], logger=True)
-    assert read_identities(str(folder))[1:] == ({}, None)  # the access control stays on: only the world's get in
+    assert read_identities(str(folder))[1:] == ({}, [])  # the access control stays on: only the world's get in
     assert identities_said(Access(tls_dir=str(folder))).startswith("no part has an identity of its own")
     with pytest.raises(ValueError, match="no robot or logger has an identity of its own to revoke"):
         revoke_certs(str(folder), robots=[0])
+
+
+def test_loggers_by_name_have_identities_of_their_own_each_revoked_alone(tmp_path):
+    """vform certs --loggers observer,lab: logger-NAME/ each, named apart ("vformation logger lab") and all let do
+    what a logger may (one subject of the access control, listing every logger's name). A logger given
+    --logger-name takes its folder and its sign-in line; one revoked leaves the others in."""
+    from agent.access import Identities, identities_said, read_identities
+    from deploy.certs import revoke_certs
+    from viz.logger import build_parser
+
+    folder, secret = tmp_path / "tls", tmp_path / "secret"
+    make_certs(str(folder), [], days=3, robots=[0], logger=True, loggers=["observer", "lab"])
+    assert read_identities(str(folder))[2] == ["vformation logger", "vformation logger lab",
+                                               "vformation logger observer"]
+    secret.write_text("swarm:pw\nlogger-lab:pl\n")
+    secret.chmod(0o600)
+    args = build_parser().parse_args(["--save", str(tmp_path / "x.rrd"), "--logger-name", "lab", "--tls", str(folder),
+                                      "--secret-file", str(secret)])
+    lab = Access(secret, str(folder)).for_logger(args.logger_name)
+    assert lab.tls_dir == str(folder / "logger-lab")
+    assert lab.client()["transport/auth/usrpwd/user"] == '"logger-lab"'
+    assert Access(secret_file=str(secret)).for_logger().client()["transport/auth/usrpwd/user"] == '"swarm"'
+    assert Access(secret, str(folder)).identities().logger == {
+        "cert_common_names": ["vformation logger", "vformation logger lab", "vformation logger observer"],
+        "usernames": ["logger-lab"]}
+    revoke_certs(str(folder), loggers=["lab"])
+    assert not (folder / "logger-lab").exists() and (folder / "logger-observer").exists()
+    ids = Access(tls_dir=str(folder)).identities()
+    assert ids == Identities({"cert_common_names": ["vformation world"]},
+                             {0: {"cert_common_names": ["vformation robot 0"]}},
+                             {"cert_common_names": ["vformation logger", "vformation logger observer"]})
+    assert identities_said(Access(tls_dir=str(folder))).startswith("robots 0 and 2 loggers have identities")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--save", "x.rrd", "--logger-name", "a/b"])
 
 
 def test_a_robot_or_a_logger_takes_its_own_certificate_and_no_other_robots(tmp_path):
@@ -356,7 +390,7 @@ def test_a_secret_file_with_lines_named_for_parts_gives_each_its_own_sign_in(tmp
     assert read_secret(str(f)) == ("swarm", "pw")  # the world's, not robot 0's first line
     assert read_secret(str(f), "robot-2") == ("robot-2", "p2") and read_secret(str(f), "robot-1") == ("swarm", "pw")
     assert read_secret(str(f), "logger") == ("logger", "pl")
-    assert secret_identities(str(f)) == (["swarm", "lab"], {0: "robot-0", 2: "robot-2"}, "logger")
+    assert secret_identities(str(f)) == (["swarm", "lab"], {0: "robot-0", 2: "robot-2"}, ["logger"])
     access = Access(secret_file=str(f))
     assert access.for_robot(2).client()["transport/auth/usrpwd/user"] == '"robot-2"'
     assert access.for_logger().client()["transport/auth/usrpwd/user"] == '"logger"'

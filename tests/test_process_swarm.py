@@ -1023,8 +1023,8 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
     world's state or its end as a publisher, not the kept history. The logger's hears the world's state and end,
     asks for the history and says it is done, and neither steers nor hears a robot. A certificate of the authority
     that identities.json does not name is refused everything; the world's own is let at everything. tls-grown: robot
-    3's certificate was made again (as for one stolen) and the logger's added later, and the world's again naming one
-    host more (vform certs --add): robot 3's old certificate is refused everything."""
+    3's certificate was made again (as for one stolen), a logger's by name (observer) added later, and the world's
+    again naming one host more (vform certs --add): robot 3's old certificate is refused everything."""
     import json as json_
 
     from agent.access import Access
@@ -1041,8 +1041,8 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
 
             make_certs(str(tls), [], days=1, robots=[3, 4, 5], authority_key=str(tmp_path / "ca.key"))
             shutil.copytree(tls / "robot-3", tmp_path / "stolen" / "robot-3")
-            add_certs(str(tls), str(tmp_path / "ca.key"), days=1, hosts=["world.lab"], robots=[3], logger=True,
-                      force=True)
+            add_certs(str(tls), str(tmp_path / "ca.key"), days=1, hosts=["world.lab"], robots=[3], force=True,
+                      loggers=["observer"])
         names = json_.loads((tls / "identities.json").read_text())
         del names["robots"]["5"]  # as if robot 5's certificate were not the world's to know
         (tls / "identities.json").write_text(json_.dumps(names))
@@ -1066,7 +1066,8 @@ def test_a_robots_or_loggers_own_identity_lets_it_do_only_its_part(tmp_path, how
         router.declare_queryable(k["scenario"], lambda q: q.reply(k["scenario"], b"{}"))
         router.declare_queryable(k["history"], lambda q: q.reply(k["history"], b"{}"))
         # robot 5 only with certificates: a sign-in line robot-5 would be robot 5's identity
-        parts = (world, world.for_robot(3), world.for_robot(5) if how != "secret" else None, world.for_logger())
+        parts = (world, world.for_robot(3), world.for_robot(5) if how != "secret" else None,
+                 world.for_logger("observer" if how == "tls-grown" else ""))
         trusted, three, five, logger = (a and zenoh.open(client_config([ep], access=a)) for a in parts)
         sessions = [z for z in (trusted, three, five, logger) if z]
         trusted.declare_subscriber("vform/r1/**", note("trusted"))

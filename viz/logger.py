@@ -15,7 +15,7 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from agent.access import OPEN, Access, add_access_options
+from agent.access import OPEN, Access, add_access_options, logger_name_arg
 from agent.argtypes import output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT
 from agent.transport import (
@@ -187,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "rerun+http://HOST:PORT/proxy; start it first: vform view --live); --save, --live or both")
     ap.add_argument("--wait", type=positive_seconds, default=10.0, help="seconds to wait for the world (default 10)")
     add_access_options(ap, part=True)
+    ap.add_argument("--logger-name", type=logger_name_arg, metavar="NAME",
+                    help="this logger's identity, when loggers have their own by name (vform certs --loggers NAME): "
+                    "it takes DIR/logger-NAME/ of --tls and the line logger-NAME of --secret-file (default: logger/ "
+                    "and the line logger, where there are)")
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
     return ap
@@ -199,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give --save FILE.rrd, --live PORT|URL or both")
     connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
     try:
-        access = access.for_logger()  # its own certificate, if the folder has one
+        access = access.for_logger(args.logger_name or "")  # its own certificate, if the folder has one
     except ValueError as exc:
         ap.error(str(exc))
     if args.live and (warning := in_the_clear(args.live, bool(access.secret_file or access.tls_dir))):
