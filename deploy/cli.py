@@ -751,14 +751,16 @@ def build_parser() -> argparse.ArgumentParser:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--add", action="store_true",
                       help="add to DIR, signed by its authority (--authority-key FILE): certificates for --robots that "
-                      "join later or a --logger, and with --host the world's certificate again naming those hosts too; "
-                      "identities.json gains them and every certificate made before still holds (with --force, a part "
-                      "given a new one: its old one is then refused)")
+                      "join later, a --logger or --loggers, and with --host the world's certificate again naming "
+                      "those hosts too; identities.json gains them and every certificate made before still holds (with "
+                      "--force, a part given a new one: its old one is then refused)")
     mode.add_argument("--check", action="store_true",
-                      help="make nothing: say what DIR's certificate names, until when, and what in it the world would "
-                      "refuse (exit code 1 then)")
+                      help="make nothing: say what DIR's certificate names, until when, which certificates end within "
+                      "30 days, and what in it the world would refuse (exit code 1 then); DIR may be a robots' host's, "
+                      "holding only robot-N/ (or logger) folders")
     mode.add_argument("--revoke", action="store_true",
-                      help="take away the certificates of --robots IDS (or --logger), lost or stolen: identities.json "
+                      help="take away the certificates of --robots IDS (or --logger, --loggers NAMES), lost or stolen: "
+                      "identities.json "
                       "names them no more, so the world's router started with it refuses them everything, and their "
                       "names are never given again; needs no authority key")
     p.set_defaults(func=cmd_certs)
