@@ -15,6 +15,7 @@ import datetime
 import ipaddress
 import json
 import os
+import re
 from pathlib import Path
 
 from agent.access import (
@@ -301,19 +302,35 @@ def names_of(cert_pem: Path) -> list[str]:
     return [str(n.value) for n in san]
 
 
+def _not_its_own(part: Path) -> str | None:
+    """A part's folder holding another part's certificate (robot-0/ with robot 1's, after a copy or a rename): the
+    router would let its holder speak only as that other one. A robot checks only its folder's name (it does not
+    import cryptography), so --check looks at the certificate's name."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    cert = x509.load_pem_x509_certificate((part / "cert.pem").read_bytes())
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    held = str(names[0].value) if names else ""
+    m = re.fullmatch(r"robot-(\d+)", part.name)
+    own = robot_name(int(m.group(1))) if m else logger_name(part.name.partition("-")[2])
+    if held != own and not re.fullmatch(re.escape(own) + r" #\d+", held):
+        return f"{part}: holds the certificate of {held!r}, not {own!r} (the router would take it for that one)"
+    return None
+
+
 SOON_DAYS = 30  # --check says when a certificate ends within this many days
 
 
-def _ends(cert_pem: Path, now: datetime.datetime) -> tuple[datetime.datetime, str | None]:
-    """When a certificate ends, and a line saying so if that is within SOON_DAYS (not yet a problem: tls_problems says
-    it once it has ended)."""
+def _ends_soon(cert_pem: Path, now: datetime.datetime) -> str | None:
+    """A line saying when a certificate ends, if that is within SOON_DAYS (not yet a problem: tls_problems says it
+    once it has ended)."""
     from cryptography import x509
 
     until = x509.load_pem_x509_certificate(cert_pem.read_bytes()).not_valid_after_utc
     left = until - now
-    soon = (f"soon: {cert_pem} ends on {until:%Y-%m-%d %H:%M} UTC, in {round(left / datetime.timedelta(days=1))} days"
+    return (f"soon: {cert_pem} ends on {until:%Y-%m-%d %H:%M} UTC, in {round(left / datetime.timedelta(days=1))} days"
             if datetime.timedelta(0) < left < datetime.timedelta(days=SOON_DAYS) else None)
-    return until, soon
 
 
 def describe(folder: str) -> tuple[list[str], list[str]]:
@@ -340,7 +357,7 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
         held += [f"{files['cert.pem']} names {', '.join(names_of(Path(files['cert.pem'])))}",
                  f"valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to "
                  f"{cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC"]
-        held += [soon for f in ("ca.pem", "cert.pem") if (soon := _ends(Path(files[f]), now)[1])]
+        held += [soon for f in ("ca.pem", "cert.pem") if (soon := _ends_soon(Path(files[f]), now))]
         if not problems and (said := identities_said(Access(tls_dir=folder))):
             held.append(said)
             if revoked := _named(folder)[2]:
@@ -354,8 +371,10 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
             problems.append(str(exc))
             continue
         problems += found
-        if (part / "ca.pem").read_bytes() != reference.read_bytes():
+        if reference.exists() and (part / "ca.pem").read_bytes() != reference.read_bytes():
             problems.append(f"{part}: of another authority than {reference} (from another vform certs)")
-        if not found and (soon := _ends(part / "cert.pem", now)[1]):
+        if not found and (soon := _ends_soon(part / "cert.pem", now)):
             held.append(soon)
+        if not found and (wrong := _not_its_own(part)):
+            problems.append(wrong)
     return held, problems

@@ -138,8 +138,9 @@ def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_ref
 
 
 def test_vform_certs_check_takes_a_robots_hosts_folder_and_says_what_ends_soon(tmp_path, capsys):
-    """A robots' host holds only its robots' folders: --check checks each, and names one of another authority.
-    Certificates ending within 30 days are said (soon, not yet a problem); a year's are not."""
+    """A robots' host holds only its robots' folders: --check checks each, and names one of another authority or
+    holding another robot's certificate. Certificates ending within 30 days are said (soon, not yet a problem); a
+    year's are not."""
     import shutil
 
     from deploy.cli import main
@@ -154,9 +155,12 @@ def test_vform_certs_check_takes_a_robots_hosts_folder_and_says_what_ends_soon(t
     assert f"{host} holds the certificates of robot-1, robot-2 (and not the world's)" in out
     assert f"soon: {host / 'robot-2' / 'cert.pem'} ends on " in out and "in 5 days" in out
     shutil.copytree(other / "robot-5", host / "robot-5")
+    shutil.copytree(full / "robot-2", host / "robot-3")  # renamed: a robot checks only its folder's name
     assert main(["certs", str(host), "--check"]) == 1
-    assert f"problem: {host / 'robot-5'}: of another authority than {host / 'robot-1' / 'ca.pem'}" in \
-        capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"problem: {host / 'robot-5'}: of another authority than {host / 'robot-1' / 'ca.pem'}" in out
+    assert f"{host / 'robot-3'}: holds the certificate of 'vformation robot 2', not 'vformation robot 3'" in out
+    assert "robot-1: holds" not in out and "robot-2: holds" not in out
     assert main(["certs", str(full), "--check"]) == 0
     assert capsys.readouterr().out.count("soon: ") == 4  # the authority, the world's and both robots'
     assert main(["certs", str(other), "--check"]) == 0
