@@ -302,14 +302,17 @@ def names_of(cert_pem: Path) -> list[str]:
     return [str(n.value) for n in san]
 
 
-def _not_its_own(part: Path) -> str | None:
+def not_its_own(part: Path) -> str | None:
     """A part's folder holding another part's certificate (robot-0/ with robot 1's, after a copy or a rename): the
     router would let its holder speak only as that other one. A robot checks only its folder's name (it does not
-    import cryptography), so --check looks at the certificate's name."""
+    import cryptography), so --check and vform robots look at the certificate's name."""
     from cryptography import x509
     from cryptography.x509.oid import NameOID
 
-    cert = x509.load_pem_x509_certificate((part / "cert.pem").read_bytes())
+    try:
+        cert = x509.load_pem_x509_certificate((part / "cert.pem").read_bytes())
+    except (OSError, ValueError):  # not this check's to say (tls_problems names it)
+        return None
     names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     held = str(names[0].value) if names else ""
     m = re.fullmatch(r"robot-(\d+)", part.name)
@@ -375,6 +378,6 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
             problems.append(f"{part}: of another authority than {reference} (from another vform certs)")
         if not found and (soon := _ends_soon(part / "cert.pem", now)):
             held.append(soon)
-        if not found and (wrong := _not_its_own(part)):
+        if not found and (wrong := not_its_own(part)):
             problems.append(wrong)
     return held, problems

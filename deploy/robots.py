@@ -47,6 +47,7 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
     has a certificate and a sign-in line with --tls and --secret-file."""
     from agent.access import access_of
     from agent.process import build_parser
+    from deploy.certs import not_its_own
 
     if "--id" in rest or any(a.startswith("--id=") for a in rest):
         print("vform robots: error: give the ids before '--', not --id", file=sys.stderr)
@@ -54,7 +55,9 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
     options = build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
     try:
         for i in ids:
-            access_of(options).for_robot(i)
+            own = access_of(options).for_robot(i).tls_dir
+            if own and Path(own).name == f"robot-{i}" and (wrong := not_its_own(Path(own))):
+                raise ValueError(f"--tls {wrong}")
     except ValueError as exc:
         print(f"vform robots: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None

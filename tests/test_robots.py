@@ -75,7 +75,7 @@ def test_ctrl_c_stops_every_robot_and_a_vform_kill_finds_them(vform, env, tmp_pa
 
 def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_path):
     """Among them, that each robot has a certificate in a --tls folder holding only robots' own (vform certs
-    --robots, copied to a robots' host)."""
+    --robots, copied to a robots' host), and that it is its own (a folder renamed: the robot checks only the name)."""
     import shutil
 
     from deploy.certs import make_certs
@@ -83,12 +83,15 @@ def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_
     runs, tls = tmp_path / "runs", tmp_path / "tls"
     make_certs(str(tmp_path / "all"), [], days=1, robots=[0, 1])
     shutil.copytree(tmp_path / "all" / "robot-1", tls / "robot-1")
+    shutil.copytree(tmp_path / "all" / "robot-1", tmp_path / "renamed" / "robot-0")  # robot 1's, renamed
     tls_only_1 = ["--connect", "tls/127.0.0.1:1", "--tls", str(tls)]
+    renamed = ["--connect", "tls/127.0.0.1:1", "--tls", str(tmp_path / "renamed")]
     for args, says in ((["0-1", "--connect", "x"], "the robots' options go after '--'"),
                        (["0-1", "--", "--id", "3"], "give the ids before '--'"),
                        (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds"),
-                       (["0-1", "--", *tls_only_1], f"--tls {tls}: no robot-0/ (it holds the certificates of robots 1")
-                       ):
+                       (["0-1", "--", *tls_only_1], f"--tls {tls}: no robot-0/ (it holds the certificates of robots 1"),
+                       (["0", "--", *renamed], "robot-0: holds the certificate of 'vformation robot 1', not "
+                        "'vformation robot 0'")):
         out = subprocess.run([*vform, "robots", *args, "--runs-dir", str(runs)] if "--" not in args else
                              [*vform, "robots", "--runs-dir", str(runs), *args], capture_output=True, text=True,
                              env=env, timeout=30)
