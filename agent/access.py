@@ -14,13 +14,13 @@ from pathlib import Path
 
 SECRET_HELP = ("a file of Zenoh's user:password lines: the world's router takes only clients signing in with one "
                "of its lines, and a robot or logger signs in with the first line of its own (default: no sign-in; "
-               "on loopback, or on a network you trust). Lines named robot-N and logger are those parts' own, and "
-               "the router then lets each do only its part")
+               "on loopback, or on a network you trust). Lines named robot-N, logger and logger-NAME (a logger "
+               "given --logger-name NAME) are those parts' own, and the router then lets each do only its part")
 TLS_HELP = ("a folder made by `vform certs` (ca.pem, cert.pem, key.pem): every link is TLS, and the world's router "
             "and each process prove to each other that they hold a certificate of that authority; endpoints are "
             "then tls/HOST:PORT (default: plain TCP). A robot takes DIR/robot-ID/ instead when there is one, a logger "
-            "DIR/logger/ (vform certs --robots, --logger): a certificate of its own, with which it may do only its "
-            "part")
+            "DIR/logger/, or DIR/logger-NAME/ with --logger-name NAME (vform certs --robots, --logger, --loggers): a "
+            "certificate of its own, with which it may do only its part")
 TLS_FILES = ("ca.pem", "cert.pem", "key.pem")
 # vform certs --robots/--logger: which certificate is whose, for the world's router (agent/transport.py, identity_acl)
 IDENTITIES_FILE = "identities.json"
