@@ -78,13 +78,6 @@ def _ours(folder: Path, robots: list[int], loggers: list[str]) -> list[Path]:
     return [*files, *(d / n for d in _part_folders(folder, robots, loggers) for n in TLS_FILES)]
 
 
-def _usages(server: bool) -> list:
-    from cryptography.x509.oid import ExtendedKeyUsageOID
-
-    return [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH] if server else [
-        ExtendedKeyUsageOID.CLIENT_AUTH]
-
-
 def _issue(where: Path, ca, ca_key, common_name: str, names: list[str], until: datetime.datetime) -> dict[str, Path]:
     """ca.pem, cert.pem (common_name, the hosts names if any) and key.pem (owner-only) in where. A certificate naming
     hosts is the world's: its router shows it as a server, the world's loggers and other routers as clients; one naming
@@ -92,16 +85,18 @@ def _issue(where: Path, ca, ca_key, common_name: str, names: list[str], until: d
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
     now = datetime.datetime.now(datetime.UTC)
     key = ec.generate_private_key(ec.SECP256R1())
+    usages = [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH] if names else [
+        ExtendedKeyUsageOID.CLIENT_AUTH]
     builder = (x509.CertificateBuilder()
                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
                .issuer_name(ca.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
                .not_valid_before(now).not_valid_after(until)
                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-               .add_extension(x509.ExtendedKeyUsage(_usages(bool(names))), critical=False))
+               .add_extension(x509.ExtendedKeyUsage(usages), critical=False))
     if names:  # what a client checks the router's certificate against
         builder = builder.add_extension(x509.SubjectAlternativeName([_name(h) for h in names]), critical=False)
     pem = serialization.Encoding.PEM
@@ -252,7 +247,8 @@ def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (),
     if hosts:
         world = out / "cert.pem"
         names = names_of(world) if world.exists() else list(LOOPBACK)
-        paths.update(_issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *names])), until))
+        world_files = _issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *names])), until)
+        paths |= {n: world_files[n] for n in ("cert.pem", "key.pem")}  # ca.pem is written again as it was
     for i in robots:
         if i in own:  # made again: the old certificate's name is given to no one from here on
             revoked.append(own[i])

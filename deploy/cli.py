@@ -312,7 +312,6 @@ def cmd_certs(args) -> int:
 def _added(args, paths: dict) -> int:
     """What vform certs --add wrote, and where it goes."""
     until = paths.pop("until")
-    paths.pop("ca.pem", None)  # written again as it was
     print(f"wrote {', '.join(str(p) for p in paths.values())}; valid to {until:%Y-%m-%d %H:%M} UTC")
     if world := [str(paths[p]) for p in ("cert.pem", "key.pem", "identities.json") if p in paths]:
         print(f"copy {', '.join(world)} to the world's machine (its router reads them when it starts)")
@@ -760,9 +759,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "holding only robot-N/ (or logger) folders")
     mode.add_argument("--revoke", action="store_true",
                       help="take away the certificates of --robots IDS (or --logger, --loggers NAMES), lost or stolen: "
-                      "identities.json "
-                      "names them no more, so the world's router started with it refuses them everything, and their "
-                      "names are never given again; needs no authority key")
+                      "identities.json names them no more, so the world's router started with it refuses them "
+                      "everything, and their names are never given again; needs no authority key")
     p.set_defaults(func=cmd_certs)
 
     for name, text, func in (

@@ -53,9 +53,10 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
         print("vform robots: error: give the ids before '--', not --id", file=sys.stderr)
         raise SystemExit(2)
     options = build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
+    access = access_of(options)
     try:
         for i in ids:
-            own = access_of(options).for_robot(i).tls_dir
+            own = access.for_robot(i).tls_dir
             if own and Path(own).name == f"robot-{i}" and (wrong := not_its_own(Path(own))):
                 raise ValueError(f"--tls {wrong}")
     except ValueError as exc:
