@@ -106,17 +106,16 @@ def test_rangers_equal_a_dense_ray_cast(px, py, a, cx, cy, r):
         if inside:
             assert np.all(got == 0.0)
             continue
+        ts = np.linspace(0, 10, 4001)  # every ray's points, 2.5 mm apart
         for s, c in enumerate(centers):
-            best = 10.0
-            for ang in a + c + np.linspace(-width / 2, width / 2, 361):
-                ts = np.linspace(0, 10, 4001)
-                x, y = px + ts * math.cos(ang), py + ts * math.sin(ang)
-                if shape == "circle":
-                    hit = np.hypot(x - cx, y - cy) <= r
-                else:
-                    hit = (x >= rect.x_min_m) & (x <= rect.x_max_m) & (y >= rect.y_min_m) & (y <= rect.y_max_m)
-                if hit.any():
-                    best = min(best, ts[np.argmax(hit)])
+            ang = (a + c + np.linspace(-width / 2, width / 2, 361))[:, None]  # 361 rays, one a row
+            dx, dy = ts * np.cos(ang) + (px - cx), ts * np.sin(ang) + (py - cy)  # from the shape's middle
+            if shape == "circle":
+                hit = dx * dx + dy * dy <= r * r
+            else:  # the rectangle is 2r by r
+                hit = (np.abs(dx) <= r) & (np.abs(dy) <= 0.5 * r)
+            first = ts[np.argmax(hit, axis=1)][hit.any(axis=1)]  # each ray's nearest point inside
+            best = first.min(initial=10.0)
             assert got[0, s] <= best + 1e-9  # never further than any ray hit
             assert got[0, s] >= best - 0.05  # and the rays confirm it (grid resolution)
 
