@@ -327,12 +327,14 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     summary = None
     try:
         if record:
-            world_args.append("--wait-logger")
+            logger_instance = random.getrandbits(62)  # for the world to know which logger SIGUSR1 speaks of
+            world_args += ["--wait-logger", "--own-logger", str(logger_instance)]
         compile_bytecode()
         world = swarm.spawn("world", world_args, inherit_stderr=True)
         if record:
             swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
                                    "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json"),
+                                   "--instance", str(logger_instance),
                                    *(["--live", live] if live else []), *signed])
         print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
         for i in range(robots):
@@ -350,8 +352,9 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             if swarm.to_idle:
                 swarm.idle_started()
             if logger is not None and logger.poll() is not None and status.exists():
-                # the world would keep its router up for a logger that cannot answer (it cannot tell a dead one from
-                # one hung past the lease, which it waits for). It has its SIGUSR1 handler once it writes its status
+                # the world would keep its router up for a logger that cannot answer (a dead one's token is gone as
+                # a hung one's, which it waits for): told, it waits for the others alone (--own-logger names this
+                # one). It has its SIGUSR1 handler once it writes its status
                 logger = None  # said once
                 world.send_signal(signal.SIGUSR1)
             if pending and not interrupted:

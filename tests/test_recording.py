@@ -219,9 +219,13 @@ def test_a_logger_hung_past_the_lease_at_the_end_fills_in_every_tick(vform, env,
     assert r["formed_at_s"] == summary["formed_at_s"] and "lacks ticks" not in err
 
 
-def test_a_second_logger_done_first_does_not_end_the_wait_for_the_runs_own(vform, env, tmp_path):
-    """Someone records the run too (vform viz on another host, say) and is done the moment the world ends, while the
-    run's own logger is hung past the lease: the world must keep its router up for the one not done yet."""
+@pytest.mark.parametrize("hung", ["the runs own", "the other"])
+def test_a_logger_done_or_dead_does_not_end_the_wait_for_one_hung(vform, env, tmp_path, hung):
+    """Someone records the run too (vform viz on another host, say). Either the other is done the moment the world
+    ends while the run's own logger is hung past the lease, or the run's own is killed (the launcher tells the world
+    it has exited) while the other is hung past the lease: the world must keep its router up for the one not done
+    yet. A hung logger's token is gone as a dead one's is, and the world waited for neither once told of the
+    death."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     observer = []
 
@@ -229,6 +233,9 @@ def test_a_second_logger_done_first_does_not_end_the_wait_for_the_runs_own(vform
         observer.append(subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", "two", "--save",
                                           str(tmp_path / "observer.rrd")], env=env, stderr=subprocess.PIPE, text=True))
         time.sleep(1.0)  # up, and recording
+        if hung == "the other":
+            os.kill(logger, signal.SIGKILL)
+            logger = observer[0].pid
         os.kill(logger, signal.SIGSTOP)
         assert wait_until(lambda: (run_dir / "world-summary.json").exists(), 120), "the world did not end"
         time.sleep(2.5)
@@ -242,10 +249,14 @@ def test_a_second_logger_done_first_does_not_end_the_wait_for_the_runs_own(vform
             if p.poll() is None:
                 p.kill()
             p.communicate(timeout=10)  # reaped, its pipe closed
-    r = report(str(tmp_path / "two" / "run.rrd"))
-    assert summary["recorded_ticks"] == r["ticks"] == summary["ticks"] + 1 and summary["recording_missing"] == [], err
-    seen = report(str(tmp_path / "observer.rrd"))  # the other recording is whole too
-    assert (seen["ticks"], seen["missing_ticks"], seen["formed_at_s"]) == (r["ticks"], [], r["formed_at_s"])
+    seen = report(str(tmp_path / "observer.rrd"))
+    assert seen["missing_ticks"] == [] and seen["ticks"] == summary["ticks"] + 1, err
+    if hung == "the runs own":
+        r = report(str(tmp_path / "two" / "run.rrd"))
+        assert summary["recorded_ticks"] == r["ticks"] == summary["ticks"] + 1 and summary["recording_missing"] == []
+        assert seen["formed_at_s"] == r["formed_at_s"]  # the other recording is whole too
+    else:
+        assert summary["recorded_ticks"] is None and "world: the logger's process has exited" in err, err
 
 
 def test_a_logger_ends_its_recording_at_a_world_started_again_under_the_run_id(env, tmp_path):

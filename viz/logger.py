@@ -16,7 +16,7 @@ import msgpack
 import zenoh
 
 from agent.access import OPEN, Access, add_access_options, logger_name_arg
-from agent.argtypes import output_file, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_seconds
 from agent.codec import WIRE_LAYOUT
 from agent.transport import (
     DEFAULT_ENDPOINT,
@@ -37,7 +37,7 @@ WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is wait
 
 
 def run(connect: list[str], run_id: str, save: str | None, wait_s: float, account: str | None = None,
-        live: str | None = None, access: Access = OPEN) -> int:
+        live: str | None = None, access: Access = OPEN, instance: int | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
@@ -118,7 +118,7 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
                 time.sleep(0.2)
         # the world may wait for this before tick 0: declared once the scenario is in the file (declared before,
         # a logger stopped early in the run left a recording with ticks but no scenario, which report refuses)
-        instance = random.getrandbits(62)
+        instance = random.getrandbits(62) if instance is None else instance
         token = session.liveliness().declare_token(k["logger_alive"].format(instance=instance))
         last_flush = time.monotonic()
         newest = -1
@@ -193,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "and the line logger, where there are)")
     ap.add_argument("--account", type=output_file, metavar="FILE.json",
                     help="at the end, write which ticks the recording holds")
+    ap.add_argument("--instance", type=non_negative_int, metavar="N",
+                    help="the number its token and notices carry (default: a random one; vform run gives its "
+                    "logger one, to tell the world which logger has exited if it dies)")
     return ap
 
 
@@ -211,4 +214,4 @@ def main(argv: list[str] | None = None) -> int:
     if args.live and (why := viewer_missing(args.live)):
         print(f"logger: {why}", file=sys.stderr)
         return 2
-    return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access)
+    return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access, args.instance)

@@ -199,6 +199,7 @@ class World:
         self.loggers_done: set[int] = set()  # those that said logger/done
         self.logger_news = threading.Event()  # a logger/done came
         self.logger_gone = threading.Event()  # the launcher's word (SIGUSR1): the logger's process has exited
+        self.own_logger: int | None = None  # that logger's instance (--own-logger), if the launcher said it
 
     # -- Zenoh callbacks: append and wake, nothing else
     def _on_msg(self, kind):
@@ -265,7 +266,10 @@ class World:
                 if not said_gone:
                     print("world: the logger's process has exited: not waiting for it", file=sys.stderr)
                     said_gone = True
-                waiting &= set(self.loggers_up)  # from here a hung one looks alike
+                if self.own_logger is not None:
+                    waiting.discard(self.own_logger)  # another, hung past the lease, has no token either: still waited
+                else:  # which one is not known: only those whose tokens are up (a hung one looks alike)
+                    waiting &= set(self.loggers_up)
             if not waiting:
                 return
             self._say_end()
@@ -590,6 +594,9 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     ap.add_argument("--wait-robots", type=positive_seconds, default=60.0,
                     help="seconds to wait for every robot before tick 0")
     ap.add_argument("--wait-logger", action="store_true", help="also wait for the Rerun logger before tick 0")
+    ap.add_argument("--own-logger", type=non_negative_int, metavar="INSTANCE",
+                    help="the instance of the logger the launcher started (the logger's --instance): the one its "
+                    "SIGUSR1 says has exited, so that another logger hung past the lease is still waited for")
     ap.add_argument("--tick-timeout", type=positive_seconds, default=TICK_TIMEOUT_S,
                     help="lockstep: seconds to wait for a live robot's command before holding it still "
                     f"(default {TICK_TIMEOUT_S:g}; a dead robot is not waited for: its token goes with its lease)")
@@ -658,6 +665,7 @@ def _main(argv: list[str] | None) -> int:
     for f in access.unsafe_files():
         print(f"world: warning: {f} can be read by others than its owner (chmod 600 it)", file=sys.stderr)
     world.run_past_formation = args.run_past_formation
+    world.own_logger = args.own_logger
     world.faults = faults if args.mode == "lockstep" else []
     if args.csv_out:
         from viz.trajectory_csv import TrajectoryCsv
