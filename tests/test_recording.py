@@ -397,16 +397,17 @@ def test_cut_short_recording_reads_with_a_warning(vform, env, tmp_path):
     run_id = f"cut{port}"
     ep = f"tcp/127.0.0.1:{port}"
     rrd = tmp_path / "cut.rrd"
-    world = subprocess.Popen([sys.executable, "-m", "world", "turn", "--listen", ep, "--run-id", run_id,
+    world = subprocess.Popen([sys.executable, "-m", "world", "obstacles", "--listen", ep, "--run-id", run_id,
                               "--wait-logger", "--quiet"], env=env, stderr=subprocess.DEVNULL)
     logger = subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", run_id, "--save", str(rrd)],
                               env=env, stderr=subprocess.DEVNULL)
     robots = [subprocess.Popen([sys.executable, "-m", "agent", "--id", str(i), "--connect", ep, "--run-id", run_id],
-                               env=env, stderr=subprocess.DEVNULL) for i in range(31)]
+                               env=env, stderr=subprocess.DEVNULL) for i in range(7)]
     try:
         assert wait_until(lambda: rrd.exists() and rrd.stat().st_size > 200_000, 90), "recording did not grow"
         logger.send_signal(signal.SIGKILL)
         logger.wait(timeout=10)
+        world.send_signal(signal.SIGUSR1)  # as vform run says so: a dead logger is not waited for (5 s)
     finally:
         for p in (world, *robots):
             p.terminate()
