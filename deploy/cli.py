@@ -580,6 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     from agent.transport import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, TICK_TIMEOUT_S
 
     p = _command(sub, "run", "run a scenario as real processes: world (Zenoh router), logger, one per robot")
+    p.epilog = ("exit codes: 0 done, 2 bad input, 3 the world failed, 4 a robot or the logger exited before tick 0, "
+                "130 interrupted")
     _run_options(p)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (deterministic, default) or realtime (wall-clock ticks)")

@@ -20,7 +20,8 @@ from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.scenario import ScenarioError
 
-EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 3, 2, 130
+EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_START_FAILED = 0, 3, 2, 130, 4
+START_CHECK_S = 0.5  # how often the processes are looked at before tick 0, for one that has exited
 # Robots run at a lower CPU priority than the world (the router) and the logger: while 201 robots start on
 # two cores, the router must keep up with every link's keep-alives or it drops live robots (the lease in
 # agent/transport.py). Children stay in the launcher's session: a session of its own is an autogroup of its
@@ -345,8 +346,18 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             on_started(swarm)
         handled = 0
         logger = swarm.procs.get("logger")  # None, unrecorded
+        dead_at_start, next_check = None, 0.0
         while world.poll() is None:
             time.sleep(0.02)
+            if not status.exists() and not interrupted and time.monotonic() > next_check:
+                # the world would wait its 60 s for a robot or logger whose process has exited (nobody takes its
+                # place), saying "waiting for robots: 7/7 alive" meanwhile for a logger
+                next_check = time.monotonic() + START_CHECK_S
+                dead_at_start = next((n for n, p in swarm.procs.items() if n != "world" and p.poll() is not None),
+                                     None)
+                if dead_at_start is not None and world.poll() is None:  # else the world's failure is the story
+                    break
+                dead_at_start = None
             if swarm.robots_idle and not swarm.robots_are_idle and status.exists():  # tick 0 served: all are up
                 swarm.idle_robots()
             if swarm.to_idle:
@@ -369,7 +380,11 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                     # at the sim time it is carried out (a fault at formed has none of its own: it said inf)
                     _fire(replace(f, time_s=now), swarm, robots, rng, robot_args, fired)
         rc = world.returncode
-        if interrupted or rc == 130:
+        if dead_at_start is not None:
+            code = EXIT_START_FAILED
+            print(f"vform: {_who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)} before the run "
+                  f"started; see {run_dir / 'processes.log'}", file=sys.stderr)
+        elif interrupted or rc == 130:
             code = EXIT_INTERRUPTED
         elif rc != 0:
             code = EXIT_WORLD_FAILED
@@ -390,6 +405,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         summary = json.loads(ws.read_text())
     else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
         summary = _fallback_summary(scenario, seed, robots, mode, code, status)
+        if dead_at_start is not None:
+            summary["error"] = f"{_who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)} before tick 0"
     if record and ws.exists():
         summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
     if command:
@@ -412,6 +429,17 @@ def recording_account(path: Path, last_tick: int) -> dict:
     except (OSError, ValueError):
         return {"recorded_ticks": None, "recording_missing": None}
     return {"recorded_ticks": acc["ticks"], "recording_missing": missing_ticks(acc["ranges"], last_tick)}
+
+
+def _who_ended(name: str, returncode: int) -> str:
+    """'robot 3 exited (exit code 2)', 'the logger was killed by SIGKILL', of a process of the swarm."""
+    who = "the logger" if name == "logger" else name.replace("-", " ")
+    if returncode >= 0:
+        return f"{who} exited (exit code {returncode})"
+    try:
+        return f"{who} was killed by {signal.Signals(-returncode).name}"
+    except ValueError:
+        return f"{who} was killed by signal {-returncode}"
 
 
 def _fallback_summary(scenario: str, seed: int, robots: int, mode: str, code: int, status: Path) -> dict:

@@ -147,6 +147,36 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
     assert [[int(c[2]), *map(float, c[4:7])] for c in (r.split(",") for r in last)] == s["final_poses"]
 
 
+@pytest.mark.parametrize("who", ["robot-2", "logger"])
+def test_a_robot_or_logger_dead_before_tick_0_ends_the_run_at_once(vform, env, tmp_path, who):
+    """The world waits 60 s for every robot and the logger before tick 0; one whose process had exited kept the
+    run waiting that long, saying "waiting for robots: 3/3 alive" for a dead logger, then "missing ids logger"."""
+    from tests.test_scenarios import STRAIGHT
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    pids = tmp_path / "dead" / "pids.json"
+    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", "dead",
+                            "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, env=env)
+    try:
+        # killed as it appears, still importing: long before its token is up, and so before tick 0
+        assert wait_until(lambda: pids.exists() and who in pids.read_text(), 60, step_s=0.005), "it did not start"
+        os.kill(json.loads(pids.read_text())["pids"][who], signal.SIGKILL)
+        t0 = time.monotonic()
+        out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    who_said = "robot 2" if who == "robot-2" else "the logger"
+    assert run.returncode == 4 and time.monotonic() - t0 < 15, err
+    assert f"vform: {who_said} was killed by SIGKILL before the run started" in err
+    s = json.loads(out)
+    assert s["error"] == f"{who_said} was killed by SIGKILL before tick 0" and s["processes_left"] == 0
+    assert not pids_with("dead")
+
+
 def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_path):
     p, run_id = _start_turn(vform, env, tmp_path, "up")
     # the world is up and a few of the 31 robots are starting: none has reached tick 0 with all 31 yet
