@@ -326,6 +326,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     rng = random.Random(seed)
     code = EXIT_OK
     summary = None
+    start_failed = None  # what became of a robot or the logger that exited before tick 0
     try:
         if record:
             logger_instance = random.getrandbits(62)  # for the world to know which logger SIGUSR1 speaks of
@@ -382,8 +383,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         rc = world.returncode
         if dead_at_start is not None:
             code = EXIT_START_FAILED
-            print(f"vform: {_who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)} before the run "
-                  f"started; see {run_dir / 'processes.log'}", file=sys.stderr)
+            start_failed = _who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)
+            print(f"vform: {start_failed} before the run started; see {run_dir / 'processes.log'}", file=sys.stderr)
         elif interrupted or rc == 130:
             code = EXIT_INTERRUPTED
         elif rc != 0:
@@ -405,8 +406,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         summary = json.loads(ws.read_text())
     else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
         summary = _fallback_summary(scenario, seed, robots, mode, code, status)
-        if dead_at_start is not None:
-            summary["error"] = f"{_who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)} before tick 0"
+        if start_failed is not None:
+            summary["error"] = f"{start_failed} before tick 0"
     if record and ws.exists():
         summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
     if command:
