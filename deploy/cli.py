@@ -185,9 +185,9 @@ def cmd_run(args) -> int:
     if args.live and (warning := in_the_clear(args.live, bool(access.secret_file or access.tls_dir))):
         print(f"vform: warning: {warning}", file=sys.stderr)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, listen, args.run_id, args.radius,
-                           args.duration, record=not args.no_record, runs_dir=args.runs_dir, faults=faults,
-                           keep_going=args.keep_going, csv=args.csv, live=args.live, command=args.command_line,
-                           access=access, variant=args.variant, settings=args.set,
+                           args.duration, record=not args.no_record, runs_dir=args.runs_dir, plot=not args.no_plot,
+                           faults=faults, keep_going=args.keep_going, csv=args.csv, live=args.live,
+                           command=args.command_line, access=access, variant=args.variant, settings=args.set,
                            channel=args.channel,
                            extra_world_args=["--tick-timeout", str(args.tick_timeout),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
@@ -592,6 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
+    p.add_argument("--no-plot", action="store_true",
+                   help="do not draw trajectories.png into the run folder (about 1 s of CPU a run, matplotlib's)")
     _live_option(p)
     add_access_options(p)
     p.add_argument("--csv", action="store_true", help="also write trajectory.csv into the run folder: every "

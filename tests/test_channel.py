@@ -81,7 +81,7 @@ def test_lockstep_equals_inprocess_with_channel_faults(vform, env, tmp_path):
     faults = ["broadcast_loss=0.1", "bearing_noise_deg=1", "range_noise_frac=0.02"]
     port = free_port()
     cmd = [*vform, "run", "obstacles", "--seed", "2", "--duration", "30", "--listen", f"tcp/127.0.0.1:{port}",
-           "--runs-dir", str(tmp_path), "--no-record", "--json"]
+           "--runs-dir", str(tmp_path), "--no-record", "--no-plot", "--json"]
     for f in faults:
         cmd += ["--channel", f]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=180)

@@ -34,7 +34,7 @@ def _run(vform, env, tmp_path, scenario, *args, timeout=240, stderr: list | None
     port = free_port()
     run_id = f"f{port}"
     out = subprocess.run([*vform, "run", scenario, "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                          "--runs-dir", str(tmp_path), "--no-record", "--json", *args],
+                          "--runs-dir", str(tmp_path), "--no-record", "--no-plot", "--json", *args],
                          capture_output=True, text=True, env=env, timeout=timeout)
     assert out.returncode == 0, out.stderr
     assert not pids_with(run_id)
@@ -284,7 +284,8 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
     port = free_port()
     run_id = f"k{port}"
     run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                            "--runs-dir", str(tmp_path), "--no-record", "--json", "--keep-going", "--duration", "60"],
+                            "--runs-dir", str(tmp_path), "--no-record", "--no-plot", "--json", "--keep-going",
+                            "--duration", "60"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         status = tmp_path / run_id / "status.json"

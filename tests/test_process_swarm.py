@@ -26,11 +26,11 @@ from world.monitor import tracer
 from world.scenario import load_scenario
 
 
-def _run(vform, env, tmp_path, *args, timeout=300, scheme="tcp"):
+def _run(vform, env, tmp_path, *args, timeout=300, scheme="tcp", plot=False):
     port = free_port()
     run_id = f"t{port}"
     cmd = [*vform, "run", *args, "--listen", f"{scheme}/127.0.0.1:{port}", "--run-id", run_id,
-           "--runs-dir", str(tmp_path), "--json"]
+           "--runs-dir", str(tmp_path), "--json", *(() if plot else ("--no-plot",))]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     return out, run_id
 
@@ -80,6 +80,7 @@ def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
     assert zen["final_poses"] == ref["final_poses"]  # exactly, not approximately
     # every robot at every tick, byte for byte (vform run --csv, written by the world)
     assert (tmp_path / run_id / "trajectory.csv").read_bytes() == (tmp_path / "inproc.csv").read_bytes()
+    assert not (tmp_path / run_id / "trajectories.png").exists()  # --no-plot (the helper's)
     assert table.rows == 7 * 401
     assert zen["formed_at_s"] == ref["formed_at_s"] and zen["contacts"] == ref["contacts"]
     assert zen["processes_started"] == 8 and zen["processes_left"] == 0
@@ -107,7 +108,7 @@ def test_a_variant_and_settings_reach_the_robot_processes_and_the_trace_is_the_i
 
 
 def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):
-    out, run_id = _run(vform, env, tmp_path, "turn", "--seed", "1", "--duration", "3")
+    out, run_id = _run(vform, env, tmp_path, "turn", "--seed", "1", "--duration", "3", plot=True)
     assert out.returncode == 0, out.stderr
     s = json.loads(out.stdout)
     assert s["processes_started"] == 31 + 2  # robots, world, logger
@@ -122,7 +123,7 @@ def _start_turn(vform, env, tmp_path, prefix: str, *args: str) -> tuple[subproce
     port = free_port()
     run_id = f"{prefix}{port}"
     p = subprocess.Popen([*vform, "run", "turn", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                          "--runs-dir", str(tmp_path), "--json", *args], stdout=subprocess.PIPE,
+                          "--runs-dir", str(tmp_path), "--json", "--no-plot", *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=env)
     return p, run_id
 
@@ -390,7 +391,7 @@ def test_a_second_process_declaring_a_live_ids_token_does_not_keep_the_robot_ali
     run_id = f"im{port}"
     ep = f"tcp/127.0.0.1:{port}"
     p = subprocess.Popen([*vform, "run", "turn", "--listen", ep, "--run-id", run_id, "--runs-dir", str(tmp_path),
-                          "--json", "--no-record", "--keep-going", "--duration", "25"],
+                          "--json", "--no-record", "--no-plot", "--keep-going", "--duration", "25"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         status = tmp_path / run_id / "status.json"

@@ -122,8 +122,8 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
     scen.write_text(text)
     port = free_port()
     out = subprocess.run([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", "rep",
-                          "--runs-dir", str(tmp_path), "--json", "--set", "k_phi_per_s=0.4"], capture_output=True,
-                         text=True, env=env, timeout=180)
+                          "--runs-dir", str(tmp_path), "--json", "--no-plot", "--set", "k_phi_per_s=0.4"],
+                         capture_output=True, text=True, env=env, timeout=180)
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert summary["success"] and summary["variant"] == "default k_phi_per_s=0.4"  # the recording says what ran
@@ -163,7 +163,7 @@ def _run_doing_to_the_logger(vform, env, tmp_path, run_id: str, at_s: float, act
     scen.write_text(STRAIGHT)
     run_dir = tmp_path / run_id
     cmd = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id,
-           "--runs-dir", str(tmp_path), "--mode", "realtime", "--duration", "5", "--json", *args]
+           "--runs-dir", str(tmp_path), "--mode", "realtime", "--duration", "5", "--json", "--no-plot", *args]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     logger = None
     try:
