@@ -48,11 +48,31 @@ def _cmdline(pid: int) -> list[str]:
         return []
 
 
-def _is_robot(pid: int, robot: int, run_id: str) -> bool:
-    """The pid still runs this robot of this run (a pid of a robot that ended may have been reused)."""
+def _runs(pid: int, run_id: str, *more: tuple[str, str]) -> bool:
+    """The pid still runs a process of this run (a pid of one that ended may have been reused): its command line
+    has --run-id run_id, and each (option, value) of more."""
     args = _cmdline(pid)
     pairs = set(zip(args, args[1:], strict=False))
-    return ("--id", str(robot)) in pairs and ("--run-id", run_id) in pairs
+    return ("--run-id", run_id) in pairs and all(m in pairs for m in more)
+
+
+def _is_robot(pid: int, robot: int, run_id: str) -> bool:
+    return _runs(pid, run_id, ("--id", str(robot)))
+
+
+def run_going(run_dir: Path, run_id: str) -> int | None:
+    """The launcher's pid, if the run whose pids.json is in run_dir is still going: its launcher runs, and so does
+    its world, or the launcher's own command line names the run (it is past its world, writing the summary)."""
+    try:
+        d = json.loads((run_dir / "pids.json").read_text())
+        launcher, world = int(d["launcher"]), d["pids"].get("world")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    if launcher == os.getpid() or not _alive(launcher):
+        return None
+    if (world is not None and _runs(int(world), run_id)) or _runs(launcher, run_id):
+        return launcher
+    return None
 
 
 def signal_robots(run_dir: Path, robots: list[int], sig: str = "KILL") -> list[tuple[int, int | None]]:

@@ -16,6 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agent.access import OPEN, Access
+from deploy.kill import run_going
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.scenario import ScenarioError
@@ -278,6 +279,9 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         require_viewer(live)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
+    if (going := run_going(run_dir, run_id)) is not None:  # its files would be written over mid-run
+        raise ScenarioError(f"--run-id {run_id}: that run is still going in {run_dir} (its launcher is pid "
+                            f"{going}): give another --run-id, or another --runs-dir")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -229,6 +229,38 @@ def test_a_run_folder_that_cannot_be_made_is_a_clear_error(vform, env, tmp_path)
     assert f"cannot make the run folder {tmp_path / 'file' / 'r'}" in out.stderr
 
 
+def test_a_run_id_still_going_is_refused_and_one_that_ended_is_taken_again(vform, env, tmp_path):
+    """A second vform run given the run id of one still going, on another port, wrote its files over the first's
+    (pids.json, status.json, summary.json) mid-run: vform kill then signalled the second run's robots."""
+    from tests.test_scenarios import STRAIGHT
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+
+    def run(*args):
+        return [*vform, "run", str(scen), "--run-id", "same", "--runs-dir", str(tmp_path), "--no-record",
+                "--no-plot", "--listen", f"tcp/127.0.0.1:{free_port()}", *args]
+
+    first = subprocess.Popen(run("--mode", "realtime", "--duration", "30"), stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: sim_status(tmp_path / "same" / "status.json")[0] >= 0.5, 60), "it did not start"
+        pids = (tmp_path / "same" / "pids.json").read_text()
+        out = subprocess.run(run(), capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2, out.stderr
+        assert (f"--run-id same: that run is still going in {tmp_path / 'same'} (its launcher is pid {first.pid})"
+                in out.stderr), out.stderr
+        assert (tmp_path / "same" / "pids.json").read_text() == pids and first.poll() is None
+        first.send_signal(signal.SIGINT)
+        assert first.wait(timeout=60) == 130, first.stderr.read()
+    finally:
+        if first.poll() is None:
+            first.kill()
+        first.communicate()
+    out = subprocess.run(run("--duration", "1", "--json"), capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0 and json.loads(out.stdout)["sim_time_s"] == 1.0, out.stderr  # ended: taken again
+
+
 def test_port_in_use_is_a_clear_error(vform, env, tmp_path):
     import socket
 
