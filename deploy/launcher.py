@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import errno
 import json
 import os
 import random
@@ -84,8 +85,18 @@ def check_port_free(endpoint: str) -> None:
             sock.bind((host, port))
             sock.listen()
         except OSError as exc:
-            raise ScenarioError(f"cannot listen on {endpoint}: {exc.strerror} (another run or router uses it? "
-                                "pick another with --listen tcp/127.0.0.1:PORT)") from None
+            raise ScenarioError(f"cannot listen on {endpoint}: {exc.strerror}{_why_not(exc)}") from None
+
+
+def _why_not(exc: OSError) -> str:
+    """What a failed bind means for the user, by its cause."""
+    if isinstance(exc, socket.gaierror):
+        return " (no such host: give an address or name of this machine, or 127.0.0.1)"
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return " (not an address of this machine: give one of its own, or 0.0.0.0 for every one)"
+    if exc.errno == errno.EACCES:
+        return " (ports below 1024 need privileges: pick one above)"
+    return " (another run or router uses it? pick another with --listen tcp/127.0.0.1:PORT)"
 
 
 def free_port(host: str = "127.0.0.1") -> int:

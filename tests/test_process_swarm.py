@@ -583,6 +583,10 @@ def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
     for bad in (99999, 0):  # 99999 was an OverflowError's traceback
         with pytest.raises(ScenarioError, match=f"the port must be 1..65535 \\(got {bad}\\)"):
             check_port_free(f"tcp/127.0.0.1:{bad}")
+    # a host that is none of this machine's is said to be so, not taken for a port in use
+    for host, why in (("nosuchhost.invalid", "no such host"), ("192.0.2.1", "not an address of this machine")):
+        with pytest.raises(ScenarioError, match=f"cannot listen on tcp/{host}:{port}: .*\\({why}"):
+            check_port_free(f"tcp/{host}:{port}")
 
 
 def test_the_launcher_leaves_fresh_bytecode_for_the_processes_it_starts(tmp_path):
