@@ -22,7 +22,7 @@ import traceback
 import zenoh
 
 from agent.access import OPEN, Access, add_access_options
-from agent.argtypes import positive_seconds
+from agent.argtypes import non_negative_int, positive_seconds
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
@@ -387,7 +387,7 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
         epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM; {EXIT_FAILED} a decision failed; {EXIT_BAD_SETUP} "
         "unusable setup (id out of range, another vformation version's message layout or agent code, the id held by "
         f"another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world ended or is gone")
-    ap.add_argument("--id", type=int, required=True, help="robot id (0 is the leader)")
+    ap.add_argument("--id", type=non_negative_int, required=True, help="robot id (0 is the leader)")
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT}, with --tls "
                     f"{DEFAULT_TLS_ENDPOINT})")

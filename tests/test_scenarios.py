@@ -372,6 +372,7 @@ def test_a_time_that_is_not_a_positive_number_of_seconds_is_refused_naming_the_o
     ("deploy.cli", ["stats", "obstacles", "--seed-start", "-1"], "argument --seed-start: must be >= 0"),
     ("deploy.cli", ["stats", "obstacles", "--workers", "0"], "argument --workers: must be >= 1"),
     ("deploy.cli", ["run", "obstacles", "--seed", "x"], "argument --seed: not an integer: 'x'"),
+    ("agent.process", ["--id", "-1"], "argument --id: must be >= 0"),  # it waited for a world, which refuses it
 ])
 def test_a_seed_or_count_out_of_range_is_refused_naming_the_option(parser, argv, message, capsys):
     _assert_refused(parser, argv, message, capsys)
