@@ -55,10 +55,9 @@ def _write_key(path: Path, key) -> None:
                                   serialization.NoEncryption()))
 
 
-def _parts(folder: Path) -> list[Path]:
-    """The robot-N/, logger/ and logger-NAME/ folders in folder."""
-    return [*(Path(robot_folder(str(folder), i)) for i in robot_folders(str(folder))),
-            *(folder / logger_part(n) for n in logger_folders(str(folder)))]
+def _parts(folder: Path) -> dict[Path, str]:
+    """The robot-N/, logger/ and logger-NAME/ folders in folder, each with its part's own common name."""
+    return _part_folders(folder, robot_folders(str(folder)), logger_folders(str(folder)))
 
 
 def _loggers(logger: bool, loggers: list[str]) -> list[str]:
@@ -66,8 +65,10 @@ def _loggers(logger: bool, loggers: list[str]) -> list[str]:
     return list(dict.fromkeys([*([""] if logger else []), *loggers]))
 
 
-def _part_folders(folder: Path, robots: list[int], loggers: list[str]) -> list[Path]:
-    return [*(Path(robot_folder(str(folder), i)) for i in robots), *(folder / logger_part(n) for n in loggers)]
+def _part_folders(folder: Path, robots: list[int], loggers: list[str]) -> dict[Path, str]:
+    """These robots' and loggers' folders in folder, each with the common name its certificate is made for."""
+    return {**{Path(robot_folder(str(folder), i)): robot_name(i) for i in robots},
+            **{folder / logger_part(n): logger_name(n) for n in loggers}}
 
 
 def _ours(folder: Path, robots: list[int], loggers: list[str]) -> list[Path]:
@@ -123,12 +124,11 @@ def _write_identities(folder: Path, robots: dict[int, str], loggers: dict[str, s
 def _named(folder: str) -> tuple[dict[int, str], dict[str, str], list[str]]:
     """(each robot's name, each logger's by its name ("" for the logger without one), the names revoked) of a
     folder's identities.json; none when it has none."""
-    if read_identities(folder) is None:  # ValueError naming the file when broken
+    if (named := read_identities(folder)) is None:  # ValueError naming the file when broken
         return {}, {}, []
-    d = json.loads((Path(folder) / IDENTITIES_FILE).read_text())
+    d = json.loads((Path(folder) / IDENTITIES_FILE).read_text())  # the loggers by name, and what was revoked
     loggers = {**({"": d["logger"]} if d.get("logger") else {}), **d.get("loggers", {})}
-    return ({int(i): n for i, n in d["robots"].items()}, loggers,
-            [n for n in d.get("revoked", []) if isinstance(n, str)])
+    return named[1], loggers, [n for n in d.get("revoked", []) if isinstance(n, str)]
 
 
 def _fresh(base: str, taken: set[str]) -> str:
@@ -191,10 +191,8 @@ def make_certs(folder: str, hosts: list[str], days: int, force: bool = False,
           .sign(ca_key, hashes.SHA256()))
     # the world's common name is what the router's access control trusts with every key (hosts are alternative names)
     paths = _issue(out, ca, ca_key, TRUSTED_NAME, list(dict.fromkeys([*hosts, *LOOPBACK])), until)
-    for i in robots:
-        _issue(Path(robot_folder(folder, i)), ca, ca_key, robot_name(i), [], until)
-    for n in named:
-        _issue(out / logger_part(n), ca, ca_key, logger_name(n), [], until)
+    for where, name in _part_folders(out, list(robots), named).items():
+        _issue(where, ca, ca_key, name, [], until)
     if robots or named:
         paths[IDENTITIES_FILE] = _write_identities(out, {i: robot_name(i) for i in robots},
                                                    {n: logger_name(n) for n in named})
@@ -298,10 +296,10 @@ def names_of(cert_pem: Path) -> list[str]:
     return [str(n.value) for n in san]
 
 
-def not_its_own(part: Path) -> str | None:
-    """A part's folder holding another part's certificate (robot-0/ with robot 1's, after a copy or a rename): the
-    router would let its holder speak only as that other one. A robot checks only its folder's name (it does not
-    import cryptography), so --check and vform robots look at the certificate's name."""
+def not_its_own(part: Path, own: str) -> str | None:
+    """A part's folder holding another part's certificate than its own (common name own; robot-0/ with robot 1's,
+    after a copy or a rename): the router would let its holder speak only as that other one. A robot checks only its
+    folder's name (it does not import cryptography), so --check and vform robots look at the certificate's name."""
     from cryptography import x509
     from cryptography.x509.oid import NameOID
 
@@ -311,8 +309,6 @@ def not_its_own(part: Path) -> str | None:
         return None
     names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     held = str(names[0].value) if names else ""
-    m = re.fullmatch(r"robot-(\d+)", part.name)
-    own = robot_name(int(m.group(1))) if m else logger_name(part.name.partition("-")[2])
     if held != own and not re.fullmatch(re.escape(own) + r" #\d+", held):
         return f"{part}: holds the certificate of {held!r}, not {own!r} (the router would take it for that one)"
     return None
@@ -346,7 +342,7 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
     parts = _parts(root)
     if parts and not any((root / n).exists() for n in TLS_FILES):
         held.append(f"{folder} holds the certificates of {', '.join(d.name for d in parts)} (and not the world's)")
-        reference = parts[0] / "ca.pem"  # a folder without one is named by tls_problems below
+        reference = next(iter(parts)) / "ca.pem"  # a folder without one is named by tls_problems below
     else:
         files = read_tls_dir(folder)
         problems = tls_problems(folder)
@@ -363,7 +359,7 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
                 held.append(f"revoked (refused by the router): {', '.join(revoked)}")
         reference = Path(files["ca.pem"])
         parts = _parts(reference.parent)
-    for part in parts:
+    for part, own in parts.items():
         try:
             found = tls_problems(str(part))
         except ValueError as exc:
@@ -374,6 +370,6 @@ def describe(folder: str) -> tuple[list[str], list[str]]:
             problems.append(f"{part}: of another authority than {reference} (from another vform certs)")
         if not found and (soon := _ends_soon(part / "cert.pem", now)):
             held.append(soon)
-        if not found and (wrong := not_its_own(part)):
+        if not found and (wrong := not_its_own(part, own)):
             problems.append(wrong)
     return held, problems

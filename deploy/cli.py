@@ -315,8 +315,7 @@ def _added(args, paths: dict) -> int:
     print(f"wrote {', '.join(str(p) for p in paths.values())}; valid to {until:%Y-%m-%d %H:%M} UTC")
     if world := [str(paths[p]) for p in ("cert.pem", "key.pem", "identities.json") if p in paths]:
         print(f"copy {', '.join(world)} to the world's machine (its router reads them when it starts)")
-    own = [*(f"robot-{i}" for i in args.robots), *(["logger"] if args.logger else []),
-           *(f"logger-{n}" for n in args.loggers)]
+    own = [p for p in paths if p not in ("cert.pem", "key.pem", "identities.json")]  # the parts' folders
     if own:
         print(f"copy {', '.join(f'{args.folder}/{p}/' for p in own)} to the machines of those parts; "
               + ("a part's old certificate is refused from then on (if it had one), the others made before still "

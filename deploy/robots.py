@@ -45,7 +45,7 @@ def parse_ids(text: str) -> list[int]:
 def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
     """The robots' own options, checked once here (else each robot would print the same error), and that each of ids
     has a certificate and a sign-in line with --tls and --secret-file."""
-    from agent.access import access_of
+    from agent.access import access_of, robot_name
     from agent.process import build_parser
     from deploy.certs import not_its_own
 
@@ -57,7 +57,7 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
     try:
         for i in ids:
             own = access.for_robot(i).tls_dir
-            if own and Path(own).name == f"robot-{i}" and (wrong := not_its_own(Path(own))):
+            if own and Path(own).name == f"robot-{i}" and (wrong := not_its_own(Path(own), robot_name(i))):
                 raise ValueError(f"--tls {wrong}")
     except ValueError as exc:
         print(f"vform robots: error: {exc}", file=sys.stderr)
