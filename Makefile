@@ -4,6 +4,10 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the suite's tests mostly wait on real leases and clocks, with one core busy: two workers, each taking a whole test
+# file at a time, so that a file's tests never overlap (tests in two files may: a test that finds processes by their
+# command line looks for a run id only it uses)
+TEST_WORKERS ?= 2
 
 .PHONY: run test lint setup clean
 
@@ -20,7 +24,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

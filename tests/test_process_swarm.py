@@ -156,8 +156,9 @@ def test_a_robot_or_logger_dead_before_tick_0_ends_the_run_at_once(vform, env, t
 
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
-    pids = tmp_path / "dead" / "pids.json"
-    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", "dead",
+    run_id = "gone-before-tick-0"  # found by pids_with, so in no other test's command lines (nor tmp_path's name)
+    pids = tmp_path / run_id / "pids.json"
+    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id,
                             "--runs-dir", str(tmp_path), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, env=env)
     try:
@@ -175,7 +176,7 @@ def test_a_robot_or_logger_dead_before_tick_0_ends_the_run_at_once(vform, env, t
     assert f"vform: {who_said} was killed by SIGKILL before the run started" in err
     s = json.loads(out)
     assert s["error"] == f"{who_said} was killed by SIGKILL before tick 0" and s["processes_left"] == 0
-    assert not pids_with("dead")
+    assert not pids_with(run_id)
 
 
 def test_sigint_during_start_up_still_gives_one_json_summary(vform, env, tmp_path):
@@ -217,6 +218,8 @@ def test_robot_without_world_exits_with_a_clear_message(env):
                           "--wait-world", "1"], capture_output=True, text=True, env=env, timeout=30)
     assert out.returncode == 3
     assert "no world" in out.stderr and f"127.0.0.1:{port}" in out.stderr
+    # not the sign-in hint, which sent a user whose world was simply not running looking for a --secret-file
+    assert "nothing listens there" in out.stderr and "secret-file" not in out.stderr, out.stderr
     assert time.monotonic() - t0 < 15
 
 
@@ -994,6 +997,7 @@ def test_a_world_with_a_secret_file_takes_only_processes_that_sign_in(env, tmp_p
         out = subprocess.run([sys.executable, "-m", "agent", "--id", "1", "--connect", ep, "--run-id", run_id,
                               "--wait-world", "1.5"], capture_output=True, text=True, env=env, timeout=30)
         assert out.returncode == 3 and "started with a --secret-file?" in out.stderr, out.stderr
+        assert "nothing listens" not in out.stderr  # the router is there: it just takes no stranger
         robots = _robots(env, ep, run_id, 3, "--secret-file", str(secret))
         assert world.wait(timeout=120) == 0
         assert all(r.wait(timeout=30) in (0, 4) for r in robots)
