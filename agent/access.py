@@ -220,10 +220,17 @@ def tls_problems(path: str, now: datetime.datetime | None = None) -> list[str]:
         certs["cert.pem"].verify_directly_issued_by(certs["ca.pem"])
     except (ValueError, TypeError, InvalidSignature):
         found.append(f"{files['cert.pem']}: not signed by {files['ca.pem']} (the two are from different vform certs)")
-    raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
-    if key.public_key().public_bytes(*raw) != certs["cert.pem"].public_key().public_bytes(*raw):
+    if not is_key_of(key, certs["cert.pem"]):
         found.append(f"{files['key.pem']}: not the key of {files['cert.pem']} (the two are from different vform certs)")
     return found
+
+
+def is_key_of(key, cert) -> bool:
+    """The private key is the one whose public half the certificate holds."""
+    from cryptography.hazmat.primitives import serialization
+
+    raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    return key.public_key().public_bytes(*raw) == cert.public_key().public_bytes(*raw)
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from agent.transport import (
     endpoints_and_access,
     keys,
     token_of,
+    unreached_hint,
     zenoh_reason,
 )
 from agent.warmup import warm_up
@@ -118,7 +119,7 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         session = zenoh.open(client_config(connect, timeout_ms=int(wait_world_s * 1000), access=access))
     except zenoh.ZError as exc:
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)}"
-            f"{access.refused_hint()})")
+            f"{unreached_hint(connect, access)})")
         return EXIT_NO_WORLD
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -381,7 +382,10 @@ def _drain(wake: queue.SimpleQueue, timeout_s: float) -> None:
             return
 
 
-def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
+PROG = "python -m agent"  # vform agent gives its own name
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, description="One robot of a vformation swarm, as its own process.",
         epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM; {EXIT_FAILED} a decision failed; {EXIT_BAD_SETUP} "
@@ -408,8 +412,8 @@ def build_parser(prog: str = "python -m agent") -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    ap = build_parser(prog)
     args = ap.parse_args(argv)
     connect, access = endpoints_and_access(ap, args, args.connect, "--connect")
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 
 import zenoh
 
@@ -217,6 +218,26 @@ def logger_of(key: str, run_root: str) -> int | None:
     key."""
     token = _alive_instance(key, run_root)
     return token[1] if token is not None and token[0] == "logger" else None
+
+
+def nothing_listens(endpoint: str) -> bool:
+    """A TCP connection to this tcp/ or tls/ endpoint is refused outright: no world or router is there at all."""
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=1.0).close()
+    except ConnectionRefusedError:
+        return True
+    except (OSError, ValueError):  # no answer, no such host, or not HOST:PORT: cannot tell
+        return False
+    return False
+
+
+def unreached_hint(connect: list[str], access: Access) -> str:
+    """Said after a failed connection: that nothing listens at any endpoint, if so; else what a router wanting a
+    sign-in or a certificate leaves unsaid by just timing out (access.refused_hint)."""
+    if all(nothing_listens(e) for e in connect):
+        return "; nothing listens there: is the world (or router) running, on that endpoint?"
+    return access.refused_hint()
 
 
 def zenoh_reason(exc: Exception) -> str:

@@ -23,6 +23,7 @@ from agent.access import (
     TLS_FILES,
     TRUSTED_NAME,
     id_ranges,
+    is_key_of,
     logger_folders,
     logger_name,
     logger_part,
@@ -227,8 +228,7 @@ def add_certs(folder: str, authority_key: str, days: int, hosts: list[str] = (),
         raise ValueError(f"--authority-key {authority_key}: no such file") from None
     except (ValueError, TypeError):
         raise ValueError(f"--authority-key {authority_key}: not a private key without a password") from None
-    raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
-    if ca_key.public_key().public_bytes(*raw) != ca.public_key().public_bytes(*raw):
+    if not is_key_of(ca_key, ca):
         raise ValueError(f"--authority-key {authority_key}: not the key of {ca_pem} (another vform certs' authority)")
     named = _loggers(logger, list(loggers))
     if not (hosts or robots or named):

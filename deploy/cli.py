@@ -332,19 +332,19 @@ def _logger_names(text: str) -> list[str]:
 def cmd_world(args) -> int:
     from world.process import main as world_main
 
-    return world_main(_rest(args))
+    return world_main(_rest(args), prog="vform world")
 
 
 def cmd_agent(args) -> int:
     from agent.process import main as agent_main
 
-    return agent_main(_rest(args))
+    return agent_main(_rest(args), prog="vform agent")
 
 
 def cmd_viz(args) -> int:
     from viz.logger import main as viz_main
 
-    return viz_main(_rest(args))
+    return viz_main(_rest(args), prog="vform viz")
 
 
 def _is_number(text: str) -> bool:

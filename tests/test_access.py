@@ -439,3 +439,24 @@ def test_who_is_who_at_the_router_by_certificate_by_sign_in_or_by_both(tmp_path)
     assert Access(secret_file=str(secret)).identities().trusted is None
     secret.write_text("swarm:pw\n")
     assert Access(secret_file=str(secret)).identities() is None and Access(str(secret)).for_robot(1).part == "robot-1"
+
+
+def test_nothing_listening_is_told_apart_from_a_router_that_gives_no_answer():
+    """A refused TCP connection means no world there at all; a listener that never answers, or an endpoint
+    that cannot be probed, keeps the sign-in and certificate hints."""
+    import socket
+
+    from agent.transport import nothing_listens, unreached_hint
+
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        there = f"tcp/127.0.0.1:{listener.getsockname()[1]}"
+        with socket.socket() as closed:
+            closed.bind(("127.0.0.1", 0))  # bound, never listening: its port refuses connections
+            gone = f"tls/127.0.0.1:{closed.getsockname()[1]}"
+            assert not nothing_listens(there) and nothing_listens(gone)
+            assert not nothing_listens(there + "#iface=lo")  # not HOST:PORT: cannot tell
+            assert "nothing listens there" in unreached_hint([gone], Access())
+            for some_there in ([there], [gone, there]):
+                assert unreached_hint(some_there, Access()) == Access().refused_hint()

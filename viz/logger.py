@@ -24,6 +24,7 @@ from agent.transport import (
     client_config,
     endpoints_and_access,
     keys,
+    unreached_hint,
     zenoh_reason,
 )
 from agent.world_link import WorldLink, notice
@@ -45,8 +46,8 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
     try:
         session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000), access=access))
     except zenoh.ZError as exc:
-        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}{access.refused_hint()}",
-              file=sys.stderr)
+        print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}"
+              f"{unreached_hint(connect, access)}", file=sys.stderr)
         return 3
     log = RunLog("vformation", run_id, save, live)
     recorded: set[int] = set()
@@ -176,8 +177,11 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vform viz", description="Record a running swarm's world/state into a .rrd.")
+PROG = "python -m viz"  # vform viz gives its own name
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=prog, description="Record a running swarm's world/state into a .rrd.")
     ap.add_argument("--connect", action="append",
                     help=f"router endpoint (default {DEFAULT_ENDPOINT}, with --tls {DEFAULT_TLS_ENDPOINT})")
     ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
@@ -199,8 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    ap = build_parser(prog)
     args = ap.parse_args(argv)
     if not (args.save or args.live):
         ap.error("give --save FILE.rrd, --live PORT|URL or both")

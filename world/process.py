@@ -35,6 +35,7 @@ from agent.transport import (
     logger_of,
     router_config,
     token_of,
+    unreached_hint,
     zenoh_reason,
 )
 from agent.world_link import end_notice, hold_notice, notice_value
@@ -565,7 +566,10 @@ def join_hint(listen: list[str], robots: int, run_id: str, access: Access) -> st
             f"{shlex.quote(run_id)}" + "".join(f" {a}" for a in map(shlex.quote, access.args())))
 
 
-def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
+PROG = "python -m world"  # vform world gives its own name
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description="The world process of a vformation run: embedded Zenoh "
                                  "router, physics, field-of-view-limited sensing and broadcast relay.")
     ap.add_argument("scenario", help="built-in scenario name or path to a .toml file")
@@ -615,12 +619,12 @@ def build_parser(prog: str = "python -m world") -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    return profiled(lambda: _main(argv), "world")
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    return profiled(lambda: _main(argv, prog), "world")
 
 
-def _main(argv: list[str] | None) -> int:
-    ap = build_parser()
+def _main(argv: list[str] | None, prog: str = PROG) -> int:
+    ap = build_parser(prog)
     args = ap.parse_args(argv)
     if args.listen and args.connect:
         ap.error("--listen or --connect: the world hosts a router, or joins routers of your own")
@@ -647,7 +651,7 @@ def _main(argv: list[str] | None) -> int:
                       connect=args.connect or ())
     except zenoh.ZError as exc:
         print(f"world: error: cannot {'reach the routers at' if args.connect else 'listen on'} {', '.join(listen)}: "
-              f"{zenoh_reason(exc)}{access.refused_hint() if args.connect else ''}",
+              f"{zenoh_reason(exc)}{unreached_hint(listen, access) if args.connect else ''}",
               file=sys.stderr)
         return EXIT_USAGE
 
