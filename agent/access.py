@@ -239,6 +239,11 @@ class Access:
     tls_dir: str | None = None
     part: str | None = None  # robot-N or logger: whose sign-in line the process takes (for_robot, for_logger)
 
+    @property
+    def guarded(self) -> bool:
+        """The run is kept from strangers: its router wants a sign-in, a certificate or both."""
+        return bool(self.secret_file or self.tls_dir)
+
     def for_robot(self, robot_id: int) -> Access:
         """A robot's access: its own certificate (DIR/robot-ID/) when the folder has one, else the folder's. A folder
         named for another robot is refused: the world's router would let that certificate speak only as the other."""

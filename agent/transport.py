@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 
 import zenoh
 
@@ -222,6 +221,8 @@ def logger_of(key: str, run_root: str) -> int | None:
 
 def nothing_listens(endpoint: str) -> bool:
     """A TCP connection to this tcp/ or tls/ endpoint is refused outright: no world or router is there at all."""
+    import socket  # only once a connection failed: 7 ms of each robot's start-up otherwise
+
     host, _, port = endpoint.partition("/")[2].rpartition(":")
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=1.0).close()

@@ -182,7 +182,7 @@ def cmd_run(args) -> int:
 
     access = access_of(args)
     listen = args.listen or default_endpoint(access)
-    if args.live and (warning := in_the_clear(args.live, bool(access.secret_file or access.tls_dir))):
+    if args.live and (warning := in_the_clear(args.live, access.guarded)):
         print(f"vform: warning: {warning}", file=sys.stderr)
     code, summary = launch(args.scenario, s.robots, args.seed, args.mode, listen, args.run_id, args.radius,
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, plot=not args.no_plot,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import signal
@@ -60,19 +62,32 @@ def _is_robot(pid: int, robot: int, run_id: str) -> bool:
     return _runs(pid, run_id, ("--id", str(robot)))
 
 
-def run_going(run_dir: Path, run_id: str) -> int | None:
-    """The launcher's pid, if the run whose pids.json is in run_dir is still going: its launcher runs, and so does
-    its world, or the launcher's own command line names the run (it is past its world, writing the summary)."""
+LOCK_FILE = "launcher.lock"
+
+
+@contextlib.contextmanager
+def holding_run(run_dir: Path, run_id: str):
+    """Hold the run folder for one launch: an flock on its launcher.lock, which the kernel lets go of when the
+    file closes or its process ends, however it ends (its children do not inherit it). Held by another launch,
+    of this process or another, the run is still going and its files would be written over mid-run: a
+    ScenarioError naming the folder and, from its pids.json, the launcher's pid."""
+    f = open(run_dir / LOCK_FILE, "a")  # closed on leaving, or at once if refused
     try:
-        d = json.loads((run_dir / "pids.json").read_text())
-        launcher, world = int(d["launcher"]), d["pids"].get("world")
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
-    if launcher == os.getpid() or not _alive(launcher):
-        return None
-    if (world is not None and _runs(int(world), run_id)) or _runs(launcher, run_id):
-        return launcher
-    return None
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise ScenarioError(f"--run-id {run_id}: that run is still going in {run_dir}{_its_launcher(run_dir)}: "
+                            "give another --run-id, or another --runs-dir") from None
+    with f:
+        yield
+
+
+def _its_launcher(run_dir: Path) -> str:
+    try:
+        launcher = int(json.loads((run_dir / "pids.json").read_text())["launcher"])
+    except (OSError, ValueError, KeyError, TypeError):  # not written yet: the run is starting
+        return ""
+    return f" (its launcher is pid {launcher})" if _alive(launcher) else ""
 
 
 def signal_robots(run_dir: Path, robots: list[int], sig: str = "KILL") -> list[tuple[int, int | None]]:

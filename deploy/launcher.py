@@ -17,7 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agent.access import OPEN, Access
-from deploy.kill import run_going
+from deploy.kill import holding_run
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.scenario import ScenarioError
@@ -290,13 +290,20 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         require_viewer(live)
     run_id = run_id or time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
     run_dir = Path(runs_dir) / run_id
-    if (going := run_going(run_dir, run_id)) is not None:  # its files would be written over mid-run
-        raise ScenarioError(f"--run-id {run_id}: that run is still going in {run_dir} (its launcher is pid "
-                            f"{going}): give another --run-id, or another --runs-dir")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ScenarioError(f"cannot make the run folder {run_dir}: {exc.strerror}") from None
+    with holding_run(run_dir, run_id):  # up to the summary written: a launch of the same run id is refused
+        return _launch(scenario, robots, seed, mode, listen, run_id, run_dir, radius, duration, record, plot,
+                       extra_world_args, on_started, faults, keep_going, csv, live, command, access, variant,
+                       settings, channel)
+
+
+def _launch(scenario, robots, seed, mode, listen, run_id, run_dir, radius, duration, record, plot,
+            extra_world_args, on_started, faults, keep_going, csv, live, command, access, variant, settings,
+            channel) -> tuple[int, dict]:
+    """launch's run, once its options are checked and its folder is held."""
     swarm = Swarm(run_dir, robots_idle=mode == "realtime")
     interrupted = []
 

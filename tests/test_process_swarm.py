@@ -23,7 +23,7 @@ from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
 from world.engine import run_inproc
 from world.monitor import tracer
-from world.scenario import load_scenario
+from world.scenario import ScenarioError, load_scenario
 
 
 def _run(vform, env, tmp_path, *args, timeout=300, scheme="tcp", plot=False):
@@ -262,6 +262,31 @@ def test_a_run_id_still_going_is_refused_and_one_that_ended_is_taken_again(vform
         first.communicate()
     out = subprocess.run(run("--duration", "1", "--json"), capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0 and json.loads(out.stdout)["sim_time_s"] == 1.0, out.stderr  # ended: taken again
+
+
+def test_a_run_folder_is_held_for_a_whole_launch_and_let_go_whatever_its_children_do(tmp_path):
+    """The check by pids.json missed a launch() from Python past its world (its command line names no run) and
+    two launches at once (neither had written pids.json yet); a lock held for the launch has neither gap."""
+    from deploy.kill import holding_run
+
+    def refused() -> str:
+        with pytest.raises(ScenarioError) as exc:
+            with holding_run(tmp_path, "r"):
+                pass
+        return str(exc.value)
+
+    with holding_run(tmp_path, "r"):
+        assert refused() == f"--run-id r: that run is still going in {tmp_path}: give another --run-id, or another " \
+                            "--runs-dir"  # starting: no pids.json yet
+        (tmp_path / "pids.json").write_text(json.dumps({"launcher": os.getpid(), "pids": {}}))
+        assert f"still going in {tmp_path} (its launcher is pid {os.getpid()}): give" in refused()
+        child = subprocess.Popen(["sleep", "30"])  # as a robot is started, while the folder is held
+    try:
+        with holding_run(tmp_path, "r"):  # let go, though the child runs on
+            assert child.poll() is None
+    finally:
+        child.kill()
+        child.wait()
 
 
 def test_port_in_use_is_a_clear_error(vform, env, tmp_path):

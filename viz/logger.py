@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
         access = access.for_logger(args.logger_name or "")  # its own certificate, if the folder has one
     except ValueError as exc:
         ap.error(str(exc))
-    if args.live and (warning := in_the_clear(args.live, bool(access.secret_file or access.tls_dir))):
+    if args.live and (warning := in_the_clear(args.live, access.guarded)):
         print(f"logger: warning: {warning}", file=sys.stderr)
     if args.live and (why := viewer_missing(args.live)):
         print(f"logger: {why}", file=sys.stderr)
