@@ -71,7 +71,10 @@ def holding_run(run_dir: Path, run_id: str):
     file closes or its process ends, however it ends (its children do not inherit it). Held by another launch,
     of this process or another, the run is still going and its files would be written over mid-run: a
     ScenarioError naming the folder and, from its pids.json, the launcher's pid."""
-    f = open(run_dir / LOCK_FILE, "a")  # closed on leaving, or at once if refused
+    try:
+        f = open(run_dir / LOCK_FILE, "a")  # closed on leaving, or at once if refused
+    except OSError as exc:
+        raise ScenarioError(f"cannot write {run_dir / LOCK_FILE}: {exc.strerror}") from None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

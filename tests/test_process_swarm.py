@@ -287,6 +287,11 @@ def test_a_run_folder_is_held_for_a_whole_launch_and_let_go_whatever_its_childre
     finally:
         child.kill()
         child.wait()
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "launcher.lock").mkdir()
+    with pytest.raises(ScenarioError, match="cannot write .*launcher.lock: Is a directory"):
+        with holding_run(tmp_path / "other", "r"):
+            pass
 
 
 def test_port_in_use_is_a_clear_error(vform, env, tmp_path):
