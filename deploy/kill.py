@@ -50,16 +50,11 @@ def _cmdline(pid: int) -> list[str]:
         return []
 
 
-def _runs(pid: int, run_id: str, *more: tuple[str, str]) -> bool:
-    """The pid still runs a process of this run (a pid of one that ended may have been reused): its command line
-    has --run-id run_id, and each (option, value) of more."""
+def _is_robot(pid: int, robot: int, run_id: str) -> bool:
+    """The pid still runs this robot of this run (a pid of a robot that ended may have been reused)."""
     args = _cmdline(pid)
     pairs = set(zip(args, args[1:], strict=False))
-    return ("--run-id", run_id) in pairs and all(m in pairs for m in more)
-
-
-def _is_robot(pid: int, robot: int, run_id: str) -> bool:
-    return _runs(pid, run_id, ("--id", str(robot)))
+    return ("--id", str(robot)) in pairs and ("--run-id", run_id) in pairs
 
 
 LOCK_FILE = "launcher.lock"

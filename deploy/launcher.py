@@ -295,152 +295,144 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     except OSError as exc:
         raise ScenarioError(f"cannot make the run folder {run_dir}: {exc.strerror}") from None
     with holding_run(run_dir, run_id):  # up to the summary written: a launch of the same run id is refused
-        return _launch(scenario, robots, seed, mode, listen, run_id, run_dir, radius, duration, record, plot,
-                       extra_world_args, on_started, faults, keep_going, csv, live, command, access, variant,
-                       settings, channel)
+        swarm = Swarm(run_dir, robots_idle=mode == "realtime")
+        interrupted = []
 
+        def on_signal(signum, frame):
+            interrupted.append(signum)
+            w = swarm.procs.get("world")
+            if w is not None and w.poll() is None:
+                w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
 
-def _launch(scenario, robots, seed, mode, listen, run_id, run_dir, radius, duration, record, plot,
-            extra_world_args, on_started, faults, keep_going, csv, live, command, access, variant, settings,
-            channel) -> tuple[int, dict]:
-    """launch's run, once its options are checked and its folder is held."""
-    swarm = Swarm(run_dir, robots_idle=mode == "realtime")
-    interrupted = []
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        connect = listen.replace("0.0.0.0", "127.0.0.1")
+        world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
+                      "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),
+                      "--trail-out", str(run_dir / "trail.npz"), "--variant", variant,
+                      *(a for c in channel for a in ("--channel", c)), *(a for s in settings for a in ("--set", s)),
+                      *(extra_world_args or [])]
+        if radius is not None:
+            world_args += ["--radius", str(radius)]
+        if duration is not None:
+            world_args += ["--duration", str(duration)]
+        signed = access.args()  # the world's router takes only who signs in, and with TLS who shows a certificate
+        world_args += signed
+        status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
+        status.unlink(missing_ok=True)  # a run id given again: its status says this run is under way
+        world_args += ["--status-out", str(status)]
+        if csv:
+            world_args += ["--csv-out", str(run_dir / "trajectory.csv")]
+        if faults or keep_going:
+            world_args += ["--run-past-formation"]
+        if faults and mode == "lockstep":
+            # the world holds its clock at each fault until the robots' liveliness shows it done, so the fault
+            # takes effect at the tick it is due, as in-process; it asks for each in the status file
+            world_args += ["--faults", faults_to_json(faults)]
 
-    def on_signal(signum, frame):
-        interrupted.append(signum)
-        w = swarm.procs.get("world")
-        if w is not None and w.poll() is None:
-            w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
+        def robot_args(i: int) -> list[str]:
+            # a robot waits for the world as long as the world waits for it (python -m world's --wait-robots),
+            # not its default 10 s: 201 robots starting on two cores are slow (once, robot 81 never came up)
+            return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id, "--wait-world", "60",
+                    *signed]
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    connect = listen.replace("0.0.0.0", "127.0.0.1")
-    world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
-                  "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),
-                  "--trail-out", str(run_dir / "trail.npz"), "--variant", variant,
-                  *(a for c in channel for a in ("--channel", c)), *(a for s in settings for a in ("--set", s)),
-                  *(extra_world_args or [])]
-    if radius is not None:
-        world_args += ["--radius", str(radius)]
-    if duration is not None:
-        world_args += ["--duration", str(duration)]
-    signed = access.args()  # the world's router takes only who signs in, and with TLS who shows a certificate
-    world_args += signed
-    status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
-    status.unlink(missing_ok=True)  # a run id given again: its status says this run is under way
-    world_args += ["--status-out", str(status)]
-    if csv:
-        world_args += ["--csv-out", str(run_dir / "trajectory.csv")]
-    if faults or keep_going:
-        world_args += ["--run-past-formation"]
-    if faults and mode == "lockstep":
-        # the world holds its clock at each fault until the robots' liveliness shows it done, so the fault
-        # takes effect at the tick it is due, as in-process; it asks for each in the status file
-        world_args += ["--faults", faults_to_json(faults)]
-
-    def robot_args(i: int) -> list[str]:
-        # a robot waits for the world as long as the world waits for it (python -m world's --wait-robots),
-        # not its default 10 s: 201 robots starting on two cores are slow (once, robot 81 never came up)
-        return ["-m", "agent", "--id", str(i), "--connect", connect, "--run-id", run_id, "--wait-world", "60", *signed]
-
-    pending = list(faults)
-    fired: list = []
-    rng = random.Random(seed)
-    code = EXIT_OK
-    summary = None
-    start_failed = None  # what became of a robot or the logger that exited before tick 0
-    try:
-        if record:
-            logger_instance = random.getrandbits(62)  # for the world to know which logger SIGUSR1 speaks of
-            world_args += ["--wait-logger", "--own-logger", str(logger_instance)]
-        compile_bytecode()
-        world = swarm.spawn("world", world_args, inherit_stderr=True)
-        if record:
-            swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
-                                   "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json"),
-                                   "--instance", str(logger_instance),
-                                   *(["--live", live] if live else []), *signed])
-        print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
-        for i in range(robots):
-            if interrupted or world.poll() is not None:
-                break
-            swarm.spawn_robot(f"robot-{i}", robot_args(i))
-        if on_started is not None:
-            on_started(swarm)
-        handled = 0
-        logger = swarm.procs.get("logger")  # None, unrecorded
-        dead_at_start, next_check = None, 0.0
-        while world.poll() is None:
-            time.sleep(0.02)
-            if not status.exists() and not interrupted and time.monotonic() > next_check:
-                # the world would wait its 60 s for a robot or logger whose process has exited (nobody takes its
-                # place), saying "waiting for robots: 7/7 alive" meanwhile for a logger
-                next_check = time.monotonic() + START_CHECK_S
-                dead_at_start = next((n for n, p in swarm.procs.items() if n != "world" and p.poll() is not None),
-                                     None)
-                if dead_at_start is not None and world.poll() is None:  # else the world's failure is the story
+        pending = list(faults)
+        fired: list = []
+        rng = random.Random(seed)
+        code = EXIT_OK
+        summary = None
+        start_failed = None  # what became of a robot or the logger that exited before tick 0
+        try:
+            if record:
+                logger_instance = random.getrandbits(62)  # for the world to know which logger SIGUSR1 speaks of
+                world_args += ["--wait-logger", "--own-logger", str(logger_instance)]
+            compile_bytecode()
+            world = swarm.spawn("world", world_args, inherit_stderr=True)
+            if record:
+                swarm.spawn("logger", ["-m", "viz", "--connect", connect, "--run-id", run_id,
+                                       "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json"),
+                                       "--instance", str(logger_instance),
+                                       *(["--live", live] if live else []), *signed])
+            print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
+            for i in range(robots):
+                if interrupted or world.poll() is not None:
                     break
-                dead_at_start = None
-            if swarm.robots_idle and not swarm.robots_are_idle and status.exists():  # tick 0 served: all are up
-                swarm.idle_robots()
-            if swarm.to_idle:
-                swarm.idle_started()
-            if logger is not None and logger.poll() is not None and status.exists():
-                # the world would keep its router up for a logger that cannot answer (a dead one's token is gone as
-                # a hung one's, which it waits for): told, it waits for the others alone (--own-logger names this
-                # one). It has its SIGUSR1 handler once it writes its status
-                logger = None  # said once
-                world.send_signal(signal.SIGUSR1)
-            if pending and not interrupted:
-                now, formed, request = sim_status(status)
-                if mode == "lockstep":
-                    if request is not None and request["seq"] > handled:
-                        handled = request["seq"]
-                        for i in request["robots"]:
-                            _fire(Fault(request["kind"], now, int(i)), swarm, robots, rng, robot_args, fired)
-                    continue
-                while (f := take_due(pending, now, formed)) is not None:
-                    # at the sim time it is carried out (a fault at formed has none of its own: it said inf)
-                    _fire(replace(f, time_s=now), swarm, robots, rng, robot_args, fired)
-        rc = world.returncode
-        if dead_at_start is not None:
-            code = EXIT_START_FAILED
-            start_failed = _who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)
-            print(f"vform: {start_failed} before the run started; see {run_dir / 'processes.log'}", file=sys.stderr)
-        elif interrupted or rc == 130:
-            code = EXIT_INTERRUPTED
-        elif rc != 0:
-            code = EXIT_WORLD_FAILED
-            print(f"vform: the world process failed (exit code {rc}); see {run_dir / 'processes.log'}",
-                  file=sys.stderr)
-    finally:
-        if (run_dir / "world-summary.json").exists():
-            # the world ran and ended: the logger ends once it has written the last ticks (SIGTERMed at once,
-            # it dropped those still queued)
-            swarm.wait_exit("logger", LOGGER_FINISH_S)
-        swarm.stop_all()
-        left = len(swarm.alive())
-        swarm.close()
-        for s, h in old.items():
-            signal.signal(s, h)
-    ws = run_dir / "world-summary.json"
-    if ws.exists():
-        summary = json.loads(ws.read_text())
-    else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
-        summary = _fallback_summary(scenario, seed, robots, mode, code, status)
-        if start_failed is not None:
-            summary["error"] = f"{start_failed} before tick 0"
-    if record and ws.exists():
-        summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
-    if command:
-        summary["command"] = command
-    summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
-                   robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
-                                     and p.returncode not in (0, 4, -15)})
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-    if plot and ws.exists() and (run_dir / "trail.npz").exists():
-        _plot(run_dir, scenario, radius)
-    return code, summary
+                swarm.spawn_robot(f"robot-{i}", robot_args(i))
+            if on_started is not None:
+                on_started(swarm)
+            handled = 0
+            logger = swarm.procs.get("logger")  # None, unrecorded
+            dead_at_start, next_check = None, 0.0
+            while world.poll() is None:
+                time.sleep(0.02)
+                if not status.exists() and not interrupted and time.monotonic() > next_check:
+                    # the world would wait its 60 s for a robot or logger whose process has exited (nobody takes its
+                    # place), saying "waiting for robots: 7/7 alive" meanwhile for a logger
+                    next_check = time.monotonic() + START_CHECK_S
+                    dead_at_start = next((n for n, p in swarm.procs.items() if n != "world" and p.poll() is not None),
+                                         None)
+                    if dead_at_start is not None and world.poll() is None:  # else the world's failure is the story
+                        break
+                    dead_at_start = None
+                if swarm.robots_idle and not swarm.robots_are_idle and status.exists():  # tick 0 served: all are up
+                    swarm.idle_robots()
+                if swarm.to_idle:
+                    swarm.idle_started()
+                if logger is not None and logger.poll() is not None and status.exists():
+                    # the world would keep its router up for a logger that cannot answer (a dead one's token is gone as
+                    # a hung one's, which it waits for): told, it waits for the others alone (--own-logger names this
+                    # one). It has its SIGUSR1 handler once it writes its status
+                    logger = None  # said once
+                    world.send_signal(signal.SIGUSR1)
+                if pending and not interrupted:
+                    now, formed, request = sim_status(status)
+                    if mode == "lockstep":
+                        if request is not None and request["seq"] > handled:
+                            handled = request["seq"]
+                            for i in request["robots"]:
+                                _fire(Fault(request["kind"], now, int(i)), swarm, robots, rng, robot_args, fired)
+                        continue
+                    while (f := take_due(pending, now, formed)) is not None:
+                        # at the sim time it is carried out (a fault at formed has none of its own: it said inf)
+                        _fire(replace(f, time_s=now), swarm, robots, rng, robot_args, fired)
+            rc = world.returncode
+            if dead_at_start is not None:
+                code = EXIT_START_FAILED
+                start_failed = _who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)
+                print(f"vform: {start_failed} before the run started; see {run_dir / 'processes.log'}", file=sys.stderr)
+            elif interrupted or rc == 130:
+                code = EXIT_INTERRUPTED
+            elif rc != 0:
+                code = EXIT_WORLD_FAILED
+                print(f"vform: the world process failed (exit code {rc}); see {run_dir / 'processes.log'}",
+                      file=sys.stderr)
+        finally:
+            if (run_dir / "world-summary.json").exists():
+                # the world ran and ended: the logger ends once it has written the last ticks (SIGTERMed at once,
+                # it dropped those still queued)
+                swarm.wait_exit("logger", LOGGER_FINISH_S)
+            swarm.stop_all()
+            left = len(swarm.alive())
+            swarm.close()
+            for s, h in old.items():
+                signal.signal(s, h)
+        ws = run_dir / "world-summary.json"
+        if ws.exists():
+            summary = json.loads(ws.read_text())
+        else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
+            summary = _fallback_summary(scenario, seed, robots, mode, code, status)
+            if start_failed is not None:
+                summary["error"] = f"{start_failed} before tick 0"
+        if record and ws.exists():
+            summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
+        if command:
+            summary["command"] = command
+        summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
+                       robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
+                                         and p.returncode not in (0, 4, -15)})
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        if plot and ws.exists() and (run_dir / "trail.npz").exists():
+            _plot(run_dir, scenario, radius)
+        return code, summary
 
 
 def recording_account(path: Path, last_tick: int) -> dict:
