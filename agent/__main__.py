@@ -1,7 +1,8 @@
 import sys
 
-from agent.startup import one_blas_thread, whole_lines_on_stderr
+from agent.startup import one_blas_thread, quiet_interrupt, whole_lines_on_stderr
 
+quiet_interrupt()
 one_blas_thread()  # before numpy loads
 whole_lines_on_stderr()
 

@@ -20,3 +20,13 @@ def whole_lines_on_stderr() -> None:
     one write, and one write to a file opened for appending lands whole."""
     if hasattr(sys.stderr, "reconfigure"):  # a TextIOWrapper, as Python makes it
         sys.stderr.reconfigure(write_through=False, line_buffering=True)
+
+
+def quiet_interrupt() -> None:
+    """Until the process sets handlers of its own (as soon as it has something to close), Ctrl-C ends it at once as
+    SIGTERM does, not with a KeyboardInterrupt traceback out of whatever it was importing or opening (the first
+    0.7 s of a world's start). A SIGINT ignored by the parent (a job started with '&' by a script) stays ignored."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)

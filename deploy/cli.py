@@ -9,7 +9,7 @@ import signal
 import sys
 
 from agent.argtypes import non_negative_int, non_negative_number, output_file, positive_int, positive_seconds
-from agent.startup import whole_lines_on_stderr
+from agent.startup import quiet_interrupt, whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
 # neither world, viz nor rerun (as `python -m agent`)
@@ -783,6 +783,7 @@ def main(argv: list[str] | None = None) -> int:
     whole_lines_on_stderr()  # vform agent, world and viz write to a run's shared log too
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'
+        quiet_interrupt()  # as python -m world/agent/viz: they set their own handlers
         return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
     from world.scenario import ScenarioError
 

@@ -41,14 +41,18 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
         live: str | None = None, access: Access = OPEN, instance: int | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    # as a robot's: while it connects there is nothing to save, and a handler would run only once zenoh.open returns
+    # (up to --wait later, to say "no world reachable"), so the signals' default ends it at once
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         session = zenoh.open(client_config(connect, timeout_ms=int(wait_s * 1000), access=access))
     except zenoh.ZError as exc:
         print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}"
               f"{unreached_hint(connect, access)}", file=sys.stderr)
         return 3
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
     log = RunLog("vformation", run_id, save, live)
     recorded: set[int] = set()
     queue: deque = deque()

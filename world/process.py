@@ -342,16 +342,16 @@ class World:
 
     def wait_for_robots(self, timeout_s: float, logger: bool = False) -> list:
         """Block until every expected robot (and the logger, if asked) holds its token; returns what is
-        missing on timeout."""
+        missing on timeout or stop."""
         deadline = time.monotonic() + timeout_s
         last_note = 0.0
-        while not self.stop.is_set():
+        while True:
             self._liveliness()
             missing = sorted(set(range(self.n)) - self.tokens)
             if logger and not self.loggers_up:
                 missing.append("logger")
-            if not missing:
-                return []
+            if not missing or self.stop.is_set():  # stopped (a signal) before the first look too
+                return missing
             now = time.monotonic()
             if now > deadline:
                 return missing
@@ -360,7 +360,6 @@ class World:
                 last_note = now
             self.wake.wait(0.1)
             self.wake.clear()
-        return missing
 
     def run(self, duration_s: float | None, progress=None, on_tick=None) -> dict:
         s, cfg = self.s, self.cfg
