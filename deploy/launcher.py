@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
 
@@ -294,7 +295,9 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ScenarioError(f"cannot make the run folder {run_dir}: {exc.strerror}") from None
-    with holding_run(run_dir, run_id):  # up to the summary written: a launch of the same run id is refused
+    # the lock up to the summary written: a launch of the same run id is refused; the signal handlers up to the plot
+    # drawn: a Ctrl-C while the summary or the plot is written is noted, not raised (it lost them)
+    with holding_run(run_dir, run_id), ExitStack() as handlers:
         swarm = Swarm(run_dir, robots_idle=mode == "realtime")
         interrupted = []
 
@@ -304,7 +307,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             if w is not None and w.poll() is None:
                 w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
 
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in (signal.SIGINT, signal.SIGTERM):
+            handlers.callback(signal.signal, s, signal.signal(s, on_signal))
         connect = listen.replace("0.0.0.0", "127.0.0.1")
         world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
                       "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),
@@ -399,10 +403,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                 code = EXIT_START_FAILED
                 start_failed = _who_ended(dead_at_start, swarm.procs[dead_at_start].returncode)
                 print(f"vform: {start_failed} before the run started; see {run_dir / 'processes.log'}", file=sys.stderr)
-            elif interrupted or rc == 130:
-                code = EXIT_INTERRUPTED
-            elif rc != 0:
-                code = EXIT_WORLD_FAILED
+            elif (code := run_code(rc, bool(interrupted))) == EXIT_WORLD_FAILED:
                 print(f"vform: the world process failed (exit code {rc}); see {run_dir / 'processes.log'}",
                       file=sys.stderr)
         finally:
@@ -413,8 +414,6 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             swarm.stop_all()
             left = len(swarm.alive())
             swarm.close()
-            for s, h in old.items():
-                signal.signal(s, h)
         ws = run_dir / "world-summary.json"
         if ws.exists():
             summary = json.loads(ws.read_text())
@@ -433,6 +432,14 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         if plot and ws.exists() and (run_dir / "trail.npz").exists():
             _plot(run_dir, scenario, radius)
         return code, summary
+
+
+def run_code(world_rc: int, interrupted: bool) -> int:
+    """The launch's exit code from its world's: a signal counts unless the world had run to its end before it
+    heard (a Ctrl-C while it wrote its summary, which says it was not interrupted: 0, as that summary)."""
+    if world_rc == EXIT_INTERRUPTED or (interrupted and world_rc != 0):
+        return EXIT_INTERRUPTED
+    return EXIT_OK if world_rc == 0 else EXIT_WORLD_FAILED
 
 
 def recording_account(path: Path, last_tick: int) -> dict:

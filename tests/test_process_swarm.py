@@ -294,6 +294,35 @@ def test_a_run_folder_is_held_for_a_whole_launch_and_let_go_whatever_its_childre
             pass
 
 
+def test_a_ctrl_c_while_the_launcher_plots_is_noted_and_the_run_ends_as_its_world_said(monkeypatch, tmp_path):
+    """The launcher gave the signal handlers back before it wrote the summary and drew the plot: a Ctrl-C then raised
+    KeyboardInterrupt out of them (no plot, no summary on stdout). And one noted after the world had run to its end
+    made the exit code 130 while the summary said it was not interrupted."""
+    import deploy.launcher as dl
+
+    caller_got = []
+    before = signal.signal(signal.SIGINT, lambda signum, frame: caller_got.append(signum))
+    real_plot = dl._plot
+
+    def plot_under_ctrl_c(*args):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.1)  # the handler runs on the main thread between steps: it has run by now
+        real_plot(*args)
+
+    monkeypatch.setattr(dl, "_plot", plot_under_ctrl_c)
+    try:
+        code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "plotted", None, 1.0,
+                                  record=False, runs_dir=str(tmp_path))
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert caller_got == []  # the launcher's handler took it
+    assert code == 0 and summary["interrupted"] is False and summary["sim_time_s"] == 1.0
+    assert (tmp_path / "plotted" / "trajectories.png").stat().st_size > 0
+    assert json.loads((tmp_path / "plotted" / "summary.json").read_text()) == summary
+    assert [dl.run_code(rc, True) for rc in (0, 130, -15, 3)] == [0, 130, 130, 130]
+    assert [dl.run_code(rc, False) for rc in (0, 130, -15, 3)] == [0, 130, 3, 3]
+
+
 def test_port_in_use_is_a_clear_error(vform, env, tmp_path):
     import socket
 
