@@ -231,6 +231,15 @@ def load_results(path: Path) -> dict[str, dict]:
     return done
 
 
+def _ends_a_line(path: Path) -> bool:
+    """Whether the file is empty or its last line is whole (ends with a newline)."""
+    with path.open("rb") as f:
+        if f.seek(0, os.SEEK_END) == 0:
+            return True
+        f.seek(-1, os.SEEK_END)
+        return f.read(1) == b"\n"
+
+
 _SCRATCH: str | None = None  # a worker's: where its runs as processes keep their folders (run_all removes it)
 
 
@@ -326,6 +335,8 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     # workers die with this process however it ends (even SIGKILL): a sweep leaves nothing running
     with _removed(scratch), results_path.open("a") as out, ProcessPoolExecutor(
             workers, mp_context=get_context("spawn"), initializer=_worker_start, initargs=(scratch,)) as pool:
+        if not _ends_a_line(results_path):
+            out.write("\n")  # after a row cut short (a sweep killed as it wrote): the next row would join it
         futures = {pool.submit(run_job, *j): j for j in todo}
         try:
             for i, fut in enumerate(as_completed(futures), 1):

@@ -41,6 +41,20 @@ def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
     assert json.loads(again.stdout) == [row]
 
 
+def test_a_row_cut_short_by_a_sweep_killed_as_it_wrote_does_not_take_the_next_run_with_it(vform, env, tmp_path):
+    """A sweep SIGKILLed (or out of disk) in the middle of a row leaves it without its newline: the next sweep
+    appended its first row to that piece, and both were unreadable (the run was lost, to be made again)."""
+    from deploy.stats import load_results
+
+    results = tmp_path / "r.jsonl"
+    results.write_text('{"scenario": "obstacles", "seed": 0, "key": "obst')  # cut short
+    out = subprocess.run([*vform, "stats", "obstacles", "--seeds", "1", "--results", str(results)],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert f"{results}:1: skipped an unreadable line" in out.stderr
+    assert list(load_results(results)) == ["obstacles|-|default|none|0"]
+
+
 def _stop_a_sweep(vform, env, tmp_path, sig: int) -> tuple[int, list[int]]:
     """Start a sweep, wait for its workers, send sig: (the sweep's exit code, its workers' pids)."""
     p = subprocess.Popen([*vform, "stats", "turn", "--seeds", "4", "--results", str(tmp_path / "r.jsonl")],
