@@ -436,18 +436,18 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import find_run, signal_robots
+    from deploy.kill import find_runs, signal_robots
     from deploy.launcher import sim_status
 
-    run_dir = find_run(args.runs_dir, args.run)
-    t, _, _ = sim_status(run_dir / "status.json")
-    when = f" at t = {t:.1f} s" if t >= 0 else ""
+    run_dirs = find_runs(args.runs_dir, args.run)
     code = 0
-    for robot, pid in signal_robots(run_dir, args.robots, args.signal):
+    for robot, pid, run_dir in signal_robots(run_dirs, args.robots, args.signal):
         if pid is None:
             print(f"vform kill: robot {robot} of run {run_dir.name} is not running", file=sys.stderr)
             code = 1
         else:
+            t, _, _ = sim_status(run_dir / "status.json")  # a vform run's; vform robots' folders have none
+            when = f" at t = {t:.1f} s" if t >= 0 else ""
             print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {run_dir.name}{when}")
     return code
 
@@ -664,7 +664,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) "
                  "by id")
     p.add_argument("robots", type=int, nargs="+", metavar="ID", help="robot ids to signal (0 is the leader)")
-    p.add_argument("--run", metavar="RUN_ID", help="the run's id or folder (default: the newest run still going)")
+    p.add_argument("--run", metavar="RUN_ID",
+                   help="the run's id or folder (default: the run going on this host; with several going, say which)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
     p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM"), default="KILL",
                    help="KILL (default: a dead robot), STOP (a hung one), CONT (it resumes), TERM")

@@ -1,4 +1,4 @@
-"""vform kill: signal robots of a swarm that `vform run` started on this host, by robot id."""
+"""vform kill: signal robots of a swarm that `vform run` or `vform robots` started on this host, by robot id."""
 
 from __future__ import annotations
 
@@ -24,23 +24,38 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def find_run(runs_dir: str, run: str | None) -> Path:
-    """The run's folder: `run` as a run id under runs_dir or as a path, else the newest run still going."""
-    if run is not None:
-        for d in (Path(runs_dir) / run, Path(run)):
-            if (d / "pids.json").exists():
-                return d
-        raise ScenarioError(f"--run {run!r}: no run there (looked for {Path(runs_dir) / run / 'pids.json'})")
+def _going(runs_dir: str) -> list[tuple[Path, str]]:
+    """(folder, run id) of each run under runs_dir whose launcher (vform run, or vform robots) is alive."""
     going = []
-    for f in Path(runs_dir).glob("*/pids.json"):
+    for f in sorted(Path(runs_dir).glob("*/pids.json")):
         try:
-            if _alive(int(json.loads(f.read_text())["launcher"])):
-                going.append(f)
-        except (OSError, ValueError, KeyError):
+            d = json.loads(f.read_text())
+            if _alive(int(d["launcher"])):
+                going.append((f.parent, str(d["run_id"])))
+        except (OSError, ValueError, KeyError, TypeError):
             continue
-    if not going:
+    return going
+
+
+def find_runs(runs_dir: str, run: str | None) -> list[Path]:
+    """The folders of a run on this host: `run` as a run folder's name under runs_dir or as a path, or as the run id
+    of the runs going (each `vform robots` of it has a folder of its own, RUN_ID-robots-PID); else of the one run
+    going. With several runs going, which one is meant is not guessed: a ScenarioError names them."""
+    going = _going(runs_dir)
+    if run is not None:
+        named = [d for d in (Path(runs_dir) / run, Path(run)) if (d / "pids.json").exists()][:1]
+        folders = named + [d for d, rid in going if rid == run and d not in named]
+        if not folders:
+            raise ScenarioError(f"--run {run!r}: no run there (looked for {Path(runs_dir) / run / 'pids.json'}, and "
+                                f"for runs going under {runs_dir}/ with that run id)")
+        return folders
+    ids = sorted({rid for _, rid in going})
+    if not ids:
         raise ScenarioError(f"no run is going under {runs_dir}/ (start one with vform run, or pass --run)")
-    return max(going, key=lambda f: f.stat().st_mtime).parent
+    if len(ids) > 1:
+        raise ScenarioError(f"{len(ids)} runs are going under {runs_dir}/ ({', '.join(ids)}): give the one you mean "
+                            "with --run RUN_ID")
+    return [d for d, _ in going]
 
 
 def _cmdline(pid: int) -> list[str]:
@@ -88,15 +103,17 @@ def _its_launcher(run_dir: Path) -> str:
     return f" (its launcher is pid {launcher})" if _alive(launcher) else ""
 
 
-def signal_robots(run_dir: Path, robots: list[int], sig: str = "KILL") -> list[tuple[int, int | None]]:
-    """Send sig to each robot's process; returns (robot, pid) per robot, pid None when it was not running."""
-    d = json.loads((run_dir / "pids.json").read_text())
+def signal_robots(run_dirs: list[Path], robots: list[int], sig: str = "KILL") -> list[tuple[int, int | None, Path]]:
+    """Send sig to each robot's process, found in whichever of the run's folders lists it running; returns (robot,
+    pid, folder) per robot, pid None when it was not running (and the folder then the first)."""
+    runs = [(d, json.loads((d / "pids.json").read_text())) for d in run_dirs]
     out = []
     for r in robots:
-        pid = d["pids"].get(f"robot-{r}")
-        if pid is None or not _is_robot(pid, r, d["run_id"]):
-            out.append((r, None))
+        found = next(((d, pid) for d, p in runs if (pid := p["pids"].get(f"robot-{r}")) is not None
+                      and _is_robot(pid, r, p["run_id"])), None)
+        if found is None:
+            out.append((r, None, run_dirs[0]))
             continue
-        os.kill(pid, SIGNALS[sig])
-        out.append((r, pid))
+        os.kill(found[1], SIGNALS[sig])
+        out.append((r, found[1], found[0]))
     return out

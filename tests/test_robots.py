@@ -73,6 +73,51 @@ def test_ctrl_c_stops_every_robot_and_a_vform_kill_finds_them(vform, env, tmp_pa
     assert not pids_with(run_id)
 
 
+def test_vform_kill_finds_a_robot_in_whichever_robots_group_of_its_run_runs_it_and_asks_which_run_when_two_go(
+        vform, env, tmp_path):
+    """Robots of one run started by two vform robots on this host have a folder each: vform kill looked only in the
+    newest, and said a robot of the other "is not running". --run RUN_ID found neither (they are RUN_ID-robots-PID).
+    And with two runs going, it picked the newest without a word."""
+    run_id, other = f"rbg{free_port()}", f"rbo{free_port()}"
+
+    def robots(ids: str, rid: str) -> subprocess.Popen:
+        return subprocess.Popen([*vform, "robots", ids, "--runs-dir", str(tmp_path), "--", "--connect",
+                                 f"tcp/127.0.0.1:{free_port()}", "--run-id", rid, "--wait-world", "60"],
+                                stderr=subprocess.DEVNULL, env=env)
+
+    def kill(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*vform, "kill", *args, "--runs-dir", str(tmp_path)], capture_output=True, text=True,
+                              env=env, timeout=30)
+
+    groups = [robots("0-2", run_id), robots("3-5", run_id)]
+    try:
+        ours = f"--run-id {run_id}"
+        assert wait_until(lambda: len(pids_with(ours)) == 8 and len(list(tmp_path.glob("*/pids.json"))) == 2, 30)
+        first, second = kill("1"), kill("4")
+        assert first.returncode == 0 and "SIGKILL to robot 1" in first.stdout, first.stderr
+        assert second.returncode == 0 and "SIGKILL to robot 4" in second.stdout, second.stderr
+        by_id = kill("2", "5", "--run", run_id)
+        assert by_id.returncode == 0 and by_id.stdout.count("SIGKILL to robot") == 2, by_id.stderr
+        assert wait_until(lambda: len(pids_with(ours)) == 4, 10)
+        groups.append(robots("0", other))
+        assert wait_until(lambda: len(list(tmp_path.glob("*/pids.json"))) == 3, 30)
+        which = kill("0")
+        assert which.returncode == 2 and "2 runs are going" in which.stderr and run_id in which.stderr, which.stderr
+        assert other in which.stderr and "--run RUN_ID" in which.stderr
+        gone = kill("9", "--run", run_id)
+        assert gone.returncode == 1 and "robot 9 of run" in gone.stderr
+    finally:
+        for g in groups:
+            g.send_signal(signal.SIGINT)
+        for g in groups:
+            try:
+                g.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                g.kill()
+                g.wait()
+    assert not pids_with(run_id) and not pids_with(other)
+
+
 def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_path):
     """Among them, that each robot has a certificate in a --tls folder holding only robots' own (vform certs
     --robots, copied to a robots' host), and that it is its own (a folder renamed: the robot checks only the name)."""
