@@ -28,12 +28,14 @@ def _command(which: str, tmp_path) -> list[str]:
 STOPPED = {"world": 130, "agent": 0, "viz": 0}
 
 
-@pytest.mark.parametrize("which,step_s,last_s", [("world", 0.1, 1.6), ("agent", 0.2, 1.2), ("viz", 0.2, 1.2)])
+# each start costs about half a second of CPU: a few moments each, spread out, not to starve the realtime tests that
+# run beside this file (two of them failed on a sweep every 0.1 s)
+@pytest.mark.parametrize("which,step_s,last_s", [("world", 0.2, 1.6), ("agent", 0.3, 0.9), ("viz", 0.3, 1.2)])
 def test_a_signal_at_any_moment_of_a_processs_start_ends_it_at_once_and_quietly(env, tmp_path, which, step_s, last_s):
     """The world's start had two windows that ended in a traceback: a Ctrl-C while it imported (KeyboardInterrupt,
     up to 0.7 s in), and a signal after its handlers were set but before it waited for robots (about 0.8-1.0 s in:
-    wait_for_robots read a list it had not made). A logger looking for its world took a signal only once its --wait
-    was over, and then said "no world reachable"."""
+    wait_for_robots read a list it had not made; the test below hits that window every time). A logger looking for
+    its world took a signal only once its --wait was over, and then said "no world reachable"."""
     for n in range(round(last_s / step_s) + 1):
         sig = SIGNALS[n % 2]
         p = subprocess.Popen(_command(which, tmp_path), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -52,6 +54,7 @@ def test_a_signal_at_any_moment_of_a_processs_start_ends_it_at_once_and_quietly(
         assert "Traceback" not in err, said
         assert p.returncode in (STOPPED[which], -sig), said
         assert took_s < 3.0, said
+        time.sleep(0.3)
 
 
 def test_a_world_stopped_before_it_waits_for_robots_returns_who_is_missing():
