@@ -776,7 +776,10 @@ def test_a_second_process_for_a_live_id_exits_naming_the_holder_and_one_for_a_fr
     from agent.process import id_holder
 
     run_id, ep = _endpoint("dup")
-    world = _world(env, ep, run_id, "obstacles", "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # it waits for the six robots never started longer than the test can take on a busy machine (with the default
+    # 60 s it once ended first, and the fourth robot 3 heard that instead)
+    world = _world(env, ep, run_id, "obstacles", "--quiet", "--wait-robots", "600", stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
     first = _robot(env, ep, run_id, 3)
     second = third = fourth = None
     try:
