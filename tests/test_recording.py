@@ -232,7 +232,9 @@ def test_a_logger_done_or_dead_does_not_end_the_wait_for_one_hung(vform, env, tm
     def watch_then_hang(logger, run_dir):
         observer.append(subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", "two", "--save",
                                           str(tmp_path / "observer.rrd")], env=env, stderr=subprocess.PIPE, text=True))
-        time.sleep(1.0)  # up, and recording
+        # up (its recording is made once it reached the world), and recording
+        assert wait_until(lambda: (tmp_path / "observer.rrd").exists(), 30), "the second logger did not start"
+        time.sleep(1.0)
         if hung == "the other":
             os.kill(logger, signal.SIGKILL)
             logger = observer[0].pid
