@@ -96,6 +96,7 @@ def test_vform_kill_finds_a_robot_in_whichever_robots_group_of_its_run_runs_it_a
         first, second = kill("1"), kill("4")
         assert first.returncode == 0 and "SIGKILL to robot 1" in first.stdout, first.stderr
         assert second.returncode == 0 and "SIGKILL to robot 4" in second.stdout, second.stderr
+        assert f"of run {run_id} ({tmp_path / run_id}-robots-" in second.stdout  # the run, and the group's folder
         by_id = kill("2", "5", "--run", run_id)
         assert by_id.returncode == 0 and by_id.stdout.count("SIGKILL to robot") == 2, by_id.stderr
         assert wait_until(lambda: len(pids_with(ours)) == 4, 10)
