@@ -439,17 +439,22 @@ def cmd_kill(args) -> int:
     from deploy.kill import find_runs, signal_robots
     from deploy.launcher import sim_status
 
-    run_dirs = find_runs(args.runs_dir, args.run)
-    code = 0
-    for robot, pid, run_dir in signal_robots(run_dirs, args.robots, args.signal):
+    def said(run_dir):
+        """How a folder of the run is named, and when (a vform run's status; vform robots' folders have none)."""
         run = json.loads((run_dir / "pids.json").read_text())["run_id"]
         where = run if run == run_dir.name else f"{run} ({run_dir})"  # a vform robots' folder: RUN_ID-robots-PID
+        t, _, _ = sim_status(run_dir / "status.json")
+        return where, f" at t = {t:.1f} s" if t >= 0 else ""
+
+    run_dirs = find_runs(args.runs_dir, args.run)
+    names = {d: said(d) for d in run_dirs}
+    code = 0
+    for robot, pid, run_dir in signal_robots(run_dirs, args.robots, args.signal):
+        where, when = names[run_dir]
         if pid is None:
             print(f"vform kill: robot {robot} of run {where} is not running", file=sys.stderr)
             code = 1
         else:
-            t, _, _ = sim_status(run_dir / "status.json")  # a vform run's; vform robots' folders have none
-            when = f" at t = {t:.1f} s" if t >= 0 else ""
             print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {where}{when}")
     return code
 
