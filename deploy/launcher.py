@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agent.access import OPEN, Access
+from deploy.capacity import check_capacity
 from deploy.kill import holding_run
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
@@ -275,6 +276,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            live: str | None = None, command: str | None = None, access: Access = OPEN,
            variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = ()) -> tuple[int, dict]:
     try:
+        check_capacity(robots, scenario)
         access.check_endpoints([listen], "--listen")
         for i in range(robots):  # each its own certificate and sign-in line, or the world's: else it would not start
             access.for_robot(i)

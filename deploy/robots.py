@@ -29,7 +29,7 @@ def _ended(code: int) -> str:
 
 def parse_ids(text: str) -> list[int]:
     """Robot ids as '0-3,7': each once, in order."""
-    ids: list[int] = []
+    ids: dict[int, None] = {}  # in order, each once: a list's `in` made 0-50000,50001-99999 take minutes
     for part in text.split(","):
         first, dash, last = part.strip().partition("-")
         try:
@@ -38,8 +38,8 @@ def parse_ids(text: str) -> list[int]:
             raise argparse.ArgumentTypeError(f"{part.strip()!r} in {text!r}: expected an id or a range A-B") from None
         if lo < 0 or hi < lo:
             raise argparse.ArgumentTypeError(f"{part.strip()!r} in {text!r}: ids are >= 0, a range A-B has A <= B")
-        ids += [i for i in range(lo, hi + 1) if i not in ids]
-    return ids
+        ids.update(dict.fromkeys(range(lo, hi + 1)))
+    return list(ids)
 
 
 def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
@@ -66,10 +66,12 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
 
 
 def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=print) -> int:
+    from deploy.capacity import check_capacity
     from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
 
     rest = rest[1:] if rest[:1] == ["--"] else rest
     run_id = robot_options(rest, ids).run_id
+    check_capacity(len(ids), "IDS")
     run_dir = Path(runs_dir) / f"{run_id}-robots-{os.getpid()}"
     run_dir.mkdir(parents=True, exist_ok=True)
     swarm = Swarm(run_dir, run_id=run_id)
@@ -81,9 +83,11 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for i in ids:
+            if stop:  # else a Ctrl-C waited for every robot to start
+                break
             swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), *rest], inherit_stderr=True, nice=ROBOT_NICE)
-        log(f"vform robots: {len(ids)} robot processes of run {run_id} (pids in {run_dir}/pids.json: vform kill "
-            f"finds them)")
+        log(f"vform robots: {len(swarm.procs)} robot processes of run {run_id} (pids in {run_dir}/pids.json: "
+            f"vform kill finds them)")
         while swarm.alive() and not stop:
             time.sleep(0.2)
     finally:
@@ -108,6 +112,6 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
 def main(args) -> int:
     try:
         return run_robots(args.ids, args.rest, args.runs_dir, log=lambda m: print(m, file=sys.stderr, flush=True))
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         print(f"vform robots: error: {exc}", file=sys.stderr)
         return 2

@@ -16,6 +16,7 @@ from tests.procs import pids_with, wait_until
 def test_ids_read_as_ranges_and_lists():
     assert parse_ids("0-3,7") == [0, 1, 2, 3, 7]
     assert parse_ids("5, 2-3,3") == [5, 2, 3]  # each once, in the order given
+    assert len(parse_ids("0-99999,50000-149999")) == 150000  # at once: a list's `in` took minutes
     for bad, says in (("a", "expected an id or a range"), ("3-1", "A <= B"), ("-1", "expected"), ("1,,2", "''")):
         with pytest.raises(argparse.ArgumentTypeError, match=says):
             parse_ids(bad)
@@ -137,12 +138,41 @@ def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_
                        (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds"),
                        (["0-1", "--", *tls_only_1], f"--tls {tls}: no robot-0/ (it holds the certificates of robots 1"),
                        (["0", "--", *renamed], "robot-0: holds the certificate of 'vformation robot 1', not "
-                        "'vformation robot 0'")):
+                        "'vformation robot 0'"),
+                       # 0-99999 for 0-99 started 4,300 robots in ten minutes before this check
+                       (["0-9999999", "--", "--connect", "tcp/127.0.0.1:1"],
+                        "IDS: 10000000 robot processes need about 195312.5 GiB of memory (20 MiB each)")):
         out = subprocess.run([*vform, "robots", *args, "--runs-dir", str(runs)] if "--" not in args else
                              [*vform, "robots", "--runs-dir", str(runs), *args], capture_output=True, text=True,
                              env=env, timeout=30)
         assert out.returncode == 2 and says in out.stderr, out.stderr
         assert "robot processes of run" not in out.stderr and not runs.exists()
+
+
+def test_a_signal_while_the_robots_start_stops_the_start(tmp_path, monkeypatch):
+    """A SIGTERM as the third robot starts: no more start, and the three are stopped. Before, every robot given was
+    started first (with 0-99999 for 0-99: for minutes, while SIGTERMs were noted and nothing more)."""
+    import os
+
+    from deploy.launcher import Swarm
+    from deploy.robots import run_robots
+
+    spawn, said = Swarm.spawn, []
+
+    def spawn_then_signal(self, name, argv, **kw):
+        p = spawn(self, name, argv, **kw)
+        if len(self.procs) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return p
+
+    monkeypatch.setattr(Swarm, "spawn", spawn_then_signal)
+    run_id = f"rbs{free_port()}"
+    rc = run_robots(list(range(50)), ["--", "--connect", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id,
+                                      "--wait-world", "60"], str(tmp_path), log=said.append)
+    assert rc == 130, said
+    assert said[0].startswith("vform robots: 3 robot processes of run"), said
+    assert said[1].startswith("vform robots: 3 robots: ") and said[1].endswith("(interrupted)"), said
+    assert not pids_with(run_id)
 
 
 def test_a_world_shared_beyond_loopback_says_how_robots_join_it():

@@ -1,0 +1,71 @@
+"""Whether this machine can hold a swarm of robot processes, asked before the first one starts. Unasked, `vform
+robots 0-99999` (meant 0-99) started 4,300 robots in ten minutes, at a load of 129, before anything said no."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+ROBOT_MIB = 20  # a running robot's PSS: 18.1 MiB measured by vform bench transport (201 robots), and a margin
+ROBOT_THREADS = 5  # a robot's threads: its own and Zenoh's, one runtime (agent/transport.py ONE_ZENOH_RUNTIME)
+_GIB = 2**30
+
+
+def _number(path: str) -> int | None:
+    """An integer kept in a file of /proc or /sys; None for 'max', or a file this machine does not have."""
+    try:
+        return int(Path(path).read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _meminfo_bytes(key: str) -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            name, _, value = line.partition(":")
+            if name == key:
+                return int(value.split()[0]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _headroom(limit: int | None, used: int | None) -> int | None:
+    return None if limit is None or used is None else max(limit - used, 0)
+
+
+def _least(*values: int | None) -> int | None:
+    known = [v for v in values if v is not None]
+    return min(known) if known else None
+
+
+def memory_available() -> int | None:
+    """Bytes that new processes may take: the kernel's MemAvailable, or less under a cgroup (v2) memory limit."""
+    return _least(_meminfo_bytes("MemAvailable"),
+                  _headroom(_number("/sys/fs/cgroup/memory.max"), _number("/sys/fs/cgroup/memory.current")))
+
+
+def tasks_available() -> int | None:
+    """Threads that may still start: under the kernel's limits and a cgroup (v2) pids limit."""
+    try:
+        running = int(Path("/proc/loadavg").read_text().split()[3].split("/")[1])  # every thread on the machine
+    except (OSError, ValueError, IndexError):
+        return None
+    return _least(_headroom(_number("/proc/sys/kernel/threads-max"), running),
+                  _headroom(_number("/proc/sys/kernel/pid_max"), running),
+                  _headroom(_number("/sys/fs/cgroup/pids.max"), _number("/sys/fs/cgroup/pids.current")))
+
+
+def check_capacity(robots: int, what: str, memory_bytes: int | None = None, tasks: int | None = None) -> None:
+    """Raise ValueError, saying why and naming what asked (a scenario, the ids given), if robots robot processes
+    would not fit in this machine's free memory or its limit of threads. memory_bytes and tasks: what is free,
+    by default read from the machine (unknown: not checked)."""
+    memory_bytes = memory_available() if memory_bytes is None else memory_bytes
+    tasks = tasks_available() if tasks is None else tasks
+    hint = "start fewer here, and the rest on other machines (vform robots; README: several machines)"
+    need = robots * ROBOT_MIB * 2**20
+    if memory_bytes is not None and need > memory_bytes:
+        raise ValueError(f"{what}: {robots} robot processes need about {need / _GIB:.1f} GiB of memory "
+                         f"({ROBOT_MIB} MiB each), and this machine has {memory_bytes / _GIB:.1f} GiB free: {hint}")
+    if tasks is not None and robots * ROBOT_THREADS > tasks:
+        raise ValueError(f"{what}: {robots} robot processes need {robots * ROBOT_THREADS} threads "
+                         f"({ROBOT_THREADS} each), and this machine can start {tasks} more: {hint}")

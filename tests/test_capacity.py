@@ -1,0 +1,39 @@
+"""A swarm too big for this machine is refused before its first robot starts (deploy/capacity.py)."""
+
+import subprocess
+
+import pytest
+
+from deploy.capacity import ROBOT_MIB, ROBOT_THREADS, check_capacity, memory_available, tasks_available
+from deploy.launcher import free_port
+
+
+def test_robots_beyond_the_free_memory_or_threads_are_refused_saying_what_they_need():
+    gib = 2**30
+    check_capacity(100, "x", memory_bytes=100 * ROBOT_MIB * 2**20, tasks=100 * ROBOT_THREADS)  # just fits
+    with pytest.raises(ValueError, match=r"big.toml: 1000 robot processes need about 19.5 GiB of memory "
+                                         r"\(20 MiB each\), and this machine has 4.0 GiB free: start fewer"):
+        check_capacity(1000, "big.toml", memory_bytes=4 * gib, tasks=10**6)
+    with pytest.raises(ValueError, match=r"IDS: 101 robot processes need 505 threads \(5 each\), and this machine "
+                                         r"can start 500 more"):
+        check_capacity(101, "IDS", memory_bytes=64 * gib, tasks=500)
+
+
+def test_this_machine_s_free_memory_and_threads_are_read():
+    memory, tasks = memory_available(), tasks_available()
+    assert memory is not None and 2**28 < memory  # Linux: /proc/meminfo; more than 256 MiB free to run the tests
+    assert tasks is not None and 1000 < tasks
+
+
+def test_vform_run_of_a_scenario_too_big_for_the_machine_starts_nothing(vform, env, tmp_path):
+    """Two million robots: about 38,000 GiB. The scenario file has no bound on its robots."""
+    scen = tmp_path / "huge.toml"
+    with open(scen, "w") as f:
+        subprocess.run([*vform, "scenarios", "--show", "obstacles"], stdout=f, check=True, env=env, timeout=60)
+    scen.write_text(scen.read_text().replace("robots = 7\n", "robots = 2000000\n"))
+    runs = tmp_path / "runs"
+    out = subprocess.run([*vform, "run", str(scen), "--runs-dir", str(runs), "--listen",
+                          f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert f"vform: error: {scen}: 2000000 robot processes need about 39062.5 GiB of memory" in out.stderr
+    assert not runs.exists()  # nothing started, no run folder
