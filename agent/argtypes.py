@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 
 def positive_seconds(text: str) -> float:
@@ -14,6 +15,17 @@ def positive_seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
+    return value
+
+
+def positive_metres(text: str) -> float:
+    """A finite distance > 0 (a sensing radius: inf was taken, and its summary's JSON said Infinity)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of metres: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number of metres > 0 (got {text})")
     return value
 
 
@@ -48,6 +60,18 @@ def positive_int(text: str) -> int:
     return _integer(text, 1)
 
 
+_RUN_ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
+
+
+def run_id_arg(text: str) -> str:
+    """A run's name: one chunk of its Zenoh keys (vform/RUN_ID/...) and the name of its folder. Unchecked, '../x'
+    made a folder outside runs/, 'a/b' one inside another, and 'a*b' or 'a#b' a Zenoh error in the world or robots."""
+    if not _RUN_ID.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"{text!r}: a run id is up to 100 letters, digits, '_', '.' and '-', not "
+                                         "starting with '.' or '-'")
+    return text
+
+
 def output_file(text: str) -> str:
     """A file the command will write: checked before the run, so that a mistyped folder is an error at once rather
     than a traceback after a long run (a --plot's was: the run's summary was lost with it)."""
@@ -60,6 +84,13 @@ def output_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
     if not os.path.isdir(folder):
         raise argparse.ArgumentTypeError(f"cannot write {text}: no folder {folder}")
-    if not os.access(folder, os.W_OK) or (os.path.exists(text) and not os.access(text, os.W_OK)):
-        raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
+    if os.path.exists(text):
+        if not os.access(text, os.W_OK):
+            raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
+        return text
+    try:  # a file made there and removed: os.access says yes to root for a folder no one can write in (/proc)
+        os.close(os.open(text, os.O_WRONLY | os.O_CREAT | os.O_EXCL))
+        os.remove(text)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {exc.strerror.lower()}") from None
     return text

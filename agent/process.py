@@ -22,7 +22,7 @@ import traceback
 import zenoh
 
 from agent.access import OPEN, Access, add_access_options
-from agent.argtypes import non_negative_int, positive_seconds
+from agent.argtypes import non_negative_int, positive_seconds, run_id_arg
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
@@ -395,7 +395,8 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT}, with --tls "
                     f"{DEFAULT_TLS_ENDPOINT})")
-    ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
+    ap.add_argument("--run-id", type=run_id_arg, default="default",
+                    help="run id the world was started with (default 'default')")
     ap.add_argument("--wait-world", type=positive_seconds, default=10.0,
                     help="seconds to wait for the world (default 10)")
     ap.add_argument("--watchdog", type=positive_seconds, default=1.0,

@@ -8,7 +8,15 @@ import shlex
 import signal
 import sys
 
-from agent.argtypes import non_negative_int, non_negative_number, output_file, positive_int, positive_seconds
+from agent.argtypes import (
+    non_negative_int,
+    non_negative_number,
+    output_file,
+    positive_int,
+    positive_metres,
+    positive_seconds,
+    run_id_arg,
+)
 from agent.startup import quiet_interrupt, whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
@@ -100,6 +108,7 @@ def cmd_sim(args) -> int:
     from world.monitor import tracer
     from world.progress import Progress
 
+    at = _snapshot_moments(args)
     s = _scenario(args)
     faults = _faults(args, s)
     made_by = {**provenance(args.scenario), "command": args.command_line}
@@ -122,7 +131,7 @@ def cmd_sim(args) -> int:
     if args.snapshots:
         from viz.snapshots import Frames
 
-        frames = Frames(args.at, s.formed_hold_s)
+        frames = Frames(at, s.formed_hold_s)
         sinks.append(frames.add)
     hooks = []
     if sinks:
@@ -464,7 +473,8 @@ def cmd_report(args) -> int:
     from viz.ticks import ranges_text
 
     try:
-        r = report(args.file, plot=args.plot, csv_path=args.csv, snapshots=args.snapshots, at=args.at)
+        r = report(args.file, plot=args.plot, csv_path=args.csv, snapshots=args.snapshots,
+                   at=_snapshot_moments(args))
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
@@ -508,6 +518,30 @@ def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=text, description=text)
 
 
+def results_file(text: str) -> str:
+    """vform stats' results file: read, then added to, its folder made if need be; a folder (or a file on the way
+    to it) was a traceback."""
+    from pathlib import Path
+
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
+    folder = next(p for p in path.absolute().parents if p.exists())  # the one it is made in, if not there yet
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot make the folder of {text}: {folder} is a file")
+    return text
+
+
+def _snapshot_moments(args) -> tuple:
+    """--at's moments, or the default ones; --at without --snapshots is refused (it was ignored)."""
+    from viz.snapshots import DEFAULT_MOMENTS, moments
+    from world.scenario import ScenarioError
+
+    if args.at is not None and not args.snapshots:
+        raise ScenarioError("--at: the moments of --snapshots FILE.png, and no --snapshots is given")
+    return moments(DEFAULT_MOMENTS) if args.at is None else args.at
+
+
 def _no_snapshots(path: str) -> None:
     print(f"vform: warning: {path} not written: the run reached none of the --at moments", file=sys.stderr)
 
@@ -518,7 +552,7 @@ def _snapshot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--snapshots", type=output_file, metavar="FILE.png",
                    help="draw the swarm at the moments --at, side by side, with the fields of view (the paper's "
                         "Figures 8, 9, 11, 13)")
-    p.add_argument("--at", type=moments, default=moments(DEFAULT_MOMENTS), metavar="T,T,...",
+    p.add_argument("--at", type=moments, metavar="T,T,...",
                    help="the snapshots' moments: seconds, 'first' (the first formation), 'formed' (the final one) or "
                         f"'end' (default {DEFAULT_MOMENTS})")
 
@@ -548,7 +582,7 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="built-in name (see 'vform scenarios') or path to a .toml file")
     p.add_argument("--seed", type=non_negative_int, default=0,
                    help="random seed for the start layout and robots (default 0)")
-    p.add_argument("--radius", type=float, help="override the sensing radius R in metres")
+    p.add_argument("--radius", type=positive_metres, help="override the sensing radius R in metres")
     p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
 
 
@@ -595,7 +629,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tick-timeout", type=positive_seconds, default=TICK_TIMEOUT_S, metavar="S",
                    help="lockstep: seconds the world waits for a live robot's command before holding it still "
                    f"(default {TICK_TIMEOUT_S:g}; missed ticks are counted in the summary)")
-    p.add_argument("--run-id", help="name of the run (default: a timestamp); its folder is RUNS_DIR/RUN_ID")
+    p.add_argument("--run-id", type=run_id_arg,
+                   help="name of the run: letters, digits, _ . - (default: a timestamp); its folder is "
+                   "RUNS_DIR/RUN_ID")
     p.add_argument("--runs-dir", default="runs", help="where run folders go (default ./runs)")
     p.add_argument("--no-record", action="store_true", help="do not start the Rerun logger")
     p.add_argument("--no-plot", action="store_true",
@@ -620,7 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=positive_int, default=10, help="runs per scenario and radius (default 10)")
     p.add_argument("--seed-start", type=non_negative_int, default=0,
                    help="the first seed (default 0): seeds SEED_START .. SEED_START + SEEDS - 1")
-    p.add_argument("--radius", type=float, action="append", help="sensing radius (repeatable)")
+    p.add_argument("--radius", type=positive_metres, action="append", help="sensing radius (repeatable)")
     _variant_option(p, repeatable=True)
     p.add_argument("--workers", type=positive_int,
                    help="worker processes (default 2; with --mode realtime 1: its runs keep the wall clock)")
@@ -636,7 +672,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",
                    help="controller parameter KEY=VALUE for every run, as vform sim's --set (repeatable); with "
                    "values joined by ',' a sweep: a row for each, and for each combination of several such keys")
-    p.add_argument("--results", default="runs/stats.jsonl", help="results file; finished runs are not redone")
+    p.add_argument("--results", type=results_file, default="runs/stats.jsonl",
+                   help="results file; finished runs are not redone")
     p.add_argument("--remeasure", action="store_true",
                    help="run again the finished runs measured with other code (the controller, the world's engine "
                    "or the scenarios changed since), each compared with what it gave then; the new result counts")

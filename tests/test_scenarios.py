@@ -1,5 +1,6 @@
 """The in-process engine on the paper's scenarios, strict scenario files, and the sim CLI."""
 
+import argparse
 import json
 import math
 import re
@@ -17,6 +18,8 @@ from agent.params import safety_coefficient
 from world.engine import run_inproc
 from world.scenario import ScenarioError, builtin_names, controller_toml, load_scenario, parse_scenario
 from world.shapes import Circle, Rect
+
+ROOT = Path(__file__).resolve().parent.parent
 
 STRAIGHT = textwrap.dedent("""
     [scenario]
@@ -376,6 +379,45 @@ def test_a_time_that_is_not_a_positive_number_of_seconds_is_refused_naming_the_o
 ])
 def test_a_seed_or_count_out_of_range_is_refused_naming_the_option(parser, argv, message, capsys):
     _assert_refused(parser, argv, message, capsys)
+
+
+@pytest.mark.parametrize("parser, argv, message", [
+    # inf was run, and the summary's JSON said "sensing_radius_m": Infinity
+    ("deploy.cli", ["sim", "obstacles", "--radius", "inf"], "argument --radius: must be a finite number of metres > 0"),
+    ("deploy.cli", ["run", "obstacles", "--radius", "0"], "argument --radius: must be a finite number of metres > 0"),
+    ("deploy.cli", ["stats", "large", "--radius", "nan"], "argument --radius: must be a finite number of metres > 0"),
+    ("world.process", ["large", "--radius", "-5"], "argument --radius: must be a finite number of metres > 0"),
+    # a chunk of the run's Zenoh keys and its folder's name: '../x' made a folder outside runs/, 'a*b' a Zenoh error
+    ("deploy.cli", ["run", "obstacles", "--run-id", "../x"], "argument --run-id: '../x': a run id is up to 100"),
+    ("world.process", ["obstacles", "--run-id", "a*b"], "argument --run-id: 'a*b': a run id"),
+    ("agent.process", ["--id", "1", "--run-id", "a/b"], "argument --run-id: 'a/b': a run id"),
+    ("viz.logger", ["--run-id", "a#b"], "argument --run-id: 'a#b': a run id"),
+    ("deploy.cli", ["stats", "obstacles", "--results", "."], "argument --results: '.' is a folder, not a file"),
+    ("deploy.cli", ["stats", "obstacles", "--results", "README.md/r.jsonl"],
+     "argument --results: cannot make the folder of README.md/r.jsonl"),
+])
+def test_a_radius_run_id_or_results_file_that_cannot_be_is_refused_naming_the_option(parser, argv, message, capsys,
+                                                                                      monkeypatch):
+    monkeypatch.chdir(ROOT)
+    _assert_refused(parser, argv, message, capsys)
+
+
+def test_a_run_id_of_letters_digits_and_punctuation_is_taken():
+    from agent.argtypes import run_id_arg
+
+    for ok in ("default", "20261224-040101-25715", "bench-lockstep-turn-7447", "a.b_c", "x" * 100):
+        assert run_id_arg(ok) == ok
+    for bad in ("", ".", "..", "-x", "x" * 101, "a b", "a$b", "a?b"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            run_id_arg(bad)
+
+
+def test_at_without_snapshots_is_refused_before_the_run(vform, env):
+    """It was ignored: the run went on and drew nothing."""
+    for argv in (["sim", "obstacles", "--at", "5"], ["report", "none.rrd", "--at", "5"]):
+        out = subprocess.run([*vform, *argv], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2 and out.stdout == "", out.stderr
+        assert "--at: the moments of --snapshots FILE.png, and no --snapshots is given" in out.stderr
 
 
 def _assert_refused(parser: str, argv: list[str], message: str, capsys) -> None:

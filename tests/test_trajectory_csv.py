@@ -27,7 +27,9 @@ def _rows(path) -> list[dict]:
 def test_an_output_file_in_no_folder_or_that_is_a_folder_is_named(tmp_path):
     assert output_file(str(tmp_path / "a.csv")) == str(tmp_path / "a.csv")
     for bad, says in ((str(tmp_path / "nope" / "a.png"), f"no folder {tmp_path / 'nope'}"),
-                      (str(tmp_path), "is a folder"), ("", "empty")):
+                      (str(tmp_path), "is a folder"), ("", "empty"),
+                      # a folder root may write in by its mode, and where no file can be made: a traceback at the end
+                      ("/proc/vform.csv", "cannot write /proc/vform.csv: ")):
         with pytest.raises(argparse.ArgumentTypeError, match=says):
             output_file(bad)
 

@@ -16,7 +16,7 @@ import msgpack
 import zenoh
 
 from agent.access import OPEN, Access, add_access_options, logger_name_arg
-from agent.argtypes import non_negative_int, output_file, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_seconds, run_id_arg
 from agent.codec import WIRE_LAYOUT
 from agent.transport import (
     DEFAULT_ENDPOINT,
@@ -188,7 +188,8 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description="Record a running swarm's world/state into a .rrd.")
     ap.add_argument("--connect", action="append",
                     help=f"router endpoint (default {DEFAULT_ENDPOINT}, with --tls {DEFAULT_TLS_ENDPOINT})")
-    ap.add_argument("--run-id", default="default", help="run id the world was started with (default 'default')")
+    ap.add_argument("--run-id", type=run_id_arg, default="default",
+                    help="run id the world was started with (default 'default')")
     ap.add_argument("--save", type=output_file, metavar="FILE.rrd", help="the recording to write")
     ap.add_argument("--live", type=viewer_url, metavar="PORT|URL",
                     help="also stream it to the Rerun viewer listening there (a port on this host, or "

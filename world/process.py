@@ -20,7 +20,7 @@ import numpy as np
 import zenoh
 
 from agent.access import OPEN, Access, add_access_options, identities_said, tls_problems
-from agent.argtypes import non_negative_int, output_file, positive_seconds
+from agent.argtypes import non_negative_int, output_file, positive_metres, positive_seconds, run_id_arg
 from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
@@ -574,7 +574,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     ap.add_argument("--seed", type=non_negative_int, default=0,
                     help="random seed for the start layout and the robots, which take it from the world (default 0)")
-    ap.add_argument("--radius", type=float, help="override the sensing radius R in metres")
+    ap.add_argument("--radius", type=positive_metres, help="override the sensing radius R in metres")
     ap.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
     ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
                     help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
@@ -590,7 +590,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap.add_argument("--connect", action="append",
                     help="join Zenoh routers of your own (zenohd, vform router; repeatable) instead of hosting one: "
                     "the robots and loggers then connect to those routers too")
-    ap.add_argument("--run-id", default="default",
+    ap.add_argument("--run-id", type=run_id_arg, default="default",
                     help="the run's id, the root of its keys: its robots and logger are given the same "
                     "(default 'default')")
     add_access_options(ap)
