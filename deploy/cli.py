@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import shlex
 import signal
@@ -115,6 +116,7 @@ def cmd_sim(args) -> int:
     total = args.duration or s.time_limit_s
     bar = Progress(f"{s.name} seed {args.seed}", total)
     recorder = table = frames = None
+    failed: list[str] = []  # the output files that could not be written
     sinks = []  # each tick's world/state message, made once for all of them
     if args.record or args.live:
         from viz.live import require_viewer
@@ -157,26 +159,39 @@ def cmd_sim(args) -> int:
             signal.signal(sig, handler)
         bar.close()
         if recorder:
-            recorder.close()
+            _written(failed, args.record, recorder.close)
         if table:
-            table.close()
+            _written(failed, args.csv, table.close)
     if args.plot:
         from viz.plot import plot_trajectories
 
-        plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles, targets=monitor.final_targets)
+        _written(failed, args.plot, lambda: plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles,
+                                                              targets=monitor.final_targets))
     if frames is not None:
         from viz.plot import plot_snapshots
 
         picked = frames.pick(summary)
-        plot_snapshots(picked, s, args.snapshots, s.params.fov_rad, s.sensing_radius_m)
+        _written(failed, args.snapshots,
+                 lambda: plot_snapshots(picked, s, args.snapshots, s.params.fov_rad, s.sensing_radius_m))
         if not picked:
             _no_snapshots(args.snapshots)
     print(json.dumps(summary) if args.json else format_summary(summary))
+    for said in failed:
+        print(f"vform: error: {said}", file=sys.stderr)
     if summary["interrupted"]:
         print(f"vform: interrupted at t = {summary['sim_time_s']:g} s: the summary is of the run so far",
               file=sys.stderr)
         return 130
-    return 0
+    return 1 if failed else 0
+
+
+def _written(failed: list[str], path: str, write) -> None:
+    """write() of an output file; its error (a full disk) noted in failed rather than raised, so that the run's
+    summary is still printed (it was lost, after a whole run)."""
+    try:
+        write()
+    except OSError as exc:
+        failed.append(f"cannot write {path}: {exc.strerror}")
 
 
 def cmd_run(args) -> int:
@@ -518,6 +533,19 @@ def _command(sub, name: str, text: str) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=text, description=text)
 
 
+def image_file(text: str) -> str:
+    """An output_file that matplotlib can draw, by its ending: an unknown one was a traceback after the run, and
+    none made it write FILE.png instead."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    output_file(text)
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if text.rpartition(".")[2].lower() not in kinds or "." not in text.rpartition("/")[2]:
+        raise argparse.ArgumentTypeError(f"{text!r}: an image file ends with one of "
+                                         f"{', '.join('.' + k for k in sorted(kinds))}")
+    return text
+
+
 def results_file(text: str) -> str:
     """vform stats' results file: read, then added to, its folder made if need be; a folder (or a file on the way
     to it) was a traceback."""
@@ -549,7 +577,7 @@ def _no_snapshots(path: str) -> None:
 def _snapshot_options(p: argparse.ArgumentParser) -> None:
     from viz.snapshots import DEFAULT_MOMENTS, moments
 
-    p.add_argument("--snapshots", type=output_file, metavar="FILE.png",
+    p.add_argument("--snapshots", type=image_file, metavar="FILE.png",
                    help="draw the swarm at the moments --at, side by side, with the fields of view (the paper's "
                         "Figures 8, 9, 11, 13)")
     p.add_argument("--at", type=moments, metavar="T,T,...",
@@ -607,7 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--record", type=output_file, metavar="FILE.rrd", help="write a Rerun recording of the run")
     _live_option(p)
-    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a trajectory plot")
+    p.add_argument("--plot", type=image_file, metavar="FILE.png", help="write a trajectory plot")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
                    help="write every robot's pose, speeds, role, state and target at every tick")
     _snapshot_options(p)
@@ -680,7 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--table-only", action="store_true",
                    help="run nothing: tabulate the runs already in the results file (say, of a sweep still going)")
     p.add_argument("--markdown", type=output_file, metavar="FILE.md", help="also write the table as Markdown")
-    p.add_argument("--plot", type=output_file, metavar="FILE.png",
+    p.add_argument("--plot", type=image_file, metavar="FILE.png",
                    help="also plot success and formation time against the one swept --set or --channel key, or "
                         "else against R (the large swarm, beside the paper's)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -718,7 +746,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
     p.add_argument("file", metavar="FILE.rrd", help="a recording, say runs/RUN_ID/run.rrd")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
-    p.add_argument("--plot", type=output_file, metavar="FILE.png",
+    p.add_argument("--plot", type=image_file, metavar="FILE.png",
                    help="also draw the run's trajectories, as vform sim --plot does")
     p.add_argument("--csv", type=output_file, metavar="FILE.csv",
                    help="also write the recorded trajectories, a row per robot per tick (float32 poses, as recorded)")
@@ -732,7 +760,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("b", metavar="B", help="the other run's, either kind")
     p.add_argument("--tolerance", type=non_negative_number, default=0.0, metavar="X",
                    help="pose numbers (metres, radians) differing by no more than X are equal (default 0: exactly)")
-    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="also plot the distance over time")
+    p.add_argument("--plot", type=image_file, metavar="FILE.png", help="also plot the distance over time")
     p.add_argument("--json", action="store_true", help="print the comparison as one JSON object on stdout")
     p.set_defaults(func=cmd_compare)
 
@@ -861,6 +889,11 @@ def main(argv: list[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO):  # a disk's: said, not a traceback
+            raise
+        print(f"vform: error: cannot write {exc.filename or 'its output'}: {exc.strerror}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -430,9 +430,16 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
                        robot_exit_codes={n: p.returncode for n, p in swarm.procs.items() if n.startswith("robot")
                                          and p.returncode not in (0, 4, -15)})
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-        if plot and ws.exists() and (run_dir / "trail.npz").exists():
-            _plot(run_dir, scenario, radius)
+        written = run_dir / "summary.json"
+        try:
+            written.write_text(json.dumps(summary, indent=1))
+            if plot and ws.exists() and (run_dir / "trail.npz").exists():
+                written = run_dir / "trajectories.png"
+                _plot(run_dir, scenario, radius)
+        except OSError as exc:  # a full disk: the summary is still printed, and says what was not written
+            summary["error"] = f"cannot write {written}: {exc.strerror}"
+            print(f"vform: error: {summary['error']}", file=sys.stderr)
+            code = code or EXIT_WORLD_FAILED
         return code, summary
 
 

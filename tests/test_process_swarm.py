@@ -323,6 +323,32 @@ def test_a_ctrl_c_while_the_launcher_plots_is_noted_and_the_run_ends_as_its_worl
     assert [dl.run_code(rc, False) for rc in (0, 130, -15, 3)] == [0, 130, 3, 3]
 
 
+def test_a_full_disk_ends_the_run_in_a_line_and_its_summary_is_still_given(monkeypatch, tmp_path, capfd):
+    """The world's summary written to /dev/full (ENOSPC, as a disk that a long run's recording filled), then the
+    launcher's own summary.json: each was a traceback, and the launcher's lost the summary."""
+    import errno
+    from pathlib import Path
+
+    import deploy.launcher as dl
+
+    write_text = Path.write_text
+
+    def full_for_the_summary(self, *args, **kwargs):
+        if self.name == "summary.json":
+            raise OSError(errno.ENOSPC, "No space left on device")  # as a failed write: no file name
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", full_for_the_summary)
+    code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "full", None, 1.0,
+                              record=False, runs_dir=str(tmp_path), extra_world_args=["--summary-out", "/dev/full"])
+    err = capfd.readouterr().err
+    assert "world: error: cannot write /dev/full: No space left on device; the run stops here" in err, err
+    assert "Traceback" not in err, err
+    assert code == dl.EXIT_WORLD_FAILED and summary["processes_left"] == 0
+    said = f"cannot write {tmp_path / 'full' / 'summary.json'}: No space left on device"
+    assert summary["error"] == said and f"vform: error: {said}" in err
+
+
 def test_port_in_use_is_a_clear_error(vform, env, tmp_path):
     import socket
 

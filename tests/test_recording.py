@@ -610,3 +610,31 @@ def test_live_web_viewer_keeps_a_stream_for_a_viewer_opened_later(vform, env, tm
         _interrupt(p)
     assert "open http://127.0.0.1" in p.stdout.read()
     assert wait_until(lambda: not pids_with(f"--web-viewer-port {web}"), 10), pids_with(f"--web-viewer-port {web}")
+
+
+def test_outputs_that_cannot_be_written_are_said_after_the_summary(vform, env):
+    """/dev/full fails every write with ENOSPC, as a disk that a long run filled does. The CSV's first failed write
+    ended the run with a traceback, its summary lost; the recording's was a traceback of the SDK's."""
+    out = subprocess.run([*vform, "sim", "obstacles", "--duration", "20", "--csv", "/dev/full", "--json"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 1 and json.loads(out.stdout)["sim_time_s"] == 20.0, out.stderr
+    assert "vform: error: cannot write /dev/full: No space left on device" in out.stderr
+    out = subprocess.run([*vform, "sim", "obstacles", "--duration", "20", "--record", "/dev/full"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 1 and "vform: error: cannot write /dev/full: the recording did not start" in out.stderr
+    assert "Traceback" not in out.stderr, out.stderr
+
+
+def test_a_logger_whose_recording_cannot_start_says_so_and_ends(vform, env):
+    """It raised out of its run with its Zenoh session open: a traceback, the session never closed."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([*vform, "router", "--listen", endpoint], stderr=subprocess.DEVNULL, env=env)
+    try:
+        out = subprocess.run([*vform, "viz", "--", "--connect", endpoint, "--run-id", "full", "--save", "/dev/full",
+                              "--wait", "20"], capture_output=True, text=True, env=env, timeout=60)
+    finally:
+        router.terminate()
+        router.wait(timeout=30)
+    assert out.returncode == 1, out.stderr
+    assert "logger: error: cannot write /dev/full: the recording did not start" in out.stderr
+    assert "Traceback" not in out.stderr, out.stderr

@@ -34,6 +34,17 @@ def test_an_output_file_in_no_folder_or_that_is_a_folder_is_named(tmp_path):
             output_file(bad)
 
 
+def test_an_image_file_matplotlib_cannot_draw_is_named(tmp_path):
+    """x.plot was a traceback after the run, and x made matplotlib write x.png instead."""
+    from deploy.cli import image_file
+
+    assert image_file(str(tmp_path / "a.svg")) == str(tmp_path / "a.svg")
+    (tmp_path / "dir.png").mkdir()
+    for bad in ("x.plot", "x", str(tmp_path / "dir.png" / "x")):
+        with pytest.raises(argparse.ArgumentTypeError, match="an image file ends with one of .*[.]png"):
+            image_file(bad)
+
+
 @pytest.mark.parametrize("option", ["--plot", "--record", "--csv", "--snapshots"])
 def test_a_bad_output_path_is_refused_before_the_run(vform, env, tmp_path, option):
     """It was a traceback, and for --plot only after the whole run, its summary lost with it."""

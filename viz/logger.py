@@ -53,7 +53,11 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
         return 3
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
-    log = RunLog("vformation", run_id, save, live)
+    try:
+        log = RunLog("vformation", run_id, save, live)
+    except OSError:
+        session.close()
+        raise
     recorded: set[int] = set()
     queue: deque = deque()
     link = WorldLink()
@@ -159,7 +163,7 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
                       "this run's: it was started again); ending the recording of the run before", file=sys.stderr)
                 break
             if time.monotonic() - last_flush > FLUSH_EVERY_S:
-                log.rec.flush()
+                log.flush()
                 last_flush = time.monotonic()
         if link.ended and link.last_tick is not None:
             fill(missing_ticks(tick_ranges(recorded), link.last_tick))
@@ -172,12 +176,14 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
         wsub.undeclare()
         end_sub.undeclare()
     finally:
-        log.close()
-        session.close()
-        if refused and save:
-            Path(save).unlink(missing_ok=True)  # nothing in it: no recording, rather than an empty one
-        if account:  # which ticks are in the recording, for the launcher to compare with the world's
-            Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded)}))
+        try:
+            log.close()
+        finally:
+            session.close()
+            if refused and save:
+                Path(save).unlink(missing_ok=True)  # nothing in it: no recording, rather than an empty one
+            if account and log.error is None:  # which ticks are in the recording, for the launcher to compare
+                Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded)}))
     return 0
 
 
@@ -223,4 +229,8 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     if args.live and (why := viewer_missing(args.live)):
         print(f"logger: {why}", file=sys.stderr)
         return 2
-    return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access, args.instance)
+    try:
+        return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access, args.instance)
+    except OSError as exc:  # its recording (a full disk); the launcher then says the run's recording is missing
+        print(f"logger: error: cannot write {exc.filename or 'its files'}: {exc.strerror}", file=sys.stderr)
+        return 1

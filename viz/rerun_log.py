@@ -9,6 +9,7 @@ Timelines: tick (sequence) and sim_time (duration).
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 
@@ -46,7 +47,12 @@ class RunLog:
     def __init__(self, app_id: str, recording_id: str, path: str | None, live: str | None = None):
         """Written to path, streamed to the viewer at live (viz/live.py), or both."""
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        self.rec.set_sinks(*([rr.FileSink(path)] if path else []), *([rr.GrpcSink(live)] if live else []))
+        self.path = path
+        self.error: OSError | None = None  # the writer stopped (flush): the recording lacks what was logged since
+        try:
+            self.rec.set_sinks(*([rr.FileSink(path)] if path else []), *([rr.GrpcSink(live)] if live else []))
+        except RuntimeError as exc:  # its file's first write failed (a full disk)
+            raise OSError(errno.EIO, f"the recording did not start ({exc})", path or live) from None
         self.trail: list[np.ndarray] = []
         self.fov_rad = math.radians(250.0)
         self.radius_m = 30.0
@@ -73,7 +79,7 @@ class RunLog:
         # the whole scenario reply, so that a report can recompute the summary from the file alone
         rec.log("world/scenario", rr.TextDocument(json.dumps(info), media_type="text/plain"), static=True)
         # written out now: the SDK held static chunks back past the ticks', and a file cut short lacked its scenario
-        rec.flush()
+        self.flush()
 
     def tick(self, msg: dict, late: bool = False) -> None:
         """One world/state message. A late one (a tick filled in after later ones) leaves the trail alone: the
@@ -136,6 +142,18 @@ class RunLog:
     def event(self, text: str) -> None:
         self.rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
 
+    def flush(self) -> None:
+        """Everything logged so far written out. Raises OSError naming the file if its writer has stopped (a full
+        disk: Rerun's own log line says so), as a RuntimeError of the SDK's did, a traceback."""
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:
+            self.error = OSError(errno.EIO, f"the recording's writer stopped ({exc}; Rerun's log above says why)",
+                                 self.path or "the live stream")
+            raise self.error from None
+
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self.flush()
+        finally:
+            self.rec.disconnect()

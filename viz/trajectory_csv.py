@@ -30,6 +30,9 @@ class TrajectoryCsv:
         self._text = io.StringIO()  # a tick's rows, written to the file in one piece
         self._out = csv.writer(self._text)
         self._complete = 0  # the file's length up to its last whole tick (its text is ASCII: a byte a character)
+        # a write that failed (a full disk): no more are tried, and close() raises it, naming the file; raised at
+        # once, it ended the run and its summary was lost
+        self.error: OSError | None = None
         self._write((COLUMNS,))
         self.rows = 0
         self.last_tick: int | None = None
@@ -39,8 +42,12 @@ class TrajectoryCsv:
         self._text.truncate()
         self._out.writerows(rows)
         text = self._text.getvalue()
-        self._file.write(text)
-        self._complete += len(text)
+        if self.error is None:
+            try:
+                self._file.write(text)
+                self._complete += len(text)
+            except OSError as exc:
+                self.error = OSError(exc.errno, exc.strerror, self.path)
 
     def tick(self, msg: dict) -> None:
         """One world/state message (world.process.state_dict): a row for each robot, dead ones included."""
@@ -58,10 +65,20 @@ class TrajectoryCsv:
         self.last_tick = k
 
     def close(self) -> None:
-        """Closed at its last whole tick: a Ctrl-C inside a tick's write left some of its robots' rows."""
-        self._file.flush()
-        self._file.truncate(self._complete)
-        self._file.close()
+        """Closed at its last whole tick: a Ctrl-C inside a tick's write left some of its robots' rows. Raises the
+        OSError of a write that failed, naming the file."""
+        try:
+            self._file.flush()
+            self._file.truncate(self._complete)
+        except OSError as exc:
+            self.error = self.error or OSError(exc.errno, exc.strerror, self.path)
+        finally:
+            try:
+                self._file.close()
+            except OSError:
+                pass  # what it could not write: already the error
+        if self.error is not None:
+            raise self.error
 
 
 def _num(x) -> str:
