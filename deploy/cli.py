@@ -853,6 +853,14 @@ PASS_THROUGH = {"world": cmd_world, "agent": cmd_agent, "viz": cmd_viz}
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # in the imports or the parser, before the command's own handling: no traceback
+        print("vform: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     whole_lines_on_stderr()  # vform agent, world and viz write to a run's shared log too
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'
@@ -883,6 +891,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         print("vform: interrupted", file=sys.stderr)
+        if getattr(args, "json", False) and args.func in (cmd_sim, cmd_run):  # before the run's own handlers
+            print(json.dumps({"scenario": args.scenario, "seed": args.seed, "mode": getattr(args, "mode", "inproc"),
+                              "success": False, "formed_at_s": None, "sim_time_s": 0.0, "interrupted": True,
+                              "error": "interrupted before the run started", "command": args.command_line}))
         return 130
     except BrokenPipeError:  # e.g. piped into head: not an error of ours
         import os

@@ -358,7 +358,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                                        "--save", str(run_dir / "run.rrd"), "--account", str(run_dir / "recorded.json"),
                                        "--instance", str(logger_instance),
                                        *(["--live", live] if live else []), *signed])
-            print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
+            if interrupted:  # a signal before the world was there for on_signal to pass on: it waited 60 s for robots
+                world.send_signal(signal.SIGTERM)
+            else:
+                print(f"vform: run {run_id}: starting {robots} robot processes", file=sys.stderr, flush=True)
             for i in range(robots):
                 if interrupted or world.poll() is not None:
                     break

@@ -323,6 +323,24 @@ def test_a_ctrl_c_while_the_launcher_plots_is_noted_and_the_run_ends_as_its_worl
     assert [dl.run_code(rc, False) for rc in (0, 130, -15, 3)] == [0, 130, 3, 3]
 
 
+def test_a_ctrl_c_before_the_world_starts_ends_the_world_too(monkeypatch, tmp_path):
+    """The launcher's handler passes a signal on to the world; one that came before the world was started (0.28 s
+    into vform run, a Ctrl-C to the whole group that the world was too late to get) was passed to nobody, and the
+    world waited its whole wait for robots that were never started."""
+    import deploy.launcher as dl
+
+    monkeypatch.setattr(dl, "compile_bytecode", lambda: os.kill(os.getpid(), signal.SIGINT))  # just before the world
+    started = []
+    before = signal.getsignal(signal.SIGINT)
+    code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "early", None, 1.0,
+                              record=False, runs_dir=str(tmp_path), on_started=started.append,
+                              extra_world_args=["--wait-robots", "20"])
+    assert signal.getsignal(signal.SIGINT) is before
+    assert code == dl.EXIT_INTERRUPTED and summary["error"] == "interrupted before tick 0", summary
+    assert summary["processes_started"] == 1 and summary["processes_left"] == 0  # the world alone
+    assert started[0].procs["world"].returncode == -signal.SIGTERM  # not 3: robots did not come up within 20 s
+
+
 def test_a_full_disk_ends_the_run_in_a_line_and_its_summary_is_still_given(monkeypatch, tmp_path, capfd):
     """The world's summary written to /dev/full (ENOSPC, as a disk that a long run's recording filled), then the
     launcher's own summary.json: each was a traceback, and the launcher's lost the summary."""

@@ -70,3 +70,25 @@ def test_a_world_stopped_before_it_waits_for_robots_returns_who_is_missing():
         assert world.wait_for_robots(30.0, logger=True) == [*range(7), "logger"]
     finally:
         world.close()
+
+
+def test_a_ctrl_c_before_a_command_handles_it_is_said_and_a_json_run_still_prints_its_object(monkeypatch, capsys):
+    """In vform's imports or its parser (its first 0.25 s) a Ctrl-C was a traceback; in vform run --json before
+    the launcher's handlers, stdout held no JSON."""
+    import json
+
+    import deploy.cli as cli
+
+    def ctrl_c(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_scenario", ctrl_c)
+    assert cli.main(["run", "obstacles", "--seed", "3", "--json"]) == 130
+    out, err = capsys.readouterr()
+    said = json.loads(out)
+    assert said["interrupted"] is True and said["success"] is False and said["seed"] == 3, said
+    assert said["mode"] == "lockstep" and said["error"] == "interrupted before the run started"
+    assert err == "vform: interrupted\n"
+    monkeypatch.setattr(cli, "build_parser", ctrl_c)
+    assert cli.main(["sim", "obstacles", "--json"]) == 130
+    assert capsys.readouterr() == ("", "vform: interrupted\n")  # nothing parsed: no run to speak of
