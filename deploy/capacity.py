@@ -55,13 +55,16 @@ def tasks_available() -> int | None:
                   _headroom(_number("/sys/fs/cgroup/pids.max"), _number("/sys/fs/cgroup/pids.current")))
 
 
-def check_capacity(robots: int, what: str, memory_bytes: int | None = None, tasks: int | None = None) -> None:
-    """Raise ValueError, saying why and naming what asked (a scenario, the ids given), if robots robot processes
-    would not fit in this machine's free memory or its limit of threads. memory_bytes and tasks: what is free,
-    by default read from the machine (unknown: not checked)."""
+SPREAD = "start fewer here, and the rest on other machines (vform robots; README: several machines)"
+
+
+def check_capacity(robots: int, what: str, hint: str = SPREAD, memory_bytes: int | None = None,
+                   tasks: int | None = None) -> None:
+    """Raise ValueError, saying why, naming what asked (a scenario, the ids given) and what to do (hint), if robots
+    robot processes would not fit in this machine's free memory or its limit of threads. memory_bytes and tasks:
+    what is free, by default read from the machine (unknown: not checked)."""
     memory_bytes = memory_available() if memory_bytes is None else memory_bytes
     tasks = tasks_available() if tasks is None else tasks
-    hint = "start fewer here, and the rest on other machines (vform robots; README: several machines)"
     need = robots * ROBOT_MIB * 2**20
     if memory_bytes is not None and need > memory_bytes:
         raise ValueError(f"{what}: {robots} robot processes need about {need / _GIB:.1f} GiB of memory "

@@ -399,8 +399,10 @@ def cmd_stats(args) -> int:
     workers = args.workers or (1 if args.mode == "realtime" else 2)
     faults = conds[0].faults()  # fail early on a bad spec
     labels = {}  # scenario -> the variants run, with what --set sets (checked against each scenario's parameters)
+    most = 0  # robots of the largest scenario: as processes, a run of it on each worker at once
     for s, r, _ in specs:  # and on a bad name, radius or setting
         sc = load_scenario(s)
+        most = max(most, sc.robots)
         if r is not None:
             sc.with_radius(r)
         _check_counts(faults, sc)
@@ -409,6 +411,13 @@ def cmd_stats(args) -> int:
     for cond in conds:
         if cond.channel:
             load_scenario(specs[0][0]).with_channel(list(cond.channel))
+    if args.mode != "inproc" and not args.table_only:
+        from deploy.capacity import check_capacity
+
+        try:
+            check_capacity(workers * most, f"--workers {workers} --mode {args.mode}", "give fewer --workers")
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s] for cond in dict.fromkeys(conds)
             for seed in range(args.seed_start, args.seed_start + n)]
     swept = stats.swept_keys(args.set) + stats.swept_keys(args.channel)

@@ -17,6 +17,8 @@ def test_robots_beyond_the_free_memory_or_threads_are_refused_saying_what_they_n
     with pytest.raises(ValueError, match=r"IDS: 101 robot processes need 505 threads \(5 each\), and this machine "
                                          r"can start 500 more"):
         check_capacity(101, "IDS", memory_bytes=64 * gib, tasks=500)
+    with pytest.raises(ValueError, match=r"more: give fewer --workers$"):
+        check_capacity(101, "--workers 1", "give fewer --workers", memory_bytes=64 * gib, tasks=500)
 
 
 def test_this_machine_s_free_memory_and_threads_are_read():
@@ -37,3 +39,8 @@ def test_vform_run_of_a_scenario_too_big_for_the_machine_starts_nothing(vform, e
     assert out.returncode == 2, out.stderr
     assert f"vform: error: {scen}: 2000000 robot processes need about 39062.5 GiB of memory" in out.stderr
     assert not runs.exists()  # nothing started, no run folder
+    out = subprocess.run([*vform, "stats", "large", "--mode", "lockstep", "--workers", "100000", "--results",
+                          str(tmp_path / "r.jsonl")], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 2, out.stderr  # a run of 201 robots on each of the workers at once
+    assert "vform: error: --workers 100000 --mode lockstep: 20100000 robot processes need about" in out.stderr
+    assert out.stderr.rstrip().endswith("free: give fewer --workers") and not (tmp_path / "r.jsonl").exists()
