@@ -7,37 +7,29 @@ import math
 import re
 
 
-def positive_seconds(text: str) -> float:
-    """A finite number of seconds > 0."""
+def _finite(text: str, unit: str, ok, must: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be > 0 seconds (got {text})")
+        raise argparse.ArgumentTypeError(f"not a number{unit}: {text!r}") from None
+    if not (ok(value) and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be {must} (got {text})")
     return value
+
+
+def positive_seconds(text: str) -> float:
+    """A finite number of seconds > 0."""
+    return _finite(text, " of seconds", lambda v: v > 0, "> 0 seconds")
 
 
 def positive_metres(text: str) -> float:
     """A finite distance > 0 (a sensing radius: inf was taken, and its summary's JSON said Infinity)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of metres: {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a finite number of metres > 0 (got {text})")
-    return value
+    return _finite(text, " of metres", lambda v: v > 0, "a finite number of metres > 0")
 
 
 def non_negative_number(text: str) -> float:
     """A finite number >= 0 (a tolerance)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (value >= 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0 (got {text})")
-    return value
+    return _finite(text, "", lambda v: v >= 0, "a finite number >= 0")
 
 
 def _integer(text: str, least: int) -> int:
