@@ -14,7 +14,7 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from multiprocessing import get_context, parent_process
 from pathlib import Path
@@ -347,8 +347,13 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                     r["remeasured"] = old.get("code", "unknown")
                     same += not diff
                     changed += [f"{r['key']}: {', '.join(diff)}"] if diff else []
-                out.write(json.dumps(r) + "\n")
-                out.flush()  # a finished run is never redone, whatever happens next
+                try:
+                    out.write(json.dumps(r) + "\n")
+                    out.flush()  # a finished run is never redone, whatever happens next
+                except OSError as exc:  # a full disk: said naming the file, and the sweep stops
+                    with suppress(OSError):
+                        out.close()  # else closed at the with's end, its unwritten row raised again, naming no file
+                    raise OSError(exc.errno, exc.strerror, str(results_path)) from None
                 done[r["key"]] = r
                 if progress:
                     el = time.perf_counter() - t0
@@ -362,7 +367,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                             outcome += f" ({'changed: ' + ', '.join(diff) if diff else 'as measured before'})"
                         sys.stderr.write(f"{line}: {r['key']} {outcome}\n")
                     sys.stderr.flush()
-        except KeyboardInterrupt:
+        except BaseException:  # Ctrl-C, a full disk, a run that raised: the pool's exit would wait for every run
             for f in futures:
                 f.cancel()
             for proc in list(getattr(pool, "_processes", {}).values()):  # a running job is not waited for

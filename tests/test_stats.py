@@ -463,3 +463,51 @@ def test_a_sweep_removes_the_scratch_folders_of_sweeps_sigkilled_and_only_theirs
         (d / "stats").mkdir(parents=True)
     assert remove_stale_scratch() == [str(killed)]
     assert not killed.exists() and running.exists() and other.exists()
+
+
+def test_a_results_file_that_cannot_be_written_stops_the_sweep_at_once_naming_it(tmp_path, monkeypatch):
+    """A full disk: a row's write failed, and the pool's exit then waited for every run still to do (a sweep's
+    hours, none of them kept) before the error came out, naming no file."""
+    import errno
+    import pathlib
+
+    import pytest
+
+    from deploy import stats
+    from tests.test_scenarios import STRAIGHT
+
+    results, quick = tmp_path / "r.jsonl", tmp_path / "straight.toml"
+    quick.write_text(STRAIGHT)
+    real_open = pathlib.Path.open
+
+    class Full:  # the results file on a full disk
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, text):
+            raise OSError(errno.ENOSPC, "No space left on device")  # as a failed write: no file name
+
+        def flush(self):
+            pass
+
+        def close(self):
+            self.f.close()
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.close()
+
+    def open_full(self, mode="r", *args, **kwargs):
+        f = real_open(self, mode, *args, **kwargs)
+        return Full(f) if self == results and mode == "a" else f
+
+    monkeypatch.setattr(pathlib.Path, "open", open_full)
+    jobs = [(str(quick), None, "default", 0, stats.Condition()),
+            *(("turn", None, "default", seed, stats.Condition()) for seed in (0, 1))]  # a minute or more each
+    t0 = time.monotonic()
+    with pytest.raises(OSError) as exc:
+        stats.run_all(jobs, results, workers=1, progress=False)
+    assert exc.value.errno == errno.ENOSPC and exc.value.filename == str(results)
+    assert time.monotonic() - t0 < 60, "the sweep ran on past a row it could not write"
