@@ -613,13 +613,15 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap.add_argument("--tick-timeout", type=positive_seconds, default=TICK_TIMEOUT_S,
                     help="lockstep: seconds to wait for a live robot's command before holding it still "
                     f"(default {TICK_TIMEOUT_S:g}; a dead robot is not waited for: its token goes with its lease)")
-    ap.add_argument("--summary-out", help="write the JSON summary to this file")
+    ap.add_argument("--summary-out", type=output_file, help="write the JSON summary to this file")
     ap.add_argument("--run-past-formation", action="store_true",
                     help="do not stop at the final formation (for fault experiments): run to the limit or duration")
-    ap.add_argument("--status-out", help="rewrite this file with the current tick and sim time every tick")
+    ap.add_argument("--status-out", type=output_file,
+                    help="rewrite this file with the current tick and sim time every tick")
     ap.add_argument("--faults", metavar="JSON", help="lockstep: the launcher's fault schedule; at each, the clock "
                     "holds until the robots' liveliness shows it done (requests go in the --status-out file)")
-    ap.add_argument("--trail-out", help="write the trajectories (every 1 s) and final roles/targets to this .npz")
+    ap.add_argument("--trail-out", type=output_file,
+                    help="write the trajectories (every 1 s) and final roles/targets to this .npz")
     ap.add_argument("--csv-out", type=output_file, metavar="FILE.csv",
                     help="write every robot's pose, speeds, role, state and target at every tick to this CSV")
     add_trace_option(ap)
