@@ -70,8 +70,8 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
     from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
 
     rest = rest[1:] if rest[:1] == ["--"] else rest
+    check_capacity(len(ids), "IDS")  # first: the options are checked for each id
     run_id = robot_options(rest, ids).run_id
-    check_capacity(len(ids), "IDS")
     run_dir = Path(runs_dir) / f"{run_id}-robots-{os.getpid()}"
     run_dir.mkdir(parents=True, exist_ok=True)
     swarm = Swarm(run_dir, run_id=run_id)
