@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import re
 import shlex
 import signal
 import sys
@@ -305,8 +306,9 @@ def cmd_certs(args) -> int:
                                           args.logger, args.force, args.loggers))
         paths = make_certs(args.folder, args.host, args.days, args.force, args.robots, args.logger,
                            args.authority_key, args.loggers)
-    except (FileExistsError, ValueError) as exc:
-        print(f"vform: error: {exc}", file=sys.stderr)
+    except (FileExistsError, ValueError) as exc:  # a file named: mkdir's, of a file where the folder would go
+        print(f"vform: error: {f'{exc.filename}: a file, not a folder' if getattr(exc, 'filename', None) else exc}",
+              file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"vform: error: cannot write the certificates into {args.folder}: {exc.strerror}", file=sys.stderr)
@@ -555,6 +557,32 @@ def image_file(text: str) -> str:
     return text
 
 
+_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9_-]{1,63}(?<!-)")
+
+
+def host_name(text: str) -> str:
+    """A name or address a certificate names its world's host by: '' made one for no host, and a robot was told
+    to connect to tls/:7447."""
+    import ipaddress
+
+    try:
+        return str(ipaddress.ip_address(text.strip("[]")))
+    except ValueError:
+        pass
+    if len(text) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in text.removesuffix(".").split(".")):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: not a host name (letters, digits, '-' and '_' between dots) or an "
+                                     "IP address")
+
+
+def port_number(text: str) -> int:
+    """A TCP port, 1..65535 (0 made the viewer's address end in :0, and 99999 was the viewer's own error)."""
+    value = positive_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1..65535 (got {text})")
+    return value
+
+
 def results_file(text: str) -> str:
     """vform stats' results file: read, then added to, its folder made if need be; a folder (or a file on the way
     to it) was a traceback."""
@@ -783,9 +811,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="address the viewer listens on (default 127.0.0.1; 0.0.0.0 for runs on other machines)")
     from viz.live import DEFAULT_PORT
 
-    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+    p.add_argument("--port", type=port_number, default=DEFAULT_PORT,
                    help=f"gRPC port of the served recording, or the one --live listens on (default {DEFAULT_PORT})")
-    p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument("--web-port", type=port_number, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--web", action="store_true", help="serve the web viewer even where there is a display")
     p.set_defaults(func=cmd_view)
 
@@ -813,7 +841,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority, a certificate "
                  "naming the world's hosts, and (--robots, --logger) robots' and loggers' own")
     p.add_argument("folder", metavar="DIR", help="where ca.pem, cert.pem and key.pem go (made if missing)")
-    p.add_argument("--host", action="append", default=[], metavar="NAME",
+    p.add_argument("--host", action="append", default=[], metavar="NAME", type=host_name,
                    help="a name or address robots connect to the world by (repeatable; localhost, 127.0.0.1 "
                    "and ::1 are always named)")
     p.add_argument("--days", type=positive_int, default=365, help="how long they are valid (default 365)")

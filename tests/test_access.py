@@ -111,6 +111,22 @@ def test_the_world_names_what_in_a_tls_folder_would_fail_every_link_in_silence(t
     assert f"world: error: {ours / 'cert.pem'}: not a certificate" in capsys.readouterr().err
 
 
+def test_a_certificate_s_hosts_are_names_or_addresses_and_its_folder_is_no_file(tmp_path, capsys):
+    """--host '' made a certificate for no host, and told the robots to connect to tls/:7447; a file given for the
+    folder was mkdir's '[Errno 17] File exists'."""
+    from deploy.cli import host_name, main
+
+    for ok, taken in (("world-1.lab.example", "world-1.lab.example"), ("10.0.0.5", "10.0.0.5"), ("[::1]", "::1"),
+                      ("my_host", "my_host")):
+        assert host_name(ok) == taken
+    for bad in ("", "a b", "-x.org", "x-.org", "a..b", "x" * 64, "tcp/host"):
+        with pytest.raises(argparse.ArgumentTypeError, match="not a host name"):
+            host_name(bad)
+    (tmp_path / "file").write_text("")
+    assert main(["certs", str(tmp_path / "file")]) == 2
+    assert capsys.readouterr().err == f"vform: error: {tmp_path / 'file'}: a file, not a folder\n"
+
+
 def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_refuse(tmp_path, capsys):
     import shutil
 

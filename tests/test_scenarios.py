@@ -393,6 +393,9 @@ def test_a_seed_or_count_out_of_range_is_refused_naming_the_option(parser, argv,
     ("agent.process", ["--id", "1", "--run-id", "a/b"], "argument --run-id: 'a/b': a run id"),
     ("viz.logger", ["--run-id", "a#b"], "argument --run-id: 'a#b': a run id"),
     ("deploy.cli", ["stats", "obstacles", "--results", "."], "argument --results: '.' is a folder, not a file"),
+    # a viewer's port: 0 made its address end in :0, 99999 was the viewer's own error
+    ("deploy.cli", ["view", "--live", "--port", "99999"], "argument --port: a port is 1..65535 (got 99999)"),
+    ("deploy.cli", ["view", "x.rrd", "--web-port", "0"], "argument --web-port: must be >= 1 (got 0)"),
     # the world's files: a traceback at the run's end
     ("world.process", ["obstacles", "--summary-out", "/nope/s.json"], "argument --summary-out: cannot write /nope"),
     ("world.process", ["obstacles", "--trail-out", "/nope/t.npz"], "argument --trail-out: cannot write /nope"),
