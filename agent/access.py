@@ -313,6 +313,9 @@ class Access:
         """With TLS every endpoint must be tls/ (a tcp/ one beside it would carry the run in the clear), and a tls/
         one needs the certificates."""
         for e in endpoints:
+            port = e.split("#")[0].split("?")[0].rpartition(":")[2]  # tcp/HOST:PORT#iface=eth0
+            if not (port.isdigit() and 1 <= int(port) <= 65535):  # 0, any port: the others could not know which
+                raise ValueError(f"{option} {e}: expected PROTOCOL/HOST:PORT with a port 1..65535")
             if self.tls_dir and not e.startswith("tls/"):
                 raise ValueError(f"{option} {e}: with --tls, endpoints are tls/HOST:PORT")
             if not self.tls_dir and e.startswith("tls/"):

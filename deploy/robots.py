@@ -55,6 +55,7 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
     options = build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
     access = access_of(options)
     try:
+        access.check_endpoints(options.connect or [], "--connect")
         for i in ids:
             own = access.for_robot(i).tls_dir
             if own and Path(own).name == f"robot-{i}" and (wrong := not_its_own(Path(own), robot_name(i))):

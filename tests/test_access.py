@@ -44,6 +44,10 @@ def test_endpoints_must_match_the_access(tmp_path):
         tls.check_endpoints(["tls/127.0.0.1:7447", "tcp/0.0.0.0:7447"], "--listen")  # one plain link is a way in
     with pytest.raises(ValueError, match="--connect tls/h:1: a tls/ endpoint needs --tls"):
         Access().check_endpoints(["tls/h:1"], "--connect")
+    Access().check_endpoints(["tcp/[::1]:7447", "tcp/10.0.0.5:65535#iface=eth0"], "--connect")
+    for bad in ("tcp/127.0.0.1:0", "tcp/h:99999", "tcp/h", "tcp/h:x"):  # 0: a world on a port nobody could know
+        with pytest.raises(ValueError, match=f"--listen {bad}: expected PROTOCOL/HOST:PORT with a port 1..65535"):
+            Access().check_endpoints([bad], "--listen")
     assert tls.router()["transport/link/tls/enable_mtls"] == "true"  # the router asks for the client's certificate
     assert tls.client()["transport/link/tls/connect_certificate"] == f'"{tmp_path / "cert.pem"}"'
 

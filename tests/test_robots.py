@@ -136,6 +136,7 @@ def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_
     for args, says in ((["0-1", "--connect", "x"], "the robots' options go after '--'"),
                        (["0-1", "--", "--id", "3"], "give the ids before '--'"),
                        (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds"),
+                       (["0-1", "--", "--connect", "tcp/h"], "--connect tcp/h: expected PROTOCOL/HOST:PORT"),
                        (["0-1", "--", *tls_only_1], f"--tls {tls}: no robot-0/ (it holds the certificates of robots 1"),
                        (["0", "--", *renamed], "robot-0: holds the certificate of 'vformation robot 1', not "
                         "'vformation robot 0'"),
