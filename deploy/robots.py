@@ -29,7 +29,7 @@ def _ended(code: int) -> str:
 
 def parse_ids(text: str) -> list[int]:
     """Robot ids as '0-3,7': each once, in order."""
-    ids: dict[int, None] = {}  # in order, each once: a list's `in` made 0-50000,50001-99999 take minutes
+    ids: dict[int, None] = {}  # in order, each once: with a list's `in`, 0-19999,10000-29999 took 3.9 s
     for part in text.split(","):
         first, dash, last = part.strip().partition("-")
         try:

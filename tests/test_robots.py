@@ -16,7 +16,7 @@ from tests.procs import pids_with, wait_until
 def test_ids_read_as_ranges_and_lists():
     assert parse_ids("0-3,7") == [0, 1, 2, 3, 7]
     assert parse_ids("5, 2-3,3") == [5, 2, 3]  # each once, in the order given
-    assert len(parse_ids("0-99999,50000-149999")) == 150000  # at once: a list's `in` took minutes
+    assert len(parse_ids("0-99999,50000-149999")) == 150000  # a list's `in` took about 100 s (quadratic)
     for bad, says in (("a", "expected an id or a range"), ("3-1", "A <= B"), ("-1", "expected"), ("1,,2", "''")):
         with pytest.raises(argparse.ArgumentTypeError, match=says):
             parse_ids(bad)
