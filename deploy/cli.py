@@ -388,12 +388,16 @@ def cmd_stats(args) -> int:
     from world.scenario import ScenarioError, load_scenario
 
     if args.paper:
+        given = [o for o, v in (("SCENARIO", args.scenario), ("--radius", args.radius), ("--seeds", args.seeds)) if v]
+        if given:  # they were ignored
+            raise ScenarioError(f"--paper runs the paper's Table 1, its scenarios, radii and run counts: not with "
+                                f"{', '.join(given)}")
         specs = [(s, r, n) for s, r, n in stats.PAPER_RUNS]
     else:
         if not args.scenario:
             raise ScenarioError("give one or more scenarios, or --paper")
         radii = args.radius or [None]
-        specs = [(s, r, args.seeds) for s in args.scenario for r in radii]
+        specs = [(s, r, args.seeds or 10) for s in args.scenario for r in radii]
     # values of a --channel key joined by ',' sweep it, as --set's do: a condition for each
     conds = [stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(combo), args.hang_leader, args.mode)
              for combo in stats.sweep_settings(args.channel)]
@@ -718,7 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "stats", "many seeds in parallel, resumable, tabulated beside the paper's Table 1")
     p.add_argument("scenario", nargs="*", help="scenarios to run (or use --paper)")
     p.add_argument("--paper", action="store_true", help="the paper's Table 1 layout with its run counts")
-    p.add_argument("--seeds", type=positive_int, default=10, help="runs per scenario and radius (default 10)")
+    p.add_argument("--seeds", type=positive_int, help="runs per scenario and radius (default 10)")
     p.add_argument("--seed-start", type=non_negative_int, default=0,
                    help="the first seed (default 0): seeds SEED_START .. SEED_START + SEEDS - 1")
     p.add_argument("--radius", type=positive_metres, action="append", help="sensing radius (repeatable)")

@@ -511,3 +511,12 @@ def test_a_results_file_that_cannot_be_written_stops_the_sweep_at_once_naming_it
         stats.run_all(jobs, results, workers=1, progress=False)
     assert exc.value.errno == errno.ENOSPC and exc.value.filename == str(results)
     assert time.monotonic() - t0 < 60, "the sweep ran on past a row it could not write"
+
+
+def test_paper_takes_no_scenario_radius_or_seeds_of_its_own(capsys):
+    """They were ignored: --paper --seeds 3 ran the paper's 20, 20 and 10 runs."""
+    from deploy.cli import main
+
+    for extra, named in ((["--seeds", "3"], "--seeds"), (["obstacles"], "SCENARIO"), (["--radius", "30"], "--radius")):
+        assert main(["stats", "--paper", *extra, "--table-only"]) == 2
+        assert capsys.readouterr().err.endswith(f"radii and run counts: not with {named}\n")
