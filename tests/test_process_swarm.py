@@ -975,10 +975,13 @@ def test_a_robot_process_imports_neither_world_viz_nor_rerun(env, vform, how):
 
 
 def test_a_world_that_cannot_listen_says_why_in_zenohs_words(env):
-    out = subprocess.run([sys.executable, "-m", "world", "obstacles", "--listen", "tcp/127.0.0.1:99999"],
+    """A port out of range is refused before Zenoh (Access.check_endpoints); a host that is not there, by Zenoh."""
+    out = subprocess.run([sys.executable, "-m", "world", "obstacles", "--listen", "tcp/nonexistent.invalid:7447"],
                          capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 2, out.stderr
-    assert out.stderr.strip().endswith("world: error: cannot listen on tcp/127.0.0.1:99999: invalid port value")
+    # Zenoh's words, then the resolver's: "Name or service not known", or with no DNS server "Temporary failure..."
+    assert ("world: error: cannot listen on tcp/nonexistent.invalid:7447: failed to lookup address information: "
+            in out.stderr.strip().splitlines()[-1])
 
 
 @pytest.mark.parametrize("how", ["python -m agent", "vform agent"])
