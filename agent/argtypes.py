@@ -68,6 +68,7 @@ def output_file(text: str) -> str:
     """A file the command will write: checked before the run, so that a mistyped folder is an error at once rather
     than a traceback after a long run (a --plot's was: the run's summary was lost with it)."""
     import os
+    import tempfile
 
     folder = os.path.dirname(os.path.abspath(text))
     if not text:
@@ -80,9 +81,12 @@ def output_file(text: str) -> str:
         if not os.access(text, os.W_OK):
             raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
         return text
-    try:  # a file made there and removed: os.access says yes to root for a folder no one can write in (/proc)
-        os.close(os.open(text, os.O_WRONLY | os.O_CREAT | os.O_EXCL))
-        os.remove(text)
+    # a file made beside it and removed: os.access says yes to root for a folder no one can write in (/proc). Not
+    # the file itself: the launcher and tests take a status or summary file's being there for the world's doing
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".vform-write-check-")
+        os.close(fd)
+        os.remove(probe)
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"cannot write {text}: {exc.strerror.lower()}") from None
     return text

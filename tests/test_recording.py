@@ -232,8 +232,9 @@ def test_a_logger_done_or_dead_does_not_end_the_wait_for_one_hung(vform, env, tm
     def watch_then_hang(logger, run_dir):
         observer.append(subprocess.Popen([sys.executable, "-m", "viz", "--connect", ep, "--run-id", "two", "--save",
                                           str(tmp_path / "observer.rrd")], env=env, stderr=subprocess.PIPE, text=True))
-        # up (its recording is made once it reached the world), and recording
-        assert wait_until(lambda: (tmp_path / "observer.rrd").exists(), 30), "the second logger did not start"
+        # up (its recording is made, and written to, once it reached the world), and recording
+        rrd = tmp_path / "observer.rrd"
+        assert wait_until(lambda: rrd.exists() and rrd.stat().st_size > 0, 30), "the second logger did not start"
         time.sleep(1.0)
         if hung == "the other":
             os.kill(logger, signal.SIGKILL)
@@ -244,7 +245,10 @@ def test_a_logger_done_or_dead_does_not_end_the_wait_for_one_hung(vform, env, tm
         os.kill(logger, signal.SIGCONT)
 
     try:
-        summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "two", 1.0, watch_then_hang, "--listen", ep)
+        # 10 s, not 5: on a busy machine the second logger took more than the 4 s left to start, and the run's own had
+        # ended and gone before it could be hung
+        summary, err = _run_doing_to_the_logger(vform, env, tmp_path, "two", 1.0, watch_then_hang, "--listen", ep,
+                                                "--duration", "10")
         assert observer[0].wait(timeout=30) == 0, observer[0].stderr.read()
     finally:
         for p in observer:

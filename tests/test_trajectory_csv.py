@@ -34,6 +34,19 @@ def test_an_output_file_in_no_folder_or_that_is_a_folder_is_named(tmp_path):
             output_file(bad)
 
 
+def test_an_output_file_is_tried_beside_it_not_made(tmp_path, monkeypatch):
+    """The launcher takes the world's status file for tick 0 served, and tests its summary file for its end: made
+    and removed by the check, either was there for a moment at the world's start."""
+    import os
+
+    removed = []
+    remove = os.remove
+    monkeypatch.setattr(os, "remove", lambda path: (removed.append(str(path)), remove(path)))
+    output_file(str(tmp_path / "status.json"))
+    assert len(removed) == 1 and os.path.basename(removed[0]).startswith(".vform-write-check-")
+    assert os.listdir(tmp_path) == []
+
+
 def test_an_image_file_matplotlib_cannot_draw_is_named(tmp_path):
     """x.plot was a traceback after the run, and x made matplotlib write x.png instead."""
     from deploy.cli import image_file
