@@ -11,6 +11,7 @@ router knows of a certificate: a part made again gets a new one)."""
 
 from __future__ import annotations
 
+import argparse
 import datetime
 import ipaddress
 import json
@@ -34,6 +35,22 @@ from agent.access import (
 )
 
 LOOPBACK = ("localhost", "127.0.0.1", "::1")  # vform run's own processes connect over loopback
+
+
+_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9_-]{1,63}(?<!-)")
+
+
+def host_name(text: str) -> str:
+    """A name or address a certificate names its world's host by: '' made one for no host, and a robot was told
+    to connect to tls/:7447."""
+    try:
+        return str(ipaddress.ip_address(text.strip("[]")))
+    except ValueError:
+        pass
+    if len(text) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in text.removesuffix(".").split(".")):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: not a host name (letters, digits, '-' and '_' between dots) or an "
+                                     "IP address")
 
 
 def _name(host: str):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import errno
 import json
-import re
 import shlex
 import signal
 import sys
@@ -561,24 +560,6 @@ def image_file(text: str) -> str:
     return text
 
 
-_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9_-]{1,63}(?<!-)")
-
-
-def host_name(text: str) -> str:
-    """A name or address a certificate names its world's host by: '' made one for no host, and a robot was told
-    to connect to tls/:7447."""
-    import ipaddress
-
-    try:
-        return str(ipaddress.ip_address(text.strip("[]")))
-    except ValueError:
-        pass
-    if len(text) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in text.removesuffix(".").split(".")):
-        return text
-    raise argparse.ArgumentTypeError(f"{text!r}: not a host name (letters, digits, '-' and '_' between dots) or an "
-                                     "IP address")
-
-
 def port_number(text: str) -> int:
     """A TCP port, 1..65535 (0 made the viewer's address end in :0, and 99999 was the viewer's own error)."""
     value = positive_int(text)
@@ -845,6 +826,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority, a certificate "
                  "naming the world's hosts, and (--robots, --logger) robots' and loggers' own")
     p.add_argument("folder", metavar="DIR", help="where ca.pem, cert.pem and key.pem go (made if missing)")
+    from deploy.certs import host_name
+
     p.add_argument("--host", action="append", default=[], metavar="NAME", type=host_name,
                    help="a name or address robots connect to the world by (repeatable; localhost, 127.0.0.1 "
                    "and ::1 are always named)")

@@ -118,7 +118,8 @@ def test_the_world_names_what_in_a_tls_folder_would_fail_every_link_in_silence(t
 def test_a_certificate_s_hosts_are_names_or_addresses_and_its_folder_is_no_file(tmp_path, capsys):
     """--host '' made a certificate for no host, and told the robots to connect to tls/:7447; a file given for the
     folder was mkdir's '[Errno 17] File exists'."""
-    from deploy.cli import host_name, main
+    from deploy.certs import host_name
+    from deploy.cli import main
 
     for ok, taken in (("world-1.lab.example", "world-1.lab.example"), ("10.0.0.5", "10.0.0.5"), ("[::1]", "::1"),
                       ("my_host", "my_host")):
