@@ -33,6 +33,9 @@ START_CHECK_S = 0.5  # how often the processes are looked at before tick 0, for 
 # waited for a core 63 % of the time while hundreds of robot threads woke, and its 10 Hz clock ran at half speed
 ROBOT_NICE = 10
 LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write the last ticks
+# how long a stopped run waits for its world to write its summary and end: past it the world is killed (a launcher
+# waited without end for a world that did not, its robots starved of CPU beside a busy machine's other work)
+WORLD_STOP_S = 30.0
 _PR_SET_PDEATHSIG = 1
 
 
@@ -60,6 +63,14 @@ def _idle(threads: list[str]) -> None:
         try:
             os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
         except OSError:  # a thread gone meanwhile
+            pass
+
+
+def _unidle(threads: list[str]) -> None:
+    for tid in threads:
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:  # gone meanwhile, or not allowed (EPERM): it ends on the grace period's SIGKILL
             pass
 
 
@@ -132,6 +143,7 @@ class Swarm:
         self.procs: dict[str, subprocess.Popen] = {}
         self.log = open(run_dir / "processes.log", "ab")
         self.started = 0
+        self.hurry = False  # a second Ctrl-C: stop everyone at once, without the waits for a clean end
         self.python, self.env = child_python()
 
     def spawn(self, name: str, argv: list[str], inherit_stderr: bool = False, nice: int = 0) -> subprocess.Popen:
@@ -187,23 +199,25 @@ class Swarm:
         tmp.replace(self.run_dir / "pids.json")
 
     def wait_exit(self, name: str, timeout_s: float) -> None:
-        """Give one process up to timeout_s to end on its own."""
+        """Give one process up to timeout_s to end on its own (none, once told to hurry)."""
         p = self.procs.get(name)
-        if p is not None:
-            try:
-                p.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                pass
+        deadline = time.monotonic() + timeout_s
+        while p is not None and p.poll() is None and not self.hurry and time.monotonic() < deadline:
+            time.sleep(0.05)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
 
     def stop_all(self, grace_s: float = 5.0) -> None:
-        """SIGTERM everyone still running, then SIGKILL whoever is left after the grace period."""
+        """SIGTERM everyone still running, then SIGKILL whoever is left after the grace period (at once, told to
+        hurry). SCHED_IDLE robots are put back to the normal policy first, where Linux lets us (root, or an
+        RLIMIT_NICE of 10 or more): beside other work they got no CPU to end by, and were killed 5 s on."""
+        if self.robots_are_idle:
+            _unidle([t for n in self.alive() if n.startswith("robot-") for t in _threads(self.procs[n].pid)])
         for n in self.alive():
             self.procs[n].send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace_s
-        while self.alive() and time.monotonic() < deadline:
+        while self.alive() and not self.hurry and time.monotonic() < deadline:
             time.sleep(0.05)
         for n in self.alive():
             self.procs[n].kill()
@@ -306,7 +320,11 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         def on_signal(signum, frame):
             interrupted.append(signum)
             w = swarm.procs.get("world")
-            if w is not None and w.poll() is None:
+            if len(interrupted) > 1:  # a second: at once, the world's summary lost
+                swarm.hurry = True
+                if w is not None and w.poll() is None:
+                    w.kill()
+            elif w is not None and w.poll() is None:
                 w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
 
         for s in (signal.SIGINT, signal.SIGTERM):
@@ -371,8 +389,19 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             handled = 0
             logger = swarm.procs.get("logger")  # None, unrecorded
             dead_at_start, next_check = None, 0.0
+            stop_by = None  # when a world told to stop is killed
             while world.poll() is None:
                 time.sleep(0.02)
+                if interrupted and stop_by is None:  # said here: a print in the handler may land inside another
+                    stop_by = time.monotonic() + WORLD_STOP_S
+                    print("vform: stopping: the world writes its summary (Ctrl-C again to stop at once)",
+                          file=sys.stderr, flush=True)
+                elif stop_by is not None and time.monotonic() > stop_by:
+                    print(f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed",
+                          file=sys.stderr, flush=True)
+                    world.kill()
+                    world.wait()
+                    break
                 if not status.exists() and not interrupted and time.monotonic() > next_check:
                     # the world would wait its 60 s for a robot or logger whose process has exited (nobody takes its
                     # place), saying "waiting for robots: 7/7 alive" meanwhile for a logger

@@ -139,15 +139,16 @@ def test_a_robot_hung_within_its_lease_skips_the_frames_that_waited_past_their_d
     skipped = {int(r): int(n) for r, n in
                re.findall(r"robot (\d+): skipped (\d+) sensor frames that came after their tick's deadline", log)}
     assert 5 <= skipped.get(0, 0) <= 30, log  # about 1 s of frames at 10 Hz (a slow machine: a few more)
-    # let go, it found its watchdog past due before the queued frames were in: its second look sees them (it said "no
-    # sensor frame for 1 s" in 1-2 runs of 3-4 before)
-    assert "robot 0: no sensor frame" not in log, log
     # the world counts every frame skipped as never answered: on a quiet machine the leader's alone (9 and 9 in two
     # runs). On a busy one (a swarm of the suite's other worker beside it) the others fell behind and skipped some too,
     # and an answer that came too late is unanswered as well (74 against the leader's 16 and the others' skips)
     unanswered = round(s["unanswered_frame_fraction"] * 7 * (s["ticks"] + 1))
     if set(skipped) == {0}:
         assert skipped[0] <= unanswered <= skipped[0] + 3, (unanswered, skipped)
+        # let go, it found its watchdog past due before the queued frames were in: its second look sees them (it said
+        # "no sensor frame for 1 s" in 1-2 runs of 3-4 before). Not on a busy machine: there every robot fell behind
+        # (21 frames skipped each, once), its Zenoh thread as starved as the rest, and the leader's silence was real
+        assert "robot 0: no sensor frame" not in log, log
     else:
         assert sum(skipped.values()) <= unanswered, (unanswered, skipped)
 

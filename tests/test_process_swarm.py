@@ -18,7 +18,7 @@ from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from deploy.summary import format_summary
-from tests.procs import pids_with, wait_until
+from tests.procs import pid_alive, pids_with, wait_until
 from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
 from world.engine import run_inproc
@@ -262,6 +262,63 @@ def test_a_run_id_still_going_is_refused_and_one_that_ended_is_taken_again(vform
         first.communicate()
     out = subprocess.run(run("--duration", "1", "--json"), capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0 and json.loads(out.stdout)["sim_time_s"] == 1.0, out.stderr  # ended: taken again
+
+
+def test_a_world_that_does_not_end_on_a_stop_is_killed_by_a_second_ctrl_c(vform, env, tmp_path):
+    """The launcher passed a Ctrl-C to the world and waited for it without end: a world that did not end (here
+    stopped, SIGSTOP) held the run, and every Ctrl-C after the first was passed to it again, to no effect."""
+    from tests.test_scenarios import STRAIGHT
+
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    p = subprocess.Popen([*vform, "run", str(scen), "--run-id", "held", "--runs-dir", str(tmp_path), "--no-record",
+                          "--no-plot", "--json", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "200"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: sim_status(tmp_path / "held" / "status.json")[0] >= 0.5, 60), "it did not start"
+        pids = json.loads((tmp_path / "held" / "pids.json").read_text())["pids"]
+        os.kill(pids["world"], signal.SIGSTOP)
+        p.send_signal(signal.SIGINT)
+        time.sleep(2.0)
+        assert p.poll() is None  # the first waits for the world's summary
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 130, err
+    assert "vform: stopping: the world writes its summary (Ctrl-C again to stop at once)" in err, err
+    s = json.loads(out)
+    assert s["interrupted"] and s["processes_left"] == 0, s
+    assert s["error"].startswith("the world wrote no summary (it stopped at t = "), s
+    assert not [pid for pid in pids.values() if pid_alive(pid)]
+
+
+def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):
+    """As above, with one Ctrl-C: the launcher waits WORLD_STOP_S for the world, then kills it and says so."""
+    import threading
+
+    import deploy.launcher as dl
+
+    monkeypatch.setattr(dl, "WORLD_STOP_S", 1.0)
+    run_dir = tmp_path / "slow"
+
+    def stop_the_world_then_ctrl_c(swarm):
+        def later():
+            if wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 0.5, 60):
+                os.kill(swarm.procs["world"].pid, signal.SIGSTOP)
+            os.kill(os.getpid(), signal.SIGINT)
+
+        threading.Thread(target=later, daemon=True).start()
+
+    t0 = time.monotonic()
+    code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "slow", None, 200.0,
+                              record=False, runs_dir=str(tmp_path), on_started=stop_the_world_then_ctrl_c)
+    assert code == dl.EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
+    assert summary["error"].startswith("the world wrote no summary (it stopped at t = "), summary
+    assert "vform: the world did not end within 1 s of the stop: killed" in capfd.readouterr().err
+    assert time.monotonic() - t0 < 60  # 200 s of sim time: stopped, not run out
 
 
 def test_a_run_folder_is_held_for_a_whole_launch_and_let_go_whatever_its_children_do(tmp_path):
@@ -930,7 +987,7 @@ def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
 def test_a_realtime_run_starts_and_runs_beside_processes_that_keep_every_core_busy(vform, env, tmp_path):
     """Robots started SCHED_IDLE got no CPU at all beside a busy process of normal priority per core (a sweep,
     say): none came up, and the world gave up on them after 60 s. They start at nice 10 and go idle, every
-    thread, once the run is under way."""
+    thread, once the run is under way, and back to normal at its end."""
     from tests.test_scenarios import STRAIGHT
 
     scen = tmp_path / "straight.toml"
@@ -958,6 +1015,9 @@ def test_a_realtime_run_starts_and_runs_beside_processes_that_keep_every_core_bu
     assert run.returncode == 0, err
     s = json.loads(out)
     assert s["ticks"] == 40 and s["alive"] == 3 and s["processes_left"] == 0
+    # at the end too: put back to the normal policy, they end on their own (they got no CPU to end by, and were
+    # SIGKILLed 5 s on)
+    assert s["robot_exit_codes"] == {}, s["robot_exit_codes"]
 
 
 @pytest.mark.parametrize("how", ["python -m agent", "vform agent"])
