@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from viz.compare import compare
+from viz.compare import compare, format_comparison
 from viz.report import ReportError
 from viz.trajectory_csv import COLUMNS
 
@@ -65,6 +65,38 @@ def test_ticks_one_run_lacks_a_death_and_a_wrapped_heading(tmp_path):
     assert c["first_difference"] == {"tick": 1, "time_s": 0.1, "robots": [1], "largest_distance_m": 0.0}
 
 
+def test_a_csv_cut_as_it_was_written_is_read_up_to_its_last_whole_tick(tmp_path):
+    """A world SIGKILLed while it wrote its CSV (a second Ctrl-C) leaves it ending inside a row, or with a tick
+    lacking some robots' rows: vform compare refused it, naming its last line. Cut at every byte past its first
+    tick, it is read up to its last whole tick, says so, and never reads a pose from a cut row."""
+    robots = [(1.25 * i, -0.5 * i, 0.125 * i, True) for i in range(3)]
+    whole = _csv(tmp_path / "whole.csv", [(k, [(x + k, y, h, up) for x, y, h, up in robots]) for k in range(4)])
+    text = open(whole, newline="").read()
+    header, *rows = text.split("\r\n")[:-1]
+    starts = [len(header) + 2 + sum(len(r) + 2 for r in rows[:i]) for i in range(len(rows) + 1)]
+    ready = [at + [j for j, ch in enumerate(r) if ch == ","][10] + 1 for at, r in zip(starts[:-1], rows, strict=True)]
+    cut_file = tmp_path / "cut.csv"
+    for end in range(ready[2], len(text) + 1):
+        cut_file.write_text(text[:end], newline="")
+        if starts[3] < end < starts[3] + 2:  # "1" with no comma: tick 1 begun, or tick 10 (tick 0 not known whole)
+            with pytest.raises(ReportError, match="cut.csv is cut short before its first whole tick"):
+                compare(whole, str(cut_file))
+            continue
+        c = compare(whole, str(cut_file))
+        n_ready = sum(at <= end for at in ready)
+        last = n_ready // 3 - 1
+        cut = end > starts[n_ready] or n_ready % 3 != 0  # a row begun, not all there; or a tick's rows not all there
+        assert (c["common_ticks"], c["only_a_ticks"], c["first_difference"]) == (last + 1, 3 - last, None), end
+        assert c["cut_short"] == ({str(cut_file): last} if cut else {}), (end, text[:end][-30:], c["cut_short"])
+    assert c["identical"] and not cut  # the whole file, at last
+    cut_file.write_text(text[:starts[5] + 7], newline="")
+    assert f"cut short      {cut_file}: it ends inside a tick (its writer killed as it wrote); read up to tick 0, " \
+           "its last whole one" in format_comparison(compare(whole, str(cut_file)))
+    cut_file.write_text(text[:ready[2] - 5], newline="")  # inside the first tick
+    with pytest.raises(ReportError, match="no tick in common .*cut.csv is cut short before its first whole tick"):
+        compare(whole, str(cut_file))
+
+
 def test_what_cannot_be_compared_is_named(tmp_path):
     two = [(0.0, 0.0, 0.0, True), (1.0, 0.0, 0.0, True)]
     a = _csv(tmp_path / "a.csv", [(0, two)])
@@ -78,10 +110,10 @@ def test_what_cannot_be_compared_is_named(tmp_path):
     other.write_text("a,b\n1,2\n")
     with pytest.raises(ReportError, match="other.csv: not a vformation trajectory CSV"):
         compare(a, str(other))
-    cut = tmp_path / "cut.csv"
-    cut.write_text(",".join(COLUMNS) + "\n0,0.0,0,1,0.5\n")
-    with pytest.raises(ReportError, match="cut.csv:2: not a row"):
-        compare(a, str(cut))
+    bad = tmp_path / "bad.csv"
+    bad.write_text(",".join(COLUMNS) + "\n0,0.0,0,1,0.5\n" + open(a).read().split("\n", 1)[1])  # not its last row
+    with pytest.raises(ReportError, match="bad.csv:2: not a row"):
+        compare(a, str(bad))
     with pytest.raises(ReportError, match="missing.csv: No such file"):
         compare(a, str(tmp_path / "missing.csv"))
     (tmp_path / "run").mkdir()

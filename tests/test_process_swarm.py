@@ -19,6 +19,7 @@ from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from deploy.summary import format_summary
 from tests.procs import pid_alive, pids_with, wait_until
+from viz.compare import compare
 from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
 from world.engine import run_inproc
@@ -272,10 +273,11 @@ def test_a_world_that_does_not_end_on_a_stop_is_killed_by_a_second_ctrl_c(vform,
     scen = tmp_path / "straight.toml"
     scen.write_text(STRAIGHT)
     p = subprocess.Popen([*vform, "run", str(scen), "--run-id", "held", "--runs-dir", str(tmp_path), "--no-record",
-                          "--no-plot", "--json", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "200"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                          "--no-plot", "--json", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "200",
+                          "--csv"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    rows = tmp_path / "held" / "trajectory.csv"
     try:
-        assert wait_until(lambda: sim_status(tmp_path / "held" / "status.json")[0] >= 0.5, 60), "it did not start"
+        assert wait_until(lambda: rows.exists() and rows.stat().st_size > 20_000, 60), "it did not start"
         pids = json.loads((tmp_path / "held" / "pids.json").read_text())["pids"]
         os.kill(pids["world"], signal.SIGSTOP)
         p.send_signal(signal.SIGINT)
@@ -293,6 +295,9 @@ def test_a_world_that_does_not_end_on_a_stop_is_killed_by_a_second_ctrl_c(vform,
     assert s["interrupted"] and s["processes_left"] == 0, s
     assert s["error"].startswith("the world wrote no summary (it stopped at t = "), s
     assert not [pid for pid in pids.values() if pid_alive(pid)]
+    # its CSV, its writer SIGKILLed, ends wherever its last write did: read up to its last whole tick
+    c = compare(str(rows), str(rows))
+    assert c["identical"] and c["common_ticks"] >= 20_000 // (3 * 80), c
 
 
 def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):

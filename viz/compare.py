@@ -29,7 +29,10 @@ class Tick:
     alive: np.ndarray  # (n,) bool
 
 
-def _csv_ticks(path: str) -> Iterator[Tick]:
+def _csv_ticks(path: str, cut: dict | None = None) -> Iterator[Tick]:
+    """A trajectory CSV's ticks. One whose writer was killed while it wrote (a world SIGKILLed, as a second Ctrl-C
+    does) ends inside a row, or with a tick lacking some robots' rows: it is read up to its last whole tick, and
+    cut[path] is that tick (None if it has none), as a recording cut short is read up to its last whole message."""
     try:
         f = open(path, newline="")  # noqa: SIM115 (closed below, also when the caller stops early)
     except OSError as exc:
@@ -39,21 +42,33 @@ def _csv_ticks(path: str) -> Iterator[Tick]:
         header = tuple(next(rows, ()))
         if header != COLUMNS:
             raise ReportError(f"{path}: not a vformation trajectory CSV (its first line is not {','.join(COLUMNS)})")
-        at, time_s, poses, alive = None, 0.0, [], []
+        at, time_s, poses, alive, robots, cut_row, last = None, 0.0, [], [], None, False, None
         for n, row in enumerate(rows, 2):
             try:
+                if len(row) != len(COLUMNS):  # a row cut in its heading would read as a shorter heading
+                    raise ValueError
                 tick, t, pose, up = int(row[0]), float(row[1]), (float(row[4]), float(row[5]), float(row[6])), \
                     row[3] == "1"
-            except (IndexError, ValueError):
+            except ValueError:
+                if next(rows, None) is None:  # its last line
+                    cut_row = True
+                    if robots is None and len(row) > 1 and row[0] != str(at):  # the second tick begun: the first whole
+                        robots = len(poses)
+                    break
                 raise ReportError(f"{path}:{n}: not a row of {','.join(COLUMNS)}") from None
             if tick != at and at is not None:
+                robots, last = robots or len(poses), at
                 yield Tick(at, time_s, np.array(poses), np.array(alive))
                 poses, alive = [], []
             at, time_s = tick, t
             poses.append(pose)
             alive.append(up)
-        if at is not None:
+        whole = not cut_row if robots is None else len(poses) == robots  # one tick alone: whole unless cut inside
+        if at is not None and whole:
             yield Tick(at, time_s, np.array(poses), np.array(alive))
+            last = at
+        if (cut_row or not whole) and cut is not None:
+            cut[path] = last
 
 
 def _csv_end_s(path: str) -> float:
@@ -84,9 +99,9 @@ def run_file(path: str) -> str:
                       "logger the other)")
 
 
-def run_ticks(path: str) -> Iterator[Tick]:
-    """A run's ticks in order, from its recording or its trajectory CSV."""
-    return _rrd_ticks(path) if path.endswith(".rrd") else _csv_ticks(path)
+def run_ticks(path: str, cut: dict | None = None) -> Iterator[Tick]:
+    """A run's ticks in order, from its recording or its trajectory CSV (one cut short: see _csv_ticks)."""
+    return _rrd_ticks(path) if path.endswith(".rrd") else _csv_ticks(path, cut)
 
 
 def _both(a: Iterator[Tick], b: Iterator[Tick]) -> Iterator[tuple[Tick | None, Tick | None]]:
@@ -117,20 +132,22 @@ def compare(path_a: str, path_b: str, tolerance: float = 0.0, progress: bool = F
     as32 = path_a.endswith(".rrd") or path_b.endswith(".rrd")
     out = {"a": path_a, "b": path_b, "tolerance": tolerance, "as_float32": as32, "common_ticks": 0,
            "only_a_ticks": 0, "only_b_ticks": 0, "robots": None, "identical": None, "first_difference": None,
-           "largest_distance_m": 0.0, "largest_at": None, "last_common_tick": None}
+           "largest_distance_m": 0.0, "largest_at": None, "last_common_tick": None, "cut_short": {}}
     series = []  # (time_s, largest distance, median distance) of each common tick
     heading_tolerance = max(tolerance, RECORDED_HEADING_RAD) if as32 else tolerance
     ends = [_csv_end_s(p) for p in (path_a, path_b) if not p.endswith(".rrd")]
     bar = Progress("comparing", max(ends, default=0.0), enabled=None if progress else False, plain=progress)
     try:
-        for x, y in _both(run_ticks(path_a), run_ticks(path_b)):
+        for x, y in _both(run_ticks(path_a, out["cut_short"]), run_ticks(path_b, out["cut_short"])):
             _take(out, series, x, y, tolerance, heading_tolerance, as32, path_a, path_b)
             if x is not None and x.tick % 50 == 0:
                 bar.update(x.time_s)
     finally:
         bar.close()
     if not out["common_ticks"]:
-        raise ReportError(f"{path_a} and {path_b} have no tick in common")
+        cut = "".join(f" ({p} is cut short before its first whole tick)" for p, k in out["cut_short"].items()
+                      if k is None)
+        raise ReportError(f"{path_a} and {path_b} have no tick in common{cut}")
     out["identical"] = out["first_difference"] is None and not (out["only_a_ticks"] or out["only_b_ticks"])
     out["series"] = series
     return out
@@ -187,6 +204,9 @@ def format_comparison(c: dict) -> str:
     if c["largest_at"] is not None:
         lines.append(f"  largest        {c['largest_distance_m']:.3g} m, robot {c['largest_at']['robot']} at "
                      f"{at(c['largest_at'])}")
+    for path, tick in c["cut_short"].items():
+        lines.append(f"  cut short      {path}: it ends inside a tick (its writer killed as it wrote); read up to "
+                     + ("no whole tick" if tick is None else f"tick {tick}, its last whole one"))
     last = c["last_common_tick"]
     lines.append(f"  at the end     {at(last)}: largest distance {last['largest_distance_m']:.3g} m; alive "
                  f"{last['alive'][0]} and {last['alive'][1]}")
