@@ -7,6 +7,10 @@ from pathlib import Path
 
 ROBOT_MIB = 20  # a running robot's PSS: 18.1 MiB measured by vform bench transport (201 robots), and a margin
 ROBOT_THREADS = 5  # a robot's threads: its own and Zenoh's, one runtime (agent/transport.py ONE_ZENOH_RUNTIME)
+# the in-process engine holds every pair of robots' offsets a tick: peak RSS of `vform sim` 105.5, 520 and 896 MB
+# at 1,000, 3,000 and 4,000 robots (--radius 30, spread over 2 km) is 53 MB and 52.7 bytes a pair; with a margin
+INPROC_BASE_MIB = 64
+INPROC_PAIR_BYTES = 56
 _GIB = 2**30
 
 
@@ -72,3 +76,17 @@ def check_capacity(robots: int, what: str, hint: str = SPREAD, memory_bytes: int
     if tasks is not None and robots * ROBOT_THREADS > tasks:
         raise ValueError(f"{what}: {robots} robot processes need {robots * ROBOT_THREADS} threads "
                          f"({ROBOT_THREADS} each), and this machine can start {tasks} more: {hint}")
+
+
+def check_inproc_capacity(robots: int, what: str, runs: int = 1, hint: str = "give fewer robots",
+                          memory_bytes: int | None = None) -> None:
+    """Raise ValueError, saying why, if runs in-process runs of robots robots at once would not fit in this
+    machine's free memory (memory_bytes, by default read from the machine; unknown: not checked). Unasked, a
+    scenario of 100,000 robots ran until the kernel's OOM killer ended it."""
+    memory_bytes = memory_available() if memory_bytes is None else memory_bytes
+    need = runs * (INPROC_BASE_MIB * 2**20 + robots * robots * INPROC_PAIR_BYTES)
+    if memory_bytes is not None and need > memory_bytes:
+        each = f"{runs} in-process runs at once of {robots} robots" if runs > 1 else f"{robots} robots in one process"
+        raise ValueError(f"{what}: {each} need about {need / _GIB:.1f} GiB of memory "
+                         f"({INPROC_PAIR_BYTES} bytes for each pair of robots in a run), and this machine has "
+                         f"{memory_bytes / _GIB:.1f} GiB free: {hint}")

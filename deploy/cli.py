@@ -37,6 +37,17 @@ def _scenario(args) -> object:
     return s.with_settings(getattr(args, "set", None) or [])
 
 
+def _fits_inproc(robots: int, what: str, runs: int = 1) -> None:
+    from deploy.capacity import check_inproc_capacity
+    from world.scenario import ScenarioError
+
+    try:
+        check_inproc_capacity(robots, what, runs, "give fewer robots" if runs == 1 else
+                              "give fewer --workers, or fewer robots")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
 HANG_HELP = ("the leader hung (SIGSTOP) at T (seconds or 'formed') and let go (SIGCONT) S seconds later, "
              "e.g. formed:30")
 SET_HELP = ("controller parameter KEY=VALUE, KEY as a scenario file's [controller] section names it (the keys and "
@@ -111,6 +122,7 @@ def cmd_sim(args) -> int:
 
     at = _snapshot_moments(args)
     s = _scenario(args)
+    _fits_inproc(s.robots, args.scenario)
     faults = _faults(args, s)
     made_by = {**provenance(args.scenario), "command": args.command_line}
     total = args.duration or s.time_limit_s
@@ -423,6 +435,8 @@ def cmd_stats(args) -> int:
             check_capacity(workers * most, f"--workers {workers} --mode {args.mode}", "give fewer --workers")
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
+    elif not args.table_only:
+        _fits_inproc(most, f"--workers {workers}", runs=workers)
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s] for cond in dict.fromkeys(conds)
             for seed in range(args.seed_start, args.seed_start + n)]
     swept = stats.swept_keys(args.set) + stats.swept_keys(args.channel)

@@ -4,7 +4,16 @@ import subprocess
 
 import pytest
 
-from deploy.capacity import ROBOT_MIB, ROBOT_THREADS, check_capacity, memory_available, tasks_available
+from deploy.capacity import (
+    INPROC_BASE_MIB,
+    INPROC_PAIR_BYTES,
+    ROBOT_MIB,
+    ROBOT_THREADS,
+    check_capacity,
+    check_inproc_capacity,
+    memory_available,
+    tasks_available,
+)
 from deploy.launcher import free_port
 
 
@@ -44,3 +53,35 @@ def test_vform_run_of_a_scenario_too_big_for_the_machine_starts_nothing(vform, e
     assert out.returncode == 2, out.stderr  # a run of 201 robots on each of the workers at once
     assert "vform: error: --workers 100000 --mode lockstep: 20100000 robot processes need about" in out.stderr
     assert out.stderr.rstrip().endswith("free: give fewer --workers") and not (tmp_path / "r.jsonl").exists()
+
+
+def test_an_in_process_run_beyond_the_free_memory_is_refused_saying_what_it_needs():
+    """The in-process engine holds every pair of robots' offsets: about 56 bytes a pair."""
+    gib = 2**30
+    check_inproc_capacity(4000, "x", memory_bytes=INPROC_BASE_MIB * 2**20 + 4000**2 * INPROC_PAIR_BYTES)  # fits
+    with pytest.raises(ValueError, match=r"big.toml: 20000 robots in one process need about 20.9 GiB of memory "
+                                         r"\(56 bytes for each pair of robots in a run\), and this machine has 16.0 "
+                                         r"GiB free: give fewer robots$"):
+        check_inproc_capacity(20000, "big.toml", memory_bytes=16 * gib)
+    with pytest.raises(ValueError, match=r"--workers 2: 2 in-process runs at once of 15000 robots need about 23.6 "
+                                         r"GiB"):
+        check_inproc_capacity(15000, "--workers 2", runs=2, memory_bytes=16 * gib)
+
+
+def test_vform_sim_and_stats_of_a_scenario_too_big_for_the_machine_run_nothing(vform, env, tmp_path):
+    """100,000 robots in-process: about 520 GiB, and the sim ran until the OOM killer ended it."""
+    scen = tmp_path / "huge.toml"
+    with open(scen, "w") as f:
+        subprocess.run([*vform, "scenarios", "--show", "obstacles"], stdout=f, check=True, env=env, timeout=60)
+    scen.write_text(scen.read_text().replace("robots = 7\n", "robots = 100000\n"))
+    out = subprocess.run([*vform, "sim", str(scen), "--csv", str(tmp_path / "t.csv")], capture_output=True,
+                         text=True, env=env, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith(f"vform: error: {scen}: 100000 robots in one process need about 521.6 GiB"), \
+        out.stderr
+    assert not (tmp_path / "t.csv").exists()
+    out = subprocess.run([*vform, "stats", str(scen), "--seeds", "1", "--results", str(tmp_path / "r.jsonl")],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert "vform: error: --workers 2: 2 in-process runs at once of 100000 robots need about 1043.2 GiB" in out.stderr
+    assert not (tmp_path / "r.jsonl").exists()
