@@ -53,6 +53,20 @@ def host_name(text: str) -> str:
                                      "IP address")
 
 
+MAX_DAYS = 36500  # 100 years: 10,000,000 days was a traceback (a date past the year 9999)
+
+
+def valid_days(text: str) -> int:
+    """How long certificates are valid, 1..MAX_DAYS days."""
+    try:
+        days = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= days <= MAX_DAYS:
+        raise argparse.ArgumentTypeError(f"must be 1..{MAX_DAYS} (100 years; got {text})")
+    return days
+
+
 def _name(host: str):
     from cryptography import x509
 

@@ -840,12 +840,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "certs", "make the certificates of a run over TLS (--tls DIR): an authority, a certificate "
                  "naming the world's hosts, and (--robots, --logger) robots' and loggers' own")
     p.add_argument("folder", metavar="DIR", help="where ca.pem, cert.pem and key.pem go (made if missing)")
-    from deploy.certs import host_name
+    from deploy.certs import host_name, valid_days
 
     p.add_argument("--host", action="append", default=[], metavar="NAME", type=host_name,
                    help="a name or address robots connect to the world by (repeatable; localhost, 127.0.0.1 "
                    "and ::1 are always named)")
-    p.add_argument("--days", type=positive_int, default=365, help="how long they are valid (default 365)")
+    p.add_argument("--days", type=valid_days, default=365, help="how long they are valid, up to 36500 (default 365)")
     p.add_argument("--robots", type=parse_ids, default=[], metavar="IDS",
                    help="also a certificate of its own for each of these robots (as 0-30 or 0-3,7), in DIR/robot-ID/: "
                    "the world's router then lets the holder speak only as that robot, and refuses certificates of "

@@ -40,10 +40,42 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
         log("vform router: closed")
 
 
+def links_to_itself(listen: list[str], connect: list[str]) -> str | None:
+    """A --connect endpoint that is one of the router's own --listen ones (a port on all interfaces reached
+    through loopback too): taken, the router linked to itself and said so, and was linked to nothing else."""
+    import ipaddress
+
+    def where(endpoint: str) -> tuple[str, str, int] | None:
+        scheme, _, rest = endpoint.partition("/")
+        host, _, port = rest.rpartition(":")
+        try:
+            return scheme, host.strip("[]"), int(port)
+        except ValueError:
+            return None
+
+    def loopback(host: str) -> bool:
+        try:
+            return host == "localhost" or ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            return False
+
+    for c in connect:
+        for ln in listen:
+            a, b = where(c), where(ln)
+            if c == ln or (a and b and a[0] == b[0] and a[2] == b[2]
+                           and (a[1] == b[1] or (b[1] in ("0.0.0.0", "::") and loopback(a[1])))):
+                return c
+    return None
+
+
 def main(args) -> int:
     from agent.access import access_of
     from agent.transport import default_endpoint
 
     access = access_of(args)
-    return run_router(args.listen or [default_endpoint(access)], args.connect, access,
-                      log=lambda m: print(m, file=sys.stderr, flush=True))
+    listen = args.listen or [default_endpoint(access)]
+    if (own := links_to_itself(listen, args.connect)) is not None:
+        print(f"vform router: error: --connect {own} is this router's own --listen: give another router's endpoint",
+              file=sys.stderr)
+        return 2
+    return run_router(listen, args.connect, access, log=lambda m: print(m, file=sys.stderr, flush=True))

@@ -132,6 +132,18 @@ def test_a_certificate_s_hosts_are_names_or_addresses_and_its_folder_is_no_file(
     assert capsys.readouterr().err == f"vform: error: {tmp_path / 'file'}: a file, not a folder\n"
 
 
+def test_a_certificate_is_valid_for_1_to_36500_days():
+    """--days 10000000 was a traceback (OverflowError: a date past the year 9999) after the folder was made."""
+    from deploy.certs import valid_days
+
+    assert valid_days("1") == 1 and valid_days("36500") == 36500
+    for bad in ("0", "36501", "10000000", "-3"):
+        with pytest.raises(argparse.ArgumentTypeError, match=rf"must be 1..36500 \(100 years; got {bad}\)"):
+            valid_days(bad)
+    with pytest.raises(argparse.ArgumentTypeError, match="not an integer: '1.5'"):
+        valid_days("1.5")
+
+
 def test_vform_certs_check_says_what_a_folder_names_and_what_the_world_would_refuse(tmp_path, capsys):
     import shutil
 

@@ -265,3 +265,18 @@ def test_the_robots_exit_codes_are_the_robot_process_s():
 
     for name in ("EXIT_OK", "EXIT_FAILED", "EXIT_BAD_SETUP", "EXIT_NO_WORLD", "EXIT_WORLD_GONE"):
         assert getattr(robots, name) == getattr(robot, name), name
+
+
+def test_a_router_linked_to_its_own_endpoint_is_refused(capsys):
+    """vform router --listen X --connect X linked to itself, said "linked to X", and was linked to nothing else."""
+    from deploy.cli import main
+    from deploy.router import links_to_itself
+
+    assert links_to_itself(["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7447"]) == "tcp/127.0.0.1:7447"
+    assert links_to_itself(["tcp/0.0.0.0:7447"], ["tcp/10.0.0.2:7447", "tcp/localhost:7447"]) == "tcp/localhost:7447"
+    assert links_to_itself(["tls/[::]:7447"], ["tls/[::1]:7447"]) == "tls/[::1]:7447"
+    for other in ("tcp/127.0.0.1:7448", "tls/127.0.0.1:7447", "tcp/10.0.0.2:7447"):  # another port, scheme, host
+        assert links_to_itself(["tcp/127.0.0.1:7447"], [other]) is None
+    assert main(["router", "--listen", "tcp/0.0.0.0:7447", "--connect", "tcp/127.0.0.1:7447"]) == 2
+    assert capsys.readouterr().err == ("vform router: error: --connect tcp/127.0.0.1:7447 is this router's own "
+                                       "--listen: give another router's endpoint\n")
