@@ -297,7 +297,7 @@ def test_a_world_that_does_not_end_on_a_stop_is_killed_by_a_second_ctrl_c(vform,
     assert not [pid for pid in pids.values() if pid_alive(pid)]
     # its CSV, its writer SIGKILLed, ends wherever its last write did: read up to its last whole tick
     c = compare(str(rows), str(rows))
-    assert c["identical"] and c["common_ticks"] >= 20_000 // (3 * 80), c
+    assert c["identical"] and c["common_ticks"] >= 20_000 // (3 * 150), c  # rows of up to 150 bytes
 
 
 def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):
