@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import shlex
 import signal
@@ -940,7 +939,9 @@ def _main(argv: list[str] | None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as exc:
-        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO):  # a disk's: said, not a traceback
+        from world.files import DISK_ERRORS
+
+        if exc.errno not in DISK_ERRORS:
             raise
         print(f"vform: error: cannot write {exc.filename or 'its output'}: {exc.strerror}", file=sys.stderr)
         return 1

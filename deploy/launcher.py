@@ -112,8 +112,32 @@ def _why_not(exc: OSError) -> str:
     return " (another run or router uses it? pick another with --listen tcp/127.0.0.1:PORT)"
 
 
+def ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range of local ports for outgoing connections (Linux's default where it cannot be read)."""
+    try:
+        low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as sock:
+    """A port nobody listens on, for a run's world (tests, benchmarks, sweeps), outside the ephemeral range. A
+    port bound to 0 comes from that range, from which every outgoing connection takes its local port too: a
+    robot of another run connecting in the moment before the world listened took it ("Address already in use",
+    once in a suite run)."""
+    low, high = ephemeral_ports()
+    span = (20000, low) if low - 20000 >= 2000 else (high + 1, 65536)
+    pick = random.SystemRandom()
+    for _ in range(200):
+        port = pick.randrange(*span)
+        with socket.socket() as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:  # taken
+                continue
+            return port
+    with socket.socket() as sock:  # a range all but full: the kernel's choice
         sock.bind((host, 0))
         return sock.getsockname()[1]
 

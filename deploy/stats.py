@@ -20,6 +20,7 @@ from multiprocessing import get_context, parent_process
 from pathlib import Path
 
 from deploy.launcher import die_with_parent
+from world.files import naming
 from world.fingerprint import code_fingerprint, scenario_id
 from world.metrics import format_out_of_slot
 
@@ -353,7 +354,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                 except OSError as exc:  # a full disk: said naming the file, and the sweep stops
                     with suppress(OSError):
                         out.close()  # else closed at the with's end, its unwritten row raised again, naming no file
-                    raise OSError(exc.errno, exc.strerror, str(results_path)) from None
+                    raise naming(exc, results_path) from None
                 done[r["key"]] = r
                 if progress:
                     el = time.perf_counter() - t0

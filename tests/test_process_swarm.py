@@ -757,6 +757,30 @@ def test_a_port_held_only_by_the_last_runs_closed_connections_is_free():
             check_port_free(f"tcp/{host}:{port}")
 
 
+def test_a_free_port_is_one_no_outgoing_connection_can_take(monkeypatch):
+    """A port bound to 0 is one of the ephemeral range, from which outgoing connections take their local ports: a
+    robot of the suite's other worker, connecting, took a test world's port in the moment before it listened
+    ("Address already in use"). free_port picks one outside the range, and not one someone listens on."""
+    import socket
+
+    import deploy.launcher as dl
+
+    low, high = dl.ephemeral_ports()
+    ports = [free_port() for _ in range(50)]
+    assert all(20000 <= p < low for p in ports) and len(set(ports)) > 40, ports
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", ports[0]))
+    taken.listen()
+    try:
+        monkeypatch.setattr(dl.random, "SystemRandom", lambda: type("R", (), {"randrange": lambda s, a, b: ports[0]})())
+        assert not (20000 <= free_port() < low)  # the one taken, every pick: the kernel's choice at last
+    finally:
+        taken.close()
+    monkeypatch.undo()
+    monkeypatch.setattr(dl, "ephemeral_ports", lambda: (21000, 60999))  # a range from 21000: above it instead
+    assert all(61000 <= free_port() <= 65535 for _ in range(20))
+
+
 def test_the_launcher_leaves_fresh_bytecode_for_the_processes_it_starts(tmp_path):
     """Robot processes read bytecode and, with PYTHONDONTWRITEBYTECODE, never write it: the launcher writes it
     for the packages they import, and writes it again for a source edited since."""

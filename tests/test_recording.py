@@ -642,3 +642,19 @@ def test_a_logger_whose_recording_cannot_start_says_so_and_ends(vform, env):
     assert out.returncode == 1, out.stderr
     assert "logger: error: cannot write /dev/full: the recording did not start" in out.stderr
     assert "Traceback" not in out.stderr, out.stderr
+
+
+def test_a_disk_error_names_its_file_and_the_same_errors_are_the_disks_in_every_process():
+    """A write that fails names no file; the world took ENOSPC, EDQUOT and EROFS as the disk's, and `vform` those
+    and EIO (a failing disk): the world's EIO was a traceback. One set now, in world/files.py."""
+    import errno
+    from pathlib import Path
+
+    import world.process
+    from world.files import DISK_ERRORS, write_text
+
+    with pytest.raises(OSError) as exc:
+        write_text(Path("/dev/full"), "x")
+    assert (exc.value.errno, exc.value.filename) == (errno.ENOSPC, "/dev/full")
+    assert DISK_ERRORS == {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO}
+    assert world.process.DISK_ERRORS is DISK_ERRORS

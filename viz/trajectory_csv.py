@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from agent.wire import ROLE_NAMES, STATE_NAMES
+from world.files import naming
 
 COLUMNS = ("tick", "time_s", "id", "alive", "x_m", "y_m", "heading_rad", "v_mps", "omega_radps", "role", "state",
            "target")
@@ -47,7 +48,7 @@ class TrajectoryCsv:
                 self._file.write(text)
                 self._complete += len(text)
             except OSError as exc:
-                self.error = OSError(exc.errno, exc.strerror, self.path)
+                self.error = naming(exc, self.path)
 
     def tick(self, msg: dict) -> None:
         """One world/state message (world.process.state_dict): a row for each robot, dead ones included."""
@@ -71,7 +72,7 @@ class TrajectoryCsv:
             self._file.flush()
             self._file.truncate(self._complete)
         except OSError as exc:
-            self.error = self.error or OSError(exc.errno, exc.strerror, self.path)
+            self.error = self.error or naming(exc, self.path)
         finally:
             try:
                 self._file.close()

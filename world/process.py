@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import random
 import re
@@ -41,6 +40,7 @@ from agent.transport import (
 )
 from agent.world_link import end_notice, hold_notice, notice_value
 from world.faults import apply_fault, due_faults, faults_from_json
+from world.files import DISK_ERRORS, write_text
 from world.fingerprint import provenance
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
@@ -50,7 +50,6 @@ from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_ROBOTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
-DISK_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EROFS}  # a run's files cannot be written: said, not a traceback
 RAW_NEVER_WAKES = 1 << 62  # World.wake_at that no count of queued robot messages reaches
 MODES = ("lockstep", "realtime")
 OVERLOAD_WINDOW_TICKS = 100  # realtime: the late fraction is judged over this many ticks (10 s at dt = 0.1 s)
@@ -155,17 +154,9 @@ def _write_status(path: Path, state, monitor: RunMonitor, request: dict | None =
     """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it, or carries out
     the world's request: {"seq", "kind", "robots"} while the lockstep clock holds for it)."""
     tmp = path.with_suffix(".tmp")
-    _write(tmp, json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum()),
+    write_text(tmp, json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum()),
                             "formed": monitor.tracker.first_formed_s is not None, "request": request}))
     tmp.replace(path)
-
-
-def _write(path: Path, text: str) -> None:
-    """path.write_text, an error of which names the file: a write that fails (a full disk) names none."""
-    try:
-        path.write_text(text)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
 
 
 class World:
@@ -709,14 +700,14 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         summary.update(robots_up_s=round(robots_up_s, 3), **world.provenance)
         bar.close()
         if args.summary_out:
-            _write(Path(args.summary_out), json.dumps(summary, indent=1))
+            write_text(Path(args.summary_out), json.dumps(summary, indent=1))
         if args.trail_out:
             m = world.monitor
             np.savez_compressed(args.trail_out, trail=np.array(m.trail), roles=m.final_roles,
                                 targets=m.final_targets, alive=world.final_alive)
         world.see_the_logger_off()  # interrupted too: a Ctrl-C'd run's recording lost its last ticks
     except OSError as exc:
-        if exc.errno not in DISK_FULL:
+        if exc.errno not in DISK_ERRORS:
             raise
         # its status, summary, trail or CSV: a full disk (a long run's recording beside them) was a traceback
         print(f"world: error: cannot write {exc.filename or 'a file of the run'}: {exc.strerror}; the run stops here",
