@@ -80,6 +80,7 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
 
     def on_signal(signum, frame):
         stop.append(signum)
+        swarm.hurry = len(stop) > 1  # a second: the robots still up killed at once, not given their grace
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -5,6 +5,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -71,6 +72,31 @@ def test_ctrl_c_stops_every_robot_and_a_vform_kill_finds_them(vform, env, tmp_pa
     assert p.returncode == 130, err
     # still connecting, the three are ended by their SIGTERM at once; robot 2 by vform kill's SIGKILL
     assert "4 robots: 3 killed by SIGTERM (exit -15), 1 killed by SIGKILL (exit -9) (interrupted)" in err
+    assert not pids_with(run_id)
+
+
+def test_a_second_ctrl_c_kills_at_once_the_robots_that_did_not_end_at_the_first(vform, env, tmp_path):
+    """A robot that does not end at its SIGTERM (here stopped, SIGSTOP) was given its 5 s grace whatever came."""
+    run_id = f"rb2{free_port()}"
+    p = subprocess.Popen([*vform, "robots", "0-1", "--runs-dir", str(tmp_path), "--", "--connect",
+                          f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id, "--wait-world", "60"],
+                         stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: len(pids_with(f"--run-id {run_id}")) == 3, 30)
+        stopped = subprocess.run([*vform, "kill", "0", "--signal", "STOP", "--runs-dir", str(tmp_path)],
+                                 capture_output=True, text=True, env=env, timeout=30)
+        assert stopped.returncode == 0, stopped.stderr
+        p.send_signal(signal.SIGINT)
+        time.sleep(1.0)
+        assert p.poll() is None  # robot 0's grace
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=3)  # not the 4 s of grace left
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    assert "2 robots: 1 killed by SIGTERM (exit -15), 1 killed by SIGKILL (exit -9) (interrupted)" in err, err
     assert not pids_with(run_id)
 
 
