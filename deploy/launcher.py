@@ -204,6 +204,12 @@ class Swarm:
             if name.startswith("robot-") and proc.poll() is None:
                 _idle(_threads(proc.pid))
 
+    def unidle_robots(self) -> None:
+        """Every robot's threads back to the normal policy (where allowed: see stop_all), for the run's end."""
+        self.to_idle.clear()
+        if self.robots_are_idle:
+            _unidle([t for n in self.alive() if n.startswith("robot-") for t in _threads(self.procs[n].pid)])
+
     def idle_started(self) -> None:
         """The robots started since idle_robots to SCHED_IDLE once their Zenoh session is open (a thread beside the
         main one): the imports before it, most of a robot's start, at nice 10 like the first robots'."""
@@ -236,8 +242,7 @@ class Swarm:
         """SIGTERM everyone still running, then SIGKILL whoever is left after the grace period (at once, told to
         hurry). SCHED_IDLE robots are put back to the normal policy first, where Linux lets us (root, or an
         RLIMIT_NICE of 10 or more): beside other work they got no CPU to end by, and were killed 5 s on."""
-        if self.robots_are_idle:
-            _unidle([t for n in self.alive() if n.startswith("robot-") for t in _threads(self.procs[n].pid)])
+        self.unidle_robots()
         for n in self.alive():
             self.procs[n].send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace_s
@@ -418,6 +423,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                 time.sleep(0.02)
                 if interrupted and stop_by is None:  # said here: a print in the handler may land inside another
                     stop_by = time.monotonic() + WORLD_STOP_S
+                    swarm.unidle_robots()  # the world's last frames and its end reach robots that can run
                     print("vform: stopping: the world writes its summary (Ctrl-C again to stop at once)",
                           file=sys.stderr, flush=True)
                 elif stop_by is not None and time.monotonic() > stop_by:

@@ -1005,6 +1005,8 @@ def test_robots_run_below_the_world_in_the_launchers_session(tmp_path):
                 swarm.idle_started()
                 assert _policies(later.pid) == {os.SCHED_IDLE} and not swarm.to_idle
                 assert _policies(world.pid) == {os.SCHED_OTHER}
+                swarm.unidle_robots()  # the run's end (root here: allowed)
+                assert _policies(robot.pid) == _policies(later.pid) == {os.SCHED_OTHER}
             assert os.getpriority(os.PRIO_PROCESS, robot.pid) == 10
             for p in (world, robot):
                 assert os.getpgid(p.pid) == p.pid and os.getsid(p.pid) == os.getsid(0)
