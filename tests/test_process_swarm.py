@@ -300,6 +300,34 @@ def test_a_world_that_does_not_end_on_a_stop_is_killed_by_a_second_ctrl_c(vform,
     assert c["identical"] and c["common_ticks"] >= 20_000 // (3 * 150), c  # rows of up to 150 bytes
 
 
+def test_a_world_given_a_second_signal_ends_at_once(vform, env, tmp_path):
+    """A world told to stop waits up to 5 s for a logger not done (here stopped, SIGSTOP), and a Zenoh close can
+    hang: a second SIGTERM or Ctrl-C to the world itself (vform world on a host of its own) did nothing more."""
+    p = subprocess.Popen([*vform, "run", "obstacles", "--run-id", "twice", "--runs-dir", str(tmp_path), "--no-plot",
+                          "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "200"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: sim_status(tmp_path / "twice" / "status.json")[0] >= 0.5, 60), "it did not start"
+        pids = json.loads((tmp_path / "twice" / "pids.json").read_text())["pids"]
+        os.kill(pids["logger"], signal.SIGSTOP)
+        os.kill(pids["world"], signal.SIGTERM)
+        assert wait_until(lambda: (tmp_path / "twice" / "world-summary.json").exists(), 10)
+        time.sleep(1.0)
+        assert pid_alive(pids["world"])  # waiting for the logger
+        os.kill(pids["world"], signal.SIGINT)
+        assert wait_until(lambda: not pid_alive(pids["world"]), 2.5)  # not the 4 s left of its wait
+        for _ in range(2):  # the launcher at once too, not waiting for the stopped logger (two apart: not merged)
+            p.send_signal(signal.SIGINT)
+            time.sleep(0.3)
+        err = p.communicate(timeout=10)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert "world: a second signal: ended at once, waiting for nothing and closing nothing" in err, err
+    assert p.returncode == 130 and not [pid for pid in pids.values() if pid_alive(pid)], err
+
+
 def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):
     """As above, with one Ctrl-C: the launcher waits WORLD_STOP_S for the world, then kills it and says so."""
     import threading

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import re
 import shlex
@@ -658,6 +659,9 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         return EXIT_USAGE
 
     def on_signal(signum, frame):
+        if world.stop.is_set():  # a second: at once, for a world that does not end (a Zenoh close can hang)
+            os.write(2, b"world: a second signal: ended at once, waiting for nothing and closing nothing\n")
+            os._exit(EXIT_INTERRUPTED)
         world.stop.set()
         world.wake.set()
 
