@@ -3,7 +3,7 @@
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agent.control_law import relative_to_target
@@ -90,6 +90,7 @@ def test_sensing_is_exactly_the_v_tvcs_and_relay_needs_sight(pose_list, radius, 
 
 @settings(max_examples=25, deadline=None)
 @given(st.floats(-15, 15), st.floats(-15, 15), angles, st.floats(-8, 8), st.floats(-8, 8), st.floats(0.3, 5.0))
+@example(px=-4.752473926877851e-86, py=0.0, a=0.0, cx=1.0, cy=0.0, r=1.0)  # on a rectangle's edge, just outside
 def test_rangers_equal_a_dense_ray_cast(px, py, a, cx, cy, r):
     """The exact wedge distance equals a brute-force cast of many rays, for circles and rectangles."""
     pose = np.array([[px, py, a]])
@@ -109,11 +110,12 @@ def test_rangers_equal_a_dense_ray_cast(px, py, a, cx, cy, r):
         ts = np.linspace(0, 10, 4001)  # every ray's points, 2.5 mm apart
         for s, c in enumerate(centers):
             ang = (a + c + np.linspace(-width / 2, width / 2, 361))[:, None]  # 361 rays, one a row
-            dx, dy = ts * np.cos(ang) + (px - cx), ts * np.sin(ang) + (py - cy)  # from the shape's middle
             if shape == "circle":
+                dx, dy = ts * np.cos(ang) + (px - cx), ts * np.sin(ang) + (py - cy)  # from its centre, as inside
                 hit = dx * dx + dy * dy <= r * r
-            else:  # the rectangle is 2r by r
-                hit = (np.abs(dx) <= r) & (np.abs(dy) <= 0.5 * r)
+            else:  # against its edges, as inside: from its middle, px - cx rounded a robot 5e-86 m outside it in
+                x, y = px + ts * np.cos(ang), py + ts * np.sin(ang)
+                hit = (rect.x_min_m <= x) & (x <= rect.x_max_m) & (rect.y_min_m <= y) & (y <= rect.y_max_m)
             first = ts[np.argmax(hit, axis=1)][hit.any(axis=1)]  # each ray's nearest point inside
             best = first.min(initial=10.0)
             assert got[0, s] <= best + 1e-9  # never further than any ray hit
