@@ -34,7 +34,7 @@ START_CHECK_S = 0.5  # how often the processes are looked at before tick 0, for 
 ROBOT_NICE = 10
 LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write the last ticks
 # how long a stopped run waits for its world to write its summary and end: past it the world is killed (a launcher
-# waited without end for a world that did not, its robots starved of CPU beside a busy machine's other work)
+# waited without end for a world that did not, once in a suite run; why it did not is not known)
 WORLD_STOP_S = 30.0
 _PR_SET_PDEATHSIG = 1
 
@@ -58,19 +58,11 @@ def _threads(pid: int) -> list[str]:
         return []
 
 
-def _idle(threads: list[str]) -> None:
+def _set_policy(threads: list[str], policy: int) -> None:
     for tid in threads:
         try:
-            os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
-        except OSError:  # a thread gone meanwhile
-            pass
-
-
-def _unidle(threads: list[str]) -> None:
-    for tid in threads:
-        try:
-            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
-        except OSError:  # gone meanwhile, or not allowed (EPERM): it ends on the grace period's SIGKILL
+            os.sched_setscheduler(int(tid), policy, os.sched_param(0))
+        except OSError:  # a thread gone meanwhile; or, back to SCHED_OTHER, not allowed (EPERM): see stop_all
             pass
 
 
@@ -202,13 +194,14 @@ class Swarm:
         self.robots_are_idle = True
         for name, proc in self.procs.items():
             if name.startswith("robot-") and proc.poll() is None:
-                _idle(_threads(proc.pid))
+                _set_policy(_threads(proc.pid), os.SCHED_IDLE)
 
     def unidle_robots(self) -> None:
         """Every robot's threads back to the normal policy (where allowed: see stop_all), for the run's end."""
         self.to_idle.clear()
         if self.robots_are_idle:
-            _unidle([t for n in self.alive() if n.startswith("robot-") for t in _threads(self.procs[n].pid)])
+            _set_policy([t for n in self.alive() if n.startswith("robot-") for t in _threads(self.procs[n].pid)],
+                        os.SCHED_OTHER)
 
     def idle_started(self) -> None:
         """The robots started since idle_robots to SCHED_IDLE once their Zenoh session is open (a thread beside the
@@ -218,7 +211,7 @@ class Swarm:
             if proc.poll() is not None:
                 self.to_idle.discard(name)
             elif len(threads := _threads(proc.pid)) > 1:
-                _idle(threads)
+                _set_policy(threads, os.SCHED_IDLE)
                 self.to_idle.discard(name)
 
     def _write_pids(self) -> None:

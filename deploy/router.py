@@ -45,13 +45,10 @@ def links_to_itself(listen: list[str], connect: list[str]) -> str | None:
     through loopback too): taken, the router linked to itself and said so, and was linked to nothing else."""
     import ipaddress
 
-    def where(endpoint: str) -> tuple[str, str, int] | None:
+    def where(endpoint: str) -> tuple[str, str, str]:
         scheme, _, rest = endpoint.partition("/")
         host, _, port = rest.rpartition(":")
-        try:
-            return scheme, host.strip("[]"), int(port)
-        except ValueError:
-            return None
+        return scheme, host.strip("[]"), port
 
     def loopback(host: str) -> bool:
         try:
@@ -59,12 +56,12 @@ def links_to_itself(listen: list[str], connect: list[str]) -> str | None:
         except ValueError:
             return False
 
+    own = [where(e) for e in listen]
     for c in connect:
-        for ln in listen:
-            a, b = where(c), where(ln)
-            if c == ln or (a and b and a[0] == b[0] and a[2] == b[2]
-                           and (a[1] == b[1] or (b[1] in ("0.0.0.0", "::") and loopback(a[1])))):
-                return c
+        scheme, host, port = where(c)
+        if any(scheme == s and port == p and (host == h or (h in ("0.0.0.0", "::") and loopback(host)))
+               for s, h, p in own):
+            return c
     return None
 
 

@@ -800,7 +800,7 @@ def test_a_free_port_is_one_no_outgoing_connection_can_take(monkeypatch):
     taken.bind(("127.0.0.1", ports[0]))
     taken.listen()
     try:
-        monkeypatch.setattr(dl.random, "SystemRandom", lambda: type("R", (), {"randrange": lambda s, a, b: ports[0]})())
+        monkeypatch.setattr(dl.random.SystemRandom, "randrange", lambda self, a, b: ports[0])
         assert not (20000 <= free_port() < low)  # the one taken, every pick: the kernel's choice at last
     finally:
         taken.close()
