@@ -5,6 +5,7 @@ zenohd for this purpose, with the swarm's own settings (lease, no scouting, no s
 from __future__ import annotations
 
 import signal
+import socket
 import sys
 import threading
 
@@ -40,29 +41,54 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
         log("vform router: closed")
 
 
-def links_to_itself(listen: list[str], connect: list[str]) -> str | None:
-    """A --connect endpoint that is one of the router's own --listen ones (a port on all interfaces reached
-    through loopback too): taken, the router linked to itself and said so, and was linked to nothing else."""
-    import ipaddress
+def _addresses(host: str) -> set[str]:
+    """What a host name or address of an endpoint resolves to (nothing where it does not)."""
+    try:
+        return {info[4][0] for info in socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)}
+    except (OSError, UnicodeError):
+        return set()
+
+
+def _this_host(address: str) -> bool:
+    """Whether an address is one of this host's own: only those can be bound to."""
+    family = socket.AF_INET6 if ":" in address else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((address, 0))
+        except OSError:
+            return False
+    return True
+
+
+def _all_interfaces(listening: str, reached: set[str]) -> set[str]:
+    """The addresses reached that a router listening on all interfaces (IPv4's alone at 0.0.0.0) answers on."""
+    if listening == "0.0.0.0":
+        return {a for a in reached if ":" not in a}
+    return reached if listening == "::" else set()
+
+
+def links_to_itself(listen: list[str], connect: list[str]) -> list[str]:
+    """The --connect endpoints that are this router's own --listen ones: the same scheme and port, and a host
+    that is the listening one, or any of this host's addresses (loopback or not) where it listens on all
+    interfaces. Taken, the router linked to itself and said so, and was linked to nothing else."""
 
     def where(endpoint: str) -> tuple[str, str, str]:
         scheme, _, rest = endpoint.partition("/")
-        host, _, port = rest.rpartition(":")
+        host, _, port = rest.partition("?")[0].partition("#")[0].rpartition(":")  # ?metadata#config aside
         return scheme, host.strip("[]"), port
 
-    def loopback(host: str) -> bool:
-        try:
-            return host == "localhost" or ipaddress.ip_address(host).is_loopback
-        except ValueError:
-            return False
-
     own = [where(e) for e in listen]
+    found = []
     for c in connect:
         scheme, host, port = where(c)
-        if any(scheme == s and port == p and (host == h or (h in ("0.0.0.0", "::") and loopback(host)))
-               for s, h, p in own):
-            return c
-    return None
+        mine = [h for s, h, p in own if s == scheme and p == port]
+        if not mine:
+            continue
+        reached = _addresses(host)
+        if any(h == host or reached & _addresses(h) or any(map(_this_host, _all_interfaces(h, reached)))
+               for h in mine):
+            found.append(c)
+    return found
 
 
 def main(args) -> int:
@@ -71,8 +97,13 @@ def main(args) -> int:
 
     access = access_of(args)
     listen = args.listen or [default_endpoint(access)]
-    if (own := links_to_itself(listen, args.connect)) is not None:
-        print(f"vform router: error: --connect {own} is this router's own --listen: give another router's endpoint",
-              file=sys.stderr)
-        return 2
-    return run_router(listen, args.connect, access, log=lambda m: print(m, file=sys.stderr, flush=True))
+    connect = args.connect
+    if own := links_to_itself(listen, connect):
+        # One list of a fleet's routers given to each (each a --connect of the others) names this one too.
+        connect = [c for c in connect if c not in own]
+        said = f"--connect {', '.join(own)} {'is' if len(own) == 1 else 'are'} this router's own --listen"
+        if not connect:
+            print(f"vform router: error: {said}: give another router's endpoint", file=sys.stderr)
+            return 2
+        print(f"vform router: {said}: left out", file=sys.stderr)
+    return run_router(listen, connect, access, log=lambda m: print(m, file=sys.stderr, flush=True))

@@ -3,6 +3,7 @@
 import argparse
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -260,8 +261,8 @@ def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process
         tls = ["--secret-file", str(tmp_path / "secret")]
     run_id, summary = f"two{free_port()}", tmp_path / "summary.json"
     routers = [subprocess.Popen([*vform, "router", "--listen", a, *tls], stderr=subprocess.PIPE, text=True, env=env)]
-    routers.append(subprocess.Popen([*vform, "router", "--listen", b, "--connect", a, *tls], stderr=subprocess.PIPE,
-                                    text=True, env=env))
+    routers.append(subprocess.Popen([*vform, "router", "--listen", b, "--connect", b, "--connect", a, *tls],
+                                    stderr=subprocess.PIPE, text=True, env=env))  # the fleet's list, itself in it
     world = None
     try:
         world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--connect", a, "--run-id", run_id,
@@ -274,6 +275,7 @@ def test_a_world_and_its_robots_on_two_routers_of_their_own_equal_the_in_process
             r.send_signal(signal.SIGINT)
             assert r.wait(timeout=20) == 0 and "vform router: closed" in (said := r.communicate()[1])
             assert ("robots 0-2 have identities of their own" in said) == (scheme == "tls")
+        assert f"--connect {b} is this router's own --listen: left out" in said and f"linked to {a} (Ctrl-C" in said
     finally:
         for p in (world, *routers):
             if p is not None and p.poll() is None:
@@ -298,11 +300,29 @@ def test_a_router_linked_to_its_own_endpoint_is_refused(capsys):
     from deploy.cli import main
     from deploy.router import links_to_itself
 
-    assert links_to_itself(["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7447"]) == "tcp/127.0.0.1:7447"
-    assert links_to_itself(["tcp/0.0.0.0:7447"], ["tcp/10.0.0.2:7447", "tcp/localhost:7447"]) == "tcp/localhost:7447"
-    assert links_to_itself(["tls/[::]:7447"], ["tls/[::1]:7447"]) == "tls/[::1]:7447"
-    for other in ("tcp/127.0.0.1:7448", "tls/127.0.0.1:7447", "tcp/10.0.0.2:7447"):  # another port, scheme, host
-        assert links_to_itself(["tcp/127.0.0.1:7447"], [other]) is None
+    assert links_to_itself(["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7447"]) == ["tcp/127.0.0.1:7447"]
+    assert links_to_itself(["tcp/0.0.0.0:7447"], ["tcp/10.0.0.2:7447", "tcp/localhost:7447"]) == ["tcp/localhost:7447"]
+    assert links_to_itself(["tls/[::]:7447"], ["tls/[::1]:7447?a=b#iface=lo"]) == ["tls/[::1]:7447?a=b#iface=lo"]
+    assert links_to_itself(["tcp/localhost:7447"], ["tcp/127.0.0.1:7447"]) == ["tcp/127.0.0.1:7447"]  # one address
+    assert links_to_itself(["tcp/0.0.0.0:7447"], ["tcp/[::1]:7447"]) == []  # IPv4's wildcard does not answer on IPv6
+    for other in ("tcp/127.0.0.1:7448", "tls/127.0.0.1:7447", "tcp/10.0.0.2:7447", "tcp/nosuch.invalid:7447"):
+        assert links_to_itself(["tcp/127.0.0.1:7447"], [other]) == []  # another port, scheme, host, no host
     assert main(["router", "--listen", "tcp/0.0.0.0:7447", "--connect", "tcp/127.0.0.1:7447"]) == 2
     assert capsys.readouterr().err == ("vform router: error: --connect tcp/127.0.0.1:7447 is this router's own "
                                        "--listen: give another router's endpoint\n")
+
+
+def test_a_router_listening_on_all_interfaces_knows_its_host_s_other_addresses():
+    """Listening on 0.0.0.0, a router is reached at each of its host's addresses, not at loopback's alone."""
+    from deploy.router import links_to_itself
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a UDP connect sends nothing: the route's
+        try:                                                            # source address is this host's
+            probe.connect(("192.0.2.1", 9))
+            lan = probe.getsockname()[0]
+        except OSError:
+            lan = "127.0.0.1"
+    if lan.startswith("127."):
+        pytest.skip("this host has no address but loopback")
+    assert links_to_itself(["tcp/0.0.0.0:7447"], [f"tcp/{lan}:7447"]) == [f"tcp/{lan}:7447"]
+    assert links_to_itself([f"tcp/{lan}:7447"], [f"tcp/{lan}:7447", "tcp/127.0.0.1:7447"]) == [f"tcp/{lan}:7447"]
