@@ -891,10 +891,13 @@ PASS_THROUGH = {"world": cmd_world, "agent": cmd_agent, "viz": cmd_viz}
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        return _main(argv)
+        code = _main(argv)
     except KeyboardInterrupt:  # in the imports or the parser, before the command's own handling: no traceback
         print("vform: interrupted", file=sys.stderr)
-        return 130
+        code = 130
+    if (recording := sys.modules.get("viz.rerun_log")) is not None:  # vform sim --live, vform viz
+        code = recording.exit_past_left_streams(code)
+    return code
 
 
 def _main(argv: list[str] | None) -> int:

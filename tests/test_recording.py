@@ -544,6 +544,67 @@ def test_live_streams_the_whole_recording_to_the_viewer(vform, env, tmp_path, ho
     assert np.array_equal(trail, recorded_trail(read_recording(str(own))[0])[0])
 
 
+@pytest.mark.parametrize("how", ["run", "sim"])
+def test_a_viewer_that_takes_nothing_neither_cuts_the_recording_nor_keeps_the_run_from_ending(vform, env, tmp_path,
+                                                                                              how):
+    """A viewer stopped (SIGSTOP here; or on a host gone from the network) takes none of --live's stream. With the
+    file in one Rerun stream, the file's flushes waited for it: the logger's recording of a 20 s run ended at 10 s,
+    and the logger was killed at the run's end; vform sim never ended."""
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    port = free_port()
+    viewer = _saving_viewer(tmp_path / "live.rrd", port)
+    os.killpg(viewer.pid, signal.SIGSTOP)
+    own = tmp_path / "own.rrd"
+    try:
+        args = ([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", "stuck",
+                 "--runs-dir", str(tmp_path), "--json"] if how == "run" else [*vform, "sim", str(scen), "--record",
+                                                                              str(own), "--json"])
+        out = subprocess.run([*args, "--live", str(port)], capture_output=True, text=True, env=env, timeout=120)
+    finally:
+        os.killpg(viewer.pid, signal.SIGCONT)
+        _end_group(viewer)
+    assert out.returncode == 0, out.stderr
+    said = out.stderr
+    if how == "run":
+        own = tmp_path / "stuck" / "run.rrd"
+        said = (tmp_path / "stuck" / "processes.log").read_text()
+        summary = json.loads(out.stdout)
+        assert summary["processes_left"] == 0 and summary["recording_missing"] == [], summary
+    whole = report(str(own))
+    assert whole["success"] and not whole["cut_short"] and not whole["missing_ticks"]
+    assert (f"the viewer at rerun+http://127.0.0.1:{port}/proxy did not take the end of the live stream within 5 s: "
+            "left unfinished (the recording is whole)") in said, said
+
+
+def test_a_logger_given_a_second_signal_ends_at_once(vform, env, tmp_path):
+    """Told to stop, a logger waits up to 5 s for its live viewer (here stopped) to take the stream's end, and
+    5 s for each range of ticks the world is asked for again; a second signal did nothing more."""
+    router_at, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    router = subprocess.Popen([*vform, "router", "--listen", router_at], stderr=subprocess.DEVNULL, env=env)
+    viewer = _saving_viewer(tmp_path / "live.rrd", port)
+    os.killpg(viewer.pid, signal.SIGSTOP)
+    logger = None
+    try:
+        logger = subprocess.Popen([*vform, "viz", "--connect", router_at, "--run-id", "twice", "--live", str(port),
+                                   "--wait", "60"], stderr=subprocess.PIPE, text=True, env=env)
+        time.sleep(3.0)  # connected, waiting for a world
+        logger.send_signal(signal.SIGINT)
+        time.sleep(1.0)
+        assert logger.poll() is None  # waiting for the viewer
+        logger.send_signal(signal.SIGTERM)
+        err = logger.communicate(timeout=2.5)[1]  # not the 4 s left of the wait
+    finally:
+        os.killpg(viewer.pid, signal.SIGCONT)
+        _end_group(viewer)
+        for p in (logger, router):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    assert logger.returncode == 130, err
+    assert "logger: a second signal: ended at once; the recording holds what was flushed" in err, err
+
+
 def test_live_with_no_viewer_there_is_refused_before_anything_starts(vform, env, tmp_path):
     port = free_port()
     for args in (["run", "obstacles", "--runs-dir", str(tmp_path), "--run-id", "x",

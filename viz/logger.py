@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import signal
 import sys
@@ -29,9 +30,10 @@ from agent.transport import (
 )
 from agent.world_link import WorldLink, notice
 from viz.live import in_the_clear, viewer_missing, viewer_url
-from viz.rerun_log import RunLog
+from viz.rerun_log import RunLog, exit_past_left_streams
 from viz.ticks import missing_ticks, tick_ranges
 
+EXIT_INTERRUPTED = 130
 FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
 WORLD_GONE_GRACE_S = 0.5  # the world's last states may still be on their way once it has said it ended
 WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is waited for (as a robot does)
@@ -51,8 +53,15 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
         print(f"logger: no world reachable at {', '.join(connect)}: {zenoh_reason(exc)}"
               f"{unreached_hint(connect, access)}", file=sys.stderr)
         return 3
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    signal.signal(signal.SIGINT, lambda *a: stop.set())
+
+    def on_signal(signum, frame):
+        if stop.is_set():  # a second: at once (its end waits up to 5 s on a world's replies or a live viewer)
+            os.write(2, b"logger: a second signal: ended at once; the recording holds what was flushed\n")
+            os._exit(EXIT_INTERRUPTED)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
         log = RunLog("vformation", run_id, save, live)
     except OSError:
@@ -230,7 +239,8 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
         print(f"logger: {why}", file=sys.stderr)
         return 2
     try:
-        return run(connect, args.run_id, args.save, args.wait, args.account, args.live, access, args.instance)
+        code = run(connect, args.run_id, args.save, args.wait, args.account, args.live, access, args.instance)
     except OSError as exc:  # its recording (a full disk); the launcher then says the run's recording is missing
         print(f"logger: error: cannot write {exc.filename or 'its files'}: {exc.strerror}", file=sys.stderr)
-        return 1
+        code = 1
+    return exit_past_left_streams(code)

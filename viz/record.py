@@ -29,6 +29,6 @@ def inproc_recording(scenario, seed: int, path: str | None, live: str | None = N
                      provenance: dict | None = None) -> RunLog:
     """vform sim --record and --live: the logger process's recording layout, its scenario logged; feed it each
     tick's message."""
-    log = RunLog("vformation", f"inproc-{scenario.name}-{seed}", path, live)
+    log = RunLog("vformation", f"inproc-{scenario.name}-{seed}", path, live, who="vform")
     log.static(json.loads(scenario_reply(scenario, seed, "inproc", provenance=provenance)))
     return log

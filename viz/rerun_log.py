@@ -12,6 +12,10 @@ from __future__ import annotations
 import errno
 import json
 import math
+import os
+import sys
+import threading
+import time
 
 import numpy as np
 import rerun as rr
@@ -43,16 +47,55 @@ def blueprint():
     )
 
 
+LIVE_END_S = 5.0  # how long a run's end waits for the viewer to take the rest of the live stream
+LEFT: list = []  # live streams whose viewer took nothing more at the end: each, once dropped, waits for it for ever
+
+
+def exit_past_left_streams(code: int) -> int:
+    """The process's end, with code, where a live stream was left (LEFT): Rerun's shutdown at exit, and the
+    stream's own drop, wait for its viewer with no bound (a viewer stopped, or on a host gone from the
+    network). Everything else is written by then."""
+    if LEFT:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+class _Each:
+    """Logs to each of several recording streams, as one stream does."""
+
+    def __init__(self, *streams):
+        self.streams = streams
+
+    def __getattr__(self, name: str):  # log, set_time, send_blueprint
+        calls = [getattr(s, name) for s in self.streams]
+
+        def each(*args, **kwargs) -> None:
+            for call in calls:
+                call(*args, **kwargs)
+        return each
+
+
 class RunLog:
-    def __init__(self, app_id: str, recording_id: str, path: str | None, live: str | None = None):
-        """Written to path, streamed to the viewer at live (viz/live.py), or both."""
-        self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        self.path = path
+    def __init__(self, app_id: str, recording_id: str, path: str | None, live: str | None = None,
+                 who: str = "logger"):
+        """Written to path, streamed to the viewer at live (viz/live.py), or both. Each its own stream: in one,
+        a viewer that took nothing (stopped, or its host gone) held the file's flushes with it, and the
+        recording ended there (10 s of a 20 s run, the logger killed at the run's end)."""
+        self.path, self.live, self.who = path, live, who
         self.error: OSError | None = None  # the writer stopped (flush): the recording lacks what was logged since
+        self.file = rr.RecordingStream(app_id, recording_id=recording_id) if path else None
+        self.stream = rr.RecordingStream(app_id, recording_id=recording_id) if live else None
         try:
-            self.rec.set_sinks(*([rr.FileSink(path)] if path else []), *([rr.GrpcSink(live)] if live else []))
+            if self.file:
+                self.file.set_sinks(rr.FileSink(path))
+            if self.stream:
+                self.stream.set_sinks(rr.GrpcSink(live))
         except RuntimeError as exc:  # its file's first write failed (a full disk)
             raise OSError(errno.EIO, f"the recording did not start ({exc})", path or live) from None
+        both = [r for r in (self.file, self.stream) if r is not None]
+        self.rec = both[0] if len(both) == 1 else _Each(*both)
         self.trail: list[np.ndarray] = []
         self.fov_rad = math.radians(250.0)
         self.radius_m = 30.0
@@ -143,17 +186,46 @@ class RunLog:
         self.rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
 
     def flush(self) -> None:
-        """Everything logged so far written out. Raises OSError naming the file if its writer has stopped (a full
-        disk: Rerun's own log line says so), as a RuntimeError of the SDK's did, a traceback."""
+        """Everything logged so far written to the file. Raises OSError naming the file if its writer has stopped
+        (a full disk: Rerun's own log line says so), as a RuntimeError of the SDK's did, a traceback. The live
+        stream goes out as its viewer takes it: waited for, a viewer that takes nothing holds the run up."""
+        if self.file is None:
+            return
         try:
-            self.rec.flush()
+            self.file.flush()
         except RuntimeError as exc:
             self.error = OSError(errno.EIO, f"the recording's writer stopped ({exc}; Rerun's log above says why)",
-                                 self.path or "the live stream")
+                                 self.path)
             raise self.error from None
 
     def close(self) -> None:
+        """The file written out and closed, then the live stream given up to LIVE_END_S to reach its viewer."""
         try:
-            self.flush()
+            if self.file is not None:
+                try:
+                    self.flush()
+                finally:
+                    self.file.disconnect()
         finally:
-            self.rec.disconnect()
+            if self.stream is not None and not _ended(self.stream, LIVE_END_S):
+                LEFT.append(self.stream)
+                print(f"{self.who}: the viewer at {self.live} did not take the end of the live stream within "
+                      f"{LIVE_END_S:g} s: left unfinished{' (the recording is whole)' if self.file else ''}",
+                      file=sys.stderr)
+
+
+def _ended(stream, timeout_s: float, step_s: float = 0.2) -> bool:
+    """Whether stream's viewer took the rest of it and its connection closed within timeout_s. Either can wait for
+    ever (a stopped viewer: the flush of what it did not take, the close of a connection it never answered), so
+    both go in a thread of their own, waited for in steps: a signal's handler runs only between them (a second
+    Ctrl-C, which ends a logger at once)."""
+    def end() -> None:
+        stream.flush()
+        stream.disconnect()
+
+    ending = threading.Thread(target=end, name="live-end", daemon=True)
+    ending.start()
+    deadline = time.monotonic() + timeout_s
+    while ending.is_alive() and time.monotonic() < deadline:
+        ending.join(step_s)
+    return not ending.is_alive()
