@@ -511,20 +511,20 @@ def cmd_kill(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from viz.report import ReportError, report
+    from viz.report import ReportError, recording_in, report
     from viz.ticks import ranges_text
 
     try:
-        r = report(args.file, plot=args.plot, csv_path=args.csv, snapshots=args.snapshots,
-                   at=_snapshot_moments(args))
+        path = recording_in(args.file)
+        r = report(path, plot=args.plot, csv_path=args.csv, snapshots=args.snapshots, at=_snapshot_moments(args))
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
     if r["cut_short"]:
-        print(f"vform: warning: {args.file} was cut short; read up to tick {r['last_tick']} "
+        print(f"vform: warning: {path} was cut short; read up to tick {r['last_tick']} "
               f"({r['sim_time_s']:.1f} s)", file=sys.stderr)
     if r["missing_ticks"]:
-        print(f"vform: warning: {args.file} lacks ticks {ranges_text(r['missing_ticks'])} (its logger lost them); "
+        print(f"vform: warning: {path} lacks ticks {ranges_text(r['missing_ticks'])} (its logger lost them); "
               "the formation is judged across the gap", file=sys.stderr)
     if r.get("snapshots") == 0:
         _no_snapshots(args.snapshots)
@@ -779,7 +779,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_kill)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
-    p.add_argument("file", metavar="FILE.rrd", help="a recording, say runs/RUN_ID/run.rrd")
+    p.add_argument("file", metavar="FILE.rrd", help="a recording, say runs/RUN_ID/run.rrd, or a vform run folder")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--plot", type=image_file, metavar="FILE.png",
                    help="also draw the run's trajectories, as vform sim --plot does")
@@ -802,7 +802,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "view", "open recordings, or (--live) wait for runs to stream theirs: the native viewer "
                  "with a display, else the web viewer")
     p.add_argument("files", metavar="FILE.rrd", nargs="*",
-                   help="the recordings to open (several: side by side in one viewer, each its own recording)")
+                   help="the recordings to open, or vform run folders (several: side by side in one viewer, each "
+                   "its own recording)")
     p.add_argument("--live", action="store_true",
                    help="open no file: listen on --port for runs started with --live (vform run, sim or viz)")
     p.add_argument("--bind", default="127.0.0.1",

@@ -445,6 +445,23 @@ def test_view_a_missing_file_or_one_that_is_no_recording(vform, env, tmp_path):
         assert out.returncode == 2 and f"{path}: {says}" in out.stderr, out.stderr
 
 
+def test_report_and_view_take_a_run_folder_for_its_recording(vform, env, tmp_path):
+    """vform report RUN_DIR read the folder as a file ("Is a directory"), and vform view RUN_DIR was a traceback."""
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    (run := tmp_path / "run1").mkdir()
+    subprocess.run([*vform, "sim", str(scen), "--duration", "5", "--record", str(run / "run.rrd")], check=True,
+                   capture_output=True, env=env, timeout=120)
+    said = [subprocess.run([*vform, "report", path, "--json"], capture_output=True, text=True, env=env, timeout=60)
+            for path in (str(run), str(run / "run.rrd"))]
+    assert said[0].returncode == 0 and json.loads(said[0].stdout) == json.loads(said[1].stdout), said[0].stderr
+    (empty := tmp_path / "empty").mkdir()
+    for command in ("report", "view"):
+        out = subprocess.run([*vform, command, str(empty)], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2, out.stderr
+        assert f"vform: error: {empty}: a folder without a recording (run.rrd)" in out.stderr, out.stderr
+
+
 def _interrupt(p: subprocess.Popen) -> None:
     """Ctrl-C a vform view, and make sure it is gone."""
     p.send_signal(signal.SIGINT)
@@ -456,14 +473,16 @@ def _interrupt(p: subprocess.Popen) -> None:
 
 def test_web_viewer_serves_recordings_side_by_side_on_loopback(vform, env, tmp_path):
     """Two recordings in one viewer: a Rerun client of the served proxy gets both, each its own recording."""
-    rrds = [tmp_path / f"v{seed}.rrd" for seed in (0, 1)]
+    (tmp_path / "run1").mkdir()
+    rrds = [tmp_path / "v0.rrd", tmp_path / "run1" / "run.rrd"]  # a file, and a vform run folder's
     for seed, rrd in enumerate(rrds):
         subprocess.run([*vform, "sim", "obstacles", "--seed", str(seed), "--duration", "2", "--record", str(rrd)],
                        check=True, env=env, capture_output=True, timeout=120)
     import urllib.request
 
     port, web = free_port(), free_port()
-    p = subprocess.Popen([*vform, "view", *map(str, rrds), "--web", "--port", str(port), "--web-port", str(web)],
+    p = subprocess.Popen([*vform, "view", str(rrds[0]), str(rrds[1].parent), "--web", "--port", str(port),
+                          "--web-port", str(web)],
                          stdout=subprocess.PIPE, text=True, env=env)
     try:
         line = ""

@@ -21,6 +21,16 @@ class ReportError(ValueError):
     pass
 
 
+def recording_in(path: str) -> str:
+    """A recording: path itself, or a vform run folder's run.rrd."""
+    if not os.path.isdir(path):
+        return path
+    if os.path.exists(rrd := os.path.join(path, "run.rrd")):
+        return rrd
+    raise ReportError(f"{path}: a folder without a recording (run.rrd): run with --no-record, or its logger failed "
+                      "(its processes.log says)")
+
+
 class Chunks(list):
     """A recording's chunks, and the cells already read out of them whole (memo): `vform report --plot --csv`
     asks for the robots' and headings' cells twice, and reading them is most of a plot's time."""
