@@ -596,6 +596,29 @@ def test_a_viewer_that_takes_nothing_neither_cuts_the_recording_nor_keeps_the_ru
             "left unfinished (the recording is whole)") in said, said
 
 
+def test_a_viewer_that_takes_nothing_for_a_while_is_given_up_and_the_recording_goes_on(env, tmp_path):
+    """Rerun's SDK holds in memory all that a stopped viewer has not taken, with no bound (about 15 MiB a simulated
+    minute of 201 robots). vform sim, LIVE_STALL_S lowered to 0.5 s for a short run: the live stream stops, the
+    file has every tick."""
+    port = free_port()
+    viewer = _saving_viewer(tmp_path / "live.rrd", port)
+    os.killpg(viewer.pid, signal.SIGSTOP)
+    own = tmp_path / "own.rrd"
+    sim = ("import sys, viz.rerun_log as rl; rl.LIVE_STALL_S = 0.5; from deploy.cli import main; "
+           f"sys.exit(main(['sim', 'turn', '--duration', '100', '--record', {str(own)!r}, '--live', '{port}']))")
+    try:
+        out = subprocess.run([sys.executable, "-c", sim], capture_output=True, text=True, env=env, timeout=120)
+    finally:
+        os.killpg(viewer.pid, signal.SIGCONT)
+        _end_group(viewer)
+    assert out.returncode == 0, out.stderr
+    assert (f"vform: the viewer at rerun+http://127.0.0.1:{port}/proxy took nothing for 0.5 s: the live stream "
+            "stopped (the recording goes on)") in out.stderr, out.stderr
+    assert "did not take the end" not in out.stderr  # given up already, not waited for again
+    whole = report(str(own))
+    assert whole["ticks"] == 1001 and not whole["cut_short"] and not whole["missing_ticks"]
+
+
 def test_a_logger_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     """Told to stop, a logger waits up to 5 s for its live viewer (here stopped) to take the stream's end, and
     5 s for each range of ticks the world is asked for again; a second signal did nothing more."""

@@ -48,6 +48,8 @@ def blueprint():
 
 
 LIVE_END_S = 5.0  # how long a run's end waits for the viewer to take the rest of the live stream
+LIVE_STALL_S = 30.0  # a viewer that took nothing logged this long ago is given up: the SDK held all that
+                     # followed in memory, with no bound
 LEFT: list = []  # live streams whose viewer took nothing more at the end: each, once dropped, waits for it for ever
 
 
@@ -82,7 +84,8 @@ class RunLog:
                  who: str = "logger"):
         """Written to path, streamed to the viewer at live (viz/live.py), or both. Each its own stream: in one,
         a viewer that took nothing (stopped, or its host gone) held the file's flushes with it, and the
-        recording ended there (10 s of a 20 s run, the logger killed at the run's end)."""
+        recording ended there (10 s of a 20 s run, the logger killed at the run's end). A viewer that takes
+        nothing for LIVE_STALL_S is given up (_watch)."""
         self.path, self.live, self.who = path, live, who
         self.error: OSError | None = None  # the writer stopped (flush): the recording lacks what was logged since
         self.file = rr.RecordingStream(app_id, recording_id=recording_id) if path else None
@@ -96,12 +99,38 @@ class RunLog:
             raise OSError(errno.EIO, f"the recording did not start ({exc})", path or live) from None
         both = [r for r in (self.file, self.stream) if r is not None]
         self.rec = both[0] if len(both) == 1 else _Each(*both)
+        self.stalled, self.closing = threading.Event(), threading.Event()
+        self.given_up = False  # the live stream, its viewer taking nothing: no longer logged to
+        if self.stream is not None:
+            threading.Thread(target=self._watch, args=(LIVE_STALL_S,), name="live-watch", daemon=True).start()
         self.trail: list[np.ndarray] = []
         self.fov_rad = math.radians(250.0)
         self.radius_m = 30.0
 
+    def _watch(self, stall_s: float) -> None:
+        """Flushes the live stream about once a second, off the logging thread: one not done within stall_s means
+        the viewer took nothing logged that long ago (stalled)."""
+        while not self.closing.is_set():
+            try:
+                self.stream.flush(timeout_sec=stall_s)
+            except RuntimeError:
+                self.stalled.set()
+                return
+            self.closing.wait(1.0)
+
+    def _give_up_stalled(self) -> None:
+        """A stalled viewer's stream left (LEFT) and no longer logged to; the file goes on."""
+        if self.stalled.is_set() and not self.given_up:
+            self.given_up = True
+            self.rec = self.file if self.file is not None else _Each()
+            LEFT.append(self.stream)
+            print(f"{self.who}: the viewer at {self.live} took nothing for {LIVE_STALL_S:g} s: the live stream "
+                  f"stopped ({'the recording goes on' if self.file else 'nothing else is recorded'})",
+                  file=sys.stderr)
+
     def static(self, info: dict) -> None:
         """Arena and obstacles from the world/scenario reply, and the viewer layout."""
+        self._give_up_stalled()
         rec = self.rec
         rec.send_blueprint(blueprint())
         # 2D views draw y downward; flip once so north is up (the data stay in world coordinates)
@@ -127,6 +156,7 @@ class RunLog:
     def tick(self, msg: dict, late: bool = False) -> None:
         """One world/state message. A late one (a tick filled in after later ones) leaves the trail alone: the
         trail is drawn from the ticks in the order they came."""
+        self._give_up_stalled()
         rec = self.rec
         k, t = int(msg["tick"]), float(msg["time_s"])
         rec.set_time("tick", sequence=k)
@@ -182,8 +212,6 @@ class RunLog:
         centre = pose[:, None, :2]
         return list(np.concatenate([centre, arc, centre], axis=1))
 
-    def event(self, text: str) -> None:
-        self.rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
 
     def flush(self) -> None:
         """Everything logged so far written to the file. Raises OSError naming the file if its writer has stopped
@@ -200,6 +228,7 @@ class RunLog:
 
     def close(self) -> None:
         """The file written out and closed, then the live stream given up to LIVE_END_S to reach its viewer."""
+        self.closing.set()
         try:
             if self.file is not None:
                 try:
@@ -207,7 +236,7 @@ class RunLog:
                 finally:
                     self.file.disconnect()
         finally:
-            if self.stream is not None and not _ended(self.stream, LIVE_END_S):
+            if self.stream is not None and not self.given_up and not _ended(self.stream, LIVE_END_S):
                 LEFT.append(self.stream)
                 print(f"{self.who}: the viewer at {self.live} did not take the end of the live stream within "
                       f"{LIVE_END_S:g} s: left unfinished{' (the recording is whole)' if self.file else ''}",
