@@ -36,13 +36,18 @@ def _scenario(args) -> object:
     return s.with_settings(getattr(args, "set", None) or [])
 
 
-def _fits_inproc(robots: int, what: str, runs: int = 1) -> None:
-    from deploy.capacity import check_inproc_capacity
+def _fits(robots: int, what: str, runs: int = 1, processes: bool = False) -> None:
+    """The machine's room for runs runs at once of robots robots, in-process or (processes) as a process each
+    (deploy/capacity.py), or a ScenarioError saying why not, which the CLI prints."""
+    from deploy.capacity import check_capacity, check_inproc_capacity
     from world.scenario import ScenarioError
 
     try:
-        check_inproc_capacity(robots, what, runs, "give fewer robots" if runs == 1 else
-                              "give fewer --workers, or fewer robots")
+        if processes:
+            check_capacity(runs * robots, what, "give fewer --workers")
+        else:
+            check_inproc_capacity(robots, what, runs, "give fewer robots" if runs == 1 else
+                                  "give fewer --workers, or fewer robots")
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
 
@@ -121,7 +126,7 @@ def cmd_sim(args) -> int:
 
     at = _snapshot_moments(args)
     s = _scenario(args)
-    _fits_inproc(s.robots, args.scenario)
+    _fits(s.robots, args.scenario)
     faults = _faults(args, s)
     made_by = {**provenance(args.scenario), "command": args.command_line}
     total = args.duration or s.time_limit_s
@@ -427,15 +432,9 @@ def cmd_stats(args) -> int:
     for cond in conds:
         if cond.channel:
             load_scenario(specs[0][0]).with_channel(list(cond.channel))
-    if args.mode != "inproc" and not args.table_only:
-        from deploy.capacity import check_capacity
-
-        try:
-            check_capacity(workers * most, f"--workers {workers} --mode {args.mode}", "give fewer --workers")
-        except ValueError as exc:
-            raise ScenarioError(str(exc)) from None
-    elif not args.table_only:
-        _fits_inproc(most, f"--workers {workers}", runs=workers)
+    if not args.table_only:
+        processes = args.mode != "inproc"
+        _fits(most, f"--workers {workers}{f' --mode {args.mode}' if processes else ''}", workers, processes)
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s] for cond in dict.fromkeys(conds)
             for seed in range(args.seed_start, args.seed_start + n)]
     swept = stats.swept_keys(args.set) + stats.swept_keys(args.channel)
