@@ -50,7 +50,7 @@ def blueprint():
 LIVE_END_S = 5.0  # how long a run's end waits for the viewer to take the rest of the live stream
 LIVE_STALL_S = 30.0  # a viewer that took nothing logged this long ago is given up: the SDK held all that
                      # followed in memory, with no bound
-LEFT: list = []  # live streams whose viewer took nothing more at the end: each, once dropped, waits for it for ever
+LEFT: list = []  # live streams given up, their viewer taking nothing: each, once dropped, waits for it for ever
 
 
 def exit_past_left_streams(code: int) -> int:
@@ -212,7 +212,6 @@ class RunLog:
         centre = pose[:, None, :2]
         return list(np.concatenate([centre, arc, centre], axis=1))
 
-
     def flush(self) -> None:
         """Everything logged so far written to the file. Raises OSError naming the file if its writer has stopped
         (a full disk: Rerun's own log line says so), as a RuntimeError of the SDK's did, a traceback. The live
@@ -238,9 +237,9 @@ class RunLog:
         finally:
             if self.stream is not None and not self.given_up and not _ended(self.stream, LIVE_END_S):
                 LEFT.append(self.stream)
+                whole = " (the recording is whole)" if self.file and not self.error else ""
                 print(f"{self.who}: the viewer at {self.live} did not take the end of the live stream within "
-                      f"{LIVE_END_S:g} s: left unfinished{' (the recording is whole)' if self.file else ''}",
-                      file=sys.stderr)
+                      f"{LIVE_END_S:g} s: left unfinished{whole}", file=sys.stderr)
 
 
 def _ended(stream, timeout_s: float, step_s: float = 0.2) -> bool:
