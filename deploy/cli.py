@@ -248,6 +248,8 @@ def cmd_run(args) -> int:
 
         print(f"vform: warning: the recording lacks ticks {ranges_text(summary['recording_missing'])} (the logger "
               f"fell behind, hung or died; see {summary['run_dir']}/processes.log)", file=sys.stderr)
+    if summary.get("live_left"):
+        print(f"vform: warning: {summary['live_left']}", file=sys.stderr)
     return code
 
 

@@ -509,12 +509,14 @@ def run_code(world_rc: int, interrupted: bool) -> int:
 def recording_account(path: Path, last_tick: int) -> dict:
     """What the recording holds of ticks 0..last_tick, from the logger's account (none if it did not finish).
     A logger hung longer than the router's lease is dropped by its own session on waking, with what was queued
-    for it: the run is fine, its recording is not, and the summary must say so."""
+    for it: the run is fine, its recording is not, and the summary must say so. With --live, why the live stream
+    was left (its viewer took nothing), if it was."""
     try:
         acc = json.loads(path.read_text())
     except (OSError, ValueError):
         return {"recorded_ticks": None, "recording_missing": None}
-    return {"recorded_ticks": acc["ticks"], "recording_missing": missing_ticks(acc["ranges"], last_tick)}
+    return {"recorded_ticks": acc["ticks"], "recording_missing": missing_ticks(acc["ranges"], last_tick),
+            **({"live_left": acc["live_left"]} if acc.get("live_left") else {})}
 
 
 def _who_ended(name: str, returncode: int) -> str:

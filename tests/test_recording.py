@@ -590,6 +590,7 @@ def test_a_viewer_that_takes_nothing_neither_cuts_the_recording_nor_keeps_the_ru
         said = (tmp_path / "stuck" / "processes.log").read_text()
         summary = json.loads(out.stdout)
         assert summary["processes_left"] == 0 and summary["recording_missing"] == [], summary
+        assert f"vform: warning: {summary['live_left']}\n" in out.stderr  # where the user sees it
     whole = report(str(own))
     assert whole["success"] and not whole["cut_short"] and not whole["missing_ticks"]
     assert (f"the viewer at rerun+http://127.0.0.1:{port}/proxy did not take the end of the live stream within 5 s: "

@@ -192,7 +192,8 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
             if refused and save:
                 Path(save).unlink(missing_ok=True)  # nothing in it: no recording, rather than an empty one
             if account and log.error is None:  # which ticks are in the recording, for the launcher to compare
-                Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded)}))
+                Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded),
+                                                     "live_left": log.live_left}))
     return 0
 
 

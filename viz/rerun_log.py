@@ -101,6 +101,7 @@ class RunLog:
         self.rec = both[0] if len(both) == 1 else _Each(*both)
         self.stalled, self.closing = threading.Event(), threading.Event()
         self.given_up = False  # the live stream, its viewer taking nothing: no longer logged to
+        self.live_left: str | None = None  # why the live stream was left, if it was
         if self.stream is not None:
             threading.Thread(target=self._watch, args=(LIVE_STALL_S,), name="live-watch", daemon=True).start()
         self.trail: list[np.ndarray] = []
@@ -124,9 +125,13 @@ class RunLog:
             self.given_up = True
             self.rec = self.file if self.file is not None else _Each()
             LEFT.append(self.stream)
-            print(f"{self.who}: the viewer at {self.live} took nothing for {LIVE_STALL_S:g} s: the live stream "
-                  f"stopped ({'the recording goes on' if self.file else 'nothing else is recorded'})",
-                  file=sys.stderr)
+            self._say_left(f"took nothing for {LIVE_STALL_S:g} s: the live stream stopped "
+                           f"({'the recording goes on' if self.file else 'nothing else is recorded'})")
+
+    def _say_left(self, what: str) -> None:
+        """Why the live stream was left, said now and kept (live_left) for the logger's account of its run."""
+        self.live_left = f"the viewer at {self.live} {what}"
+        print(f"{self.who}: {self.live_left}", file=sys.stderr)
 
     def static(self, info: dict) -> None:
         """Arena and obstacles from the world/scenario reply, and the viewer layout."""
@@ -238,8 +243,8 @@ class RunLog:
             if self.stream is not None and not self.given_up and not _ended(self.stream, LIVE_END_S):
                 LEFT.append(self.stream)
                 whole = " (the recording is whole)" if self.file and not self.error else ""
-                print(f"{self.who}: the viewer at {self.live} did not take the end of the live stream within "
-                      f"{LIVE_END_S:g} s: left unfinished{whole}", file=sys.stderr)
+                self._say_left(f"did not take the end of the live stream within {LIVE_END_S:g} s: left "
+                               f"unfinished{whole}")
 
 
 def _ended(stream, timeout_s: float, step_s: float = 0.2) -> bool:
