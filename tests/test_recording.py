@@ -620,6 +620,29 @@ def test_a_viewer_that_takes_nothing_for_a_while_is_given_up_and_the_recording_g
     assert whole["ticks"] == 1001 and not whole["cut_short"] and not whole["missing_ticks"]
 
 
+def test_a_viewer_gone_mid_run_is_said_to_be_gone_and_the_recording_goes_on(vform, env, tmp_path):
+    """Rerun's stream to a viewer that went away does not connect again (to one started again there either): the
+    run says the viewer is gone, not that it took nothing for LIVE_STALL_S, which it said at once."""
+    port = free_port()
+    viewer = _saving_viewer(tmp_path / "live.rrd", port)
+    own = tmp_path / "own.rrd"
+    sim = subprocess.Popen([*vform, "sim", "turn", "--duration", "300", "--record", str(own), "--live", str(port)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: own.exists() and own.stat().st_size > 100_000, 60)  # well into the run
+        _end_group(viewer)
+        err = sim.communicate(timeout=120)[1]
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.communicate()
+    assert sim.returncode == 0, err
+    assert (f"vform: the viewer at rerun+http://127.0.0.1:{port}/proxy is gone (gRPC connection severed): the live "
+            "stream stopped (the recording goes on)") in err, err
+    whole = report(str(own))
+    assert whole["ticks"] == 3001 and not whole["cut_short"] and not whole["missing_ticks"]
+
+
 def test_a_logger_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     """Told to stop, a logger waits up to 5 s for its live viewer (here stopped) to take the stream's end, and
     5 s for each range of ticks the world is asked for again; a second signal did nothing more."""

@@ -99,7 +99,8 @@ class RunLog:
             raise OSError(errno.EIO, f"the recording did not start ({exc})", path or live) from None
         both = [r for r in (self.file, self.stream) if r is not None]
         self.rec = both[0] if len(both) == 1 else _Each(*both)
-        self.stalled, self.closing = threading.Event(), threading.Event()
+        self.stalled: str | None = None  # how the viewer failed the live stream (_watch), if it did
+        self.closing = threading.Event()
         self.given_up = False  # the live stream, its viewer taking nothing: no longer logged to
         self.live_left: str | None = None  # why the live stream was left, if it was
         if self.stream is not None:
@@ -110,22 +111,25 @@ class RunLog:
 
     def _watch(self, stall_s: float) -> None:
         """Flushes the live stream about once a second, off the logging thread: one not done within stall_s means
-        the viewer took nothing logged that long ago (stalled)."""
+        the viewer took nothing logged that long ago; one that fails at once, that the viewer is gone (Rerun's
+        stream does not connect again, to a viewer started again there either)."""
         while not self.closing.is_set():
+            start = time.monotonic()
             try:
                 self.stream.flush(timeout_sec=stall_s)
-            except RuntimeError:
-                self.stalled.set()
+            except RuntimeError as exc:
+                self.stalled = (f"took nothing for {stall_s:g} s" if time.monotonic() - start >= stall_s
+                                else f"is gone ({str(exc).split(':')[0]})")
                 return
             self.closing.wait(1.0)
 
     def _give_up_stalled(self) -> None:
-        """A stalled viewer's stream left (LEFT) and no longer logged to; the file goes on."""
-        if self.stalled.is_set() and not self.given_up:
+        """The stream of a viewer stalled or gone left (LEFT) and no longer logged to; the file goes on."""
+        if self.stalled is not None and not self.given_up:
             self.given_up = True
             self.rec = self.file if self.file is not None else _Each()
             LEFT.append(self.stream)
-            self._say_left(f"took nothing for {LIVE_STALL_S:g} s: the live stream stopped "
+            self._say_left(f"{self.stalled}: the live stream stopped "
                            f"({'the recording goes on' if self.file else 'nothing else is recorded'})")
 
     def _say_left(self, what: str) -> None:
@@ -253,7 +257,10 @@ def _ended(stream, timeout_s: float, step_s: float = 0.2) -> bool:
     both go in a thread of their own, waited for in steps: a signal's handler runs only between them (a second
     Ctrl-C, which ends a logger at once)."""
     def end() -> None:
-        stream.flush()
+        try:
+            stream.flush()
+        except RuntimeError:  # the viewer is gone: nothing to wait for
+            pass
         stream.disconnect()
 
     ending = threading.Thread(target=end, name="live-end", daemon=True)
