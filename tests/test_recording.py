@@ -652,9 +652,10 @@ def test_a_logger_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     os.killpg(viewer.pid, signal.SIGSTOP)
     logger = None
     try:
+        saved = tmp_path / "own.rrd"
         logger = subprocess.Popen([*vform, "viz", "--connect", router_at, "--run-id", "twice", "--live", str(port),
-                                   "--wait", "60"], stderr=subprocess.PIPE, text=True, env=env)
-        time.sleep(3.0)  # connected, waiting for a world
+                                   "--save", str(saved), "--wait", "60"], stderr=subprocess.PIPE, text=True, env=env)
+        assert wait_until(saved.exists, 30)  # connected, its handlers set, waiting for a world
         logger.send_signal(signal.SIGINT)
         time.sleep(1.0)
         assert logger.poll() is None  # waiting for the viewer
