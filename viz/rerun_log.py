@@ -118,8 +118,8 @@ class RunLog:
             try:
                 self.stream.flush(timeout_sec=stall_s)
             except RuntimeError as exc:
-                self.stalled = (f"took nothing for {stall_s:g} s" if time.monotonic() - start >= stall_s
-                                else f"is gone ({str(exc).split(':')[0]})")
+                timed_out = time.monotonic() - start >= 0.9 * stall_s  # the SDK's clock is not ours
+                self.stalled = f"took nothing for {stall_s:g} s" if timed_out else f"is gone ({str(exc).split(':')[0]})"
                 return
             self.closing.wait(1.0)
 
