@@ -897,7 +897,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # in the imports or the parser, before the command's own handling: no traceback
         print("vform: interrupted", file=sys.stderr)
         code = 130
-    if (recording := sys.modules.get("viz.rerun_log")) is not None:  # vform sim --live, vform viz
+    if (recording := sys.modules.get("viz.rerun_log")) is not None:  # vform sim --live (vform viz: its main)
         code = recording.exit_past_left_streams(code)
     return code
 
