@@ -29,6 +29,7 @@ from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
+from agent.startup import on_ending_signals
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -121,8 +122,7 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         log(robot_id, f"no world reachable at {', '.join(connect)} within {wait_world_s:g} s ({zenoh_reason(exc)}"
             f"{unreached_hint(connect, access)})")
         return EXIT_NO_WORLD
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    on_ending_signals(on_signal)
     try:
         return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
     finally:
@@ -388,9 +388,10 @@ PROG = "python -m agent"  # vform agent gives its own name
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, description="One robot of a vformation swarm, as its own process.",
-        epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM; {EXIT_FAILED} a decision failed; {EXIT_BAD_SETUP} "
-        "unusable setup (id out of range, another vformation version's message layout or agent code, the id held by "
-        f"another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world ended or is gone")
+        epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM/SIGHUP; {EXIT_FAILED} a decision failed; "
+        f"{EXIT_BAD_SETUP} unusable setup (id out of range, another vformation version's message layout or agent "
+        f"code, the id held by another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world "
+        "ended or is gone")
     ap.add_argument("--id", type=non_negative_int, required=True, help="robot id (0 is the leader)")
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT}, with --tls "

@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import errno
+import io
 import os
+import signal
+import stat
 import sys
+
+# Ctrl-C, SIGTERM and SIGHUP (its terminal hung up: a window closed, an SSH session dropped) end a process alike:
+# what it was writing is written, what it started is stopped
+ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def one_blas_thread() -> None:
@@ -26,7 +34,63 @@ def quiet_interrupt() -> None:
     """Until the process sets handlers of its own (as soon as it has something to close), Ctrl-C ends it at once as
     SIGTERM does, not with a KeyboardInterrupt traceback out of whatever it was importing or opening (the first
     0.7 s of a world's start). A SIGINT ignored by the parent (a job started with '&' by a script) stays ignored."""
-    import signal
-
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def on_ending_signals(handler) -> dict:
+    """handler for each of ENDING_SIGNALS; the handlers it replaced, to put back. A SIGHUP ignored stays ignored: a
+    run started with nohup goes on past its terminal."""
+    return {s: signal.signal(s, handler) for s in ENDING_SIGNALS
+            if s != signal.SIGHUP or signal.getsignal(s) != signal.SIG_IGN}
+
+
+class _Outlasting(io.RawIOBase):
+    """A standard stream's file descriptor that outlasts what it writes to. Once a write fails because the terminal
+    hung up (EIO) or the pipe's reader is gone (EPIPE), the descriptor is pointed at /dev/null, and what was to
+    be written is dropped, rather than raised in the middle of writing a run's summary and recording."""
+
+    def __init__(self, fd: int):
+        super().__init__()
+        self.fd = fd
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def isatty(self) -> bool:
+        return os.isatty(self.fd)
+
+    def write(self, data) -> int:
+        try:
+            return os.write(self.fd, data)
+        except OSError as exc:
+            if exc.errno not in (errno.EIO, errno.EPIPE):
+                raise
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self.fd)  # Zenoh's and Rerun's own lines go there too, and a write no longer fails
+            os.close(null)
+            return len(data)
+
+
+def outlast_the_terminal() -> None:
+    """stdout and stderr on a terminal or a pipe survive its end (a closed terminal, `| head` done): a write there
+    drops its text instead of failing. Such a failure was a traceback out of the progress line, the process ended
+    with its Zenoh session open, and that waits for ever at exit: a run started with `&` and its terminal closed
+    never ended. Files are left as they are (their errors, say a full disk, are said)."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        try:
+            fd = stream.fileno()
+            kind = os.fstat(fd).st_mode
+        except (AttributeError, OSError, ValueError):  # none, or not a file descriptor (pytest's capture)
+            continue
+        ours = isinstance(getattr(getattr(stream, "buffer", None), "raw", None), _Outlasting)
+        if ours or not (stat.S_ISCHR(kind) or stat.S_ISFIFO(kind)):
+            continue
+        stream.flush()
+        setattr(sys, name, io.TextIOWrapper(io.BufferedWriter(_Outlasting(fd)), encoding=stream.encoding,
+                                            errors=stream.errors, line_buffering=stream.line_buffering,
+                                            write_through=stream.write_through))

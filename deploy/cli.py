@@ -17,7 +17,7 @@ from agent.argtypes import (
     positive_seconds,
     run_id_arg,
 )
-from agent.startup import quiet_interrupt, whole_lines_on_stderr
+from agent.startup import on_ending_signals, outlast_the_terminal, quiet_interrupt, whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
 # neither world, viz nor rerun (as `python -m agent`)
@@ -158,9 +158,8 @@ def cmd_sim(args) -> int:
         hooks.append(StateFeed(sinks).on_tick)
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
-    interrupted = []  # Ctrl-C or SIGTERM ends the run at the tick: the summary, plot and recording so far are kept
-    old = {sig: signal.signal(sig, lambda signum, frame: interrupted.append(signum))
-           for sig in (signal.SIGINT, signal.SIGTERM)}
+    interrupted = []  # Ctrl-C, SIGTERM or SIGHUP ends the run at the tick: its summary, plot and recording so far kept
+    old = on_ending_signals(lambda signum, frame: interrupted.append(signum))
     try:
         summary, monitor = run_inproc(
             s, args.seed, args.duration,
@@ -903,6 +902,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    outlast_the_terminal()
     whole_lines_on_stderr()  # vform agent, world and viz write to a run's shared log too
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'

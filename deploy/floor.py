@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import struct
 import sys
 import threading
@@ -25,6 +24,7 @@ import time
 
 import zenoh
 
+from agent.startup import on_ending_signals
 from agent.transport import ONE_ZENOH_RUNTIME, client_config, router_config
 
 ROOT = "floor"
@@ -92,8 +92,7 @@ def robot(robot_id: int, connect: str, wait_s: float) -> int:
     until the world's token goes or a signal comes."""
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # as a robot process runs
     done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
-    signal.signal(signal.SIGINT, lambda *_: done.set())
+    on_ending_signals(lambda *_: done.set())
     with zenoh.open(client_config([connect], timeout_ms=int(wait_s * 1000))) as z:
         cmd = z.declare_publisher(f"{ROOT}/{robot_id}/cmd", congestion_control=zenoh.CongestionControl.BLOCK)
         bc = z.declare_publisher(f"{ROOT}/{robot_id}/bcast", congestion_control=zenoh.CongestionControl.BLOCK)

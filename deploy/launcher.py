@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agent.access import OPEN, Access
+from agent.startup import on_ending_signals
 from deploy.capacity import check_capacity
 from deploy.kill import holding_run
 from viz.ticks import missing_ticks
@@ -349,8 +350,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             elif w is not None and w.poll() is None:
                 w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
 
-        for s in (signal.SIGINT, signal.SIGTERM):
-            handlers.callback(signal.signal, s, signal.signal(s, on_signal))
+        for s, h in on_ending_signals(on_signal).items():
+            handlers.callback(signal.signal, s, h)
         connect = listen.replace("0.0.0.0", "127.0.0.1")
         world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
                       "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),

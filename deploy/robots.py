@@ -13,6 +13,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from agent.startup import on_ending_signals
+
 # the robot's exit codes (agent/process.py), not imported from there: the vform command line builds its parser
 # with parse_ids, and would import Zenoh for every command
 EXIT_OK, EXIT_FAILED, EXIT_BAD_SETUP, EXIT_NO_WORLD, EXIT_WORLD_GONE = 0, 1, 2, 3, 4
@@ -82,7 +84,7 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
         stop.append(signum)
         swarm.hurry = len(stop) > 1  # a second: the robots still up killed at once, not given their grace
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = on_ending_signals(on_signal)
     try:
         for i in ids:
             if stop:  # else a Ctrl-C waited for every robot to start

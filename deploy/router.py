@@ -12,6 +12,7 @@ import threading
 import zenoh
 
 from agent.access import identities_said
+from agent.startup import on_ending_signals
 from agent.transport import router_config, zenoh_reason
 
 
@@ -25,7 +26,7 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
         log(f"vform router: error: cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}")
         return 2
     stop = threading.Event()
-    old = {s: signal.signal(s, lambda *a: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = on_ending_signals(lambda *a: stop.set())
     try:
         linked = f", linked to {', '.join(connect)}" if connect else ""
         log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context, parent_process
 from pathlib import Path
 
+from agent.startup import on_ending_signals
 from deploy.launcher import die_with_parent
 from world.files import naming
 from world.fingerprint import code_fingerprint, scenario_id
@@ -324,9 +325,9 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     tty = sys.stderr.isatty()
     results_path.parent.mkdir(parents=True, exist_ok=True)
     def on_term(signum, frame):
-        raise KeyboardInterrupt  # SIGTERM ends a sweep as Ctrl-C does: finished runs kept, workers stopped
+        raise KeyboardInterrupt  # SIGTERM and SIGHUP end a sweep as Ctrl-C does: finished runs kept, workers stopped
 
-    old_term = signal.signal(signal.SIGTERM, on_term)
+    old_term = on_ending_signals(on_term)
     # the folders of runs as processes: a worker killed mid-run (Ctrl-C) cannot remove its own; named by this
     # sweep's pid, so that the next sweep removes it if this one is SIGKILLed
     scratch = None
@@ -375,7 +376,8 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                 proc.kill()
             raise
         finally:
-            signal.signal(signal.SIGTERM, old_term)
+            for s, h in old_term.items():
+                signal.signal(s, h)
             if same or changed:  # said however the sweep ends: what was measured again is kept
                 sys.stderr.write(f"{chr(10) if tty else ''}vform stats: measured again with this code: {same} as "
                                  f"before in every outcome, {len(changed)} changed"

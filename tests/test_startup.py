@@ -26,8 +26,8 @@ def test_lines_from_many_processes_sharing_a_log_come_out_whole(tmp_path, env):
 
 def test_every_swarm_process_writes_its_stderr_a_line_at_a_time(env):
     probe = ("import atexit, runpy, sys\n"
-             "atexit.register(lambda: print(sys.stderr.line_buffering, sys.stderr.write_through,"
-             " file=sys.__stdout__))\n"
+             "atexit.register(lambda: sys.stdout.flush() or print(sys.stderr.line_buffering,"
+             " sys.stderr.write_through, file=sys.__stdout__))\n"
              "sys.argv = ['x', '--help']\n"
              "runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n")
     for module in ("agent", "world", "viz", "deploy.cli"):

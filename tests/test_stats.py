@@ -5,6 +5,8 @@ import signal
 import subprocess
 import time
 
+import pytest
+
 from tests.procs import pids_with, wait_until
 
 
@@ -70,8 +72,9 @@ def _stop_a_sweep(vform, env, tmp_path, sig: int) -> tuple[int, list[int]]:
         p.kill()
 
 
-def test_sigterm_stops_a_sweep_and_its_workers(vform, env, tmp_path):
-    code, workers = _stop_a_sweep(vform, env, tmp_path, signal.SIGTERM)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_or_a_hang_up_stops_a_sweep_and_its_workers(vform, env, tmp_path, sig):
+    code, workers = _stop_a_sweep(vform, env, tmp_path, sig)
     assert code == 130
     assert wait_until(lambda: _gone(workers), 10), "a worker outlived the sweep"
 

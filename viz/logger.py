@@ -19,6 +19,7 @@ import zenoh
 from agent.access import OPEN, Access, add_access_options, logger_name_arg
 from agent.argtypes import non_negative_int, output_file, positive_seconds, run_id_arg
 from agent.codec import WIRE_LAYOUT
+from agent.startup import on_ending_signals
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -60,8 +61,7 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
             os._exit(EXIT_INTERRUPTED)
         stop.set()
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    on_ending_signals(on_signal)
     try:
         log = RunLog("vformation", run_id, save, live)
     except OSError:

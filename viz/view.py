@@ -11,6 +11,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from agent.startup import on_ending_signals
 from viz.live import live_url
 
 
@@ -58,7 +59,7 @@ def view(paths: list[str], port: int, web_port: int, force_web: bool = False, wa
         raise KeyboardInterrupt
 
     # installed, not inherited: a shell starting this in the background leaves SIGINT ignored
-    old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = on_ending_signals(stop)
     served = " and ".join(paths) or f"runs streamed to {live_url(host, port)} (vform run SCENARIO --live)"
     print(f"serving {served}\nopen {url}\n(Ctrl-C to stop)", flush=True)
     try:

@@ -26,6 +26,7 @@ from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
+from agent.startup import on_ending_signals
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -665,8 +666,7 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         world.stop.set()
         world.wake.set()
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    on_ending_signals(on_signal)
     signal.signal(signal.SIGUSR1, lambda signum, frame: world.logger_gone.set())  # from the launcher
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)

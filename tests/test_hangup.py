@@ -1,0 +1,159 @@
+"""A terminal that hangs up (a closed window, a dropped `ssh -t` session) ends a run as SIGTERM does: summary,
+recording and plot written, nothing left running; under nohup the run goes on. Real ptys, real hang-ups."""
+
+import json
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from deploy.launcher import free_port, sim_status
+from tests.conftest import ROOT
+from tests.procs import pids_with, wait_until
+from tests.test_scenarios import STRAIGHT
+
+# the session leader of a new session, its controlling terminal the pty on its stdin. As the leader itself
+# (`ssh -t host vform run ...`), or as an interactive shell that runs the command as a job in a process group of
+# its own, passes the hang-up on to that group (bash does) and waits for it; with nohup, SIGHUP ignored
+ON_A_TERMINAL = """
+import fcntl, os, signal, subprocess, sys, termios
+fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+how, argv = sys.argv[1], sys.argv[2:]
+if how == "nohup":
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+if how != "job":
+    os.execvp(argv[0], argv)
+job = subprocess.Popen(argv, process_group=0)
+signal.signal(signal.SIGHUP, lambda *a: os.killpg(job.pid, signal.SIGHUP))
+sys.exit(job.wait())
+"""
+
+
+class Terminal:
+    """A pty that a command runs on, read as it writes (a full pty would block it), hung up by closing its end."""
+
+    def __init__(self, how: str, argv: list[str], env: dict):
+        self.master, slave = pty.openpty()
+        self.proc = subprocess.Popen([sys.executable, "-c", ON_A_TERMINAL, how, *argv], stdin=slave, stdout=slave,
+                                     stderr=slave, start_new_session=True, env=env)
+        os.close(slave)
+        self.text, self.open = b"", True
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self):
+        while self.open:
+            if select.select([self.master], [], [], 0.1)[0]:
+                try:
+                    self.text += os.read(self.master, 65536)
+                except OSError:  # EIO: every process has closed the terminal
+                    return
+
+    def hang_up(self):
+        self.open = False
+        self.reader.join()
+        os.close(self.master)  # Linux hangs up the terminal: SIGHUP to its session leader
+
+    def close(self):
+        if self.open:
+            self.hang_up()
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+
+
+@pytest.fixture
+def straight(tmp_path):
+    # long enough to be under way when the terminal hangs up, short enough to end by itself under nohup
+    path = tmp_path / "straight.toml"
+    path.write_text(STRAIGHT.replace("time_limit_s = 90.0", "time_limit_s = 40.0"))
+    return path
+
+
+@pytest.mark.parametrize("how", ["leader", "job"])
+def test_a_run_whose_terminal_hangs_up_writes_its_summary_and_recording_and_leaves_nothing(vform, env, tmp_path,
+                                                                                           straight, how):
+    run_id = f"hup-{how}-{os.getpid()}"
+    term = Terminal(how, [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
+                          run_id, "--runs-dir", str(tmp_path), "--no-plot", "--keep-going"], env)
+    try:
+        assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 2.0, 90), term.text[-2000:]
+        term.hang_up()
+        code = term.proc.wait(60)
+    finally:
+        term.close()
+    assert wait_until(lambda: not pids_with(run_id), 10), "processes were left running"
+    summary_file = tmp_path / run_id / "summary.json"
+    assert summary_file.exists(), f"exit {code}: no summary; the terminal showed {term.text[-1500:]!r}"
+    s = json.loads(summary_file.read_text())
+    assert code == 130 and s["interrupted"] and s["processes_left"] == 0, s
+    assert 2.0 <= s["sim_time_s"] < 40.0
+    assert s["recording_missing"] == [] and s["recorded_ticks"], s  # the recording whole up to the last tick
+
+
+def test_a_sim_whose_terminal_hangs_up_writes_its_plot_and_recording(vform, env, tmp_path):
+    rrd, png = tmp_path / "run.rrd", tmp_path / "run.png"
+    term = Terminal("leader", [*vform, "sim", "turn", "--record", str(rrd), "--plot", str(png)], env)
+    try:
+        assert wait_until(lambda: b"t=" in term.text, 60), term.text[-2000:]  # its progress line: under way
+        term.hang_up()
+        code = term.proc.wait(60)
+    finally:
+        term.close()
+    assert code == 130 and png.stat().st_size > 0, term.text[-1500:]
+    report = subprocess.run([*vform, "report", str(rrd), "--json"], capture_output=True, text=True, env=env)
+    assert report.returncode == 0, report.stderr
+    assert 0 < json.loads(report.stdout)["sim_time_s"] < 1500.0
+
+
+def test_under_nohup_a_hung_up_run_goes_on_to_its_end(vform, env, tmp_path, straight):
+    run_id = f"nohup-{os.getpid()}"
+    term = Terminal("nohup", [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
+                              run_id, "--runs-dir", str(tmp_path), "--no-plot", "--no-record", "--keep-going"], env)
+    try:
+        assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 2.0, 90), term.text[-2000:]
+        term.hang_up()
+        code = term.proc.wait(120)
+    finally:
+        term.close()
+    s = json.loads((tmp_path / run_id / "summary.json").read_text())
+    assert code == 0 and not s["interrupted"] and s["sim_time_s"] == pytest.approx(40.0), s
+    assert not pids_with(run_id)
+
+
+@pytest.mark.parametrize("part", ["router", "robots"])
+def test_a_part_started_alone_ends_as_on_ctrl_c_when_its_terminal_hangs_up(vform, env, tmp_path, part):
+    """A multi-host run's parts are started over SSH. A robot of `vform robots` writes to the same terminal."""
+    run_id = f"hup-{part}-{os.getpid()}"  # in the robots' command lines, and a router's port in its own
+    port = free_port()
+    argv = {"router": [*vform, "router", "--listen", f"tcp/127.0.0.1:{port}"],
+            "robots": [*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect",
+                       f"tcp/127.0.0.1:{port}", "--run-id", run_id, "--wait-world", "60"]}[part]
+    said = {"router": b"Ctrl-C ends it", "robots": b"3 robot processes"}[part]
+    term = Terminal("leader", argv, env)
+    try:
+        assert wait_until(lambda: said in term.text, 30), term.text[-2000:]
+        term.hang_up()
+        code = term.proc.wait(30)
+    finally:
+        term.close()
+    assert code == {"router": 0, "robots": 130}[part], term.text[-1500:]
+    assert not pids_with(run_id) and not pids_with(f"127.0.0.1:{port}")
+
+
+def test_output_to_a_pipe_whose_reader_has_gone_is_dropped_and_the_process_goes_on(env, tmp_path):
+    done = tmp_path / "done"
+    code = ("import sys\nfrom agent.startup import outlast_the_terminal\noutlast_the_terminal()\n"
+            "for i in range(2000):\n    print('x' * 100, flush=True)\n    print('y', file=sys.stderr, flush=True)\n"
+            f"open({str(done)!r}, 'w').close()\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                         cwd=ROOT)
+    p.stdout.readline()
+    p.stdout.close()  # `vform run ... | head -1`
+    p.stderr.close()
+    assert p.wait(30) == 0 and done.exists()
