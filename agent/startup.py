@@ -38,6 +38,16 @@ def quiet_interrupt() -> None:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def end_at_once(said: str, code: int) -> None:
+    """A second signal's end: said on stderr if it can be (a terminal hung up fails the write, which raised in the
+    handler instead of ending), then the process ends there, waiting for nothing (a Zenoh close can hang)."""
+    try:
+        os.write(2, said.encode() + b"\n")
+    except OSError:
+        pass
+    os._exit(code)
+
+
 def on_ending_signals(handler) -> dict:
     """handler for each of ENDING_SIGNALS; the handlers it replaced, to put back. A SIGHUP ignored stays ignored: a
     run started with nohup goes on past its terminal."""

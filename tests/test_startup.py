@@ -34,3 +34,9 @@ def test_every_swarm_process_writes_its_stderr_a_line_at_a_time(env):
         out = subprocess.run([sys.executable, "-c", probe.format(module=module)], capture_output=True, text=True,
                              env=env, timeout=60)
         assert out.stdout.strip().splitlines()[-1] == "True False", (module, out.stdout[-300:], out.stderr[-300:])
+
+
+def test_a_second_signals_end_comes_even_where_stderr_cannot_be_written(env):
+    """A world or logger on a terminal that has hung up: the line's write fails, and the process still ends."""
+    code = "import os\nfrom agent.startup import end_at_once\nos.close(2)\nend_at_once('world: at once', 130)\n"
+    assert subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=60).returncode == 130

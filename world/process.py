@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import re
 import shlex
@@ -26,7 +25,7 @@ from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.startup import on_ending_signals
+from agent.startup import end_at_once, on_ending_signals
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -661,8 +660,8 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
 
     def on_signal(signum, frame):
         if world.stop.is_set():  # a second: at once, for a world that does not end (a Zenoh close can hang)
-            os.write(2, b"world: a second signal: ended at once, waiting for nothing and closing nothing\n")
-            os._exit(EXIT_INTERRUPTED)
+            end_at_once("world: a second signal: ended at once, waiting for nothing and closing nothing",
+                        EXIT_INTERRUPTED)
         world.stop.set()
         world.wake.set()
 
