@@ -649,11 +649,40 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
 
 
+def version_text() -> str:
+    """This install's version, and what its runs are known by: what to compare across the machines of a run."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from agent.code_id import agent_code_id
+    from world.fingerprint import code_fingerprint
+
+    try:
+        number = version("vformation")
+    except PackageNotFoundError:  # run from a checkout not installed
+        number = "(not installed)"
+    return (f"vform {number}: code {code_fingerprint()} in-process, {code_fingerprint(processes=True)} as processes "
+            f"(a summary's and vform stats' \"code\"); robot code {agent_code_id()} (a robot of other code is refused "
+            "unless given --other-code)")
+
+
+class _Version(argparse.Action):
+    """--version, its text made only when asked (it reads the sources)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, help="print the version, the code's fingerprints and the "
+                         "robot code's id (the same on every machine of a run), and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     from world.progress import add_trace_option
 
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
                                  "(Yang, Wang, Bauer 2018): in-process, or one OS process per robot over Zenoh.")
+    ap.add_argument("--version", action=_Version)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = _command(sub, "scenarios", "list the built-in scenarios (docs/scenarios.md: the file format)")

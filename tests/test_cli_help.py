@@ -1,6 +1,8 @@
 """Every command of every entry point says what each of its options and arguments is for."""
 
 import argparse
+import subprocess
+from importlib.metadata import version
 
 import pytest
 
@@ -10,6 +12,8 @@ import deploy.cli
 import deploy.floor
 import viz.logger
 import world.process
+from agent.code_id import agent_code_id
+from world.fingerprint import code_fingerprint
 
 
 def undocumented(parser: argparse.ArgumentParser, path: str):
@@ -49,3 +53,12 @@ def test_a_part_started_through_vform_names_itself_so_in_its_usage_and_errors(pa
     with pytest.raises(SystemExit):
         {"agent": agent.process, "world": world.process, "viz": viz.logger}[part].main(argv)
     assert f"\npython -m {part}: error: argument" in capsys.readouterr().err
+
+
+def test_version_names_the_install_and_the_code_its_runs_are_known_by(vform, env):
+    """What to compare across the machines of a multi-host run: the fingerprints a summary carries."""
+    out = subprocess.run([*vform, "--version"], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith(f"vform {version('vformation')}: code {code_fingerprint()} in-process, "
+                                 f"{code_fingerprint(processes=True)} as processes")
+    assert f"robot code {agent_code_id()}" in out.stdout
