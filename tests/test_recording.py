@@ -786,3 +786,35 @@ def test_a_disk_error_names_its_file_and_the_same_errors_are_the_disks_in_every_
     assert (exc.value.errno, exc.value.filename) == (errno.ENOSPC, "/dev/full")
     assert DISK_ERRORS == {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO}
     assert world.process.DISK_ERRORS is DISK_ERRORS
+
+
+def test_a_logger_streaming_live_only_ends_once_its_viewer_is_gone(vform, env, tmp_path):
+    """vform viz --live with no --save, its viewer closed mid-run: it kept running to the run's end, recording
+    nothing anywhere. The run goes on."""
+    scen = tmp_path / "straight.toml"
+    scen.write_text(STRAIGHT)
+    at, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    run = subprocess.Popen([*vform, "run", str(scen), "--listen", at, "--run-id", "live-only", "--runs-dir",
+                            str(tmp_path), "--mode", "realtime", "--no-record", "--no-plot", "--keep-going"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    viewer = _saving_viewer(tmp_path / "live.rrd", port)
+    logger = None
+    try:
+        logger = subprocess.Popen([*vform, "viz", "--connect", at, "--run-id", "live-only", "--live", str(port),
+                                   "--wait", "60"], stderr=subprocess.PIPE, text=True, env=env)
+        assert wait_until(lambda: (tmp_path / "live.rrd").exists() and (tmp_path / "live.rrd").stat().st_size
+                          > 50_000, 60), "the viewer got nothing"
+        _end_group(viewer)
+        err = logger.communicate(timeout=30)[1]
+        assert logger.returncode == 1, err
+        assert (f"logger: the viewer at rerun+http://127.0.0.1:{port}/proxy is gone (gRPC connection severed): the "
+                "live stream stopped (nothing else is recorded)") in err, err
+        assert "there is nothing left to record: ending" in err
+        assert run.poll() is None  # the run goes on without it
+    finally:
+        if viewer.poll() is None:
+            _end_group(viewer)
+        for p in (logger, run):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(60)

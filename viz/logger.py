@@ -33,7 +33,7 @@ from viz.live import in_the_clear, viewer_missing, viewer_url
 from viz.rerun_log import RunLog, exit_past_left_streams
 from viz.ticks import missing_ticks, tick_ranges
 
-EXIT_INTERRUPTED = 130
+EXIT_NOTHING_LEFT, EXIT_INTERRUPTED = 1, 130
 FLUSH_EVERY_S = 1.0  # a logger killed with SIGKILL loses at most this much
 WORLD_GONE_GRACE_S = 0.5  # the world's last states may still be on their way once it has said it ended
 WORLD_LOST_S = 5.0  # how long a world out of reach without having ended is waited for (as a robot does)
@@ -140,6 +140,7 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
         last_flush = time.monotonic()
         newest = -1
         quiet_since = None  # since the world said it ended, with nothing new
+        code = 0
         while True:
             if not queue:
                 now = time.monotonic()
@@ -170,6 +171,11 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
                 print(f"logger: a state of another world under this run id (tick {restarted}, after tick {newest} of "
                       "this run's: it was started again); ending the recording of the run before", file=sys.stderr)
                 break
+            if log.nothing_left:  # a logger streaming live only, its viewer gone: it kept running to no end
+                print("logger: with no --save file and the live stream stopped, there is nothing left to record: "
+                      "ending", file=sys.stderr)
+                code = EXIT_NOTHING_LEFT
+                break
             if time.monotonic() - last_flush > FLUSH_EVERY_S:
                 log.flush()
                 last_flush = time.monotonic()
@@ -193,7 +199,7 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
             if account and log.error is None:  # which ticks are in the recording, for the launcher to compare
                 Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded),
                                                      "live_left": log.live_left}))
-    return 0
+    return code
 
 
 PROG = "python -m viz"  # vform viz gives its own name

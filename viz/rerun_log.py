@@ -132,6 +132,11 @@ class RunLog:
             self._say_left(f"{self.stalled}: the live stream stopped "
                            f"({'the recording goes on' if self.file else 'nothing else is recorded'})")
 
+    @property
+    def nothing_left(self) -> bool:
+        """Its only stream, the live one, given up: nothing it logs goes anywhere."""
+        return self.given_up and self.file is None
+
     def _say_left(self, what: str) -> None:
         """Why the live stream was left, said now and kept (live_left) for the logger's account of its run."""
         self.live_left = f"the viewer at {self.live} {what}"
