@@ -600,15 +600,16 @@ def test_a_viewer_that_takes_nothing_neither_cuts_the_recording_nor_keeps_the_ru
 def test_a_viewer_that_takes_nothing_for_a_while_is_given_up_and_the_recording_goes_on(env, tmp_path):
     """Rerun's SDK holds in memory all that a stopped viewer has not taken, with no bound (about 15 MiB a simulated
     minute of 201 robots). vform sim, LIVE_STALL_S lowered to 0.5 s for a short run: the live stream stops, the
-    file has every tick."""
+    file has every tick. Rerun's own warning that the flush goes on, every 10 s, is not said of it."""
     port = free_port()
     viewer = _saving_viewer(tmp_path / "live.rrd", port)
     os.killpg(viewer.pid, signal.SIGSTOP)
     own = tmp_path / "own.rrd"
     sim = ("import sys, viz.rerun_log as rl; rl.LIVE_STALL_S = 0.5; from deploy.cli import main; "
-           f"sys.exit(main(['sim', 'turn', '--duration', '100', '--record', {str(own)!r}, '--live', '{port}']))")
+           f"sys.exit(main(['sim', 'turn', '--duration', '200', '--record', {str(own)!r}, '--live', '{port}']))")
+    env = {k: v for k, v in env.items() if k != "RUST_LOG"}
     try:
-        out = subprocess.run([sys.executable, "-c", sim], capture_output=True, text=True, env=env, timeout=120)
+        out = subprocess.run([sys.executable, "-c", sim], capture_output=True, text=True, env=env, timeout=180)
     finally:
         os.killpg(viewer.pid, signal.SIGCONT)
         _end_group(viewer)
@@ -616,8 +617,9 @@ def test_a_viewer_that_takes_nothing_for_a_while_is_given_up_and_the_recording_g
     assert (f"vform: the viewer at rerun+http://127.0.0.1:{port}/proxy took nothing for 0.5 s: the live stream "
             "stopped (the recording goes on)") in out.stderr, out.stderr
     assert "did not take the end" not in out.stderr  # given up already, not waited for again
+    assert "will keep waiting" not in out.stderr, out.stderr
     whole = report(str(own))
-    assert whole["ticks"] == 1001 and not whole["cut_short"] and not whole["missing_ticks"]
+    assert whole["ticks"] == 2001 and not whole["cut_short"] and not whole["missing_ticks"]
 
 
 def test_a_viewer_gone_mid_run_is_said_to_be_gone_and_the_recording_goes_on(vform, env, tmp_path):

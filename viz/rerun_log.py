@@ -18,7 +18,17 @@ import threading
 import time
 
 import numpy as np
-import rerun as rr
+
+# Rerun's gRPC client warns every 10 s that the flush of a live stream goes on, of one given up here too (its viewer
+# taking nothing, which the run has said). Its log filter is read as rerun is imported, warn if none is set; a
+# RUST_LOG of the user's wins, and the environment is put back for the processes this one starts
+_OWN_FILTER = "RUST_LOG" not in os.environ
+if _OWN_FILTER:
+    os.environ["RUST_LOG"] = "warn,re_grpc_client::write=error"
+import rerun as rr  # noqa: E402
+
+if _OWN_FILTER:
+    del os.environ["RUST_LOG"]
 
 ROLE_RGB = {0: (150, 150, 150), 1: (31, 119, 180), 2: (214, 39, 40), 3: (20, 20, 20)}
 TRAIL_EVERY_TICKS = 10  # trails and FOV sectors are refreshed once a simulated second
