@@ -88,8 +88,9 @@ class _Outlasting(io.RawIOBase):
 def outlast_the_terminal() -> None:
     """stdout and stderr on a terminal or a pipe survive its end (a closed terminal, `| head` done): a write there
     drops its text instead of failing. Such a failure was a traceback out of the progress line, the process ended
-    with its Zenoh session open, and that waits for ever at exit: a run started with `&` and its terminal closed
-    never ended. Files are left as they are (their errors, say a full disk, are said)."""
+    with its Zenoh session open, and that waits for ever at exit: a run told nothing of its terminal's end
+    (`& disown`, `setsid`) never ended once it closed. Files are left as they are (their errors, say a full
+    disk, are said)."""
     for name in ("stdout", "stderr"):
         stream = getattr(sys, name)
         try:
