@@ -67,6 +67,22 @@ class Terminal:
             self.proc.wait()
 
 
+def hung_up(how: str, argv: list[str], env: dict, under_way, end_s: float = 60) -> tuple[int, bytes]:
+    """argv run on a terminal (ON_A_TERMINAL's how), the terminal hung up once under_way(what it showed) holds: the
+    exit code and what the terminal showed."""
+    term = Terminal(how, argv, env)
+    try:
+        assert wait_until(lambda: under_way(term.text), 90), term.text[-2000:]
+        term.hang_up()
+        return term.proc.wait(end_s), term.text
+    finally:
+        term.close()
+
+
+def ticking(run_dir):
+    return lambda text: sim_status(run_dir / "status.json")[0] >= 2.0
+
+
 @pytest.fixture
 def straight(tmp_path):
     # long enough to be under way when the terminal hangs up, short enough to end by itself under nohup
@@ -79,17 +95,12 @@ def straight(tmp_path):
 def test_a_run_whose_terminal_hangs_up_writes_its_summary_and_recording_and_leaves_nothing(vform, env, tmp_path,
                                                                                            straight, how):
     run_id = f"hup-{how}-{os.getpid()}"
-    term = Terminal(how, [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
-                          run_id, "--runs-dir", str(tmp_path), "--no-plot", "--keep-going"], env)
-    try:
-        assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 2.0, 90), term.text[-2000:]
-        term.hang_up()
-        code = term.proc.wait(60)
-    finally:
-        term.close()
+    code, text = hung_up(how, [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
+                               run_id, "--runs-dir", str(tmp_path), "--no-plot", "--keep-going"], env,
+                         ticking(tmp_path / run_id))
     assert wait_until(lambda: not pids_with(run_id), 10), "processes were left running"
     summary_file = tmp_path / run_id / "summary.json"
-    assert summary_file.exists(), f"exit {code}: no summary; the terminal showed {term.text[-1500:]!r}"
+    assert summary_file.exists(), f"exit {code}: no summary; the terminal showed {text[-1500:]!r}"
     s = json.loads(summary_file.read_text())
     assert code == 130 and s["interrupted"] and s["processes_left"] == 0, s
     assert 2.0 <= s["sim_time_s"] < 40.0
@@ -98,14 +109,9 @@ def test_a_run_whose_terminal_hangs_up_writes_its_summary_and_recording_and_leav
 
 def test_a_sim_whose_terminal_hangs_up_writes_its_plot_and_recording(vform, env, tmp_path):
     rrd, png = tmp_path / "run.rrd", tmp_path / "run.png"
-    term = Terminal("leader", [*vform, "sim", "turn", "--record", str(rrd), "--plot", str(png)], env)
-    try:
-        assert wait_until(lambda: b"t=" in term.text, 60), term.text[-2000:]  # its progress line: under way
-        term.hang_up()
-        code = term.proc.wait(60)
-    finally:
-        term.close()
-    assert code == 130 and png.stat().st_size > 0, term.text[-1500:]
+    code, text = hung_up("leader", [*vform, "sim", "turn", "--record", str(rrd), "--plot", str(png)], env,
+                         lambda text: b"t=" in text)  # its progress line: under way
+    assert code == 130 and png.stat().st_size > 0, text[-1500:]
     report = subprocess.run([*vform, "report", str(rrd), "--json"], capture_output=True, text=True, env=env)
     assert report.returncode == 0, report.stderr
     assert 0 < json.loads(report.stdout)["sim_time_s"] < 1500.0
@@ -113,14 +119,9 @@ def test_a_sim_whose_terminal_hangs_up_writes_its_plot_and_recording(vform, env,
 
 def test_under_nohup_a_hung_up_run_goes_on_to_its_end(vform, env, tmp_path, straight):
     run_id = f"nohup-{os.getpid()}"
-    term = Terminal("nohup", [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
-                              run_id, "--runs-dir", str(tmp_path), "--no-plot", "--no-record", "--keep-going"], env)
-    try:
-        assert wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 2.0, 90), term.text[-2000:]
-        term.hang_up()
-        code = term.proc.wait(120)
-    finally:
-        term.close()
+    code, _ = hung_up("nohup", [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
+                                run_id, "--runs-dir", str(tmp_path), "--no-plot", "--no-record", "--keep-going"], env,
+                      ticking(tmp_path / run_id), end_s=120)
     s = json.loads((tmp_path / run_id / "summary.json").read_text())
     assert code == 0 and not s["interrupted"] and s["sim_time_s"] == pytest.approx(40.0), s
     assert not pids_with(run_id)
@@ -135,14 +136,8 @@ def test_a_part_started_alone_ends_as_on_ctrl_c_when_its_terminal_hangs_up(vform
             "robots": [*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect",
                        f"tcp/127.0.0.1:{port}", "--run-id", run_id, "--wait-world", "60"]}[part]
     said = {"router": b"Ctrl-C ends it", "robots": b"3 robot processes"}[part]
-    term = Terminal("leader", argv, env)
-    try:
-        assert wait_until(lambda: said in term.text, 30), term.text[-2000:]
-        term.hang_up()
-        code = term.proc.wait(30)
-    finally:
-        term.close()
-    assert code == {"router": 0, "robots": 130}[part], term.text[-1500:]
+    code, text = hung_up("leader", argv, env, lambda text: said in text, end_s=30)
+    assert code == {"router": 0, "robots": 130}[part], text[-1500:]
     assert not pids_with(run_id) and not pids_with(f"127.0.0.1:{port}")
 
 
