@@ -152,3 +152,48 @@ def test_output_to_a_pipe_whose_reader_has_gone_is_dropped_and_the_process_goes_
     p.stdout.close()  # `vform run ... | head -1`
     p.stderr.close()
     assert p.wait(30) == 0 and done.exists()
+
+
+def test_a_world_started_alone_writes_its_summary_when_its_terminal_hangs_up(vform, env, tmp_path, straight):
+    """`host-a$ vform world ...` over `ssh -t`, its robots on another host (here: started apart, off the terminal)."""
+    run_id, at = f"hup-world-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "world-summary.json"
+    robots = subprocess.Popen([*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect", at,
+                               "--run-id", run_id, "--wait-world", "60"], stderr=subprocess.DEVNULL, env=env)
+    try:
+        code, text = hung_up("leader", [*vform, "world", str(straight), "--listen", at, "--run-id", run_id,
+                                        "--summary-out", str(out), "--status-out", str(tmp_path / "status.json"),
+                                        "--run-past-formation"], env, ticking(tmp_path))
+        assert robots.wait(30) == 0  # every robot ended with its world
+    finally:
+        if robots.poll() is None:
+            robots.send_signal(signal.SIGINT)
+            robots.wait(30)
+    assert code == 130, text[-1500:]
+    s = json.loads(out.read_text())
+    assert s["interrupted"] and 2.0 <= s["sim_time_s"] < 40.0
+    assert not pids_with(run_id)
+
+
+def test_a_logger_started_alone_ends_its_recording_whole_when_its_terminal_hangs_up(vform, env, tmp_path, straight):
+    run_id, at = f"hup-logger-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
+    rrd, account = tmp_path / "demo.rrd", tmp_path / "recorded.json"
+    world = subprocess.Popen([*vform, "world", str(straight), "--listen", at, "--run-id", run_id, "--wait-logger",
+                              "--mode", "realtime", "--run-past-formation", "--quiet",
+                              "--status-out", str(tmp_path / "status.json")], stderr=subprocess.DEVNULL, env=env)
+    robots = subprocess.Popen([*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect", at,
+                               "--run-id", run_id, "--wait-world", "60"], stderr=subprocess.DEVNULL, env=env)
+    try:
+        code, text = hung_up("leader", [*vform, "viz", "--connect", at, "--run-id", run_id, "--save", str(rrd),
+                                        "--account", str(account), "--wait", "60"], env, ticking(tmp_path))
+    finally:
+        for p in (world, robots):
+            p.send_signal(signal.SIGINT)
+            p.wait(30)
+    assert code == 0, text[-1500:]  # a logger stopped, as by Ctrl-C
+    recorded = json.loads(account.read_text())
+    report = subprocess.run([*vform, "report", str(rrd), "--json"], capture_output=True, text=True, env=env)
+    assert report.returncode == 0, report.stderr
+    r = json.loads(report.stdout)
+    assert not r["cut_short"] and r["ticks"] == recorded["ticks"] > 10, (r, recorded)
+    assert not pids_with(run_id)
