@@ -90,9 +90,23 @@ def outlast_the_terminal() -> None:
     drops its text instead of failing. Such a failure was a traceback out of the progress line, the process ended
     with its Zenoh session open, and that waits for ever at exit: a run told nothing of its terminal's end
     (`& disown`, `setsid`) never ended once it closed. Files are left as they are (their errors, say a full
-    disk, are said)."""
-    for name in ("stdout", "stderr"):
+    disk, are said).
+    A standard descriptor closed (`2>&-`) is /dev/null from here: a file the process opens would take its number,
+    and its children start with it closed too (the world of `vform run ... 2>&-` exited before tick 0)."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)  # the lowest number free: fd itself
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+    for number, name in ((1, "stdout"), (2, "stderr")):
         stream = getattr(sys, name)
+        if stream is None:  # closed as Python started; print() to None writes to stdout (a --json run's object)
+            setattr(sys, name, io.TextIOWrapper(io.BufferedWriter(_Outlasting(number)), errors="backslashreplace",
+                                                line_buffering=True))
+            continue
         try:
             fd = stream.fileno()
             kind = os.fstat(fd).st_mode

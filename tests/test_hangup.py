@@ -1,5 +1,6 @@
 """A terminal that hangs up (a closed window, a dropped `ssh -t` session) ends a run as SIGTERM does: summary,
-recording and plot written, nothing left running; under nohup the run goes on. Real ptys, real hang-ups."""
+recording and plot written, nothing left running; under nohup the run goes on. Real ptys, real hang-ups. And the
+other ways a standard stream fails: a pipe whose reader has gone, a stderr closed from the start."""
 
 import json
 import os
@@ -197,3 +198,15 @@ def test_a_logger_started_alone_ends_its_recording_whole_when_its_terminal_hangs
     r = json.loads(report.stdout)
     assert not r["cut_short"] and r["ticks"] == recorded["ticks"] > 10, (r, recorded)
     assert not pids_with(run_id)
+
+
+def test_a_run_with_stderr_closed_runs_and_its_json_stays_alone_on_stdout(vform, env, tmp_path, straight):
+    """`vform run ... 2>&-`: the world started with descriptor 2 closed too, and exited before tick 0 ("the world
+    wrote no summary (it stopped before tick 0)", exit 3)."""
+    run_id = f"closed-{os.getpid()}"
+    out = subprocess.run(["sh", "-c", 'exec "$@" 2>&-', "sh", *vform, "run", str(straight), "--listen",
+                          f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id, "--runs-dir", str(tmp_path),
+                          "--no-plot", "--json"], stdout=subprocess.PIPE, text=True, env=env, timeout=120)
+    assert out.returncode == 0
+    s = json.loads(out.stdout)  # one object, nothing meant for stderr beside it
+    assert s["success"] and s["processes_left"] == 0 and s["recording_missing"] == []
