@@ -112,10 +112,13 @@ def outlast_the_terminal() -> None:
             kind = os.fstat(fd).st_mode
         except (AttributeError, OSError, ValueError):  # none, or not a file descriptor (pytest's capture)
             continue
-        ours = isinstance(getattr(getattr(stream, "buffer", None), "raw", None), _Outlasting)
-        if ours or not (stat.S_ISCHR(kind) or stat.S_ISFIFO(kind)):
+        below = getattr(stream, "buffer", None)
+        if _Outlasting in (type(below), type(getattr(below, "raw", None))) or not (stat.S_ISCHR(kind)
+                                                                                  or stat.S_ISFIFO(kind)):
             continue
         stream.flush()
-        setattr(sys, name, io.TextIOWrapper(io.BufferedWriter(_Outlasting(fd)), encoding=stream.encoding,
-                                            errors=stream.errors, line_buffering=stream.line_buffering,
-                                            write_through=stream.write_through))
+        raw = _Outlasting(fd)
+        # as Python made it: unbuffered (python -u, PYTHONUNBUFFERED) writes each text through to the descriptor
+        setattr(sys, name, io.TextIOWrapper(raw if isinstance(below, io.RawIOBase) else io.BufferedWriter(raw),
+                                            encoding=stream.encoding, errors=stream.errors,
+                                            line_buffering=stream.line_buffering, write_through=stream.write_through))

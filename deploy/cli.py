@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import signal
 import sys
@@ -919,12 +920,27 @@ def build_parser() -> argparse.ArgumentParser:
 PASS_THROUGH = {"world": cmd_world, "agent": cmd_agent, "viz": cmd_viz}
 
 
+def _stdout_written(code: int) -> int:
+    """What is left of stdout written, or said where it cannot be (a full disk under `--json > F`): Python's own
+    flush at exit printed "Exception ignored" and a traceback, exit code 120. Exit code 1 then, unless worse."""
+    try:
+        sys.stdout.flush()
+    except OSError as exc:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)  # what the buffer still holds goes there at exit, and cannot fail again
+        os.close(null)
+        print(f"vform: error: cannot write its output (stdout): {exc.strerror}", file=sys.stderr)
+        return code or 1
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         code = _main(argv)
     except KeyboardInterrupt:  # in the imports or the parser, before the command's own handling: no traceback
         print("vform: interrupted", file=sys.stderr)
         code = 130
+    code = _stdout_written(code)
     if (recording := sys.modules.get("viz.rerun_log")) is not None:  # vform sim --live (vform viz: its main)
         code = recording.exit_past_left_streams(code)
     return code

@@ -210,3 +210,17 @@ def test_a_run_with_stderr_closed_runs_and_its_json_stays_alone_on_stdout(vform,
     assert out.returncode == 0
     s = json.loads(out.stdout)  # one object, nothing meant for stderr beside it
     assert s["success"] and s["processes_left"] == 0 and s["recording_missing"] == []
+
+
+@pytest.mark.parametrize("unbuffered", ["1", ""], ids=["unbuffered", "buffered"])
+def test_stdout_that_cannot_be_written_is_said_in_a_line_not_a_traceback(vform, env, tmp_path, straight,
+                                                                         unbuffered):
+    """`--json > F` on a full disk. Buffered, as Python writes to a file unless told otherwise: its own flush at
+    exit said "Exception ignored" with a traceback, and the exit code was 120."""
+    with open("/dev/full", "w") as full:
+        out = subprocess.run([*vform, "sim", str(straight), "--duration", "5", "--json"], stdout=full,
+                             stderr=subprocess.PIPE, text=True, env={**env, "PYTHONUNBUFFERED": unbuffered},
+                             timeout=60)
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.startswith("vform: error: cannot write its output") and out.stderr.count("\n") == 1
+    assert "No space left on device" in out.stderr
