@@ -454,7 +454,7 @@ def cmd_stats(args) -> int:
     rows = stats.table(jobs, done)
     md = stats.markdown(rows)
     if args.markdown:
-        Path(args.markdown).write_text(md + "\n")
+        Path(args.markdown).write_text(md + "\n", encoding="utf-8")  # its "−" and "–", whatever the locale
     if args.plot:
         from viz.plot import plot_sweep
 
@@ -948,6 +948,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     outlast_the_terminal()
+    if hasattr(sys.stdout, "reconfigure"):  # a stdout that cannot encode the tables' "−" (ascii, latin-1): "?"
+        sys.stdout.reconfigure(errors="replace")
     whole_lines_on_stderr()  # vform agent, world and viz write to a run's shared log too
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'

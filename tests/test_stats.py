@@ -523,3 +523,14 @@ def test_paper_takes_no_scenario_radius_or_seeds_of_its_own(capsys):
     for extra, named in ((["--seeds", "3"], "--seeds"), (["obstacles"], "SCENARIO"), (["--radius", "30"], "--radius")):
         assert main(["stats", "--paper", *extra, "--table-only"]) == 2
         assert capsys.readouterr().err.endswith(f"radii and run counts: not with {named}\n")
+
+
+def test_the_table_is_printed_and_written_under_a_locale_that_cannot_encode_its_dashes(vform, env, tmp_path):
+    """An ASCII locale (C, not made UTF-8 by Python) failed on the header's "−": a traceback, no table, no file."""
+    md = tmp_path / "t.md"
+    ascii_env = {**env, "LC_ALL": "C", "PYTHONCOERCECLOCALE": "0", "PYTHONUTF8": "0", "PYTHONIOENCODING": ""}
+    out = subprocess.run([*vform, "stats", "obstacles", "--seeds", "2", "--results", str(tmp_path / "r.jsonl"),
+                          "--table-only", "--markdown", str(md)], capture_output=True, env=ascii_env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert b"left ? right" in out.stdout  # what the terminal can show
+    assert "left − right" in md.read_text(encoding="utf-8")
