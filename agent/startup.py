@@ -110,7 +110,7 @@ def outlast_the_terminal() -> None:
         try:
             fd = stream.fileno()
             kind = os.fstat(fd).st_mode
-        except (AttributeError, OSError, ValueError):  # none, or not a file descriptor (pytest's capture)
+        except (AttributeError, OSError, ValueError):  # not on a file descriptor (pytest's capture)
             continue
         below = getattr(stream, "buffer", None)
         if _Outlasting in (type(below), type(getattr(below, "raw", None))) or not (stat.S_ISCHR(kind)
