@@ -475,16 +475,24 @@ def cmd_bench(args) -> int:
     def log(m):
         print(m, file=sys.stderr, flush=True)
 
-    if args.what in ("logger", "tls"):
-        b = (bench_logger(args.realtime_seconds, log=log, live=args.live) if args.what == "logger" else
-             bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log, rounds=args.rounds,
-                       robot_certs=args.robot_certs))
-        width = max(map(len, b))
-        print(json.dumps(b) if args.json else "\n".join(f"{k:<{width}}  {v}" for k, v in b.items()))
-        return 0
-    b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log)
-    print(json.dumps(b) if args.json else format_bench(b))
-    return 1 if b.get("failed") else 0
+    def interrupted(signum, frame):
+        raise KeyboardInterrupt  # between its runs too (each sets its own): its temporary folders are removed
+
+    old = on_ending_signals(interrupted)
+    try:
+        if args.what in ("logger", "tls"):
+            b = (bench_logger(args.realtime_seconds, log=log, live=args.live) if args.what == "logger" else
+                 bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log, rounds=args.rounds,
+                           robot_certs=args.robot_certs))
+            width = max(map(len, b))
+            print(json.dumps(b) if args.json else "\n".join(f"{k:<{width}}  {v}" for k, v in b.items()))
+            return 0
+        b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log)
+        print(json.dumps(b) if args.json else format_bench(b))
+        return 1 if b.get("failed") else 0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def cmd_kill(args) -> int:

@@ -176,3 +176,24 @@ def test_the_tls_bench_with_robot_certs_sets_one_certificate_for_all_against_eac
     assert b["obstacles lockstep processes_left"] == b["obstacles lockstep processes_left (own)"] == 0
     assert b["obstacles lockstep wall_s: own / tls"] == round(b["obstacles lockstep wall_s (own)"] /
                                                             b["obstacles lockstep wall_s"], 2)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_or_a_hang_up_between_the_benchs_runs_ends_it_as_ctrl_c_does(vform, env, tmp_path, sig):
+    """In its in-process stage, outside any run's handlers: the bench died on the spot, its temporary folder
+    left behind."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    p = subprocess.Popen([*vform, "bench", "transport", "--turn-seconds", "600", "--large-seconds", "2",
+                          "--realtime-seconds", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**env, "TMPDIR": str(tmp)})
+    try:
+        assert "[1/5] turn" in p.stderr.readline()
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130 and "vform: interrupted" in err, err
+    assert list(tmp.iterdir()) == []
