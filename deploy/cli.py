@@ -928,15 +928,20 @@ def build_parser() -> argparse.ArgumentParser:
 PASS_THROUGH = {"world": cmd_world, "agent": cmd_agent, "viz": cmd_viz}
 
 
+def _stdout_to_null() -> None:
+    """stdout to /dev/null: what its buffer still holds goes there at exit, and cannot fail again."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, sys.stdout.fileno())
+    os.close(null)
+
+
 def _stdout_written(code: int) -> int:
     """What is left of stdout written, or said where it cannot be (a full disk under `--json > F`): Python's own
     flush at exit printed "Exception ignored" and a traceback, exit code 120. Exit code 1 then, unless worse."""
     try:
         sys.stdout.flush()
     except OSError as exc:
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, 1)  # what the buffer still holds goes there at exit, and cannot fail again
-        os.close(null)
+        _stdout_to_null()
         print(f"vform: error: cannot write its output (stdout): {exc.strerror}", file=sys.stderr)
         return code or 1
     return code
@@ -994,9 +999,7 @@ def _main(argv: list[str] | None) -> int:
                               "error": "interrupted before the run started", "command": args.command_line}))
         return 130
     except BrokenPipeError:  # e.g. piped into head: not an error of ours
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _stdout_to_null()
         return 0
     except OSError as exc:
         from world.files import DISK_ERRORS
