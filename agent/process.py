@@ -194,7 +194,6 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     world_sub = session.liveliness().declare_subscriber(k["world_alive"], on_world_liveliness, history=True)
     token = session.liveliness().declare_token(k["alive"].format(id=robot_id, instance=instance))
     last_heard = time.monotonic()  # the world answered the setup query: the world timeout counts from here
-    drops_told = 0  # the link's drops whose return has been said
     out_of_reach = False  # and that has been said
     no_router_since = None
     code = EXIT_OK
@@ -221,6 +220,10 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 break
             if stop.is_set():
                 break
+            if link.untold_return():
+                out_of_reach = False
+                log(robot_id, "the link to the world dropped (this robot hung past its lease, or the network) "
+                    "and is back: rejoining")
             if link.ended:
                 steer.done = True
                 cmd_pub.put(pack_command(STOP, instance))
@@ -238,10 +241,6 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                     out_of_reach = True
                     log(robot_id, f"lost the world's link (the network, or the world died): waiting up to "
                         f"{world_timeout_s:g} s for it")
-            elif link.drops > drops_told:
-                drops_told, out_of_reach = link.drops, False
-                log(robot_id, "the link to the world dropped (this robot hung past its lease, or the network) "
-                    "and is back: rejoining")
             last_frame = steer.last_frame
             if last_frame is not None:
                 last_heard = max(last_heard, last_frame)

@@ -43,6 +43,7 @@ class WorldLink:
         self.held_tick: int | None = None  # the world said it holds its clock after this tick's frames
         self.drops = 0  # times the token went without the end notice: a drop and its return can both come
         # between two looks of the robot's loop (a robot let go after a hang), and the return is still told
+        self._returns_told = 0
 
     def hold(self, payload: bytes) -> None:
         """A world/hold message; garbage on the key is no notice."""
@@ -65,7 +66,18 @@ class WorldLink:
         """A world/end message; garbage on the key is no notice (one stray message would end every robot)."""
         last_tick = notice_value(payload, "last_tick")
         if last_tick is not None:
+            if self.lost_since is not None and not self.ended:
+                self.drops -= 1  # the token went a moment before this notice: the world ending, no drop
             self.ended, self.last_tick, self.lost_since = True, last_tick, None
+
+    def untold_return(self) -> bool:
+        """True once for each drop whose return is not yet told: the token back, or the world's end notice come
+        over the link. A robot's loop can look only once both have come: in CI a robot let go after a hang said only
+        that the world ended."""
+        if self.lost_since is not None or self.drops <= self._returns_told:
+            return False
+        self._returns_told = self.drops
+        return True
 
     def lost_for(self, now: float) -> float:
         """Seconds out of reach of a world that has not ended; 0 while in reach."""

@@ -890,13 +890,16 @@ def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
     assert link.lost_for(13.5) == 2.5 and not link.ended
     link.token(False, 12.0)  # told again: still lost since 11
     assert link.lost_for(13.5) == 2.5
+    assert not link.untold_return()  # not back yet
     link.token(True, 14.0)  # Zenoh reconnected
     assert link.lost_for(20.0) == 0.0 and link.drops == 1  # one drop, told twice, and back: said once
+    assert link.untold_return() and not link.untold_return()
     link.token(False, 21.0)  # the world's own end: its token can come a moment before its notice
     link.end(end_notice(417))
     assert link.ended and link.last_tick == 417 and link.lost_for(30.0) == 0.0
     link.token(False, 31.0)
-    assert link.lost_for(40.0) == 0.0 and link.drops == 2  # the one at 21 counted; a token gone after the end, no
+    assert link.lost_for(40.0) == 0.0 and link.drops == 1  # neither the token gone at 21 nor after the end a drop
+    assert not link.untold_return()
     garbled = WorldLink()
     for junk in (b"\xff", b"{}", b'{"last_tick": "x"}', b"[1]"):
         garbled.end(junk)
@@ -904,6 +907,20 @@ def test_the_worlds_token_gone_without_its_end_notice_is_a_lost_link():
     assert not garbled.ended and garbled.last_tick is None and not garbled.holds_after(-1)
     link.hold(hold_notice(41))  # the world holds its clock with tick 41's frames out
     assert link.holds_after(41) and not link.holds_after(42)
+
+
+def test_a_return_and_the_worlds_end_seen_only_together_still_tell_the_return():
+    """A robot let go after a hang past its lease: its link drops, comes back, and the run ends, all before its loop
+    looks again. The return is told before the end; the world's own token going just before its end notice is none."""
+    from agent.world_link import WorldLink, end_notice
+
+    link = WorldLink()
+    link.token(True, 1.0)
+    link.token(False, 5.0)  # the link dropped
+    link.token(True, 5.01)  # and is back
+    link.token(False, 5.4)  # the world ends: its token goes a moment before its notice
+    link.end(end_notice(150))
+    assert link.ended and link.untold_return() and not link.untold_return()
 
 
 def test_a_robot_blocked_on_its_next_frame_answers_sigterm_at_once(env):
