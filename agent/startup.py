@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import os
 import signal
 import stat
 import sys
+import threading
 
 # Ctrl-C, SIGTERM and SIGHUP (its terminal hung up: a window closed, an SSH session dropped) end a process alike:
 # what it was writing is written, what it started is stopped
 ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+SAY_AT_END_S = 0.5  # a second signal's line waits this long for a terminal that takes no output (Ctrl-S)
 
 
 def one_blas_thread() -> None:
@@ -40,12 +43,17 @@ def quiet_interrupt() -> None:
 
 def end_at_once(said: str, code: int) -> None:
     """A second signal's end: said on stderr if it can be (a terminal hung up fails the write, which raised in the
-    handler instead of ending), then the process ends there, waiting for nothing (a Zenoh close can hang)."""
-    try:
-        os.write(2, said.encode() + b"\n")
-    except OSError:
-        pass
+    handler instead of ending; one that takes no output, Ctrl-S, holds it), then the process ends there, waiting
+    for nothing (a Zenoh close can hang)."""
+    saying = threading.Thread(target=_say, args=(said.encode() + b"\n",), daemon=True)
+    saying.start()
+    saying.join(SAY_AT_END_S)
     os._exit(code)
+
+
+def _say(line: bytes) -> None:
+    with contextlib.suppress(OSError):
+        os.write(2, line)
 
 
 def on_ending_signals(handler) -> dict:
@@ -53,6 +61,22 @@ def on_ending_signals(handler) -> dict:
     run started with nohup goes on past its terminal."""
     return {s: signal.signal(s, handler) for s in ENDING_SIGNALS
             if s != signal.SIGHUP or signal.getsignal(s) != signal.SIG_IGN}
+
+
+def interrupt(signum, frame) -> None:
+    """A handler: SIGTERM and SIGHUP end what runs as Ctrl-C does (its finally blocks remove what it made)."""
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def ending_signals(handler=interrupt):
+    """on_ending_signals(handler) inside the block, the handlers it replaced put back at its end."""
+    old = on_ending_signals(handler)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 class _Outlasting(io.RawIOBase):

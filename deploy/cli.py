@@ -6,7 +6,6 @@ import argparse
 import json
 import os
 import shlex
-import signal
 import sys
 
 from agent.argtypes import (
@@ -18,7 +17,7 @@ from agent.argtypes import (
     positive_seconds,
     run_id_arg,
 )
-from agent.startup import on_ending_signals, outlast_the_terminal, quiet_interrupt, whole_lines_on_stderr
+from agent.startup import ending_signals, outlast_the_terminal, quiet_interrupt, whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
 # neither world, viz nor rerun (as `python -m agent`)
@@ -160,8 +159,7 @@ def cmd_sim(args) -> int:
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
     interrupted = []  # Ctrl-C, SIGTERM or SIGHUP ends the run at the tick: its summary, plot and recording so far kept
-    old = on_ending_signals(lambda signum, frame: interrupted.append(signum))
-    try:
+    with ending_signals(lambda signum, frame: interrupted.append(signum)):
         summary, monitor = run_inproc(
             s, args.seed, args.duration,
             progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
@@ -170,9 +168,6 @@ def cmd_sim(args) -> int:
             stop=lambda: bool(interrupted),
         )
         summary.update(made_by)
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
         bar.close()
         if recorder:
             _written(failed, args.record, recorder.close)
@@ -475,11 +470,7 @@ def cmd_bench(args) -> int:
     def log(m):
         print(m, file=sys.stderr, flush=True)
 
-    def interrupted(signum, frame):
-        raise KeyboardInterrupt  # between its runs too (each sets its own): its temporary folders are removed
-
-    old = on_ending_signals(interrupted)
-    try:
+    with ending_signals():  # between its runs too (each sets its own): its temporary folders are removed
         if args.what in ("logger", "tls"):
             b = (bench_logger(args.realtime_seconds, log=log, live=args.live) if args.what == "logger" else
                  bench_tls(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log, rounds=args.rounds,
@@ -490,9 +481,6 @@ def cmd_bench(args) -> int:
         b = bench_transport(args.turn_seconds, args.large_seconds, args.realtime_seconds, log=log)
         print(json.dumps(b) if args.json else format_bench(b))
         return 1 if b.get("failed") else 0
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def cmd_kill(args) -> int:

@@ -18,11 +18,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from agent.access import OPEN, Access
-from agent.startup import on_ending_signals
+from agent.startup import ending_signals
 from deploy.capacity import check_capacity
 from deploy.kill import holding_run
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
+from world.progress import stderr_behind
 from world.scenario import ScenarioError
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_START_FAILED = 0, 3, 2, 130, 4
@@ -350,8 +351,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             elif w is not None and w.poll() is None:
                 w.send_signal(signal.SIGTERM)  # the world writes its summary, then we stop the rest
 
-        for s, h in on_ending_signals(on_signal).items():
-            handlers.callback(signal.signal, s, h)
+        handlers.enter_context(ending_signals(on_signal))
+        handlers.enter_context(stderr_behind())  # its lines on a terminal that takes none (Ctrl-S) hold no fault
         connect = listen.replace("0.0.0.0", "127.0.0.1")
         world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
                       "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),

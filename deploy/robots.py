@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from agent.startup import on_ending_signals
+from agent.startup import ending_signals
 
 # the robot's exit codes (agent/process.py), not imported from there: the vform command line builds its parser
 # with parse_ids, and would import Zenoh for every command
@@ -84,20 +84,19 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
         stop.append(signum)
         swarm.hurry = len(stop) > 1  # a second: the robots still up killed at once, not given their grace
 
-    old = on_ending_signals(on_signal)
-    try:
-        for i in ids:
-            if stop:  # else a Ctrl-C waited for every robot to start
-                break
-            swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), *rest], inherit_stderr=True, nice=ROBOT_NICE)
-        log(f"vform robots: {len(swarm.procs)} robot processes of run {run_id} (pids in {run_dir}/pids.json: "
-            f"vform kill finds them)")
-        while swarm.alive() and not stop:
-            time.sleep(0.2)
-    finally:
-        swarm.stop_all()  # a no-op once they all ended
-        for s, h in old.items():
-            signal.signal(s, h)
+    with ending_signals(on_signal):
+        try:
+            for i in ids:
+                if stop:  # else a Ctrl-C waited for every robot to start
+                    break
+                swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), *rest], inherit_stderr=True,
+                            nice=ROBOT_NICE)
+            log(f"vform robots: {len(swarm.procs)} robot processes of run {run_id} (pids in {run_dir}/pids.json: "
+                f"vform kill finds them)")
+            while swarm.alive() and not stop:
+                time.sleep(0.2)
+        finally:
+            swarm.stop_all()  # a no-op once they all ended
     codes = {name: p.returncode for name, p in swarm.procs.items()}
     by_code = Counter(codes.values())
     said = ", ".join(f"{n} {ENDED.get(c) or _ended(c)} (exit {c})" for c, n in sorted(by_code.items()))

@@ -4,7 +4,6 @@ zenohd for this purpose, with the swarm's own settings (lease, no scouting, no s
 
 from __future__ import annotations
 
-import signal
 import socket
 import sys
 import threading
@@ -12,7 +11,7 @@ import threading
 import zenoh
 
 from agent.access import identities_said
-from agent.startup import on_ending_signals
+from agent.startup import ending_signals
 from agent.transport import router_config, zenoh_reason
 
 
@@ -26,20 +25,18 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
         log(f"vform router: error: cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}")
         return 2
     stop = threading.Event()
-    old = on_ending_signals(lambda *a: stop.set())
-    try:
-        linked = f", linked to {', '.join(connect)}" if connect else ""
-        log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")
-        if said := identities_said(access):
-            log(f"vform router: {said}")
-        while not stop.wait(1.0):
-            pass
-        return 0
-    finally:
-        session.close()
-        for s, h in old.items():
-            signal.signal(s, h)
-        log("vform router: closed")
+    with ending_signals(lambda *a: stop.set()):
+        try:
+            linked = f", linked to {', '.join(connect)}" if connect else ""
+            log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")
+            if said := identities_said(access):
+                log(f"vform router: {said}")
+            while not stop.wait(1.0):
+                pass
+            return 0
+        finally:
+            session.close()
+            log("vform router: closed")
 
 
 def _addresses(host: str) -> set[str]:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context, parent_process
 from pathlib import Path
 
-from agent.startup import on_ending_signals
+from agent.startup import interrupt, on_ending_signals
 from deploy.launcher import die_with_parent
 from world.files import naming
 from world.fingerprint import code_fingerprint, scenario_id
@@ -324,10 +324,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     t0 = time.perf_counter()
     tty = sys.stderr.isatty()
     results_path.parent.mkdir(parents=True, exist_ok=True)
-    def on_term(signum, frame):
-        raise KeyboardInterrupt  # SIGTERM and SIGHUP end a sweep as Ctrl-C does: finished runs kept, workers stopped
-
-    old_term = on_ending_signals(on_term)
+    old_term = on_ending_signals(interrupt)  # a sweep ended by any of them: finished runs kept, workers stopped
     # the folders of runs as processes: a worker killed mid-run (Ctrl-C) cannot remove its own; named by this
     # sweep's pid, so that the next sweep removes it if this one is SIGKILLed
     scratch = None

@@ -128,6 +128,28 @@ def test_under_nohup_a_hung_up_run_goes_on_to_its_end(vform, env, tmp_path, stra
     assert not pids_with(run_id)
 
 
+def test_a_terminal_that_takes_no_output_holds_no_realtime_clock(vform, env, tmp_path, straight):
+    """Ctrl-S (XOFF) on a realtime run's terminal: the world's clock goes on to the run's end, its lines held until
+    Ctrl-Q. Before, its progress line held its tick loop: from 2.0 s it got to 2.9 s simulated, then no further."""
+    run_id = f"xoff-{os.getpid()}"
+    term = Terminal("leader", [*vform, "run", str(straight), "--mode", "realtime", "--duration", "6", "--listen",
+                               f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id, "--runs-dir", str(tmp_path),
+                               "--no-plot", "--no-record"], env)
+    status = tmp_path / run_id / "status.json"
+    try:
+        assert wait_until(lambda: sim_status(status)[0] >= 2.0, 90), term.text[-2000:]
+        os.write(term.master, b"\x13")  # Ctrl-S
+        ended = wait_until(lambda: (tmp_path / run_id / "world-summary.json").exists(), 30)
+        assert ended, f"the clock stopped at {sim_status(status)[0]} s simulated"
+        assert b"processes left" not in term.text  # the terminal took nothing meanwhile: the summary was held
+        os.write(term.master, b"\x11")  # Ctrl-Q
+        assert term.proc.wait(60) == 0
+        assert wait_until(lambda: b"processes left 0" in term.text, 10), term.text[-1500:]
+    finally:
+        term.close()
+    assert not pids_with(run_id)
+
+
 @pytest.mark.parametrize("part", ["router", "robots"])
 def test_a_part_started_alone_ends_as_on_ctrl_c_when_its_terminal_hangs_up(vform, env, tmp_path, part):
     """A multi-host run's parts are started over SSH. A robot of `vform robots` writes to the same terminal."""

@@ -1,7 +1,10 @@
 """What every swarm process sets as it starts (agent/startup.py)."""
 
+import os
+import pty
 import subprocess
 import sys
+import time
 
 from tests.conftest import ROOT
 
@@ -40,3 +43,17 @@ def test_a_second_signals_end_comes_even_where_stderr_cannot_be_written(env):
     """A world or logger on a terminal that has hung up: the line's write fails, and the process still ends."""
     code = "import os\nfrom agent.startup import end_at_once\nos.close(2)\nend_at_once('world: at once', 130)\n"
     assert subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=60).returncode == 130
+
+
+def test_a_second_signals_end_comes_even_while_the_terminal_takes_no_output(env):
+    """Ctrl-S on a world's terminal, then Ctrl-C twice: the line's write waits for Ctrl-Q, and the end does not."""
+    master, slave = pty.openpty()
+    try:
+        os.write(master, b"\x13")  # Ctrl-S
+        time.sleep(0.2)  # the terminal takes it in
+        code = "from agent.startup import end_at_once\nend_at_once('world: at once', 130)\n"
+        assert subprocess.run([sys.executable, "-c", code], stderr=slave, env=env, cwd=ROOT,
+                              timeout=20).returncode == 130
+    finally:
+        os.close(slave)
+        os.close(master)

@@ -109,3 +109,29 @@ def test_a_summary_lists_the_runs_disturbances_with_their_re_formation():
     text = format_summary(s)
     assert "  disturbances   40.0 s robot 0 died (kill): re-formed after 25.7 s\n" in text
     assert "\n                 44.9 s robot 1 leads now (was 0): not re-formed" in text
+
+
+def test_writes_held_behind_a_terminal_that_takes_none_come_out_in_order_up_to_the_cap(monkeypatch):
+    import io
+    import threading
+
+    class Stopped(io.BytesIO):  # a terminal after Ctrl-S: a write waits for Ctrl-Q
+        def __init__(self):
+            super().__init__()
+            self.waiting, self.q = threading.Event(), threading.Event()
+
+        def write(self, data):
+            self.waiting.set()
+            self.q.wait()
+            return super().write(data)
+
+    monkeypatch.setattr(progress, "HELD_WRITES", 50)
+    under = Stopped()
+    behind = progress._Behind(under)
+    behind.write(b"0,")
+    assert under.waiting.wait(10)  # the first is being written
+    for i in range(1, 80):  # none of them waits
+        behind.write(f"{i},".encode())
+    under.q.set()
+    behind.finish()
+    assert under.getvalue().decode() == "".join(f"{i}," for i in range(51))  # the first and 50 held

@@ -11,7 +11,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from agent.startup import on_ending_signals
+from agent.startup import ending_signals
 from viz.live import live_url
 
 
@@ -55,28 +55,23 @@ def view(paths: list[str], port: int, web_port: int, force_web: bool = False, wa
     host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
     url = f"http://{host}:{web_port}/?url=rerun%2Bhttp://{host}:{port}/proxy"
 
-    def stop(signum, frame):
-        raise KeyboardInterrupt
-
     # installed, not inherited: a shell starting this in the background leaves SIGINT ignored
-    old = on_ending_signals(stop)
-    served = " and ".join(paths) or f"runs streamed to {live_url(host, port)} (vform run SCENARIO --live)"
-    print(f"serving {served}\nopen {url}\n(Ctrl-C to stop)", flush=True)
-    try:
-        while wait and proc.poll() is None:
-            time.sleep(0.2)
-        if proc.poll() not in (None, 0):
-            log.seek(0)
-            print(f"vform: the viewer failed: {log.read()[-500:]}", file=sys.stderr)
-            return 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if wait:
-            _end_group(proc)
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-        log.close()
+    with ending_signals():
+        served = " and ".join(paths) or f"runs streamed to {live_url(host, port)} (vform run SCENARIO --live)"
+        print(f"serving {served}\nopen {url}\n(Ctrl-C to stop)", flush=True)
+        try:
+            while wait and proc.poll() is None:
+                time.sleep(0.2)
+            if proc.poll() not in (None, 0):
+                log.seek(0)
+                print(f"vform: the viewer failed: {log.read()[-500:]}", file=sys.stderr)
+                return 1
+        except KeyboardInterrupt:
+            pass
+        finally:
+            if wait:
+                _end_group(proc)
+            log.close()
     return 0
 
 

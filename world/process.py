@@ -45,7 +45,7 @@ from world.files import DISK_ERRORS, write_text
 from world.fingerprint import provenance
 from world.inbox import Inbox
 from world.monitor import RunMonitor, current_leader, heard_fields, tracer
-from world.progress import Progress, add_trace_option
+from world.progress import Progress, add_trace_option, stderr_behind
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
 from world.step import BroadcastTable, WorldConfig, advance, channel_generator, initial_state, sense
@@ -623,7 +623,8 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:
-    return profiled(lambda: _main(argv, prog), "world")
+    with stderr_behind():  # a terminal that takes no output (Ctrl-S) does not hold the clock
+        return profiled(lambda: _main(argv, prog), "world")
 
 
 def _main(argv: list[str] | None, prog: str = PROG) -> int:

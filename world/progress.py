@@ -1,10 +1,14 @@
 """Progress on stderr: a redrawn line on a terminal, a plain line every half minute elsewhere (a log file, CI);
-and the --trace option that writes above it."""
+the --trace option that writes above it; and stderr written from a thread of its own on a terminal."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import queue
 import sys
+import threading
 import time
 
 from agent.argtypes import positive_seconds
@@ -59,3 +63,69 @@ class Progress:
             sys.stderr.write("\n")
             sys.stderr.flush()
             self.enabled = False  # closed once: the world closes it before it waits for its logger, and on any exit
+
+
+HELD_WRITES = 20_000  # writes held for a terminal that takes none (Ctrl-S): an hour of the bar; later ones dropped
+
+
+class _Behind(io.RawIOBase):
+    """What is written goes out from a thread of its own, in order; the writer waits for nothing."""
+
+    def __init__(self, under):
+        super().__init__()
+        self.under = under  # the binary stream it stands in for
+        self.held: queue.SimpleQueue = queue.SimpleQueue()
+        self.thread = threading.Thread(target=self._write_out, name="stderr-behind", daemon=True)
+        self.thread.start()
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self.under.fileno()
+
+    def isatty(self) -> bool:
+        return self.under.isatty()
+
+    def write(self, data) -> int:
+        if self.held.qsize() < HELD_WRITES:
+            self.held.put(bytes(data))
+        return len(data)
+
+    def _write_out(self) -> None:
+        while (data := self.held.get()) is not None:
+            view = memoryview(data)
+            try:
+                while view:  # a raw stream (python -u) can take part of it
+                    view = view[self.under.write(view) or len(view):]
+                self.under.flush()
+            except (OSError, ValueError):
+                pass  # the terminal's own failure (its hang-up is dropped below): nothing a run can mend
+
+    def finish(self) -> None:
+        """Write out what is held, and stop the thread."""
+        self.held.put(None)
+        self.thread.join()
+
+
+@contextlib.contextmanager
+def stderr_behind():
+    """On a terminal, stderr (the progress bar, warnings) is written from a thread of its own while inside: a
+    terminal that stops taking output (Ctrl-S, a stalled SSH link) holds that thread, not the caller. A realtime
+    run's world went from 2.0 to 2.9 simulated seconds in 5 s of Ctrl-S, its clock held by its progress line. What
+    is held is written at the end (waiting for Ctrl-Q if need be)."""
+    stream = sys.stderr
+    if stream is None or not hasattr(stream, "buffer") or not stream.isatty():
+        yield
+        return
+    stream.flush()
+    behind = _Behind(stream.buffer)
+    # a line one write, as before: the world's and the launcher's lines share the terminal
+    sys.stderr = io.TextIOWrapper(behind, encoding=stream.encoding, errors=stream.errors, line_buffering=True)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.flush()
+        sys.stderr = stream
+        behind.finish()
