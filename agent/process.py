@@ -258,7 +258,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
                 code = EXIT_WORLD_GONE
                 break
             if last_frame is not None and now - last_frame > watchdog_s and not steer.stopped_wheels:
-                _drain(wake, SECOND_LOOK_S)
+                # a sleep, not a wait for wake-ups: those it took (the world's token back) went untold a second
+                time.sleep(SECOND_LOOK_S)
                 if time.monotonic() - steer.last_frame <= watchdog_s or stop.is_set():
                     continue  # frames after all (a hang just ended), or stopping: the next pass judges
                 # no frames: stop the wheels (the world holds v = 0). A frame answered meanwhile is no matter:
