@@ -159,15 +159,17 @@ def cmd_sim(args) -> int:
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
     interrupted = []  # Ctrl-C, SIGTERM or SIGHUP ends the run at the tick: its summary, plot and recording so far kept
-    with ending_signals(lambda signum, frame: interrupted.append(signum)):
-        summary, monitor = run_inproc(
-            s, args.seed, args.duration,
-            progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
-            on_tick=(lambda *a: [h(*a) for h in hooks]) if hooks else None,
-            faults=tuple(faults),
-            stop=lambda: bool(interrupted),
-        )
-        summary.update(made_by)
+    try:
+        with ending_signals(lambda signum, frame: interrupted.append(signum)):
+            summary, monitor = run_inproc(
+                s, args.seed, args.duration,
+                progress=lambda m, st: bar.update(st.time_s, f"in slot {m.last.in_slot}/{m.last.followers}"),
+                on_tick=(lambda *a: [h(*a) for h in hooks]) if hooks else None,
+                faults=tuple(faults),
+                stop=lambda: bool(interrupted),
+            )
+            summary.update(made_by)
+    finally:
         bar.close()
         if recorder:
             _written(failed, args.record, recorder.close)
