@@ -117,7 +117,8 @@ def test_what_cannot_be_compared_is_named(tmp_path):
     with pytest.raises(ReportError, match="missing.csv: No such file"):
         compare(a, str(tmp_path / "missing.csv"))
     (tmp_path / "run").mkdir()
-    with pytest.raises(ReportError, match="run: a folder without trajectory.csv or run.rrd"):
+    with pytest.raises(ReportError, match=r"run: a folder without trajectory.csv or a recording \(run.rrd\) "
+                       r"\(run without --csv; run with --no-record"):
         compare(a, str(tmp_path / "run"))
     (tmp_path / "run" / "trajectory.csv").write_text((tmp_path / "a.csv").read_text())
     assert compare(a, str(tmp_path / "run"))["identical"]  # a vform run folder: its CSV

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
-from viz.report import VIEWER_ONLY, ReportError, read_recording, recorded_states
+from viz.report import VIEWER_ONLY, ReportError, read_recording, recorded_states, recording_in
 from viz.trajectory_csv import COLUMNS
 
 # a recording keeps a heading as a float32 arrow: read back through atan2 it is off by up to ~1e-7 rad (5.2e-8 at
@@ -88,17 +87,6 @@ def _rrd_ticks(path: str) -> Iterator[Tick]:
                    np.array(msg["alive"], bool))
 
 
-def run_file(path: str) -> str:
-    """A run's file: the path itself, or in a run's folder (vform run's) its exact trajectory.csv, else its run.rrd."""
-    if not os.path.isdir(path):
-        return path
-    for name in ("trajectory.csv", "run.rrd"):
-        if os.path.exists(os.path.join(path, name)):
-            return os.path.join(path, name)
-    raise ReportError(f"{path}: a folder without trajectory.csv or run.rrd (vform run --csv writes the one, its "
-                      "logger the other)")
-
-
 def run_ticks(path: str, cut: dict | None = None) -> Iterator[Tick]:
     """A run's ticks in order, from its recording or its trajectory CSV (one cut short: see _csv_ticks)."""
     return _rrd_ticks(path) if path.endswith(".rrd") else _csv_ticks(path, cut)
@@ -128,7 +116,8 @@ def compare(path_a: str, path_b: str, tolerance: float = 0.0, progress: bool = F
     stderr (two whole `large` runs are 30,000 ticks of 201 robots each)."""
     from world.progress import Progress
 
-    path_a, path_b = run_file(path_a), run_file(path_b)
+    # in a run's folder its exact trajectory.csv, else its recording
+    path_a, path_b = (recording_in(p, ("trajectory.csv", "run.rrd")) for p in (path_a, path_b))
     as32 = path_a.endswith(".rrd") or path_b.endswith(".rrd")
     out = {"a": path_a, "b": path_b, "tolerance": tolerance, "as_float32": as32, "common_ticks": 0,
            "only_a_ticks": 0, "only_b_ticks": 0, "robots": None, "identical": None, "first_difference": None,

@@ -21,14 +21,20 @@ class ReportError(ValueError):
     pass
 
 
-def recording_in(path: str) -> str:
-    """A recording: path itself, or a vform run folder's run.rrd."""
+# a run folder's files: what each is called in a message, and why a folder may lack it
+_FILES = {"run.rrd": ("a recording (run.rrd)", "run with --no-record, or its logger failed: its processes.log says"),
+          "trajectory.csv": ("trajectory.csv", "run without --csv")}
+
+
+def recording_in(path: str, names: tuple[str, ...] = ("run.rrd",)) -> str:
+    """A run's file: path itself, or in a vform run folder the first of names it holds (its recording)."""
     if not os.path.isdir(path):
         return path
-    if os.path.exists(rrd := os.path.join(path, "run.rrd")):
-        return rrd
-    raise ReportError(f"{path}: a folder without a recording (run.rrd): run with --no-record, or its logger failed "
-                      "(its processes.log says)")
+    for name in names:
+        if os.path.exists(found := os.path.join(path, name)):
+            return found
+    raise ReportError(f"{path}: a folder without {' or '.join(_FILES[n][0] for n in names)} "
+                      f"({'; '.join(_FILES[n][1] for n in names)})")
 
 
 class Chunks(list):
