@@ -29,7 +29,7 @@ from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
-from agent.startup import on_ending_signals
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -48,7 +48,7 @@ from agent.world_link import WorldLink
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
 WAKE = object()  # put in the wake-up queue by the signal handler: the main loop sees the stop at once
-EXIT_OK, EXIT_FAILED, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP = 0, 1, 3, 4, 2
+EXIT_OK, EXIT_FAILED, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_BAD_SETUP, EXIT_INTERRUPTED = 0, 1, 3, 4, 2, 130
 # a world's token can go a moment before its end notice comes: a link lost this long is said to be
 LOST_SAY_S = 0.5
 # the world sending this id's frames to one other process this many frames on end, none to this one: it holds the id
@@ -123,6 +123,8 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
             f"{unreached_hint(connect, access)})")
         return EXIT_NO_WORLD
     on_ending_signals(on_signal)
+    # a close can wait 10 s on a router that stopped (SIGSTOP, a host suspended): a second signal ends it at once
+    second_signal_ends(f"robot {robot_id}: a second signal: ended at once, closing nothing", EXIT_INTERRUPTED)
     try:
         return _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
     finally:
@@ -391,7 +393,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
         epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM/SIGHUP; {EXIT_FAILED} a decision failed; "
         f"{EXIT_BAD_SETUP} unusable setup (id out of range, another vformation version's message layout or agent "
         f"code, the id held by another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world "
-        "ended or is gone")
+        f"ended or is gone; {EXIT_INTERRUPTED} a second signal (ended at once, its Zenoh session not closed)")
     ap.add_argument("--id", type=non_negative_int, required=True, help="robot id (0 is the leader)")
     ap.add_argument("--connect", action="append", default=None,
                     help=f"Zenoh endpoint of the world/router (repeatable; default {DEFAULT_ENDPOINT}, with --tls "

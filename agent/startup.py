@@ -63,6 +63,27 @@ def on_ending_signals(handler) -> dict:
             if s != signal.SIGHUP or signal.getsignal(s) != signal.SIG_IGN}
 
 
+def second_signal_ends(said: str, code: int) -> None:
+    """From here on a second of ENDING_SIGNALS ends the process at once (end_at_once), wherever its main thread
+    is; the first is left to the handlers (on_ending_signals), to close what the process opened. A Python handler
+    runs only between the main thread's bytecodes, and a Zenoh close can wait in native code: a robot whose router
+    had stopped (SIGSTOP) 2 s before took 10 s to close, a second signal doing nothing meanwhile. Python's own C
+    handler writes each handled signal's number to the wake-up descriptor at once; a thread reads them."""
+    readable, writable = os.pipe()
+    os.set_blocking(writable, False)  # set_wakeup_fd's rule: a signal never waits on a full pipe
+    signal.set_wakeup_fd(writable, warn_on_full_buffer=False)
+    ending = {int(s) for s in ENDING_SIGNALS}
+
+    def count() -> None:
+        seen = 0
+        while numbers := os.read(readable, 64):
+            seen += sum(n in ending for n in numbers)  # other handled signals (a world's SIGUSR1) come here too
+            if seen >= 2:
+                end_at_once(said, code)
+
+    threading.Thread(target=count, name="second-signal", daemon=True).start()
+
+
 def interrupt(signum, frame) -> None:
     """A handler: SIGTERM and SIGHUP end what runs as Ctrl-C does (its finally blocks remove what it made)."""
     raise KeyboardInterrupt

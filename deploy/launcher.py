@@ -355,7 +355,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         handlers.enter_context(stderr_behind())  # its lines on a terminal that takes none (Ctrl-S) hold no fault
         connect = listen.replace("0.0.0.0", "127.0.0.1")
         world_args = ["-m", "world", scenario, "--seed", str(seed), "--listen", listen, "--run-id", run_id,
-                      "--mode", mode, "--summary-out", str(run_dir / "world-summary.json"),
+                      "--mode", mode, "--no-join-hint", "--summary-out", str(run_dir / "world-summary.json"),
                       "--trail-out", str(run_dir / "trail.npz"), "--variant", variant,
                       *(a for c in channel for a in ("--channel", c)), *(a for s in settings for a in ("--set", s)),
                       *(extra_world_args or [])]

@@ -17,9 +17,10 @@ from agent.startup import ending_signals
 
 # the robot's exit codes (agent/process.py), not imported from there: the vform command line builds its parser
 # with parse_ids, and would import Zenoh for every command
-EXIT_OK, EXIT_FAILED, EXIT_BAD_SETUP, EXIT_NO_WORLD, EXIT_WORLD_GONE = 0, 1, 2, 3, 4
+EXIT_OK, EXIT_FAILED, EXIT_BAD_SETUP, EXIT_NO_WORLD, EXIT_WORLD_GONE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 ENDED = {EXIT_OK: "stopped", EXIT_WORLD_GONE: "ended with their world", EXIT_NO_WORLD: "found no world",
-         EXIT_BAD_SETUP: "refused the world's setup", EXIT_FAILED: "failed"}
+         EXIT_BAD_SETUP: "refused the world's setup", EXIT_FAILED: "failed",
+         EXIT_INTERRUPTED: "ended at once at a second signal"}
 
 
 def _ended(code: int) -> str:
@@ -70,7 +71,7 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
 
 def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=print) -> int:
     from deploy.capacity import check_capacity
-    from deploy.launcher import EXIT_INTERRUPTED, ROBOT_NICE, Swarm
+    from deploy.launcher import ROBOT_NICE, Swarm
 
     rest = rest[1:] if rest[:1] == ["--"] else rest
     check_capacity(len(ids), "IDS")  # first: the options are checked for each id

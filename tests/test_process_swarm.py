@@ -18,7 +18,7 @@ from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from deploy.summary import format_summary
-from tests.procs import pid_alive, pids_with, wait_until
+from tests.procs import catches, pid_alive, pids_with, wait_until
 from viz.compare import compare
 from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
@@ -115,6 +115,7 @@ def test_run_starts_n_robot_processes_and_leaves_none(vform, env, tmp_path):
     assert s["processes_started"] == 31 + 2  # robots, world, logger
     assert s["processes_left"] == 0 and s["alive"] == 31
     assert not pids_with(run_id)
+    assert "robots join with" not in out.stderr  # it starts them itself
     run_dir = tmp_path / run_id
     for name in ("summary.json", "run.rrd", "trajectories.png"):
         assert (run_dir / name).stat().st_size > 0
@@ -210,6 +211,16 @@ def test_a_world_that_dies_mid_run_ends_the_run_with_its_sim_time_and_nothing_le
     assert not s["success"] and not s["interrupted"] and s["processes_left"] == 0
     assert "the world process failed" in stderr
     assert wait_until(lambda: not pids_with(run_id), 5)
+
+
+def test_a_world_alone_says_how_its_robots_join_and_which_did_not_come(env):
+    run_id, ep = _endpoint("alone")
+    w = _world(env, ep, run_id, "obstacles", "--wait-robots", "1", stderr=subprocess.PIPE)
+    err = w.communicate(timeout=60)[1]
+    assert w.returncode == 3, err
+    lines = err.splitlines()
+    assert lines[0] == f"world: robots join with: vform robots 0-6 -- --connect {ep} --run-id {run_id}", err
+    assert lines[-1] == "world: error: robots did not come up within 1 s: missing ids 0, 1, 2, 3, 4, 5, 6", err
 
 
 def test_robot_without_world_exits_with_a_clear_message(env):
@@ -326,6 +337,35 @@ def test_a_world_given_a_second_signal_ends_at_once(vform, env, tmp_path):
             p.communicate()
     assert "world: a second signal: ended at once, waiting for nothing and closing nothing" in err, err
     assert p.returncode == 130 and not [pid for pid in pids.values() if pid_alive(pid)], err
+
+
+def test_a_robot_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env):
+    """Told to stop, a robot closes its Zenoh session, and with its router stopped (SIGSTOP, as a host suspended)
+    2 s before, the close waited about 10 s in native code, where a Python handler does not run: a second signal
+    did nothing more (9.9-10.0 s to end, exit code 0)."""
+    at = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
+    robot = subprocess.Popen([*vform, "agent", "--", "--id", "0", "--connect", at, "--run-id", "twice",
+                              "--wait-world", "60"], stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        # connected (its handlers are set once its session is open), asking the router for a world
+        assert wait_until(lambda: catches(robot.pid, signal.SIGTERM), 30), "it did not connect"
+        time.sleep(0.5)
+        os.kill(router.pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        robot.send_signal(signal.SIGTERM)
+        time.sleep(1.0)
+        assert robot.poll() is None  # closing
+        robot.send_signal(signal.SIGINT)
+        err = robot.communicate(timeout=3)[1]  # not the 8 s left of the close
+    finally:
+        os.kill(router.pid, signal.SIGCONT)
+        for p in (robot, router):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert robot.returncode == 130, err
+    assert "robot 0: a second signal: ended at once, closing nothing" in err, err
 
 
 def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):

@@ -203,13 +203,14 @@ def test_a_signal_while_the_robots_start_stops_the_start(tmp_path, monkeypatch):
     assert not pids_with(run_id)
 
 
-def test_a_world_shared_beyond_loopback_says_how_robots_join_it():
+def test_a_world_says_how_robots_join_it():
     import socket
 
     from agent.access import Access
     from world.process import join_hint
 
-    assert join_hint(["tcp/127.0.0.1:7447"], 7, "demo", Access()) is None  # vform run starts its own
+    assert join_hint(["tcp/127.0.0.1:7447"], 7, "demo", Access()) == (
+        "world: robots join with: vform robots 0-6 -- --connect tcp/127.0.0.1:7447 --run-id demo")
     assert join_hint(["tcp/127.0.0.1:7447", "tcp/0.0.0.0:7448"], 7, "demo", Access()) == (
         f"world: robots join with: vform robots 0-6 -- --connect tcp/{socket.gethostname()}:7448 --run-id demo")
     assert join_hint(["tls/10.0.0.5:7447"], 201, "my run", Access("/s", "/tls")) == (
@@ -291,7 +292,7 @@ def test_the_robots_exit_codes_are_the_robot_process_s():
     import agent.process as robot
     import deploy.robots as robots
 
-    for name in ("EXIT_OK", "EXIT_FAILED", "EXIT_BAD_SETUP", "EXIT_NO_WORLD", "EXIT_WORLD_GONE"):
+    for name in ("EXIT_OK", "EXIT_FAILED", "EXIT_BAD_SETUP", "EXIT_NO_WORLD", "EXIT_WORLD_GONE", "EXIT_INTERRUPTED"):
         assert getattr(robots, name) == getattr(robot, name), name
 
 

@@ -57,3 +57,23 @@ def test_a_second_signals_end_comes_even_while_the_terminal_takes_no_output(env)
     finally:
         os.close(slave)
         os.close(master)
+
+
+COUNTED = """import os, signal, sys, time
+from agent.startup import on_ending_signals, second_signal_ends
+on_ending_signals(lambda *_: None)
+signal.signal(signal.SIGUSR1, lambda *_: None)
+second_signal_ends('world: at once', 130)
+for s in (signal.SIGUSR1, signal.SIGUSR1, signal.SIGTERM):  # a world's SIGUSR1 (its logger gone) is no stop
+    os.kill(os.getpid(), s)
+time.sleep(0.5)
+print('after one', flush=True)
+os.kill(os.getpid(), signal.SIGINT)
+time.sleep(10)
+"""
+
+
+def test_the_second_ending_signal_ends_at_once_and_other_handled_signals_do_not_count(env):
+    p = subprocess.run([sys.executable, "-c", COUNTED], capture_output=True, text=True, env=env, cwd=ROOT,
+                       timeout=60)
+    assert (p.returncode, p.stdout, p.stderr) == (130, "after one\n", "world: at once\n")

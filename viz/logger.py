@@ -18,7 +18,7 @@ import zenoh
 from agent.access import OPEN, Access, add_access_options, logger_name_arg
 from agent.argtypes import non_negative_int, output_file, positive_seconds, run_id_arg
 from agent.codec import WIRE_LAYOUT
-from agent.startup import end_at_once, on_ending_signals
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -54,13 +54,10 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
               f"{unreached_hint(connect, access)}", file=sys.stderr)
         return 3
 
-    def on_signal(signum, frame):
-        if stop.is_set():  # a second: at once (its end waits up to 5 s on a world's replies or a live viewer)
-            end_at_once("logger: a second signal: ended at once; the recording holds what was flushed",
-                        EXIT_INTERRUPTED)
-        stop.set()
-
-    on_ending_signals(on_signal)
+    on_ending_signals(lambda signum, frame: stop.set())
+    # its end waits up to 5 s on a world's replies or a live viewer
+    second_signal_ends("logger: a second signal: ended at once; the recording holds what was flushed",
+                       EXIT_INTERRUPTED)
     try:
         log = RunLog("vformation", run_id, save, live)
     except OSError:

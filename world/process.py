@@ -25,7 +25,7 @@ from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.startup import end_at_once, on_ending_signals
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -553,13 +553,11 @@ class World:
         self.latency.take(self.inbox.cmd, np.flatnonzero(live).tolist())
 
 
-def join_hint(listen: list[str], robots: int, run_id: str, access: Access) -> str | None:
-    """What to type on another machine to start this world's robots there (None for a world on loopback only: vform
-    run starts its own). A world listening on every address is named by this host's name."""
+def join_hint(listen: list[str], robots: int, run_id: str, access: Access) -> str:
+    """What to type to start this world's robots: on another machine if it listens beyond loopback (named by this
+    host's name if it listens on every address), else on this one."""
     shared = [e for e in listen if not e.split("/", 1)[-1].startswith(("127.", "localhost:", "[::1]:"))]
-    if not shared:
-        return None
-    scheme, _, where = shared[0].partition("/")
+    scheme, _, where = (shared or listen)[0].partition("/")
     host, _, port = where.rpartition(":")
     if host.strip("[]") in ("0.0.0.0", "::"):
         host = socket.gethostname()
@@ -619,6 +617,9 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     add_trace_option(ap)
     ap.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     ap.add_argument("--quiet", action="store_true", help="no progress or warnings on stderr, only errors")
+    ap.add_argument("--no-join-hint", action="store_true",
+                    help="no 'robots join with' line, the command that starts this world's robots (vform run starts "
+                    "them itself)")
     return ap
 
 
@@ -660,13 +661,13 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         return EXIT_USAGE
 
     def on_signal(signum, frame):
-        if world.stop.is_set():  # a second: at once, for a world that does not end (a Zenoh close can hang)
-            end_at_once("world: a second signal: ended at once, waiting for nothing and closing nothing",
-                        EXIT_INTERRUPTED)
         world.stop.set()
         world.wake.set()
 
     on_ending_signals(on_signal)
+    # for a world that does not end: it waits up to 5 s for a logger not done, and a Zenoh close can hang
+    second_signal_ends("world: a second signal: ended at once, waiting for nothing and closing nothing",
+                       EXIT_INTERRUPTED)
     signal.signal(signal.SIGUSR1, lambda signum, frame: world.logger_gone.set())  # from the launcher
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
@@ -683,8 +684,8 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         world.csv = TrajectoryCsv(args.csv_out)
     try:
         world.open()
-        if not args.quiet and (hint := join_hint(listen, s.robots, args.run_id, access)):
-            print(hint, file=sys.stderr, flush=True)
+        if not (args.quiet or args.no_join_hint):
+            print(join_hint(listen, s.robots, args.run_id, access), file=sys.stderr, flush=True)
         if not (args.quiet or args.connect) and (said := identities_said(access)):
             print(f"world: {said}", file=sys.stderr, flush=True)
         t_open = time.monotonic()
