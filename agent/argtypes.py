@@ -32,24 +32,26 @@ def non_negative_number(text: str) -> float:
     return _finite(text, "", lambda v: v >= 0, "a finite number >= 0")
 
 
-def _integer(text: str, least: int) -> int:
+def integer_in(text: str, least: int, most: int | None = None, why: str = "") -> int:
+    """An integer least..most (no most: >= least); why, if given, says where most comes from."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < least:
-        raise argparse.ArgumentTypeError(f"must be >= {least} (got {text})")
+    if value < least or (most is not None and value > most):
+        must = f">= {least}" if most is None else f"{least}..{most}" + (f", {why}" if why else "")
+        raise argparse.ArgumentTypeError(f"must be {must} (got {text})")
     return value
 
 
 def non_negative_int(text: str) -> int:
     """An integer >= 0 (a random seed: numpy takes no negative ones)."""
-    return _integer(text, 0)
+    return integer_in(text, 0)
 
 
 def positive_int(text: str) -> int:
     """An integer >= 1 (how many seeds, workers)."""
-    return _integer(text, 1)
+    return integer_in(text, 1)
 
 
 _RUN_ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")

@@ -33,6 +33,7 @@ from agent.access import (
     robot_folders,
     robot_name,
 )
+from agent.argtypes import integer_in
 
 LOOPBACK = ("localhost", "127.0.0.1", "::1")  # vform run's own processes connect over loopback
 
@@ -58,13 +59,7 @@ MAX_DAYS = 36500  # 100 years: 10,000,000 days was a traceback (a date past the 
 
 def valid_days(text: str) -> int:
     """How long certificates are valid, 1..MAX_DAYS days."""
-    try:
-        days = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= days <= MAX_DAYS:
-        raise argparse.ArgumentTypeError(f"must be 1..{MAX_DAYS} (100 years; got {text})")
-    return days
+    return integer_in(text, 1, MAX_DAYS, "100 years")
 
 
 def _name(host: str):

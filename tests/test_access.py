@@ -138,7 +138,7 @@ def test_a_certificate_is_valid_for_1_to_36500_days():
 
     assert valid_days("1") == 1 and valid_days("36500") == 36500
     for bad in ("0", "36501", "10000000", "-3"):
-        with pytest.raises(argparse.ArgumentTypeError, match=rf"must be 1..36500 \(100 years; got {bad}\)"):
+        with pytest.raises(argparse.ArgumentTypeError, match=rf"must be 1..36500, 100 years \(got {bad}\)"):
             valid_days(bad)
     with pytest.raises(argparse.ArgumentTypeError, match="not an integer: '1.5'"):
         valid_days("1.5")
