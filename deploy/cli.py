@@ -510,11 +510,11 @@ def cmd_kill(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from viz.report import ReportError, recording_in, report
+    from viz.report import ReportError, report, run_file
     from viz.ticks import ranges_text
 
     try:
-        path = recording_in(args.file)
+        path = run_file(args.file)
         r = report(path, plot=args.plot, csv_path=args.csv, snapshots=args.snapshots, at=_snapshot_moments(args))
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)

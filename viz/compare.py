@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from viz.report import VIEWER_ONLY, ReportError, read_recording, recorded_states, recording_in
+from viz.report import VIEWER_ONLY, ReportError, read_recording, recorded_states, run_file
 from viz.trajectory_csv import COLUMNS
 
 # a recording keeps a heading as a float32 arrow: read back through atan2 it is off by up to ~1e-7 rad (5.2e-8 at
@@ -117,7 +117,7 @@ def compare(path_a: str, path_b: str, tolerance: float = 0.0, progress: bool = F
     from world.progress import Progress
 
     # in a run's folder its exact trajectory.csv, else its recording
-    path_a, path_b = (recording_in(p, ("trajectory.csv", "run.rrd")) for p in (path_a, path_b))
+    path_a, path_b = (run_file(p, ("trajectory.csv", "run.rrd")) for p in (path_a, path_b))
     as32 = path_a.endswith(".rrd") or path_b.endswith(".rrd")
     out = {"a": path_a, "b": path_b, "tolerance": tolerance, "as_float32": as32, "common_ticks": 0,
            "only_a_ticks": 0, "only_b_ticks": 0, "robots": None, "identical": None, "first_difference": None,

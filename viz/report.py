@@ -26,7 +26,7 @@ _FILES = {"run.rrd": ("a recording (run.rrd)", "run with --no-record, or its log
           "trajectory.csv": ("trajectory.csv", "run without --csv")}
 
 
-def recording_in(path: str, names: tuple[str, ...] = ("run.rrd",)) -> str:
+def run_file(path: str, names: tuple[str, ...] = ("run.rrd",)) -> str:
     """A run's file: path itself, or in a vform run folder the first of names it holds (its recording)."""
     if not os.path.isdir(path):
         return path

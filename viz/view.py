@@ -24,10 +24,10 @@ def view(paths: list[str], port: int, web_port: int, force_web: bool = False, wa
          bind: str = "127.0.0.1") -> int:
     """Open the recordings at paths, side by side in one viewer (say two variants' runs); with none, listen on
     bind:port for runs streaming theirs (--live)."""
-    from viz.report import ReportError, recording_in
+    from viz.report import ReportError, run_file
 
     try:
-        paths = [recording_in(p) for p in paths]
+        paths = [run_file(p) for p in paths]
     except ReportError as exc:
         print(f"vform: error: {exc}", file=sys.stderr)
         return 2
