@@ -313,7 +313,9 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     before = {key[j]: done[key[j]] for j in other} if remeasure else {}
     same, changed = 0, []
     if not run:
-        if todo:
+        if not results_path.exists():  # a mistyped name, else an empty table and no word why
+            print(f"vform stats: {results_path}: no such results file (--table-only: none run)", file=sys.stderr)
+        elif todo:
             print(f"vform stats: {len(todo)} of {len(jobs)} runs are not in {results_path} yet (--table-only: "
                   f"none run)", file=sys.stderr)
         return done

@@ -181,6 +181,10 @@ def test_table_only_runs_nothing_and_runs_from_other_code_are_flagged(vform, env
     results.write_text(json.dumps({**rec, "code": code_fingerprint()}) + "\n")
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
     assert "other code" not in out.stderr
+    missing = tmp_path / "typo.jsonl"  # said so, not an empty table with no word why
+    out = subprocess.run([*cmd[:-1], "--results", str(missing)], capture_output=True, text=True, env=env, timeout=60)
+    assert f"vform stats: {missing}: no such results file (--table-only: none run)" in out.stderr, out.stderr
+    assert not missing.exists()
 
 
 def test_the_fingerprint_ignores_comments_docstrings_and_layout(tmp_path):
