@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 
 import zenoh
 
@@ -244,3 +245,14 @@ def unreached_hint(connect: list[str], access: Access) -> str:
 def zenoh_reason(exc: Exception) -> str:
     """A Zenoh error's own words, without the Rust source line it names ("... at /root/.cargo/.../lib.rs:62.")."""
     return re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc)).rstrip(".")
+
+
+def closed_within(session, wait_s: float) -> bool:
+    """session.close() from a thread of its own, waited for up to wait_s: whether it returned. A client's close
+    waits for its reconnection task, which cannot be cancelled (eclipse-zenoh/zenoh issue #2675): with its router
+    stopped (SIGSTOP, or a host gone without closing its links) a robot's close returned about 10 s after the stop,
+    whether the robot was told to stop or had seen its world gone and said it was exiting."""
+    closing = threading.Thread(target=session.close, name="zenoh-close", daemon=True)
+    closing.start()
+    closing.join(wait_s)
+    return not closing.is_alive()

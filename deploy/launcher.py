@@ -477,7 +477,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         if ws.exists():
             summary = json.loads(ws.read_text())
         else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
-            summary = _fallback_summary(scenario, seed, robots, mode, code, status)
+            summary = _fallback_summary(scenario, seed, robots, mode, code, status, swarm.procs["world"].returncode
+                                        if "world" in swarm.procs else None)
             if start_failed is not None:
                 summary["error"] = f"{start_failed} before tick 0"
         if record and ws.exists():
@@ -523,7 +524,7 @@ def recording_account(path: Path, last_tick: int) -> dict:
 
 def _who_ended(name: str, returncode: int) -> str:
     """'robot 3 exited (exit code 2)', 'the logger was killed by SIGKILL', of a process of the swarm."""
-    who = "the logger" if name == "logger" else name.replace("-", " ")
+    who = f"the {name}" if name in ("logger", "world") else name.replace("-", " ")
     if returncode >= 0:
         return f"{who} exited (exit code {returncode})"
     try:
@@ -532,16 +533,18 @@ def _who_ended(name: str, returncode: int) -> str:
         return f"{who} was killed by signal {-returncode}"
 
 
-def _fallback_summary(scenario: str, seed: int, robots: int, mode: str, code: int, status: Path) -> dict:
+def _fallback_summary(scenario: str, seed: int, robots: int, mode: str, code: int, status: Path,
+                      world_rc: int | None) -> dict:
     """The summary of a run whose world wrote none: how far it got is in the world's status file (none
-    before tick 0)."""
+    before tick 0), and how its process ended (an interrupted run's exit code is 130 whatever the world's was)."""
     time_s = sim_status(status)[0]
+    ended = "" if world_rc is None else f"; {_who_ended('world', world_rc)}"
     if code == EXIT_INTERRUPTED and time_s < 0:
         why = "interrupted before tick 0"
     elif time_s < 0:
-        why = "the world wrote no summary (it stopped before tick 0)"
+        why = f"the world wrote no summary (it stopped before tick 0{ended})"
     else:
-        why = f"the world wrote no summary (it stopped at t = {time_s:.1f} s)"
+        why = f"the world wrote no summary (it stopped at t = {time_s:.1f} s{ended})"
     return {"scenario": scenario, "seed": seed, "robots": robots, "mode": mode, "success": False,
             "formed_at_s": None, "sim_time_s": max(0.0, time_s),
             "interrupted": code == EXIT_INTERRUPTED, "error": why}

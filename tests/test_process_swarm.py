@@ -141,6 +141,8 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
     assert p.returncode == 130, stderr
     s = json.loads(stdout)
     assert s["interrupted"] and s["processes_left"] == 0 and s["sim_time_s"] > 0
+    log = (tmp_path / run_id / "processes.log").read_text()
+    assert (tmp_path / run_id / "world-summary.json").exists(), (s, stderr, log[-4000:])  # once, on CI it was not
     assert wait_until(lambda: not pids_with(run_id), 5)
     # the summary is of the last tick the world served: its recording and CSV end there (the world used to move the
     # swarm on once more before it stopped, and every interrupted run warned that its recording lacked that tick)
@@ -305,6 +307,7 @@ def test_a_world_that_does_not_end_on_a_stop_is_killed_by_a_second_ctrl_c(vform,
     s = json.loads(out)
     assert s["interrupted"] and s["processes_left"] == 0, s
     assert s["error"].startswith("the world wrote no summary (it stopped at t = "), s
+    assert s["error"].endswith(" s; the world was killed by SIGKILL)"), s  # by the launcher, at the second
     assert not [pid for pid in pids.values() if pid_alive(pid)]
     # its CSV, its writer SIGKILLed, ends wherever its last write did: read up to its last whole tick
     c = compare(str(rows), str(rows))
@@ -339,31 +342,65 @@ def test_a_world_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     assert p.returncode == 130 and not [pid for pid in pids.values() if pid_alive(pid)], err
 
 
-def test_a_robot_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env):
-    """Told to stop, a robot closes its Zenoh session, and with its router stopped (SIGSTOP, as a host suspended)
-    2 s before, the close waited about 10 s in native code, where a Python handler does not run: a second signal
-    did nothing more (9.9-10.0 s to end, exit code 0)."""
+def _robot_of_a_stopped_router(vform, env) -> tuple[subprocess.Popen, subprocess.Popen]:
+    """A robot connected to a router asking for a world, and that router then stopped (SIGSTOP, as a host
+    suspended): the robot's Zenoh close now waits for a reconnection that cannot come."""
     at = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
     robot = subprocess.Popen([*vform, "agent", "--", "--id", "0", "--connect", at, "--run-id", "twice",
                               "--wait-world", "60"], stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        # connected (its handlers are set once its session is open), asking the router for a world
-        assert wait_until(lambda: catches(robot.pid, signal.SIGTERM), 30), "it did not connect"
+    # connected: its handlers are set once its session is open
+    if wait_until(lambda: catches(robot.pid, signal.SIGTERM), 30):
         time.sleep(0.5)
         os.kill(router.pid, signal.SIGSTOP)
+    return router, robot
+
+
+def _end(router: subprocess.Popen, robot: subprocess.Popen) -> None:
+    os.kill(router.pid, signal.SIGCONT)
+    for p in (robot, router):
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_a_robot_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(vform, env):
+    """With its router stopped 2 s before, a robot's close returned about 10 s after the stop (upstream Zenoh
+    issue #2675): it ended 8 s after its SIGTERM, and 5.3 s after saying "world gone: exiting" when it was its
+    world that had stopped. Everything it sent is out by then; it ends without the close."""
+    from agent.process import CLOSE_WAIT_S
+
+    router, robot = _robot_of_a_stopped_router(vform, env)
+    try:
+        assert catches(robot.pid, signal.SIGTERM), "it did not connect"
+        time.sleep(2.0)
+        robot.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        err = robot.communicate(timeout=CLOSE_WAIT_S + 2.5)[1]  # not the 8 s of the close
+        took_s = time.monotonic() - t0
+    finally:
+        _end(router, robot)
+    assert robot.returncode == 0, err  # stopped as it was told
+    assert took_s > CLOSE_WAIT_S - 0.5, err  # it did wait for the close
+    assert (f"robot 0: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router unreachable): ended "
+            "without it") in err, err
+
+
+def test_a_robot_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env):
+    """Told to stop, a robot closes its Zenoh session, and with its router stopped (SIGSTOP, as a host suspended)
+    2 s before, the close waited about 10 s in native code, where a Python handler does not run: a second signal
+    did nothing more (9.9-10.0 s to end, exit code 0)."""
+    router, robot = _robot_of_a_stopped_router(vform, env)
+    try:
+        assert catches(robot.pid, signal.SIGTERM), "it did not connect"
         time.sleep(2.0)
         robot.send_signal(signal.SIGTERM)
         time.sleep(1.0)
         assert robot.poll() is None  # closing
         robot.send_signal(signal.SIGINT)
-        err = robot.communicate(timeout=3)[1]  # not the 8 s left of the close
+        err = robot.communicate(timeout=1.5)[1]  # not the rest of CLOSE_WAIT_S
     finally:
-        os.kill(router.pid, signal.SIGCONT)
-        for p in (robot, router):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        _end(router, robot)
     assert robot.returncode == 130, err
     assert "robot 0: a second signal: ended at once, closing nothing" in err, err
 
@@ -390,6 +427,7 @@ def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkey
                               record=False, runs_dir=str(tmp_path), on_started=stop_the_world_then_ctrl_c)
     assert code == dl.EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
     assert summary["error"].startswith("the world wrote no summary (it stopped at t = "), summary
+    assert summary["error"].endswith(" s; the world was killed by SIGKILL)"), summary
     assert "vform: the world did not end within 1 s of the stop: killed" in capfd.readouterr().err
     assert time.monotonic() - t0 < 60  # 200 s of sim time: stopped, not run out
 
