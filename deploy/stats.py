@@ -321,7 +321,10 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
         return done
     if progress:
         again = f" (of them {len(before)} measured with other code, to measure again)" if before else ""
-        print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}, "
+        # a mistyped --results becomes a file of its own, and a folder: said, not made without a word
+        new = "" if results_path.exists() else \
+            " (a new file)" if results_path.parent.is_dir() else " (a new file, in a new folder)"
+        print(f"vform stats: {len(jobs)} runs, {len(jobs) - len(todo)} already in {results_path}{new}, "
               f"{len(todo)} to do{again} on {_workers(workers)}", file=sys.stderr)
     t0 = time.perf_counter()
     tty = sys.stderr.isatty()

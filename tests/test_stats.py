@@ -20,7 +20,7 @@ def _gone(pids: list[int]) -> bool:
 
 
 def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
-    results = tmp_path / "r.jsonl"
+    results = tmp_path / "new" / "r.jsonl"
     cmd = [*vform, "stats", "obstacles", "--seeds", "2", "--results", str(results), "--json",
            "--markdown", str(tmp_path / "t.md")]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
@@ -34,11 +34,12 @@ def test_stats_tabulates_and_does_not_redo_finished_runs(vform, env, tmp_path):
 
     assert {json.loads(x)["code"] for x in lines} == {code_fingerprint()}  # which code measured them
     assert "| obstacles | 7 | 30 | default |" in (tmp_path / "t.md").read_text()
+    assert f"0 already in {results} (a new file, in a new folder), 2 to do" in out.stderr  # a mistyped path shows
     assert "2/2 done" in out.stderr and "obstacles|-|default|none|1 " in out.stderr  # a log line per run
     assert "vform stats: 2 runs in " in out.stderr  # and how long the sweep took
     assert "\r" not in out.stderr
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
-    assert "2 already in" in again.stderr and "0 to do" in again.stderr
+    assert f"2 already in {results}, 0 to do" in again.stderr
     assert results.read_text().splitlines() == lines  # nothing redone, nothing appended
     assert json.loads(again.stdout) == [row]
 
