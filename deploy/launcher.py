@@ -473,15 +473,15 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             swarm.stop_all()
             left = len(swarm.alive())
             swarm.close()
-        ws = run_dir / "world-summary.json"
-        if ws.exists():
-            summary = json.loads(ws.read_text())
-        else:  # ended before tick 0 (Ctrl-C during start-up) or a world that failed: still say so, and what was reaped
+        summary = world_summary(run_dir / "world-summary.json")
+        wrote = summary is not None
+        # none: ended before tick 0 (Ctrl-C during start-up), or a world that failed: still say so, and what was reaped
+        if not wrote:
             summary = _fallback_summary(scenario, seed, robots, mode, code, status, swarm.procs["world"].returncode
                                         if "world" in swarm.procs else None)
             if start_failed is not None:
                 summary["error"] = f"{start_failed} before tick 0"
-        if record and ws.exists():
+        if record and wrote:
             summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
         if command:
             summary["command"] = command
@@ -491,7 +491,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         written = run_dir / "summary.json"
         try:
             written.write_text(json.dumps(summary, indent=1))
-            if plot and ws.exists() and (run_dir / "trail.npz").exists():
+            if plot and wrote and (run_dir / "trail.npz").exists():
                 written = run_dir / "trajectories.png"
                 _plot(run_dir, scenario, radius)
         except OSError as exc:  # a full disk: the summary is still printed, and says what was not written
@@ -507,6 +507,16 @@ def run_code(world_rc: int, interrupted: bool) -> int:
     if world_rc == EXIT_INTERRUPTED or (interrupted and world_rc != 0):
         return EXIT_INTERRUPTED
     return EXIT_OK if world_rc == 0 else EXIT_WORLD_FAILED
+
+
+def world_summary(path: Path) -> dict | None:
+    """The summary the world wrote, None if it wrote none or one cut short: a world out of disk space, or killed
+    (a second Ctrl-C) as it wrote, left part of one, and the launcher failed on it with a traceback."""
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return summary if isinstance(summary, dict) else None
 
 
 def recording_account(path: Path, last_tick: int) -> dict:

@@ -6,7 +6,7 @@ from array import array
 import pytest
 
 from agent.wire import Command
-from deploy.launcher import recording_account
+from deploy.launcher import recording_account, world_summary
 from deploy.summary import format_summary
 from viz.ticks import missing_ticks, tick_ranges
 from world import progress
@@ -135,3 +135,15 @@ def test_writes_held_behind_a_terminal_that_takes_none_come_out_in_order_up_to_t
     under.q.set()
     behind.finish()
     assert under.getvalue().decode() == "".join(f"{i}," for i in range(51))  # the first and 50 held
+
+
+def test_a_world_summary_cut_short_is_none_as_one_not_written(tmp_path):
+    """A world out of disk space as it wrote its summary left part of it, and the launcher failed on it."""
+    path = tmp_path / "world-summary.json"
+    assert world_summary(path) is None
+    path.write_text('{"scenario": "obstacles", "seed": 0, "ro')
+    assert world_summary(path) is None
+    path.write_text("")
+    assert world_summary(path) is None
+    path.write_text('{"scenario": "obstacles", "ticks": 3}')
+    assert world_summary(path) == {"scenario": "obstacles", "ticks": 3}
