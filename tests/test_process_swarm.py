@@ -141,8 +141,8 @@ def test_sigint_mid_run_leaves_nothing_behind(vform, env, tmp_path):
     assert p.returncode == 130, stderr
     s = json.loads(stdout)
     assert s["interrupted"] and s["processes_left"] == 0 and s["sim_time_s"] > 0
-    log = (tmp_path / run_id / "processes.log").read_text()
-    assert (tmp_path / run_id / "world-summary.json").exists(), (s, stderr, log[-4000:])  # once, on CI it was not
+    assert (tmp_path / run_id / "world-summary.json").exists(), (  # once, on CI it was not
+        s, stderr, (tmp_path / run_id / "processes.log").read_text()[-4000:])
     assert wait_until(lambda: not pids_with(run_id), 5)
     # the summary is of the last tick the world served: its recording and CSV end there (the world used to move the
     # swarm on once more before it stopped, and every interrupted run warned that its recording lacked that tick)
@@ -358,15 +358,12 @@ def _robot_of_a_stopped_router(vform, env) -> tuple[subprocess.Popen, subprocess
 
 def _end(router: subprocess.Popen, robot: subprocess.Popen) -> None:
     os.kill(router.pid, signal.SIGCONT)
-    for p in (robot, router):
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+    _reap((robot, router))
 
 
 def test_a_robot_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(vform, env):
     """With its router stopped 2 s before, a robot's close returned about 10 s after the stop (upstream Zenoh
-    issue #2675): it ended 8 s after its SIGTERM, and 5.3 s after saying "world gone: exiting" when it was its
+    issue #2675): it ended 10.0 s after its SIGTERM, and 5.3 s after saying "world gone: exiting" when it was its
     world that had stopped. Everything it sent is out by then; it ends without the close."""
     from agent.process import CLOSE_WAIT_S
 
@@ -376,7 +373,7 @@ def test_a_robot_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(vfo
         time.sleep(2.0)
         robot.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
-        err = robot.communicate(timeout=CLOSE_WAIT_S + 2.5)[1]  # not the 8 s of the close
+        err = robot.communicate(timeout=CLOSE_WAIT_S + 2.5)[1]  # not the 10 s of the close
         took_s = time.monotonic() - t0
     finally:
         _end(router, robot)
