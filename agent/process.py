@@ -29,14 +29,14 @@ from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
-from agent.startup import end_at_once, on_ending_signals, second_signal_ends
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
     LEASE_MS,
     ONE_ZENOH_RUNTIME,
     client_config,
-    closed_within,
+    close_or_end,
     endpoints_and_access,
     keys,
     token_of,
@@ -58,9 +58,6 @@ REPLACED_FRAMES = 20
 # the watchdog looks twice, this far apart: a robot let go after a SIGSTOP finds its watchdog past due at once, the
 # frames queued meanwhile not yet in (they come within a few ms); it said "no sensor frame" with ten frames queued
 SECOND_LOOK_S = 0.05
-# a robot done with its run waits this long for its Zenoh close, then ends without it: nothing is lost (what it
-# sent is out, and its links close with the process), and a close whose router is unreachable takes up to 10 s
-CLOSE_WAIT_S = 3.0
 
 
 def log(robot_id: int, msg: str) -> None:
@@ -133,11 +130,7 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         code = _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
         return code
     finally:
-        if not closed_within(session, CLOSE_WAIT_S):
-            if sys.exc_info()[0] is not None:
-                traceback.print_exc()
-            end_at_once(f"robot {robot_id}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router "
-                        "unreachable): ended without it", code)
+        close_or_end(session, f"robot {robot_id}", code)
 
 
 def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,

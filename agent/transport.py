@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+import sys
 import threading
+import traceback
 
 import zenoh
 
 from agent.access import OPEN, Access, Identities, access_of, secret_identities
+from agent.startup import end_at_once
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
@@ -247,12 +251,33 @@ def zenoh_reason(exc: Exception) -> str:
     return re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc)).rstrip(".")
 
 
+# a process done with its run waits this long for its Zenoh close, then ends without it: nothing is lost (what it
+# sent is out, and its links close with the process), and a close whose router is unreachable takes up to 10 s
+CLOSE_WAIT_S = 3.0
+
+
 def closed_within(session, wait_s: float) -> bool:
     """session.close() from a thread of its own, waited for up to wait_s: whether it returned. A client's close
     waits for its reconnection task, which cannot be cancelled (eclipse-zenoh/zenoh issue #2675): with its router
     stopped (SIGSTOP, or a host gone without closing its links) a robot's close returned about 10 s after the stop,
-    whether the robot was told to stop or had seen its world gone and said it was exiting."""
+    whether the robot was told to stop or had seen its world gone and said it was exiting; a world's or a logger's
+    that had joined the router as a client, 9.7-9.9 s after its SIGTERM."""
     closing = threading.Thread(target=session.close, name="zenoh-close", daemon=True)
     closing.start()
     closing.join(wait_s)
     return not closing.is_alive()
+
+
+def close_or_end(session, who: str, code: int) -> None:
+    """The session closed (closed_within CLOSE_WAIT_S), or the process ended there with code, saying so (and the
+    traceback it was ending with, if any): Python's own exit would wait for the thread still inside the close.
+    Call it last, with everything else written; ending with a traceback, the code is never 0."""
+    if not closed_within(session, CLOSE_WAIT_S):
+        if sys.exc_info()[0] is not None:
+            traceback.print_exc()
+            code = code or 1
+        for stream in (sys.stdout, sys.stderr):  # os._exit writes out nothing held: a --json summary on a pipe
+            with contextlib.suppress(OSError, ValueError):
+                stream.flush()
+        end_at_once(f"{who}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router unreachable): "
+                    "ended without it", code)

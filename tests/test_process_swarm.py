@@ -342,52 +342,66 @@ def test_a_world_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     assert p.returncode == 130 and not [pid for pid in pids.values() if pid_alive(pid)], err
 
 
-def _robot_of_a_stopped_router(vform, env) -> tuple[subprocess.Popen, subprocess.Popen]:
-    """A robot connected to a router asking for a world, and that router then stopped (SIGSTOP, as a host
-    suspended): the robot's Zenoh close now waits for a reconnection that cannot come."""
+def _joined_to_a_stopped_router(vform, env, *argv: str) -> tuple[subprocess.Popen, subprocess.Popen]:
+    """A vform process (argv) connected to a router, and that router then stopped (SIGSTOP, as a host suspended):
+    the process's Zenoh close now waits for a reconnection that cannot come."""
     at = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
-    robot = subprocess.Popen([*vform, "agent", "--", "--id", "0", "--connect", at, "--run-id", "twice",
-                              "--wait-world", "60"], stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen([*vform, *argv, "--connect", at], stderr=subprocess.PIPE, text=True, env=env)
     # connected: its handlers are set once its session is open
-    if wait_until(lambda: catches(robot.pid, signal.SIGTERM), 30):
+    if wait_until(lambda: catches(proc.pid, signal.SIGTERM), 30):
         time.sleep(0.5)
         os.kill(router.pid, signal.SIGSTOP)
-    return router, robot
+    return router, proc
 
 
-def _end(router: subprocess.Popen, robot: subprocess.Popen) -> None:
+ASKING_ROBOT = ("agent", "--", "--id", "0", "--run-id", "twice", "--wait-world", "60")  # for a world never there
+
+
+def _end(router: subprocess.Popen, proc: subprocess.Popen) -> None:
     os.kill(router.pid, signal.SIGCONT)
-    _reap((robot, router))
+    _reap((proc, router))
 
 
-def test_a_robot_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(vform, env):
+@pytest.mark.parametrize("who", ["robot 0", "world", "logger"])
+def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(vform, env, tmp_path, who):
     """With its router stopped 2 s before, a robot's close returned about 10 s after the stop (upstream Zenoh
     issue #2675): it ended 10.0 s after its SIGTERM, and 5.3 s after saying "world gone: exiting" when it was its
-    world that had stopped. Everything it sent is out by then; it ends without the close."""
-    from agent.process import CLOSE_WAIT_S
+    world that had stopped. A world that had joined the router as a client (vform world -- --connect), waiting for
+    its robots, ended 9.9 s after its SIGTERM; a logger, its recording and account written, 9.9 s too. Everything
+    each sent is out by then; it ends without the close."""
+    from agent.transport import CLOSE_WAIT_S
 
-    router, robot = _robot_of_a_stopped_router(vform, env)
+    argv, code = {
+        "robot 0": (ASKING_ROBOT, 0),  # stopped as it was told
+        "world": (("world", "--", "obstacles", "--run-id", "wclient", "--wait-robots", "60"), 130),  # interrupted
+        "logger": (("viz", "--", "--run-id", "lclient", "--save", str(tmp_path / "l.rrd"), "--wait", "60",
+                    "--account", str(tmp_path / "l.json")), 0),
+    }[who]
+    router, proc = _joined_to_a_stopped_router(vform, env, *argv)
     try:
-        assert catches(robot.pid, signal.SIGTERM), "it did not connect"
+        assert catches(proc.pid, signal.SIGTERM), "it did not connect"
         time.sleep(2.0)
-        robot.send_signal(signal.SIGTERM)
+        proc.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
-        err = robot.communicate(timeout=CLOSE_WAIT_S + 2.5)[1]  # not the 10 s of the close
+        err = proc.communicate(timeout=CLOSE_WAIT_S + 2.5)[1]  # not the 10 s of the close
         took_s = time.monotonic() - t0
     finally:
-        _end(router, robot)
-    assert robot.returncode == 0, err  # stopped as it was told
+        _end(router, proc)
+    assert proc.returncode == code, err
     assert took_s > CLOSE_WAIT_S - 0.5, err  # it did wait for the close
-    assert (f"robot 0: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router unreachable): ended "
+    assert (f"{who}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router unreachable): ended "
             "without it") in err, err
+    if who == "logger":  # what it had to write, written before the close
+        assert (tmp_path / "l.rrd").stat().st_size > 0 and json.loads((tmp_path / "l.json").read_text()) == {
+            "ticks": 0, "ranges": [], "live_left": None}
 
 
 def test_a_robot_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env):
     """Told to stop, a robot closes its Zenoh session, and with its router stopped (SIGSTOP, as a host suspended)
     2 s before, the close waited about 10 s in native code, where a Python handler does not run: a second signal
     did nothing more (9.9-10.0 s to end, exit code 0)."""
-    router, robot = _robot_of_a_stopped_router(vform, env)
+    router, robot = _joined_to_a_stopped_router(vform, env, *ASKING_ROBOT)
     try:
         assert catches(robot.pid, signal.SIGTERM), "it did not connect"
         time.sleep(2.0)

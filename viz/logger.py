@@ -23,6 +23,7 @@ from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
     client_config,
+    close_or_end,
     endpoints_and_access,
     keys,
     unreached_hint,
@@ -106,6 +107,7 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
                 if reply.ok is not None:
                     record(reply.ok.payload.to_bytes(), late=True)
 
+    code = 1  # a traceback's
     try:
         sub = session.declare_subscriber(k["state"], lambda s: queue.append(s.payload.to_bytes()))
         end_sub = session.declare_subscriber(k["end"], lambda s: link.end(s.payload.to_bytes()))
@@ -124,7 +126,8 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
                               f"this logger's: {WIRE_LAYOUT}): run one vformation version on every machine",
                               file=sys.stderr)
                         refused = True
-                        return 2
+                        code = 2
+                        return code
                     log.static(info)
                     world = info.get("world")
                     got_static = True
@@ -190,12 +193,12 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
         try:
             log.close()
         finally:
-            session.close()
             if refused and save:
                 Path(save).unlink(missing_ok=True)  # nothing in it: no recording, rather than an empty one
             if account and log.error is None:  # which ticks are in the recording, for the launcher to compare
                 Path(account).write_text(json.dumps({"ticks": len(recorded), "ranges": tick_ranges(recorded),
                                                      "live_left": log.live_left}))
+            close_or_end(session, "logger", code)
     return code
 
 

@@ -31,6 +31,7 @@ from agent.transport import (
     DEFAULT_TLS_ENDPOINT,
     TICK_TIMEOUT_S,
     client_config,
+    close_or_end,
     endpoints_and_access,
     keys,
     logger_of,
@@ -302,7 +303,9 @@ class World:
                                               congestion_control=zenoh.CongestionControl.BLOCK)
                           for i in range(self.n)]
 
-    def close(self) -> None:
+    def close(self, code: int = EXIT_OK) -> None:
+        """The run's end said, and the session closed: or, with the router it joined unreachable, the process
+        ended with code 3 s into the close (close_or_end). Called last, with the files written."""
         try:
             # before the token goes: a client that sees the token go without this lost its link instead (it
             # waits for the world to come back, and rejoins)
@@ -312,7 +315,7 @@ class World:
                 d.undeclare()
         except Exception:
             pass
-        self.session.close()
+        close_or_end(self.session, "world", code)
 
     def _take_tokens(self) -> None:
         """Robot token changes into robot changes (self.changes), in the order they came: an id is held by
@@ -660,6 +663,17 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
               file=sys.stderr)
         return EXIT_USAGE
 
+    code = EXIT_ERROR  # a traceback's
+    try:
+        code = _serve(world, args, s, listen, access, faults)
+        return code
+    finally:
+        world.close(code)
+
+
+def _serve(world: World, args: argparse.Namespace, s: Scenario, listen: list[str], access: Access,
+           faults: list) -> int:
+    """The run, from the world's signals set to its summary printed; its exit code."""
     def on_signal(signum, frame):
         world.stop.set()
         world.wake.set()
@@ -723,7 +737,6 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         # SIGUSR1 kills (a world that had finished was killed by the launcher's word that its logger had died)
         signal.signal(signal.SIGUSR1, signal.SIG_IGN)
         bar.close()
-        world.close()
         if world.csv is not None:
             world.csv.close()
     if args.json:
