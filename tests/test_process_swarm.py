@@ -397,6 +397,35 @@ def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(v
             "ticks": 0, "ranges": [], "live_left": None}
 
 
+CLOSE_CUT = """
+import threading
+import agent.transport as t
+t.CLOSE_WAIT_S = 0.3
+class Session:  # as a client's whose router is unreachable, or one that closes at once
+    def close(self):
+        {close}
+print("the summary")  # held: stdout is a pipe, and PYTHONUNBUFFERED is unset
+{end}
+print("went on")
+"""
+
+
+@pytest.mark.parametrize("close, end, code, out, said", [
+    ("threading.Event().wait()", "t.close_or_end(Session(), 'world', 130)", 130, "the summary\n", "world: its"),
+    ("threading.Event().wait()", "try:\n    raise OSError('boom')\nfinally:\n    t.close_or_end(Session(), 'w', 0)",
+     1, "the summary\n", "OSError: boom"),  # the traceback it was ending with, and never exit code 0 with it
+    ("pass", "t.close_or_end(Session(), 'world', 130)", 0, "the summary\nwent on\n", ""),  # closed: it goes on
+], ids=["cut", "cut-raising", "closed"])
+def test_close_or_end_ends_with_what_was_held_written(env, close, end, code, out, said):
+    """close_or_end ends the process with os._exit, which writes out nothing Python holds: a world's --json
+    summary printed to a pipe just before its close would have been lost."""
+    env = {k: v for k, v in env.items() if k != "PYTHONUNBUFFERED"}
+    run = subprocess.run([sys.executable, "-c", CLOSE_CUT.format(close=close, end=end)], capture_output=True,
+                         text=True, env=env, timeout=30)
+    assert (run.returncode, run.stdout) == (code, out), run.stderr
+    assert said in run.stderr and ("did not return within 0.3 s" in run.stderr) == (code != 0), run.stderr
+
+
 def test_a_robot_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env):
     """Told to stop, a robot closes its Zenoh session, and with its router stopped (SIGSTOP, as a host suspended)
     2 s before, the close waited about 10 s in native code, where a Python handler does not run: a second signal
