@@ -268,7 +268,7 @@ def closed_within(session, wait_s: float) -> bool:
     return not closing.is_alive()
 
 
-def close_or_end(session, who: str, code: int) -> None:
+def close_or_end(session, who: str, code: int, unreachable: str = "its router") -> None:
     """The session closed (closed_within CLOSE_WAIT_S), or the process ended there with code, saying so (and the
     traceback it was ending with, if any): Python's own exit would wait for the thread still inside the close.
     Call it last, with everything else written; ending with a traceback, the code is never 0."""
@@ -279,5 +279,5 @@ def close_or_end(session, who: str, code: int) -> None:
         for stream in (sys.stdout, sys.stderr):  # os._exit writes out nothing held: a --json summary on a pipe
             with contextlib.suppress(OSError, ValueError):
                 stream.flush()
-        end_at_once(f"{who}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router unreachable): "
+        end_at_once(f"{who}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s ({unreachable} unreachable): "
                     "ended without it", code)

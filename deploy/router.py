@@ -11,8 +11,8 @@ import threading
 import zenoh
 
 from agent.access import identities_said
-from agent.startup import ending_signals
-from agent.transport import router_config, zenoh_reason
+from agent.startup import ending_signals, second_signal_ends
+from agent.transport import close_or_end, router_config, zenoh_reason
 
 
 def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
@@ -26,6 +26,7 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
         return 2
     stop = threading.Event()
     with ending_signals(lambda *a: stop.set()):
+        second_signal_ends("vform router: a second signal: ended at once, closing nothing", 130)
         try:
             linked = f", linked to {', '.join(connect)}" if connect else ""
             log(f"vform router: listening on {', '.join(listen)}{linked} (Ctrl-C ends it)")
@@ -35,7 +36,8 @@ def run_router(listen: list[str], connect: list[str], access, log=print) -> int:
                 pass
             return 0
         finally:
-            session.close()
+            # linked to a router that is unreachable (--connect), its close waited out Zenoh's reconnection: 9.9 s
+            close_or_end(session, "vform router", 0, unreachable="a router it links to")
             log("vform router: closed")
 
 

@@ -358,18 +358,24 @@ def _joined_to_a_stopped_router(vform, env, *argv: str) -> tuple[subprocess.Pope
 ASKING_ROBOT = ("agent", "--", "--id", "0", "--run-id", "twice", "--wait-world", "60")  # for a world never there
 
 
+def _linked_router() -> tuple[str, ...]:
+    """A vform router of its own, to be linked (--connect) to the one that is stopped."""
+    return ("router", "--listen", f"tcp/127.0.0.1:{free_port()}")
+
+
 def _end(router: subprocess.Popen, proc: subprocess.Popen) -> None:
     os.kill(router.pid, signal.SIGCONT)
     _reap((proc, router))
 
 
-@pytest.mark.parametrize("who", ["robot 0", "world", "logger"])
+@pytest.mark.parametrize("who", ["robot 0", "world", "logger", "vform router"])
 def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(vform, env, tmp_path, who):
     """With its router stopped 2 s before, a robot's close returned about 10 s after the stop (upstream Zenoh
     issue #2675): it ended 10.0 s after its SIGTERM, and 5.3 s after saying "world gone: exiting" when it was its
     world that had stopped. A world that had joined the router as a client (vform world -- --connect), waiting for
-    its robots, ended 9.9 s after its SIGTERM; a logger, its recording and account written, 9.9 s too. Everything
-    each sent is out by then; it ends without the close."""
+    its robots, ended 9.9 s after its SIGTERM; a logger, its recording and account written, 9.9 s too, and a router
+    linked to the stopped one (vform router --connect) as well. Everything each sent is out by then; it ends
+    without the close."""
     from agent.transport import CLOSE_WAIT_S
 
     argv, code = {
@@ -377,6 +383,7 @@ def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(v
         "world": (("world", "--", "obstacles", "--run-id", "wclient", "--wait-robots", "60"), 130),  # interrupted
         "logger": (("viz", "--", "--run-id", "lclient", "--save", str(tmp_path / "l.rrd"), "--wait", "60",
                     "--account", str(tmp_path / "l.json")), 0),
+        "vform router": (_linked_router(), 0),
     }[who]
     router, proc = _joined_to_a_stopped_router(vform, env, *argv)
     try:
@@ -390,7 +397,8 @@ def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(v
         _end(router, proc)
     assert proc.returncode == code, err
     assert took_s > CLOSE_WAIT_S - 0.5, err  # it did wait for the close
-    assert (f"{who}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s (its router unreachable): ended "
+    unreachable = "a router it links to" if who == "vform router" else "its router"
+    assert (f"{who}: its Zenoh close did not return within {CLOSE_WAIT_S:g} s ({unreachable} unreachable): ended "
             "without it") in err, err
     if who == "logger":  # what it had to write, written before the close
         assert (tmp_path / "l.rrd").stat().st_size > 0 and json.loads((tmp_path / "l.json").read_text()) == {
@@ -426,23 +434,26 @@ def test_close_or_end_ends_with_what_was_held_written(env, close, end, code, out
     assert said in run.stderr and ("did not return within 0.3 s" in run.stderr) == (code != 0), run.stderr
 
 
-def test_a_robot_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env):
+@pytest.mark.parametrize("who", ["robot 0", "vform router"])
+def test_a_process_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vform, env, who):
     """Told to stop, a robot closes its Zenoh session, and with its router stopped (SIGSTOP, as a host suspended)
     2 s before, the close waited about 10 s in native code, where a Python handler does not run: a second signal
-    did nothing more (9.9-10.0 s to end, exit code 0)."""
-    router, robot = _joined_to_a_stopped_router(vform, env, *ASKING_ROBOT)
+    did nothing more (9.9-10.0 s to end, exit code 0). A router linked to that one (vform router --connect) the
+    same, and it had no second-signal end at all."""
+    argv = ASKING_ROBOT if who == "robot 0" else _linked_router()
+    router, proc = _joined_to_a_stopped_router(vform, env, *argv)
     try:
-        assert catches(robot.pid, signal.SIGTERM), "it did not connect"
+        assert catches(proc.pid, signal.SIGTERM), "it did not connect"
         time.sleep(2.0)
-        robot.send_signal(signal.SIGTERM)
+        proc.send_signal(signal.SIGTERM)
         time.sleep(1.0)
-        assert robot.poll() is None  # closing
-        robot.send_signal(signal.SIGINT)
-        err = robot.communicate(timeout=1.5)[1]  # not the rest of CLOSE_WAIT_S
+        assert proc.poll() is None  # closing
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=1.5)[1]  # not the rest of CLOSE_WAIT_S
     finally:
-        _end(router, robot)
-    assert robot.returncode == 130, err
-    assert "robot 0: a second signal: ended at once, closing nothing" in err, err
+        _end(router, proc)
+    assert proc.returncode == 130, err
+    assert f"{who}: a second signal: ended at once, closing nothing" in err, err
 
 
 def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):
