@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import faulthandler
 import io
 import os
 import signal
@@ -14,6 +15,7 @@ import threading
 # Ctrl-C, SIGTERM and SIGHUP (its terminal hung up: a window closed, an SSH session dropped) end a process alike:
 # what it was writing is written, what it started is stopped
 ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+STACKS_SIGNAL = signal.SIGUSR2  # where a process is stuck: every thread's stack on stderr (stacks_on_signal)
 SAY_AT_END_S = 0.5  # a second signal's line waits this long for a terminal that takes no output (Ctrl-S)
 
 
@@ -54,6 +56,13 @@ def end_at_once(said: str, code: int) -> None:
 def _say(line: bytes) -> None:
     with contextlib.suppress(OSError):
         os.write(2, line)
+
+
+def stacks_on_signal() -> None:
+    """At STACKS_SIGNAL, every thread's Python stack on stderr, the process going on. Written by faulthandler's C
+    handler, so a main thread waiting in native code (a Zenoh call) answers too. Without a stderr, nothing."""
+    with contextlib.suppress(AttributeError, ValueError, OSError):
+        faulthandler.register(STACKS_SIGNAL, file=sys.__stderr__, all_threads=True)
 
 
 def on_ending_signals(handler) -> dict:

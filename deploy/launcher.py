@@ -18,7 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agent.access import OPEN, Access
-from agent.startup import ending_signals
+from agent.startup import STACKS_SIGNAL, ending_signals
 from deploy.capacity import check_capacity
 from deploy.kill import holding_run
 from viz.ticks import missing_ticks
@@ -38,6 +38,7 @@ LOGGER_FINISH_S = 15.0  # how long a finished run waits for its logger to write 
 # how long a stopped run waits for its world to write its summary and end: past it the world is killed (a launcher
 # waited without end for a world that did not, once in a suite run; why it did not is not known)
 WORLD_STOP_S = 30.0
+STACKS_WAIT_S = 0.5  # for a world asked where it is stuck to write its threads' stacks (a few ms)
 _PR_SET_PDEATHSIG = 1
 
 
@@ -422,8 +423,13 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                     print("vform: stopping: the world writes its summary (Ctrl-C again to stop at once)",
                           file=sys.stderr, flush=True)
                 elif stop_by is not None and time.monotonic() > stop_by:
-                    print(f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed",
+                    print(f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed; where it "
+                          "was, its threads' stacks:" if status.exists() else
+                          f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed",
                           file=sys.stderr, flush=True)
+                    if status.exists():  # ticking, so past setting its handler (the signal's default ends it)
+                        world.send_signal(STACKS_SIGNAL)
+                        time.sleep(STACKS_WAIT_S)
                     world.kill()
                     world.wait()
                     break

@@ -18,6 +18,7 @@ from agent.transport import client_config, keys, token_of
 from agent.wire import Command
 from deploy.launcher import free_port, sim_status
 from deploy.summary import format_summary
+from tests.conftest import ROOT
 from tests.procs import catches, pid_alive, pids_with, wait_until
 from viz.compare import compare
 from viz.record import StateFeed
@@ -405,6 +406,29 @@ def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(v
             "ticks": 0, "ranges": [], "live_left": None}
 
 
+@pytest.mark.parametrize("who", ["robot", "world", "logger"])
+def test_a_swarm_process_asked_writes_where_its_threads_are_and_goes_on(vform, env, tmp_path, who):
+    """kill -USR2 PID: every thread's stack on stderr, for a process that seems stuck; the process goes on (the
+    signal's default ended it)."""
+    from agent.startup import STACKS_SIGNAL
+
+    at = f"tcp/127.0.0.1:{free_port()}"
+    argv = {"robot": ASKING_ROBOT, "world": ("world", "--", "obstacles", "--run-id", "asked", "--wait-robots", "60"),
+            "logger": ("viz", "--", "--run-id", "asked", "--save", str(tmp_path / "l.rrd"), "--wait", "60")}[who]
+    router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen([*vform, *argv, "--connect", at], stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert wait_until(lambda: catches(proc.pid, STACKS_SIGNAL), 30), "it did not connect"
+        proc.send_signal(STACKS_SIGNAL)
+        time.sleep(0.5)
+        assert proc.poll() is None  # going on
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=10)[1]
+    finally:
+        _reap((proc, router))
+    assert "Current thread" in err and "(most recent call first)" in err, err
+
+
 CLOSE_CUT = """
 import threading
 import agent.transport as t
@@ -481,6 +505,36 @@ def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkey
     assert summary["error"].endswith(" s; the world was killed by SIGKILL)"), summary
     assert "vform: the world did not end within 1 s of the stop: killed" in capfd.readouterr().err
     assert time.monotonic() - t0 < 60  # 200 s of sim time: stopped, not run out
+
+
+def test_a_world_that_does_not_end_after_a_stop_says_where_it_was_before_it_is_killed(monkeypatch, tmp_path,
+                                                                                     capfd):
+    """CI once had a Ctrl-C'd run whose world wrote no summary, and a suite run of the fortieth session one whose
+    world did not end: neither said where the world was. Asked (SIGUSR2) before it is killed, a world writes every
+    thread's stack. Here it waits for its logger, stopped (SIGSTOP), and the launcher's wait is cut to 1 s."""
+    import threading
+
+    import deploy.launcher as dl
+
+    monkeypatch.setattr(dl, "WORLD_STOP_S", 1.0)
+    run_dir = tmp_path / "stuck"
+
+    def stop_the_logger_then_ctrl_c(swarm):
+        def later():
+            if wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 0.5, 60):
+                os.kill(swarm.procs["logger"].pid, signal.SIGSTOP)
+            os.kill(os.getpid(), signal.SIGINT)
+
+        threading.Thread(target=later, daemon=True).start()
+
+    code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "stuck", None, 200.0,
+                              record=True, runs_dir=str(tmp_path), on_started=stop_the_logger_then_ctrl_c)
+    err = capfd.readouterr().err
+    assert code == dl.EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
+    said = "vform: the world did not end within 1 s of the stop: killed; where it was, its threads' stacks:"
+    assert said in err, err
+    stacks = err[err.index(said):]
+    assert "most recent call first" in stacks and f'File "{ROOT / "world" / "process.py"}"' in stacks, err
 
 
 def test_a_run_folder_is_held_for_a_whole_launch_and_let_go_whatever_its_children_do(tmp_path):
