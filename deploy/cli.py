@@ -499,13 +499,18 @@ def cmd_kill(args) -> int:
     run_dirs = find_runs(args.runs_dir, args.run)
     names = {d: said(d) for d in run_dirs}
     code = 0
-    for robot, pid, run_dir in signal_robots(run_dirs, args.robots, args.signal):
+    for robot, pid, run_dir, sent in signal_robots(run_dirs, args.robots, args.signal):
         where, when = names[run_dir]
         if pid is None:
             print(f"vform kill: robot {robot} of run {where} is not running", file=sys.stderr)
             code = 1
+        elif not sent:
+            print(f"vform kill: robot {robot} (pid {pid}) of run {where} is still starting, with no SIGUSR2 handler "
+                  "yet: not signalled (it would have ended it); try again once it is up", file=sys.stderr)
+            code = 1
         else:
-            print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {where}{when}")
+            stacks = f": its threads' stacks go to {run_dir / 'processes.log'}" if args.signal == "USR2" else ""
+            print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {where}{when}{stacks}")
     return code
 
 
@@ -802,8 +807,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", metavar="RUN_ID",
                    help="the run's id or folder (default: the run going on this host; with several going, say which)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
-    p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM"), default="KILL",
-                   help="KILL (default: a dead robot), STOP (a hung one), CONT (it resumes), TERM")
+    p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM", "USR2"), default="KILL",
+                   help="KILL (default: a dead robot), STOP (a hung one), CONT (it resumes), TERM, USR2 (it writes "
+                   "its threads' stacks to the run's processes.log and goes on: where a robot that seems stuck is)")
     p.set_defaults(func=cmd_kill)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")

@@ -9,9 +9,11 @@ import os
 import signal
 from pathlib import Path
 
+from agent.startup import STACKS_SIGNAL
 from world.scenario import ScenarioError
 
-SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCONT, "TERM": signal.SIGTERM}
+SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCONT, "TERM": signal.SIGTERM,
+           "USR2": STACKS_SIGNAL}  # USR2: the robot writes where its threads are, and goes on
 
 
 def _alive(pid: int) -> bool:
@@ -103,17 +105,31 @@ def _its_launcher(run_dir: Path) -> str:
     return f" (its launcher is pid {launcher})" if _alive(launcher) else ""
 
 
-def signal_robots(run_dirs: list[Path], robots: list[int], sig: str = "KILL") -> list[tuple[int, int | None, Path]]:
+def handles(pid: int, signum: int) -> bool:
+    """Whether the process has a handler of its own for signum (its SigCgt mask in /proc)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    caught = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
+    return bool(caught >> (signum - 1) & 1)
+
+
+def signal_robots(run_dirs: list[Path], robots: list[int],
+                  sig: str = "KILL") -> list[tuple[int, int | None, Path, bool]]:
     """Send sig to each robot's process, found in whichever of the run's folders lists it running; returns (robot,
-    pid, folder) per robot, pid None when it was not running (and the folder then the first)."""
+    pid, folder, sent) per robot, pid None when it was not running (and the folder then the first). USR2 is not
+    sent to a robot still starting, without its handler yet: the signal's default would have ended it."""
     runs = [(d, json.loads((d / "pids.json").read_text())) for d in run_dirs]
     out = []
     for r in robots:
         found = next(((d, pid) for d, p in runs if (pid := p["pids"].get(f"robot-{r}")) is not None
                       and _is_robot(pid, r, p["run_id"])), None)
         if found is None:
-            out.append((r, None, run_dirs[0]))
+            out.append((r, None, run_dirs[0], False))
             continue
-        os.kill(found[1], SIGNALS[sig])
-        out.append((r, found[1], found[0]))
+        sent = sig != "USR2" or handles(found[1], STACKS_SIGNAL)
+        if sent:
+            os.kill(found[1], SIGNALS[sig])
+        out.append((r, found[1], found[0], sent))
     return out

@@ -423,11 +423,11 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                     print("vform: stopping: the world writes its summary (Ctrl-C again to stop at once)",
                           file=sys.stderr, flush=True)
                 elif stop_by is not None and time.monotonic() > stop_by:
-                    print(f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed; where it "
-                          "was, its threads' stacks:" if status.exists() else
-                          f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed",
+                    ticking = status.exists()  # so past setting its handlers (the signal's default would end it)
+                    where = "; where it was, its threads' stacks:" if ticking else ""
+                    print(f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed{where}",
                           file=sys.stderr, flush=True)
-                    if status.exists():  # ticking, so past setting its handler (the signal's default ends it)
+                    if ticking:
                         world.send_signal(STACKS_SIGNAL)
                         time.sleep(STACKS_WAIT_S)
                     world.kill()

@@ -42,9 +42,6 @@ def pid_alive(pid: int) -> bool:
 
 def catches(pid: int, signum: int) -> bool:
     """The process has a handler of its own for signum (its SigCgt mask): its start is behind it."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return False
-    caught = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
-    return bool(caught >> (signum - 1) & 1)
+    from deploy.kill import handles
+
+    return handles(pid, signum)
