@@ -490,17 +490,20 @@ def cmd_kill(args) -> int:
     from deploy.launcher import sim_status
 
     def said(run_dir):
-        """How a folder of the run is named, and when (a vform run's status; vform robots' folders have none)."""
-        run = json.loads((run_dir / "pids.json").read_text())["run_id"]
-        where = run if run == run_dir.name else f"{run} ({run_dir})"  # a vform robots' folder: RUN_ID-robots-PID
+        """How a folder of the run is named, when (a vform run's status; vform robots' folders have none), and
+        where its robots' stderr goes (a vform run's processes.log; vform robots passes on its own)."""
+        pids = json.loads((run_dir / "pids.json").read_text())
+        run = pids["run_id"]
+        group = run != run_dir.name  # a vform robots' folder: RUN_ID-robots-PID
         t, _, _ = sim_status(run_dir / "status.json")
-        return where, f" at t = {t:.1f} s" if t >= 0 else ""
+        return (f"{run} ({run_dir})" if group else run, f" at t = {t:.1f} s" if t >= 0 else "",
+                f"the stderr of its vform robots (pid {pids['launcher']})" if group else str(run_dir / "processes.log"))
 
     run_dirs = find_runs(args.runs_dir, args.run)
     names = {d: said(d) for d in run_dirs}
     code = 0
     for robot, pid, run_dir, sent in signal_robots(run_dirs, args.robots, args.signal):
-        where, when = names[run_dir]
+        where, when, stderr = names[run_dir]
         if pid is None:
             print(f"vform kill: robot {robot} of run {where} is not running", file=sys.stderr)
             code = 1
@@ -509,7 +512,7 @@ def cmd_kill(args) -> int:
                   "yet: not signalled (it would have ended it); try again once it is up", file=sys.stderr)
             code = 1
         else:
-            stacks = f": its threads' stacks go to {run_dir / 'processes.log'}" if args.signal == "USR2" else ""
+            stacks = f": its threads' stacks go to {stderr}" if args.signal == "USR2" else ""
             print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {where}{when}{stacks}")
     return code
 
@@ -809,7 +812,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
     p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM", "USR2"), default="KILL",
                    help="KILL (default: a dead robot), STOP (a hung one), CONT (it resumes), TERM, USR2 (it writes "
-                   "its threads' stacks to the run's processes.log and goes on: where a robot that seems stuck is)")
+                   "its threads' stacks on its stderr, a vform run's processes.log, and goes on: where a robot that "
+                   "seems stuck is)")
     p.set_defaults(func=cmd_kill)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")

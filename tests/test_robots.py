@@ -102,33 +102,37 @@ def test_a_second_ctrl_c_kills_at_once_the_robots_that_did_not_end_at_the_first(
 
 
 def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_and_spares_one_still_starting(vform, env, tmp_path):
-    """vform kill --signal USR2: the robot writes its threads' stacks to its group's processes.log and goes on. A
-    robot still connecting has no handler for it yet, and the signal's default would end it: not sent, and said."""
+    """vform kill --signal USR2: the robot writes its threads' stacks on its stderr (vform robots passes its robots'
+    on as its own) and goes on. A robot still connecting has no handler for it yet, and the signal's default would
+    end it: not sent, and said."""
     from agent.startup import STACKS_SIGNAL
     from deploy.kill import handles
 
     at, run_id = f"tcp/127.0.0.1:{free_port()}", f"rbs{free_port()}"
-    p = subprocess.Popen([*vform, "robots", "0-1", "--runs-dir", str(tmp_path), "--", "--connect", at, "--run-id",
-                          run_id, "--wait-world", "60"], stderr=subprocess.DEVNULL, env=env)
+    err = tmp_path / "robots.err"
+    with open(err, "w") as f:
+        p = subprocess.Popen([*vform, "robots", "0-1", "--runs-dir", str(tmp_path / "runs"), "--", "--connect", at,
+                              "--run-id", run_id, "--wait-world", "60"], stderr=f, env=env)
     router = None
 
     def kill(robot: str) -> subprocess.CompletedProcess:
-        return subprocess.run([*vform, "kill", robot, "--signal", "USR2", "--runs-dir", str(tmp_path)],
+        return subprocess.run([*vform, "kill", robot, "--signal", "USR2", "--runs-dir", str(tmp_path / "runs")],
                               capture_output=True, text=True, env=env, timeout=30)
 
     try:
         ours = f"--run-id {run_id}"
-        assert wait_until(lambda: len(pids_with(ours)) == 3 and list(tmp_path.glob("*/pids.json")), 30)
+        assert wait_until(lambda: len(pids_with(ours)) == 3 and list(tmp_path.glob("runs/*/pids.json")), 30)
         early = kill("0")  # no router yet: still in its Zenoh open
         assert early.returncode == 1 and "robot 0 (pid " in early.stderr and "still starting" in early.stderr, early
-        folder = next(tmp_path.glob("*/pids.json")).parent
+        folder = next(tmp_path.glob("runs/*/pids.json")).parent
         router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
         pid = json.loads((folder / "pids.json").read_text())["pids"]["robot-1"]
         assert wait_until(lambda: handles(pid, STACKS_SIGNAL), 30), "robot 1 did not connect"
         asked = kill("1")
         assert asked.returncode == 0, asked.stderr
-        assert f"SIGUSR2 to robot 1 (pid {pid})" in asked.stdout and str(folder / "processes.log") in asked.stdout
-        assert wait_until(lambda: "(most recent call first)" in (folder / "processes.log").read_text(), 5)
+        assert (f"SIGUSR2 to robot 1 (pid {pid}) of run {run_id} ({folder}): its threads' stacks go to the stderr "
+                f"of its vform robots (pid {p.pid})") in asked.stdout, asked.stdout
+        assert wait_until(lambda: "(most recent call first)" in err.read_text(), 5)
         time.sleep(0.3)
         assert len(pids_with(ours)) == 3  # both robots (and vform robots) go on
         p.send_signal(signal.SIGINT)
