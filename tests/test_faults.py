@@ -285,7 +285,8 @@ def test_a_hang_is_let_go_its_hold_after_it_fired():
 
 
 def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
-    """vform kill, with no --run, finds the run still going and SIGKILLs robot 3; the world notices."""
+    """vform kill, with no --run, finds the run still going and SIGKILLs robot 3; the world notices. Robot 2, asked
+    with USR2, writes its threads' stacks to the run's processes.log and goes on."""
     scen = tmp_path / "five.toml"
     scen.write_text(FIVE)
     port = free_port()
@@ -300,6 +301,11 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
         kill = subprocess.run([*vform, "kill", "3", "--runs-dir", str(tmp_path)], capture_output=True, text=True,
                               env=env, timeout=30)
         assert kill.returncode == 0 and "robot 3 (pid" in kill.stdout and run_id in kill.stdout, kill.stderr
+        log = tmp_path / run_id / "processes.log"
+        asked = subprocess.run([*vform, "kill", "2", "--signal", "USR2", "--runs-dir", str(tmp_path)],
+                               capture_output=True, text=True, env=env, timeout=30)
+        assert asked.returncode == 0 and f"its threads' stacks go to {log}" in asked.stdout, asked
+        assert wait_until(lambda: "(most recent call first)" in log.read_text(), 5)
         again = subprocess.run([*vform, "kill", "3", "9", "--run", run_id, "--runs-dir", str(tmp_path)],
                                capture_output=True, text=True, env=env, timeout=30)
         assert again.returncode == 1 and "robot 9" in again.stderr
