@@ -16,7 +16,7 @@ import zenoh
 from agent.codec import pack_command, pack_observation
 from agent.transport import client_config, keys, token_of
 from agent.wire import Command
-from deploy.launcher import free_port, sim_status
+from deploy.launcher import EXIT_INTERRUPTED, free_port, sim_status
 from deploy.summary import format_summary
 from tests.conftest import ROOT
 from tests.procs import catches, pid_alive, pids_with, wait_until
@@ -480,27 +480,32 @@ def test_a_process_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vfo
     assert f"{who}: a second signal: ended at once, closing nothing" in err, err
 
 
-def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):
-    """As above, with one Ctrl-C: the launcher waits WORLD_STOP_S for the world, then kills it and says so."""
+def _stopped_then_ctrl_c(monkeypatch, tmp_path, who: str, run_id: str, record: bool) -> tuple[int, dict]:
+    """A 7-robot obstacles run launched from here whose process `who` is stopped (SIGSTOP) at t = 0.5 s, then
+    given a Ctrl-C, the launcher's wait for its world cut to 1 s (WORLD_STOP_S): its exit code and summary."""
     import threading
 
     import deploy.launcher as dl
 
     monkeypatch.setattr(dl, "WORLD_STOP_S", 1.0)
-    run_dir = tmp_path / "slow"
 
-    def stop_the_world_then_ctrl_c(swarm):
+    def stop_then_ctrl_c(swarm):
         def later():
-            if wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 0.5, 60):
-                os.kill(swarm.procs["world"].pid, signal.SIGSTOP)
+            if wait_until(lambda: sim_status(tmp_path / run_id / "status.json")[0] >= 0.5, 60):
+                os.kill(swarm.procs[who].pid, signal.SIGSTOP)
             os.kill(os.getpid(), signal.SIGINT)
 
         threading.Thread(target=later, daemon=True).start()
 
+    return dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", run_id, None, 200.0,
+                     record=record, runs_dir=str(tmp_path), on_started=stop_then_ctrl_c)
+
+
+def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkeypatch, tmp_path, capfd):
+    """As above, with one Ctrl-C: the launcher waits WORLD_STOP_S for the world, then kills it and says so."""
     t0 = time.monotonic()
-    code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "slow", None, 200.0,
-                              record=False, runs_dir=str(tmp_path), on_started=stop_the_world_then_ctrl_c)
-    assert code == dl.EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
+    code, summary = _stopped_then_ctrl_c(monkeypatch, tmp_path, "world", "slow", record=False)
+    assert code == EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
     assert summary["error"].startswith("the world wrote no summary (it stopped at t = "), summary
     assert summary["error"].endswith(" s; the world was killed by SIGKILL)"), summary
     assert "vform: the world did not end within 1 s of the stop: killed" in capfd.readouterr().err
@@ -512,25 +517,9 @@ def test_a_world_that_does_not_end_after_a_stop_says_where_it_was_before_it_is_k
     """CI once had a Ctrl-C'd run whose world wrote no summary, and a suite run of the fortieth session one whose
     world did not end: neither said where the world was. Asked (SIGUSR2) before it is killed, a world writes every
     thread's stack. Here it waits for its logger, stopped (SIGSTOP), and the launcher's wait is cut to 1 s."""
-    import threading
-
-    import deploy.launcher as dl
-
-    monkeypatch.setattr(dl, "WORLD_STOP_S", 1.0)
-    run_dir = tmp_path / "stuck"
-
-    def stop_the_logger_then_ctrl_c(swarm):
-        def later():
-            if wait_until(lambda: sim_status(run_dir / "status.json")[0] >= 0.5, 60):
-                os.kill(swarm.procs["logger"].pid, signal.SIGSTOP)
-            os.kill(os.getpid(), signal.SIGINT)
-
-        threading.Thread(target=later, daemon=True).start()
-
-    code, summary = dl.launch("obstacles", 7, 0, "lockstep", f"tcp/127.0.0.1:{free_port()}", "stuck", None, 200.0,
-                              record=True, runs_dir=str(tmp_path), on_started=stop_the_logger_then_ctrl_c)
+    code, summary = _stopped_then_ctrl_c(monkeypatch, tmp_path, "logger", "stuck", record=True)
     err = capfd.readouterr().err
-    assert code == dl.EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
+    assert code == EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
     said = "vform: the world did not end within 1 s of the stop: killed; where it was, its threads' stacks:"
     assert said in err, err
     stacks = err[err.index(said):]
