@@ -38,10 +38,3 @@ def pid_alive(pid: int) -> bool:
         return ") Z " not in Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return False
-
-
-def catches(pid: int, signum: int) -> bool:
-    """The process has a handler of its own for signum (its SigCgt mask): its start is behind it."""
-    from deploy.kill import handles
-
-    return handles(pid, signum)

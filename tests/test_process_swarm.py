@@ -16,10 +16,11 @@ import zenoh
 from agent.codec import pack_command, pack_observation
 from agent.transport import client_config, keys, token_of
 from agent.wire import Command
+from deploy.kill import handles
 from deploy.launcher import EXIT_INTERRUPTED, free_port, sim_status
 from deploy.summary import format_summary
 from tests.conftest import ROOT
-from tests.procs import catches, pid_alive, pids_with, wait_until
+from tests.procs import pid_alive, pids_with, wait_until
 from viz.compare import compare
 from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
@@ -343,20 +344,33 @@ def test_a_world_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     assert p.returncode == 130 and not [pid for pid in pids.values() if pid_alive(pid)], err
 
 
-def _joined_to_a_stopped_router(vform, env, *argv: str) -> tuple[subprocess.Popen, subprocess.Popen]:
+def _joined_to_a_router(vform, env, *argv: str, stopped: bool = True) -> tuple[subprocess.Popen, subprocess.Popen]:
     """A vform process (argv) connected to a router, and that router then stopped (SIGSTOP, as a host suspended):
-    the process's Zenoh close now waits for a reconnection that cannot come."""
+    the process's Zenoh close now waits for a reconnection that cannot come. Not stopped, with stopped False."""
     at = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
     proc = subprocess.Popen([*vform, *argv, "--connect", at], stderr=subprocess.PIPE, text=True, env=env)
     # connected: its handlers are set once its session is open
-    if wait_until(lambda: catches(proc.pid, signal.SIGTERM), 30):
+    if wait_until(lambda: handles(proc.pid, signal.SIGTERM), 30) and stopped:
         time.sleep(0.5)
         os.kill(router.pid, signal.SIGSTOP)
     return router, proc
 
 
+# a stopped router is noticed once its lease (LEASE_MS, 2 s) runs out, and only then does a close wait for the
+# reconnection: signalled 2 s after the stop, a linked router closed at once in 2 runs of 43
+PAST_THE_LEASE_S = 3.5
+
+
 ASKING_ROBOT = ("agent", "--", "--id", "0", "--run-id", "twice", "--wait-world", "60")  # for a world never there
+
+
+def _waiting(who: str, tmp_path) -> tuple[str, ...]:
+    """A robot, a world or a logger (its --connect to come) that waits where it joins: for a world, or robots,
+    that never come."""
+    return {"robot": ASKING_ROBOT, "world": ("world", "--", "obstacles", "--run-id", "waiting", "--wait-robots", "60"),
+            "logger": ("viz", "--", "--run-id", "waiting", "--save", str(tmp_path / "l.rrd"), "--wait", "60",
+                       "--account", str(tmp_path / "l.json"))}[who]
 
 
 def _linked_router() -> tuple[str, ...]:
@@ -379,17 +393,12 @@ def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(v
     without the close."""
     from agent.transport import CLOSE_WAIT_S
 
-    argv, code = {
-        "robot 0": (ASKING_ROBOT, 0),  # stopped as it was told
-        "world": (("world", "--", "obstacles", "--run-id", "wclient", "--wait-robots", "60"), 130),  # interrupted
-        "logger": (("viz", "--", "--run-id", "lclient", "--save", str(tmp_path / "l.rrd"), "--wait", "60",
-                    "--account", str(tmp_path / "l.json")), 0),
-        "vform router": (_linked_router(), 0),
-    }[who]
-    router, proc = _joined_to_a_stopped_router(vform, env, *argv)
+    argv = _linked_router() if who == "vform router" else _waiting(who.split()[0], tmp_path)
+    code = 130 if who == "world" else 0  # the world interrupted; the others stopped as they were told
+    router, proc = _joined_to_a_router(vform, env, *argv)
     try:
-        assert catches(proc.pid, signal.SIGTERM), "it did not connect"
-        time.sleep(2.0)
+        assert handles(proc.pid, signal.SIGTERM), "it did not connect"
+        time.sleep(PAST_THE_LEASE_S)
         proc.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
         err = proc.communicate(timeout=CLOSE_WAIT_S + 2.5)[1]  # not the 10 s of the close
@@ -412,20 +421,16 @@ def test_a_swarm_process_asked_writes_where_its_threads_are_and_goes_on(vform, e
     signal's default ended it)."""
     from agent.startup import STACKS_SIGNAL
 
-    at = f"tcp/127.0.0.1:{free_port()}"
-    argv = {"robot": ASKING_ROBOT, "world": ("world", "--", "obstacles", "--run-id", "asked", "--wait-robots", "60"),
-            "logger": ("viz", "--", "--run-id", "asked", "--save", str(tmp_path / "l.rrd"), "--wait", "60")}[who]
-    router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
-    proc = subprocess.Popen([*vform, *argv, "--connect", at], stderr=subprocess.PIPE, text=True, env=env)
+    router, proc = _joined_to_a_router(vform, env, *_waiting(who, tmp_path), stopped=False)
     try:
-        assert wait_until(lambda: catches(proc.pid, STACKS_SIGNAL), 30), "it did not connect"
+        assert wait_until(lambda: handles(proc.pid, STACKS_SIGNAL), 30), "it did not connect"
         proc.send_signal(STACKS_SIGNAL)
         time.sleep(0.5)
         assert proc.poll() is None  # going on
         proc.send_signal(signal.SIGTERM)
         err = proc.communicate(timeout=10)[1]
     finally:
-        _reap((proc, router))
+        _end(router, proc)
     assert "Current thread" in err and "(most recent call first)" in err, err
 
 
@@ -465,10 +470,10 @@ def test_a_process_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vfo
     did nothing more (9.9-10.0 s to end, exit code 0). A router linked to that one (vform router --connect) the
     same, and it had no second-signal end at all."""
     argv = ASKING_ROBOT if who == "robot 0" else _linked_router()
-    router, proc = _joined_to_a_stopped_router(vform, env, *argv)
+    router, proc = _joined_to_a_router(vform, env, *argv)
     try:
-        assert catches(proc.pid, signal.SIGTERM), "it did not connect"
-        time.sleep(2.0)
+        assert handles(proc.pid, signal.SIGTERM), "it did not connect"
+        time.sleep(PAST_THE_LEASE_S)
         proc.send_signal(signal.SIGTERM)
         time.sleep(1.0)
         assert proc.poll() is None  # closing
