@@ -29,7 +29,7 @@ from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
-from agent.startup import on_ending_signals, second_signal_ends, stacks_on_signal
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -125,7 +125,6 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
         return EXIT_NO_WORLD
     on_ending_signals(on_signal)
     second_signal_ends(f"robot {robot_id}: a second signal: ended at once, closing nothing", EXIT_INTERRUPTED)
-    stacks_on_signal()
     code = EXIT_FAILED  # a traceback's, if the loop raises
     try:
         code = _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)

@@ -65,6 +65,17 @@ def stacks_on_signal() -> None:
         faulthandler.register(STACKS_SIGNAL, file=sys.__stderr__, all_threads=True)
 
 
+def swarm_process() -> None:
+    """What a robot, a world and a logger set as they start, before numpy loads. Their stacks at STACKS_SIGNAL from
+    here, not from once their Zenoh session is open: a robot waits in its open up to --wait-world for a router
+    (60 s as vform run starts it), and there the signal's default ended it instead of saying where it was."""
+    quiet_interrupt()
+    one_blas_thread()
+    outlast_the_terminal()  # before the stacks' handler takes stderr's descriptor: a closed one is /dev/null
+    whole_lines_on_stderr()
+    stacks_on_signal()
+
+
 def on_ending_signals(handler) -> dict:
     """handler for each of ENDING_SIGNALS; the handlers it replaced, to put back. A SIGHUP ignored stays ignored: a
     run started with nohup goes on past its terminal."""

@@ -17,7 +17,7 @@ from agent.argtypes import (
     positive_seconds,
     run_id_arg,
 )
-from agent.startup import ending_signals, outlast_the_terminal, quiet_interrupt, whole_lines_on_stderr
+from agent.startup import ending_signals, outlast_the_terminal, swarm_process, whole_lines_on_stderr
 
 # world/ and the rest are imported where a command needs them: `vform agent` runs a robot, which imports
 # neither world, viz nor rerun (as `python -m agent`)
@@ -966,7 +966,7 @@ def _main(argv: list[str] | None) -> int:
     whole_lines_on_stderr()  # vform agent, world and viz write to a run's shared log too
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'
-        quiet_interrupt()  # as python -m world/agent/viz: they set their own handlers
+        swarm_process()  # as python -m world/agent/viz (what it did already above is not done twice)
         return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
     from world.scenario import ScenarioError
 

@@ -423,7 +423,6 @@ def test_a_swarm_process_asked_writes_where_its_threads_are_and_goes_on(vform, e
 
     router, proc = _joined_to_a_router(vform, env, *_waiting(who, tmp_path), stopped=False)
     try:
-        assert wait_until(lambda: handles(proc.pid, STACKS_SIGNAL), 30), "it did not connect"
         proc.send_signal(STACKS_SIGNAL)
         time.sleep(0.5)
         assert proc.poll() is None  # going on
@@ -432,6 +431,38 @@ def test_a_swarm_process_asked_writes_where_its_threads_are_and_goes_on(vform, e
     finally:
         _end(router, proc)
     assert "Current thread" in err and "(most recent call first)" in err, err
+
+
+OWN_CODE = {"robot": ROOT / "agent" / "process.py", "world": ROOT / "world" / "process.py",
+            "logger": ROOT / "viz" / "logger.py"}
+
+
+@pytest.mark.parametrize("who", ["robot", "world", "logger"])
+def test_a_swarm_process_asked_in_its_zenoh_open_writes_where_it_is_and_goes_on(vform, env, tmp_path, who):
+    """One joining a router that is not up waits in its Zenoh open, up to its --wait (60 s for a robot vform run
+    starts). Its handler for SIGUSR2 was set only once its session was open, and there the signal's default ended
+    it: the one place a process that will not start could not say where it was."""
+    from agent.startup import STACKS_SIGNAL
+
+    err = tmp_path / "err.txt"
+    with open(err, "w") as f:
+        proc = subprocess.Popen([*vform, *_waiting(who, tmp_path), "--connect", f"tcp/127.0.0.1:{free_port()}"],
+                                stderr=f, env=env)
+
+    def in_its_own_code() -> bool:  # asked again until it is past its imports (it says where it is each time)
+        if handles(proc.pid, STACKS_SIGNAL):
+            proc.send_signal(STACKS_SIGNAL)
+            time.sleep(0.1)
+        innermost = [d.splitlines()[1] for d in err.read_text().split("Current thread ")[1:] if d.count("\n") > 1]
+        return any(frame.startswith(f'  File "{OWN_CODE[who]}"') for frame in innermost)
+
+    try:
+        assert wait_until(in_its_own_code, 30, step_s=0.4), err.read_text()
+        time.sleep(0.3)
+        assert proc.poll() is None, err.read_text()  # going on
+        assert not handles(proc.pid, signal.SIGTERM)  # still in its open: its handlers come once it is open
+    finally:
+        _reap((proc,))
 
 
 CLOSE_CUT = """

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -12,6 +13,7 @@ import pytest
 
 from deploy.launcher import free_port
 from deploy.robots import parse_ids
+from tests.conftest import ROOT
 from tests.procs import pids_with, wait_until
 
 
@@ -101,48 +103,65 @@ def test_a_second_ctrl_c_kills_at_once_the_robots_that_did_not_end_at_the_first(
     assert not pids_with(run_id)
 
 
-def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_and_spares_one_still_starting(vform, env, tmp_path):
+def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_connects(vform, env, tmp_path):
     """vform kill --signal USR2: the robot writes its threads' stacks on its stderr (vform robots passes its robots'
-    on as its own) and goes on. A robot still connecting has no handler for it yet, and the signal's default would
-    end it: not sent, and said."""
-    from agent.startup import STACKS_SIGNAL
-    from deploy.kill import handles
-
+    on as its own) and goes on. Asked while in its Zenoh open with no router to reach (it waits up to --wait-world
+    there), it answers too: there the signal's default ended it before, and vform kill refused to send it."""
+    source = ROOT / "agent" / "process.py"
+    line = next(n for n, text in enumerate(source.read_text().splitlines(), 1) if "session = zenoh.open(" in text)
+    in_its_open = f'File "{source}", line {line} in run'
     at, run_id = f"tcp/127.0.0.1:{free_port()}", f"rbs{free_port()}"
     err = tmp_path / "robots.err"
     with open(err, "w") as f:
         p = subprocess.Popen([*vform, "robots", "0-1", "--runs-dir", str(tmp_path / "runs"), "--", "--connect", at,
                               "--run-id", run_id, "--wait-world", "60"], stderr=f, env=env)
-    router = None
+    asked = []
 
-    def kill(robot: str) -> subprocess.CompletedProcess:
-        return subprocess.run([*vform, "kill", robot, "--signal", "USR2", "--runs-dir", str(tmp_path / "runs")],
-                              capture_output=True, text=True, env=env, timeout=30)
+    def answered_in_its_open() -> bool:  # asked again until it is past its imports (it writes where it is each time)
+        asked.append(subprocess.run([*vform, "kill", "0", "--signal", "USR2", "--runs-dir", str(tmp_path / "runs")],
+                                    capture_output=True, text=True, env=env, timeout=30))
+        return in_its_open in err.read_text()
 
     try:
         ours = f"--run-id {run_id}"
         assert wait_until(lambda: len(pids_with(ours)) == 3 and list(tmp_path.glob("runs/*/pids.json")), 30)
-        early = kill("0")  # no router yet: still in its Zenoh open
-        assert early.returncode == 1 and "robot 0 (pid " in early.stderr and "still starting" in early.stderr, early
         folder = next(tmp_path.glob("runs/*/pids.json")).parent
-        router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
-        pid = json.loads((folder / "pids.json").read_text())["pids"]["robot-1"]
-        assert wait_until(lambda: handles(pid, STACKS_SIGNAL), 30), "robot 1 did not connect"
-        asked = kill("1")
-        assert asked.returncode == 0, asked.stderr
-        assert (f"SIGUSR2 to robot 1 (pid {pid}) of run {run_id} ({folder}): its threads' stacks go to the stderr "
-                f"of its vform robots (pid {p.pid})") in asked.stdout, asked.stdout
-        assert wait_until(lambda: "(most recent call first)" in err.read_text(), 5)
+        pid = json.loads((folder / "pids.json").read_text())["pids"]["robot-0"]
+        assert wait_until(answered_in_its_open, 30, step_s=0.5), (asked[-1:], err.read_text())
+        assert (f"SIGUSR2 to robot 0 (pid {pid}) of run {run_id} ({folder}): its threads' stacks go to the stderr "
+                f"of its vform robots (pid {p.pid})") in asked[-1].stdout, asked[-1]
         time.sleep(0.3)
         assert len(pids_with(ours)) == 3  # both robots (and vform robots) go on
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
     finally:
-        for proc in (p, router):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
     assert not pids_with(run_id)
+
+
+def test_vform_kill_does_not_send_usr2_to_a_robot_whose_start_has_not_set_its_handler(vform, env, tmp_path):
+    """Python's start and the first import come before a robot's handler for SIGUSR2, and the signal's default
+    would end it there: vform kill does not send it, and says so. The robot here is a process with its command
+    line and no handler, listed as a run's robot 0."""
+    run_id = f"rbs{free_port()}"
+    bare = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)", "--id", "0", "--run-id", run_id])
+    folder = tmp_path / "runs" / run_id
+    folder.mkdir(parents=True)
+    (folder / "pids.json").write_text(json.dumps({"launcher": os.getpid(), "run_id": run_id,
+                                                  "pids": {"robot-0": bare.pid}}))
+    try:
+        asked = subprocess.run([*vform, "kill", "0", "--signal", "USR2", "--runs-dir", str(tmp_path / "runs")],
+                               capture_output=True, text=True, env=env, timeout=30)
+        assert asked.returncode == 1, asked
+        assert (f"robot 0 (pid {bare.pid}) of run {run_id} is still starting, with no SIGUSR2 handler yet: not "
+                "signalled") in asked.stderr, asked.stderr
+        time.sleep(0.3)
+        assert bare.poll() is None
+    finally:
+        bare.kill()
+        bare.wait()
 
 
 def test_vform_kill_finds_a_robot_in_whichever_robots_group_of_its_run_runs_it_and_asks_which_run_when_two_go(

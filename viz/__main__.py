@@ -1,11 +1,8 @@
 import sys
 
-from agent.startup import one_blas_thread, outlast_the_terminal, quiet_interrupt, whole_lines_on_stderr
+from agent.startup import swarm_process
 
-quiet_interrupt()
-one_blas_thread()  # before numpy loads
-outlast_the_terminal()
-whole_lines_on_stderr()
+swarm_process()
 
 from viz.logger import main  # noqa: E402
 

@@ -18,7 +18,7 @@ import zenoh
 from agent.access import OPEN, Access, add_access_options, logger_name_arg
 from agent.argtypes import non_negative_int, output_file, positive_seconds, run_id_arg
 from agent.codec import WIRE_LAYOUT
-from agent.startup import on_ending_signals, second_signal_ends, stacks_on_signal
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -59,7 +59,6 @@ def run(connect: list[str], run_id: str, save: str | None, wait_s: float, accoun
     # its end waits up to 5 s on a world's replies or a live viewer
     second_signal_ends("logger: a second signal: ended at once; the recording holds what was flushed",
                        EXIT_INTERRUPTED)
-    stacks_on_signal()
     try:
         log = RunLog("vformation", run_id, save, live)
     except OSError:

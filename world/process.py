@@ -25,7 +25,7 @@ from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, pack, pack_observation
 from agent.params import params_to_dict
 from agent.profiling import profiled
-from agent.startup import on_ending_signals, second_signal_ends, stacks_on_signal
+from agent.startup import on_ending_signals, second_signal_ends
 from agent.transport import (
     DEFAULT_ENDPOINT,
     DEFAULT_TLS_ENDPOINT,
@@ -683,7 +683,6 @@ def _serve(world: World, args: argparse.Namespace, s: Scenario, listen: list[str
     second_signal_ends("world: a second signal: ended at once, waiting for nothing and closing nothing",
                        EXIT_INTERRUPTED)
     signal.signal(signal.SIGUSR1, lambda signum, frame: world.logger_gone.set())  # from the launcher
-    stacks_on_signal()  # the launcher asks a world that did not end at a stop where it is, before it kills it
     bar = Progress(f"world {s.name} seed {args.seed}", args.duration or s.time_limit_s,
                    enabled=sys.stderr.isatty() and not args.quiet, plain=not args.quiet)
     world.status_path = Path(args.status_out) if args.status_out else None
