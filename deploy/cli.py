@@ -486,34 +486,35 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import find_runs, signal_robots
+    from deploy.kill import find_runs, named, signal_processes
     from deploy.launcher import sim_status
 
-    def said(run_dir):
+    def said(run_dir, who):
         """How a folder of the run is named, when (a vform run's status; vform robots' folders have none), and
-        where its robots' stderr goes (a vform run's processes.log; vform robots passes on its own)."""
+        where the process's stderr goes: a vform run's processes.log, but its world's is the vform run's own, as a
+        vform robots' robots' is the vform robots' own."""
         pids = json.loads((run_dir / "pids.json").read_text())
         run = pids["run_id"]
         group = run != run_dir.name  # a vform robots' folder: RUN_ID-robots-PID
         t, _, _ = sim_status(run_dir / "status.json")
+        launcher = f"the stderr of its vform {'robots' if group else 'run'} (pid {pids['launcher']})"
         return (f"{run} ({run_dir})" if group else run, f" at t = {t:.1f} s" if t >= 0 else "",
-                f"the stderr of its vform robots (pid {pids['launcher']})" if group else str(run_dir / "processes.log"))
+                launcher if group or who == "world" else str(run_dir / "processes.log"))
 
     run_dirs = find_runs(args.runs_dir, args.run)
-    names = {d: said(d) for d in run_dirs}
     code = 0
-    for robot, pid, run_dir, sent in signal_robots(run_dirs, args.robots, args.signal):
-        where, when, stderr = names[run_dir]
+    for who, pid, run_dir, sent in signal_processes(run_dirs, args.targets, args.signal):
+        where, when, stderr = said(run_dir, who)
         if pid is None:
-            print(f"vform kill: robot {robot} of run {where} is not running", file=sys.stderr)
+            print(f"vform kill: {named(who)} of run {where} is not running", file=sys.stderr)
             code = 1
         elif not sent:
-            print(f"vform kill: robot {robot} (pid {pid}) of run {where} is still starting, with no SIGUSR2 handler "
+            print(f"vform kill: {named(who)} (pid {pid}) of run {where} is still starting, with no SIGUSR2 handler "
                   "yet: not signalled (it would have ended it); try again once it is up", file=sys.stderr)
             code = 1
         else:
             stacks = f": its threads' stacks go to {stderr}" if args.signal == "USR2" else ""
-            print(f"vform kill: SIG{args.signal} to robot {robot} (pid {pid}) of run {where}{when}{stacks}")
+            print(f"vform kill: SIG{args.signal} to {named(who)} (pid {pid}) of run {where}{when}{stacks}")
     return code
 
 
@@ -685,6 +686,7 @@ class _Version(argparse.Action):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from deploy.kill import target
     from world.progress import add_trace_option
 
     ap = argparse.ArgumentParser(prog="vform", description="V formation of field-of-view-limited robot swarms "
@@ -805,15 +807,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) "
-                 "by id")
-    p.add_argument("robots", type=int, nargs="+", metavar="ID", help="robot ids to signal (0 is the leader)")
+                 "by id, or a vform run's world or logger")
+    p.add_argument("targets", type=target, nargs="+", metavar="ID",
+                   help="robot ids to signal (0 is the leader), or world, logger: a vform run's (killed, the world "
+                   "is a world that failed: the run ends, its robots stop their wheels and leave)")
     p.add_argument("--run", metavar="RUN_ID",
                    help="the run's id or folder (default: the run going on this host; with several going, say which)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
     p.add_argument("--signal", choices=("KILL", "STOP", "CONT", "TERM", "USR2"), default="KILL",
                    help="KILL (default: a dead robot), STOP (a hung one), CONT (it resumes), TERM, USR2 (it writes "
-                   "its threads' stacks on its stderr, a vform run's processes.log, and goes on: where a robot that "
-                   "seems stuck is)")
+                   "its threads' stacks on its stderr, and goes on: where one that seems stuck is; vform kill says "
+                   "where they go)")
     p.set_defaults(func=cmd_kill)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")

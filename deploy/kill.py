@@ -1,7 +1,9 @@
-"""vform kill: signal robots of a swarm that `vform run` or `vform robots` started on this host, by robot id."""
+"""vform kill: signal robots of a swarm that `vform run` or `vform robots` started on this host, by robot id, or
+a vform run's world or logger."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import fcntl
 import json
@@ -13,7 +15,23 @@ from agent.startup import STACKS_SIGNAL
 from world.scenario import ScenarioError
 
 SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCONT, "TERM": signal.SIGTERM,
-           "USR2": STACKS_SIGNAL}  # USR2: the robot writes where its threads are, and goes on
+           "USR2": STACKS_SIGNAL}  # USR2: the process writes where its threads are, and goes on
+# a vform run's processes beside its robots, by what follows -m in their command lines
+OTHERS = {"world": "world", "logger": "viz"}
+
+
+def target(text: str) -> int | str:
+    """A robot id, or world or logger (argparse's type for vform kill's targets)."""
+    if text in OTHERS:
+        return text
+    if text.isdigit():
+        return int(text)
+    raise argparse.ArgumentTypeError(f"a robot id (0 is the leader), world or logger (got {text!r})")
+
+
+def named(who: int | str) -> str:
+    """As vform kill says it: robot 3, the world."""
+    return f"the {who}" if isinstance(who, str) else f"robot {who}"
 
 
 def _alive(pid: int) -> bool:
@@ -67,11 +85,13 @@ def _cmdline(pid: int) -> list[str]:
         return []
 
 
-def _is_robot(pid: int, robot: int, run_id: str) -> bool:
-    """The pid still runs this robot of this run (a pid of a robot that ended may have been reused)."""
+def _runs_as(pid: int, who: int | str, run_id: str) -> bool:
+    """The pid still runs this robot (or the world, the logger) of this run (a pid of one that ended may have been
+    reused)."""
     args = _cmdline(pid)
     pairs = set(zip(args, args[1:], strict=False))
-    return ("--id", str(robot)) in pairs and ("--run-id", run_id) in pairs
+    own = ("-m", OTHERS[who]) if isinstance(who, str) else ("--id", str(who))
+    return own in pairs and ("--run-id", run_id) in pairs
 
 
 LOCK_FILE = "launcher.lock"
@@ -115,21 +135,23 @@ def handles(pid: int, signum: int) -> bool:
     return bool(caught >> (signum - 1) & 1)
 
 
-def signal_robots(run_dirs: list[Path], robots: list[int],
-                  sig: str = "KILL") -> list[tuple[int, int | None, Path, bool]]:
-    """Send sig to each robot's process, found in whichever of the run's folders lists it running; returns (robot,
-    pid, folder, sent) per robot, pid None when it was not running (and the folder then the first). USR2 is not
-    sent to a robot still starting, without its handler yet: the signal's default would have ended it."""
+def signal_processes(run_dirs: list[Path], targets: list[int | str],
+                     sig: str = "KILL") -> list[tuple[int | str, int | None, Path, bool]]:
+    """Send sig to each target's process (a robot id, world or logger), found in whichever of the run's folders
+    lists it running; returns (target, pid, folder, sent) per target, pid None when it was not running (and the
+    folder then the first). USR2 is not sent to a process still starting, without its handler yet: the signal's
+    default would have ended it."""
     runs = [(d, json.loads((d / "pids.json").read_text())) for d in run_dirs]
     out = []
-    for r in robots:
-        found = next(((d, pid) for d, p in runs if (pid := p["pids"].get(f"robot-{r}")) is not None
-                      and _is_robot(pid, r, p["run_id"])), None)
+    for who in targets:
+        name = who if isinstance(who, str) else f"robot-{who}"
+        found = next(((d, pid) for d, p in runs if (pid := p["pids"].get(name)) is not None
+                      and _runs_as(pid, who, p["run_id"])), None)
         if found is None:
-            out.append((r, None, run_dirs[0], False))
+            out.append((who, None, run_dirs[0], False))
             continue
         sent = sig != "USR2" or handles(found[1], STACKS_SIGNAL)
         if sent:
             os.kill(found[1], SIGNALS[sig])
-        out.append((r, found[1], found[0], sent))
+        out.append((who, found[1], found[0], sent))
     return out

@@ -5,10 +5,12 @@ import math
 import re
 import subprocess
 import textwrap
+import time
 
 import pytest
 
 from deploy.launcher import free_port
+from tests.conftest import ROOT
 from tests.procs import pids_with, wait_until
 from tests.test_scenarios import turn_west
 from world.faults import AT_FORMATION, Fault, due_faults, faults_from_json, faults_to_json, parse_faults
@@ -321,6 +323,52 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
     missing = subprocess.run([*vform, "kill", "3", "--runs-dir", str(tmp_path / "none")], capture_output=True,
                              text=True, env=env, timeout=30)
     assert missing.returncode == 2 and "no run is going" in missing.stderr
+
+
+def test_vform_kill_asks_and_kills_the_world_and_the_logger_of_the_running_swarm(vform, env, tmp_path):
+    """vform kill world, vform kill logger: a vform run's other processes, by name. Asked with USR2, each writes
+    its threads' stacks (the world's on the vform run's stderr, which it shares, the logger's in processes.log)
+    and goes on; the world killed is a world that failed: the run ends with exit code 3, its summary says how the
+    world ended, and nothing is left."""
+    from deploy.launcher import EXIT_WORLD_FAILED
+
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    port = free_port()
+    run_id = f"k{port}"
+    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+                            "--runs-dir", str(tmp_path), "--no-plot", "--json", "--keep-going", "--duration", "120"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+    def kill(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*vform, "kill", *argv, "--runs-dir", str(tmp_path)], capture_output=True, text=True,
+                              env=env, timeout=30)
+
+    log = tmp_path / run_id / "processes.log"
+    try:
+        status = tmp_path / run_id / "status.json"
+        assert wait_until(lambda: status.exists() and json.loads(status.read_text())["time_s"] >= 5.0, 120)
+        asked = kill("world", "logger", "--signal", "USR2")
+        assert asked.returncode == 0, asked
+        pids = json.loads((tmp_path / run_id / "pids.json").read_text())["pids"]
+        assert (f"SIGUSR2 to the world (pid {pids['world']}) of run {run_id} at t = ") in asked.stdout, asked
+        assert f"its threads' stacks go to the stderr of its vform run (pid {run.pid})" in asked.stdout, asked
+        assert f"SIGUSR2 to the logger (pid {pids['logger']})" in asked.stdout, asked
+        assert f"its threads' stacks go to {log}" in asked.stdout, asked
+        assert wait_until(lambda: f'File "{ROOT / "viz"}' in log.read_text(), 5), log.read_text()
+        time.sleep(0.5)
+        killed = kill("world")
+        assert killed.returncode == 0 and f"SIGKILL to the world (pid {pids['world']})" in killed.stdout, killed
+        out, err = run.communicate(timeout=120)
+    finally:
+        run.kill()
+    assert run.returncode == EXIT_WORLD_FAILED, err
+    assert f'File "{ROOT / "world" / "process.py"}"' in err, err  # the world's stacks, before it was killed
+    s = json.loads(out)
+    assert "the world wrote no summary" in s["error"] and "killed by SIGKILL" in s["error"], s
+    assert s["processes_left"] == 0 and not pids_with(run_id)
+    gone = kill("world", "--run", run_id)
+    assert gone.returncode == 1 and f"the world of run {run_id} is not running" in gone.stderr, gone
 
 
 def test_a_realtime_fault_at_formed_fires_at_the_formation_and_says_when(vform, env, tmp_path):
