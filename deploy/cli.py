@@ -518,6 +518,14 @@ def cmd_kill(args) -> int:
     return code
 
 
+def cmd_ps(args) -> int:
+    from deploy.ps import format_runs, run_rows
+
+    rows = run_rows(args.runs_dir)
+    print(json.dumps(rows) if args.json else format_runs(rows, args.runs_dir))
+    return 0
+
+
 def cmd_report(args) -> int:
     from viz.report import ReportError, report, run_file
     from viz.ticks import ranges_text
@@ -819,6 +827,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "its threads' stacks on its stderr, and goes on: where one that seems stuck is; vform kill says "
                    "where they go)")
     p.set_defaults(func=cmd_kill)
+
+    p = _command(sub, "ps", "the runs going on this host (vform run, vform robots): how far each is, which of its "
+                 "processes still run")
+    p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
+    p.add_argument("--json", action="store_true", help="print a JSON list, an object per run, on stdout")
+    p.set_defaults(func=cmd_ps)
 
     p = _command(sub, "report", "read a .rrd recording back and recompute the run's summary")
     p.add_argument("file", metavar="FILE.rrd", help="a recording, say runs/RUN_ID/run.rrd, or a vform run folder")

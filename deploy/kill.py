@@ -44,7 +44,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _going(runs_dir: str) -> list[tuple[Path, str]]:
+def going_runs(runs_dir: str) -> list[tuple[Path, str]]:
     """(folder, run id) of each run under runs_dir whose launcher (vform run, or vform robots) is alive."""
     going = []
     for f in sorted(Path(runs_dir).glob("*/pids.json")):
@@ -61,7 +61,7 @@ def find_runs(runs_dir: str, run: str | None) -> list[Path]:
     """The folders of a run on this host: `run` as a run folder's name under runs_dir or as a path, or as the run id
     of the runs going (each `vform robots` of it has a folder of its own, RUN_ID-robots-PID); else of the one run
     going. With several runs going, which one is meant is not guessed: a ScenarioError names them."""
-    going = _going(runs_dir)
+    going = going_runs(runs_dir)
     if run is not None:
         named = [d for d in (Path(runs_dir) / run, Path(run)) if (d / "pids.json").exists()][:1]
         folders = named + [d for d, rid in going if rid == run and d not in named]
@@ -85,7 +85,7 @@ def _cmdline(pid: int) -> list[str]:
         return []
 
 
-def _runs_as(pid: int, who: int | str, run_id: str) -> bool:
+def runs_as(pid: int, who: int | str, run_id: str) -> bool:
     """The pid still runs this robot (or the world, the logger) of this run (a pid of one that ended may have been
     reused)."""
     args = _cmdline(pid)
@@ -146,7 +146,7 @@ def signal_processes(run_dirs: list[Path], targets: list[int | str],
     for who in targets:
         name = who if isinstance(who, str) else f"robot-{who}"
         found = next(((d, pid) for d, p in runs if (pid := p["pids"].get(name)) is not None
-                      and _runs_as(pid, who, p["run_id"])), None)
+                      and runs_as(pid, who, p["run_id"])), None)
         if found is None:
             out.append((who, None, run_dirs[0], False))
             continue

@@ -325,11 +325,11 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
     assert missing.returncode == 2 and "no run is going" in missing.stderr
 
 
-def test_vform_kill_asks_and_kills_the_world_and_the_logger_of_the_running_swarm(vform, env, tmp_path):
+def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_the_run(vform, env, tmp_path):
     """vform kill world, vform kill logger: a vform run's other processes, by name. Asked with USR2, each writes
     its threads' stacks (the world's on the vform run's stderr, which it shares, the logger's in processes.log)
     and goes on; the world killed is a world that failed: the run ends with exit code 3, its summary says how the
-    world ended, and nothing is left."""
+    world ended, and nothing is left. vform ps lists the run while it goes, with its processes up, and none after."""
     from deploy.launcher import EXIT_WORLD_FAILED
 
     scen = tmp_path / "five.toml"
@@ -357,6 +357,12 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_of_the_running_swarm
         assert f"its threads' stacks go to {log}" in asked.stdout, asked
         assert wait_until(lambda: f'File "{ROOT / "viz"}' in log.read_text(), 5), log.read_text()
         time.sleep(0.5)
+        listed = subprocess.run([*vform, "ps", "--runs-dir", str(tmp_path), "--json"], capture_output=True,
+                                text=True, env=env, timeout=30)
+        [row] = json.loads(listed.stdout)  # the run going on, both asked and still up
+        assert (row["run_id"], row["started_by"], row["launcher_pid"]) == (run_id, "vform run", run.pid), row
+        assert (row["robots_up"], row["robots_started"], row["world"], row["logger"]) == (5, 5, True, True), row
+        assert row["time_s"] >= 5.0 and row["folder"] == str(tmp_path / run_id), row
         killed = kill("world")
         assert killed.returncode == 0 and f"SIGKILL to the world (pid {pids['world']})" in killed.stdout, killed
         out, err = run.communicate(timeout=120)
@@ -369,6 +375,9 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_of_the_running_swarm
     assert s["processes_left"] == 0 and not pids_with(run_id)
     gone = kill("world", "--run", run_id)
     assert gone.returncode == 1 and f"the world of run {run_id} is not running" in gone.stderr, gone
+    listed = subprocess.run([*vform, "ps", "--runs-dir", str(tmp_path)], capture_output=True, text=True, env=env,
+                            timeout=30)
+    assert listed.returncode == 0 and listed.stdout == f"no run is going under {tmp_path}/\n", listed
 
 
 def test_a_realtime_fault_at_formed_fires_at_the_formation_and_says_when(vform, env, tmp_path):

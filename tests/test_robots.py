@@ -103,10 +103,12 @@ def test_a_second_ctrl_c_kills_at_once_the_robots_that_did_not_end_at_the_first(
     assert not pids_with(run_id)
 
 
-def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_connects(vform, env, tmp_path):
+def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_connects_and_ps_lists_it(
+        vform, env, tmp_path):
     """vform kill --signal USR2: the robot writes its threads' stacks on its stderr (vform robots passes its robots'
     on as its own) and goes on. Asked while in its Zenoh open with no router to reach (it waits up to --wait-world
-    there), it answers too: there the signal's default ended it before, and vform kill refused to send it."""
+    there), it answers too: there the signal's default ended it before, and vform kill refused to send it.
+    vform ps lists the group, its two robots up."""
     source = ROOT / "agent" / "process.py"
     line = next(n for n, text in enumerate(source.read_text().splitlines(), 1) if "session = zenoh.open(" in text)
     in_its_open = f'File "{source}", line {line} in run'
@@ -132,6 +134,12 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
                 f"of its vform robots (pid {p.pid})") in asked[-1].stdout, asked[-1]
         time.sleep(0.3)
         assert len(pids_with(ours)) == 3  # both robots (and vform robots) go on
+        listed = subprocess.run([*vform, "ps", "--runs-dir", str(tmp_path / "runs")], capture_output=True,
+                                text=True, env=env, timeout=30)
+        header, row = listed.stdout.splitlines()  # a vform robots' folder: no world, no logger, no sim time
+        assert header.split()[:3] == ["RUN", "STARTED", "BY"], listed.stdout
+        assert row.split() == [run_id, "vform", "robots", str(p.pid), "-", "-", "2", "of", "2", "-", "-",
+                               str(folder)], listed.stdout
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
     finally:
