@@ -486,7 +486,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import find_runs, named, signal_processes
+    from deploy.kill import find_runs, named, robots_only, signal_processes
     from deploy.launcher import sim_status
 
     def said(run_dir, who):
@@ -495,17 +495,23 @@ def cmd_kill(args) -> int:
         vform robots' robots' is the vform robots' own."""
         pids = json.loads((run_dir / "pids.json").read_text())
         run = pids["run_id"]
-        group = run != run_dir.name  # a vform robots' folder: RUN_ID-robots-PID
+        group = robots_only(run_dir, run)
         t, _, _ = sim_status(run_dir / "status.json")
         launcher = f"the stderr of its vform {'robots' if group else 'run'} (pid {pids['launcher']})"
         return (f"{run} ({run_dir})" if group else run, f" at t = {t:.1f} s" if t >= 0 else "",
                 launcher if group or who == "world" else str(run_dir / "processes.log"))
 
     run_dirs = find_runs(args.runs_dir, args.run)
+    # a run only vform robots started on this host: its world and logger are elsewhere (vform world, vform viz)
+    no_others = all(robots_only(d, json.loads((d / "pids.json").read_text())["run_id"]) for d in run_dirs)
     code = 0
     for who, pid, run_dir, sent in signal_processes(run_dirs, args.targets, args.signal):
         where, when, stderr = said(run_dir, who)
-        if pid is None:
+        if pid is None and isinstance(who, str) and no_others:
+            print(f"vform kill: run {where} has no {who} started on this host: vform robots starts robots only "
+                  f"(signal the {who} where it runs)", file=sys.stderr)
+            code = 1
+        elif pid is None:
             print(f"vform kill: {named(who)} of run {where} is not running", file=sys.stderr)
             code = 1
         elif not sent:

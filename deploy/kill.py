@@ -34,6 +34,11 @@ def named(who: int | str) -> str:
     return f"the {who}" if isinstance(who, str) else f"robot {who}"
 
 
+def robots_only(folder: Path, run_id: str) -> bool:
+    """A vform robots' folder (RUN_ID-robots-PID): robots only, where a vform run's folder is its run id."""
+    return folder.name != run_id
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

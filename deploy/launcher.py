@@ -152,8 +152,9 @@ def child_python() -> tuple[list[str], dict]:
 class Swarm:
     """The child processes of one run."""
 
-    def __init__(self, run_dir: Path, robots_idle: bool = False, run_id: str | None = None):
+    def __init__(self, run_dir: Path, robots_idle: bool = False, run_id: str | None = None, about: dict | None = None):
         self.run_dir = run_dir
+        self.about = about or {}  # in pids.json too, for vform ps: a vform run's scenario, seed and mode
         self.run_id = run_id or run_dir.name  # the robots' --run-id, by which vform kill knows them
         # robots run SCHED_IDLE once the run is under way (idle_robots): only on CPU time the world leaves
         self.robots_idle = robots_idle
@@ -221,7 +222,7 @@ class Swarm:
         """runs/<run_id>/pids.json: what `vform kill` signals (it checks each pid's command line first)."""
         pids = {n: p.pid for n, p in self.procs.items() if "-until-" not in n}
         tmp = self.run_dir / "pids.json.tmp"
-        tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": self.run_id, "pids": pids}))
+        tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": self.run_id, "pids": pids, **self.about}))
         tmp.replace(self.run_dir / "pids.json")
 
     def wait_exit(self, name: str, timeout_s: float) -> None:
@@ -339,7 +340,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     # the lock up to the summary written: a launch of the same run id is refused; the signal handlers up to the plot
     # drawn: a Ctrl-C while the summary or the plot is written is noted, not raised (it lost them)
     with holding_run(run_dir, run_id), ExitStack() as handlers:
-        swarm = Swarm(run_dir, robots_idle=mode == "realtime")
+        swarm = Swarm(run_dir, robots_idle=mode == "realtime", about={"scenario": scenario, "seed": seed, "mode": mode})
         interrupted = []
 
         def on_signal(signum, frame):

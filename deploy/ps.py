@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deploy.kill import OTHERS, going_runs, runs_as
+from deploy.kill import OTHERS, going_runs, robots_only, runs_as
 from deploy.launcher import sim_status
 
 
@@ -25,7 +25,8 @@ def run_rows(runs_dir: str) -> list[dict]:
               or name in robots and runs_as(pid, int(name.removeprefix("robot-")), run_id)}
         t, formed, _ = sim_status(folder / "status.json")
         rows.append({"run_id": run_id, "folder": str(folder),
-                     "started_by": "vform robots" if run_id != folder.name else "vform run",
+                     "started_by": "vform robots" if robots_only(folder, run_id) else "vform run",
+                     **{k: d.get(k) for k in ("scenario", "seed", "mode")},  # None for vform robots: the world's
                      "launcher_pid": int(d["launcher"]), "time_s": t if t >= 0 else None,
                      "formed": formed if t >= 0 else None, "robots_up": sum(n in up for n in robots),
                      "robots_started": len(robots),
@@ -34,20 +35,19 @@ def run_rows(runs_dir: str) -> list[dict]:
 
 
 def format_runs(rows: list[dict], runs_dir: str) -> str:
-    """A table, one run a line; or that none is going."""
+    """A table, one run a line; or that none is going. "-" where a row has nothing to say."""
     if not rows:
         return f"no run is going under {Path(runs_dir)}/"
 
-    def shown(value) -> str:
-        return "-" if value is None else {True: "up", False: "ended"}.get(value, str(value))
+    def cell(value, yes: str = "yes", no: str = "no") -> str:
+        if isinstance(value, bool):  # before str(): a seed of 1 is no True
+            return yes if value else no
+        return "-" if value is None else f"{value:.1f}" if isinstance(value, float) else str(value)
 
-    table = [("RUN", "STARTED BY", "PID", "SIM T (S)", "FORMED", "ROBOTS UP", "WORLD", "LOGGER", "FOLDER")]
-    for r in rows:
-        table.append((r["run_id"], r["started_by"], str(r["launcher_pid"]),
-                      "-" if r["time_s"] is None else f"{r['time_s']:.1f}",
-                      "-" if r["formed"] is None else ("yes" if r["formed"] else "no"),
-                      f"{r['robots_up']} of {r['robots_started']}", shown(r["world"]), shown(r["logger"]),
-                      r["folder"]))
+    table = [("RUN", "STARTED BY", "PID", "SCENARIO", "SEED", "MODE", "SIM T (S)", "FORMED", "ROBOTS UP", "WORLD",
+              "LOGGER", "FOLDER")]
+    table += [(r["run_id"], r["started_by"], cell(r["launcher_pid"]), cell(r["scenario"]), cell(r["seed"]),
+               cell(r["mode"]), cell(r["time_s"]), cell(r["formed"]), f"{r['robots_up']} of {r['robots_started']}",
+               cell(r["world"], "up", "ended"), cell(r["logger"], "up", "ended"), r["folder"]) for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(table[0]) - 1)]
-    return "\n".join("  ".join([*(cell.ljust(w) for cell, w in zip(row, widths, strict=False)), row[-1]])
-                     for row in table)
+    return "\n".join("  ".join([*(c.ljust(w) for c, w in zip(row, widths, strict=False)), row[-1]]) for row in table)

@@ -361,6 +361,7 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_t
                                 text=True, env=env, timeout=30)
         [row] = json.loads(listed.stdout)  # the run going on, both asked and still up
         assert (row["run_id"], row["started_by"], row["launcher_pid"]) == (run_id, "vform run", run.pid), row
+        assert (row["scenario"], row["seed"], row["mode"]) == (str(scen), 0, "lockstep"), row
         assert (row["robots_up"], row["robots_started"], row["world"], row["logger"]) == (5, 5, True, True), row
         assert row["time_s"] >= 5.0 and row["folder"] == str(tmp_path / run_id), row
         killed = kill("world")

@@ -108,7 +108,7 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
     """vform kill --signal USR2: the robot writes its threads' stacks on its stderr (vform robots passes its robots'
     on as its own) and goes on. Asked while in its Zenoh open with no router to reach (it waits up to --wait-world
     there), it answers too: there the signal's default ended it before, and vform kill refused to send it.
-    vform ps lists the group, its two robots up."""
+    vform ps lists the group, its two robots up; vform kill world says a group has no world."""
     source = ROOT / "agent" / "process.py"
     line = next(n for n, text in enumerate(source.read_text().splitlines(), 1) if "session = zenoh.open(" in text)
     in_its_open = f'File "{source}", line {line} in run'
@@ -136,10 +136,14 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
         assert len(pids_with(ours)) == 3  # both robots (and vform robots) go on
         listed = subprocess.run([*vform, "ps", "--runs-dir", str(tmp_path / "runs")], capture_output=True,
                                 text=True, env=env, timeout=30)
-        header, row = listed.stdout.splitlines()  # a vform robots' folder: no world, no logger, no sim time
+        header, row = listed.stdout.splitlines()  # a vform robots' folder: no scenario, world or logger
         assert header.split()[:3] == ["RUN", "STARTED", "BY"], listed.stdout
-        assert row.split() == [run_id, "vform", "robots", str(p.pid), "-", "-", "2", "of", "2", "-", "-",
+        assert row.split() == [run_id, "vform", "robots", str(p.pid), *"-----", "2", "of", "2", "-", "-",
                                str(folder)], listed.stdout
+        nothing = subprocess.run([*vform, "kill", "world", "--runs-dir", str(tmp_path / "runs")],
+                                 capture_output=True, text=True, env=env, timeout=30)
+        assert nothing.returncode == 1 and (f"run {run_id} ({folder}) has no world started on this host: vform "
+                                            "robots starts robots only") in nothing.stderr, nothing
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
     finally:
