@@ -17,9 +17,9 @@ def run_rows(runs_dir: str) -> list[dict]:
     for folder, run_id in going_runs(runs_dir):
         try:
             d = json.loads((folder / "pids.json").read_text())
-        except (OSError, ValueError):  # ended since going_runs read it
+            pids: dict = dict(d["pids"])
+        except (OSError, ValueError, KeyError, TypeError):  # ended since going_runs read it, or not one of ours
             continue
-        pids: dict = d["pids"]
         robots = [name for name in pids if name.removeprefix("robot-").isdigit()]
         up = {name for name, pid in pids.items() if name in OTHERS and runs_as(pid, name, run_id)
               or name in robots and runs_as(pid, int(name.removeprefix("robot-")), run_id)}
