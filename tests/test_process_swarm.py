@@ -169,7 +169,9 @@ def test_a_robot_or_logger_dead_before_tick_0_ends_the_run_at_once(vform, env, t
                            text=True, env=env)
     try:
         # killed as it appears, still importing: long before its token is up, and so before tick 0
-        assert wait_until(lambda: pids.exists() and who in pids.read_text(), 60, step_s=0.005), "it did not start"
+        # by its name among the pids: the file's text names its scenario too, here in a folder named for the test
+        assert wait_until(lambda: pids.exists() and who in json.loads(pids.read_text())["pids"], 60, step_s=0.005), \
+            "it did not start"
         os.kill(json.loads(pids.read_text())["pids"][who], signal.SIGKILL)
         t0 = time.monotonic()
         out, err = run.communicate(timeout=60)
