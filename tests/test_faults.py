@@ -325,6 +325,20 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
     assert missing.returncode == 2 and "no run is going" in missing.stderr
 
 
+def test_vform_kill_takes_robot_ids_world_and_logger_and_refuses_the_rest(capsys):
+    """What vform kill signals, checked as its arguments are parsed: -1 was taken for a robot id (and then said
+    not to be running)."""
+    from deploy.cli import build_parser
+
+    ap = build_parser()
+    assert ap.parse_args(["kill", "0", "world", "12", "logger"]).targets == [0, "world", 12, "logger"]
+    for bad in ("-1", "wrld", "3.5"):
+        with pytest.raises(SystemExit) as out:
+            ap.parse_args(["kill", bad])
+        assert out.value.code == 2
+        assert f"argument ID: a robot id (0 is the leader), world or logger (got '{bad}')" in capsys.readouterr().err
+
+
 def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_the_run(vform, env, tmp_path):
     """vform kill world, vform kill logger: a vform run's other processes, by name. Asked with USR2, each writes
     its threads' stacks (the world's on the vform run's stderr, which it shares, the logger's in processes.log)
