@@ -350,8 +350,9 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_t
     scen.write_text(FIVE)
     port = free_port()
     run_id = f"k{port}"
+    # its whole time limit: at about 14x real time, 200 s of it leave some 10 s of wall time for the asks
     run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                            "--runs-dir", str(tmp_path), "--no-plot", "--json", "--keep-going", "--duration", "120"],
+                            "--runs-dir", str(tmp_path), "--no-plot", "--json", "--keep-going", "--duration", "200"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
     def kill(*argv: str) -> subprocess.CompletedProcess:
