@@ -112,8 +112,10 @@ def test_a_hung_robot_let_go_rejoins_with_its_memory_as_in_process(vform, env, t
     assert s["missed_ticks"] == 0 and s["robot_exit_codes"] == {}
     log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
     assert "and is back: rejoining" in log
-    # the clock held about 2 s for the stop, said on world/hold: the others' watchdog stopped their wheels unsaid
-    assert "no sensor frame" not in log, log
+    # the clock held about 2 s for the stop, said on world/hold: the others' watchdog stopped their wheels unsaid.
+    # Robot 2 itself, let go, finds its link dropped, and no frame comes until Zenoh has it back: on a busy machine
+    # that took longer than its watchdog's second look, and it said so, truly ("no sensor frame for 1 s")
+    assert not re.search(r"robot [013-6]: no sensor frame", log), log
 
 
 def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
