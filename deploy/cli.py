@@ -489,24 +489,25 @@ def cmd_kill(args) -> int:
     from deploy.kill import find_runs, named, robots_only, signal_processes
     from deploy.launcher import sim_status
 
-    def said(run_dir, who):
-        """How a folder of the run is named, when (a vform run's status; vform robots' folders have none), and
-        where the process's stderr goes: a vform run's processes.log, but its world's is the vform run's own, as a
-        vform robots' robots' is the vform robots' own."""
+    def said(run_dir):
+        """How a folder of the run is named, when (a vform run's status; vform robots' folders have none), whether
+        it is a vform robots' (robots only), and where its processes' stderr goes: a vform run's processes.log, but
+        its world's is the vform run's own, as a vform robots' robots' is the vform robots' own."""
         pids = json.loads((run_dir / "pids.json").read_text())
         run = pids["run_id"]
         group = robots_only(run_dir, run)
         t, _, _ = sim_status(run_dir / "status.json")
         launcher = f"the stderr of its vform {'robots' if group else 'run'} (pid {pids['launcher']})"
-        return (f"{run} ({run_dir})" if group else run, f" at t = {t:.1f} s" if t >= 0 else "",
-                launcher if group or who == "world" else str(run_dir / "processes.log"))
+        return f"{run} ({run_dir})" if group else run, f" at t = {t:.1f} s" if t >= 0 else "", group, launcher
 
     run_dirs = find_runs(args.runs_dir, args.run)
+    names = {d: said(d) for d in run_dirs}
     # a run only vform robots started on this host: its world and logger are elsewhere (vform world, vform viz)
-    no_others = all(robots_only(d, json.loads((d / "pids.json").read_text())["run_id"]) for d in run_dirs)
+    no_others = all(names[d][2] for d in run_dirs)
     code = 0
     for who, pid, run_dir, sent in signal_processes(run_dirs, args.targets, args.signal):
-        where, when, stderr = said(run_dir, who)
+        where, when, group, launcher = names[run_dir]
+        stderr = launcher if group or who == "world" else run_dir / "processes.log"
         if pid is None and isinstance(who, str) and no_others:
             print(f"vform kill: run {where} has no {who} started on this host: vform robots starts robots only "
                   f"(signal the {who} where it runs)", file=sys.stderr)
@@ -990,7 +991,7 @@ def _main(argv: list[str] | None) -> int:
     whole_lines_on_stderr()  # vform agent, world and viz write to a run's shared log too
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in PASS_THROUGH:  # their own parsers take every option, with or without '--'
-        swarm_process()  # as python -m world/agent/viz (what it did already above is not done twice)
+        swarm_process()  # as python -m world/agent/viz (the part of it done above already does nothing twice)
         return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
     from world.scenario import ScenarioError
 

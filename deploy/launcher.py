@@ -20,7 +20,7 @@ from pathlib import Path
 from agent.access import OPEN, Access
 from agent.startup import STACKS_SIGNAL, ending_signals
 from deploy.capacity import check_capacity
-from deploy.kill import holding_run
+from deploy.kill import handles, holding_run
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.progress import stderr_behind
@@ -424,11 +424,11 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                     print("vform: stopping: the world writes its summary (Ctrl-C again to stop at once)",
                           file=sys.stderr, flush=True)
                 elif stop_by is not None and time.monotonic() > stop_by:
-                    ticking = status.exists()  # so past setting its handlers (the signal's default would end it)
-                    where = "; where it was, its threads' stacks:" if ticking else ""
+                    askable = handles(world.pid, STACKS_SIGNAL)  # else the signal's default would end it
+                    where = "; where it was, its threads' stacks:" if askable else ""
                     print(f"vform: the world did not end within {WORLD_STOP_S:g} s of the stop: killed{where}",
                           file=sys.stderr, flush=True)
-                    if ticking:
+                    if askable:
                         world.send_signal(STACKS_SIGNAL)
                         time.sleep(STACKS_WAIT_S)
                     world.kill()
