@@ -309,6 +309,25 @@ def compile_bytecode(dirs: list[str] | None = None) -> None:
         compileall.compile_dir(d, quiet=2)  # unchanged files are only checked; unwritable ones skipped
 
 
+# what a vform run writes in its folder, beside processes.log (appended to) and pids.json (written as it starts). A
+# run id given again writes over its last run, and nothing of that run may stand for this one's: a run whose world
+# wrote no summary (robot 0 killed before tick 0) had the last run's taken for its own (success, formed at 136.2 s),
+# its plot drawn from the last run's trail; and a run without --csv left the last one's trajectory.csv beside its own
+RUN_OUTPUTS = ("status.json", "world-summary.json", "trail.npz", "trajectory.csv", "run.rrd", "recorded.json",
+               "summary.json", "trajectories.png")
+
+
+def clear_last_run(run_dir: Path) -> None:
+    """Remove what a run before, under this run id, wrote in run_dir (RUN_OUTPUTS); a ScenarioError naming what
+    could not be removed."""
+    for name in RUN_OUTPUTS:
+        try:
+            (run_dir / name).unlink(missing_ok=True)
+        except OSError as exc:
+            raise ScenarioError(f"cannot remove {run_dir / name}, of the last run under this run id: "
+                                f"{exc.strerror}") from None
+
+
 def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id: str | None, radius: float | None,
            duration: float | None, record: bool, runs_dir: str = "runs", plot: bool = True,
            extra_world_args: list[str] | None = None, on_started=None,
@@ -340,6 +359,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
     # the lock up to the summary written: a launch of the same run id is refused; the signal handlers up to the plot
     # drawn: a Ctrl-C while the summary or the plot is written is noted, not raised (it lost them)
     with holding_run(run_dir, run_id), ExitStack() as handlers:
+        clear_last_run(run_dir)
         swarm = Swarm(run_dir, robots_idle=mode == "realtime", about={"scenario": scenario, "seed": seed, "mode": mode})
         interrupted = []
 
@@ -368,7 +388,6 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
         signed = access.args()  # the world's router takes only who signs in, and with TLS who shows a certificate
         world_args += signed
         status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
-        status.unlink(missing_ok=True)  # a run id given again: its status says this run is under way
         world_args += ["--status-out", str(status)]
         if csv:
             world_args += ["--csv-out", str(run_dir / "trajectory.csv")]
