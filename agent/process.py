@@ -55,6 +55,8 @@ LOST_SAY_S = 0.5
 # the world sending this id's frames to one other process this many frames on end, none to this one: it holds the id
 # (this robot was cut off, and another started as it meanwhile; or two started at once): this one exits
 REPLACED_FRAMES = 20
+# the main loop woke this much later than it asked: the process was held (SIGSTOP, a suspended machine, no CPU)
+HELD_SAY_S = 0.5
 # the watchdog looks twice, this far apart: a robot let go after a SIGSTOP finds its watchdog past due at once, the
 # frames queued meanwhile not yet in (they come within a few ms); it said "no sensor frame" with ten frames queued
 SECOND_LOOK_S = 0.05
@@ -203,8 +205,12 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     code = EXIT_OK
     try:
         while not stop.is_set():
-            _drain(wake, _wait_s(time.monotonic(), steer.last_frame, steer.stopped_wheels, watchdog_s,
-                                   world_timeout_s))
+            asked_s = _wait_s(time.monotonic(), steer.last_frame, steer.stopped_wheels, watchdog_s, world_timeout_s)
+            asleep_from = time.monotonic()
+            _drain(wake, asked_s)
+            held_s = time.monotonic() - asleep_from - asked_s
+            if held_s > HELD_SAY_S:  # what follows (frames skipped, the link dropped and back) is told by this
+                log(robot_id, f"this process was held at least {held_s:.1f} s (stopped, or starved of CPU): going on")
             if steer.error is not None:
                 log(robot_id, f"failed deciding on tick {steer.error[0]}'s frame:\n{steer.error[1]}")
                 code = EXIT_FAILED

@@ -486,7 +486,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import find_runs, named, robots_only, signal_processes
+    from deploy.kill import LEADER, find_runs, leader_of, named, robots_only, signal_processes
     from deploy.launcher import sim_status
 
     def said(run_dir):
@@ -503,25 +503,28 @@ def cmd_kill(args) -> int:
     run_dirs = find_runs(args.runs_dir, args.run)
     names = {d: said(d) for d in run_dirs}
     # a run only vform robots started on this host: its world and logger are elsewhere (vform world, vform viz)
-    no_others = all(names[d][2] for d in run_dirs)
+    world_dir = next((d for d in run_dirs if not names[d][2]), None)
+    leader = leader_of(world_dir) if LEADER in args.targets else None
+    targets = list(dict.fromkeys(leader if who == LEADER else who for who in args.targets))
     code = 0
-    for who, pid, run_dir, sent in signal_processes(run_dirs, args.targets, args.signal):
+    for who, pid, run_dir, sent in signal_processes(run_dirs, targets, args.signal):
         where, when, group, launcher = names[run_dir]
+        name = f"{named(who)} (the leader)" if who == leader else named(who)
         stderr = launcher if group or who == "world" else run_dir / "processes.log"
-        if pid is None and isinstance(who, str) and no_others:
+        if pid is None and isinstance(who, str) and world_dir is None:
             print(f"vform kill: run {where} has no {who} started on this host: vform robots starts robots only "
                   f"(signal the {who} where it runs)", file=sys.stderr)
             code = 1
         elif pid is None:
-            print(f"vform kill: {named(who)} of run {where} is not running", file=sys.stderr)
+            print(f"vform kill: {name} of run {where} is not running", file=sys.stderr)
             code = 1
         elif not sent:
-            print(f"vform kill: {named(who)} (pid {pid}) of run {where} is still starting, with no SIGUSR2 handler "
+            print(f"vform kill: {name} (pid {pid}) of run {where} is still starting, with no SIGUSR2 handler "
                   "yet: not signalled (it would have ended it); try again once it is up", file=sys.stderr)
             code = 1
         else:
             stacks = f": its threads' stacks go to {stderr}" if args.signal == "USR2" else ""
-            print(f"vform kill: SIG{args.signal} to {named(who)} (pid {pid}) of run {where}{when}{stacks}")
+            print(f"vform kill: SIG{args.signal} to {name} (pid {pid}) of run {where}{when}{stacks}")
     return code
 
 
@@ -824,8 +827,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) "
                  "by id, or a vform run's world or logger")
     p.add_argument("targets", type=target, nargs="+", metavar="ID",
-                   help="robot ids to signal (0 is the leader), or world, logger: a vform run's (killed, the world "
-                   "is a world that failed: the run ends, its robots stop their wheels and leave)")
+                   help="robot ids to signal (0 is the first leader); leader: the robot leading now, as the world's "
+                   "status says (an heir, once the first leader died); or world, logger: a vform run's (killed, the "
+                   "world is a world that failed: the run ends, its robots stop their wheels and leave)")
     p.add_argument("--run", metavar="RUN_ID",
                    help="the run's id or folder (default: the run going on this host; with several going, say which)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")

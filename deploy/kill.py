@@ -20,13 +20,31 @@ SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCON
 OTHERS = {"world": "world", "logger": "viz"}
 
 
+LEADER = "leader"  # the robot leading now, as the world's status file says (an heir once the first leader died)
+
+
 def target(text: str) -> int | str:
-    """A robot id, or world or logger (argparse's type for vform kill's targets)."""
-    if text in OTHERS:
+    """A robot id, leader, world or logger (argparse's type for vform kill's targets)."""
+    if text in OTHERS or text == LEADER:
         return text
     if text.isdigit():
         return int(text)
-    raise argparse.ArgumentTypeError(f"a robot id (0 is the leader), world or logger (got {text!r})")
+    raise argparse.ArgumentTypeError(f"a robot id (0 is the first leader), leader, world or logger (got {text!r})")
+
+
+def leader_of(world_dir: Path | None) -> int:
+    """The robot that leads now, from the status file the world writes each tick into its vform run's folder
+    (world_dir); robot 0 before the first tick. A ScenarioError without that folder: this host has only vform robots
+    of the run, and its world is on another host."""
+    if world_dir is None:
+        raise ScenarioError("which robot leads is in the world's status file, and the run's world is not on this host: "
+                            "run vform kill leader on the host of its vform run, or give the robot's id")
+    try:
+        return int(json.loads((world_dir / "status.json").read_text())["leader"])
+    except FileNotFoundError:  # the world has not served its first tick
+        return 0
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ScenarioError(f"{world_dir / 'status.json'}: no leader in it ({exc})") from None
 
 
 def named(who: int | str) -> str:

@@ -6,13 +6,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deploy.kill import OTHERS, going_runs, robots_only, runs_as
+from deploy.kill import OTHERS, going_runs, leader_of, robots_only, runs_as
 from deploy.launcher import sim_status
+from world.scenario import ScenarioError
 
 
 def run_rows(runs_dir: str) -> list[dict]:
     """A row per run folder whose launcher is alive. world and logger are None where the folder has none (a vform
-    robots' folder, a run with --no-record); time_s and formed None before the world's first status."""
+    robots' folder, a run with --no-record); time_s, formed and leader (the robot leading now) None before the world's
+    first status, and leader None in a vform robots' folder (the world's status is on its host)."""
     rows = []
     for folder, run_id in going_runs(runs_dir):
         try:
@@ -24,11 +26,16 @@ def run_rows(runs_dir: str) -> list[dict]:
         up = {name for name, pid in pids.items() if name in OTHERS and runs_as(pid, name, run_id)
               or name in robots and runs_as(pid, int(name.removeprefix("robot-")), run_id)}
         t, formed, _ = sim_status(folder / "status.json")
+        group = robots_only(folder, run_id)
+        try:
+            leader = None if group or t < 0 else leader_of(folder)
+        except ScenarioError:  # a status file of a world before it said who leads
+            leader = None
         rows.append({"run_id": run_id, "folder": str(folder),
-                     "started_by": "vform robots" if robots_only(folder, run_id) else "vform run",
+                     "started_by": "vform robots" if group else "vform run",
                      **{k: d.get(k) for k in ("scenario", "seed", "mode")},  # None for vform robots: the world's
                      "launcher_pid": int(d["launcher"]), "time_s": t if t >= 0 else None,
-                     "formed": formed if t >= 0 else None, "robots_up": sum(n in up for n in robots),
+                     "formed": formed if t >= 0 else None, "leader": leader, "robots_up": sum(n in up for n in robots),
                      "robots_started": len(robots),
                      **{other: (other in up if other in pids else None) for other in OTHERS}})
     return rows
@@ -44,10 +51,11 @@ def format_runs(rows: list[dict], runs_dir: str) -> str:
             return yes if value else no
         return "-" if value is None else f"{value:.1f}" if isinstance(value, float) else str(value)
 
-    table = [("RUN", "STARTED BY", "PID", "SCENARIO", "SEED", "MODE", "SIM T (S)", "FORMED", "ROBOTS UP", "WORLD",
-              "LOGGER", "FOLDER")]
+    table = [("RUN", "STARTED BY", "PID", "SCENARIO", "SEED", "MODE", "SIM T (S)", "FORMED", "LEADER", "ROBOTS UP",
+              "WORLD", "LOGGER", "FOLDER")]
     table += [(r["run_id"], r["started_by"], cell(r["launcher_pid"]), cell(r["scenario"]), cell(r["seed"]),
-               cell(r["mode"]), cell(r["time_s"]), cell(r["formed"]), f"{r['robots_up']} of {r['robots_started']}",
+               cell(r["mode"]), cell(r["time_s"]), cell(r["formed"]), cell(r["leader"]),
+               f"{r['robots_up']} of {r['robots_started']}",
                cell(r["world"], "up", "ended"), cell(r["logger"], "up", "ended"), r["folder"]) for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(table[0]) - 1)]
     return "\n".join("  ".join([*(c.ljust(w) for c, w in zip(row, widths, strict=False)), row[-1]]) for row in table)

@@ -112,6 +112,10 @@ def test_a_hung_robot_let_go_rejoins_with_its_memory_as_in_process(vform, env, t
     assert s["missed_ticks"] == 0 and s["robot_exit_codes"] == {}
     log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
     assert "and is back: rejoining" in log
+    # let go, it says it was held, and for how long: past its lease (the world's clock held until its token went,
+    # 2 s, then ran on to 8 s), less the part of its main loop's sleep it had asked for (up to 1 s)
+    held = [float(x) for x in re.findall(r"robot (?:\d+): this process was held at least ([\d.]+) s", log)]
+    assert len(held) == 1 and 1.0 <= held[0] < 15.0 and "robot 2: this process was held" in log, log
     # the clock held about 2 s for the stop, said on world/hold: the others' watchdog stopped their wheels unsaid.
     # Robot 2 itself, let go, finds its link dropped, and no frame comes until Zenoh has it back: on a busy machine
     # that took longer than its watchdog's second look, and it said so, truly ("no sensor frame for 1 s")
@@ -132,6 +136,9 @@ def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     assert (stop["kind"], cont["kind"]) == ("stop", "cont") and 4.0 <= cont["time_s"] - stop["time_s"] <= 4.5
     assert [d["kind"] for d in s["disturbances"] if d["kind"] != "leader"] == ["died", "rejoined"]
     assert s["alive"] == 7 and s["sim_time_s"] >= 9.9
+    log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
+    held = [float(x) for x in re.findall(r"robot 0: this process was held at least ([\d.]+) s", log)]
+    assert len(held) == 1 and 3.0 <= held[0] <= 4.6, log  # 4 s, less the part of a 1 s sleep it had asked for
 
 
 def test_a_robot_hung_within_its_lease_skips_the_frames_that_waited_past_their_deadlines(vform, env, tmp_path):
@@ -327,18 +334,63 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
     assert missing.returncode == 2 and "no run is going" in missing.stderr
 
 
-def test_vform_kill_takes_robot_ids_world_and_logger_and_refuses_the_rest(capsys):
+def test_vform_kill_leader_signals_the_robot_leading_now_the_heir_once_the_first_leader_died(vform, env, tmp_path):
+    """vform kill leader: the robot the world's status says leads. Robot 0 first; once it is dead and an heir leads,
+    the heir (it killed robot 0 again, already dead). vform ps names the leader too."""
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    port = free_port()
+    run_id = f"k{port}"
+    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
+                            "--runs-dir", str(tmp_path), "--no-record", "--no-plot", "--json", "--keep-going",
+                            "--duration", "80"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+    def vform_out(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*vform, *argv, "--runs-dir", str(tmp_path)], capture_output=True, text=True, env=env,
+                              timeout=30)
+
+    status = tmp_path / run_id / "status.json"
+
+    def now() -> dict:
+        return json.loads(status.read_text())
+
+    try:
+        assert wait_until(lambda: status.exists() and now()["time_s"] >= 10.0, 120)
+        first = vform_out("kill", "leader")
+        assert first.returncode == 0 and "SIGKILL to robot 0 (the leader) (pid" in first.stdout, first
+        assert wait_until(lambda: now()["leader"] != 0, 60), now()  # an heir says it leads
+        heir = now()["leader"]
+        [row] = json.loads(vform_out("ps", "--json").stdout)
+        assert row["leader"] == heir and row["robots_up"] == 4, row
+        second = vform_out("kill", "leader")
+        assert second.returncode == 0 and f"SIGKILL to robot {heir} (the leader) (pid" in second.stdout, second
+        out, err = run.communicate(timeout=240)
+    finally:
+        run.kill()
+    assert run.returncode == 0, err
+    s = json.loads(out)
+    assert s["robot_exit_codes"] == {"robot-0": -9, f"robot-{heir}": -9} and s["processes_left"] == 0, s
+    died = [d["text"] for d in s["disturbances"] if d["kind"] == "died"]
+    assert len(died) == 2 and "robot 0" in died[0] and f"robot {heir}" in died[1], died
+    assert s["alive"] == 3 and s["leader"] not in (0, heir)  # and a second heir leads the rest
+    assert not pids_with(run_id)
+
+
+def test_vform_kill_takes_robot_ids_leader_world_and_logger_and_refuses_the_rest(capsys):
     """What vform kill signals, checked as its arguments are parsed: -1 was taken for a robot id (and then said
     not to be running)."""
     from deploy.cli import build_parser
 
     ap = build_parser()
-    assert ap.parse_args(["kill", "0", "world", "12", "logger"]).targets == [0, "world", 12, "logger"]
+    assert ap.parse_args(["kill", "0", "world", "12", "logger", "leader"]).targets == [0, "world", 12, "logger",
+                                                                                     "leader"]
     for bad in ("-1", "wrld", "3.5"):
         with pytest.raises(SystemExit) as out:
             ap.parse_args(["kill", bad])
         assert out.value.code == 2
-        assert f"argument ID: a robot id (0 is the leader), world or logger (got '{bad}')" in capsys.readouterr().err
+        assert (f"argument ID: a robot id (0 is the first leader), leader, world or logger (got '{bad}')"
+                in capsys.readouterr().err)
 
 
 def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_the_run(vform, env, tmp_path):
@@ -396,6 +448,51 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_t
     listed = subprocess.run([*vform, "ps", "--runs-dir", str(tmp_path)], capture_output=True, text=True, env=env,
                             timeout=30)
     assert listed.returncode == 0 and listed.stdout == f"no run is going under {tmp_path}/\n", listed
+
+
+def test_a_run_id_given_again_writes_over_its_last_run_and_nothing_of_that_run_stands_for_this_one(vform, env,
+                                                                                                     tmp_path):
+    """The second run of a run id, its world killed (it writes no summary), says so. It gave the first run's summary
+    as its own (success, formed), with a plot drawn from that run's trail; nor is the first run's CSV, recording or
+    plot left beside its summary."""
+    from deploy.launcher import EXIT_WORLD_FAILED, RUN_OUTPUTS
+
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    port = free_port()
+    run_id = f"again{port}"
+    folder = tmp_path / run_id
+    argv = [*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id, "--runs-dir",
+            str(tmp_path), "--json"]
+    first = subprocess.run([*argv, "--csv"], capture_output=True, text=True, env=env, timeout=240)
+    assert first.returncode == 0 and json.loads(first.stdout)["success"], first.stderr
+    assert all((folder / name).exists() for name in RUN_OUTPUTS), sorted(p.name for p in folder.iterdir())
+    run = subprocess.Popen([*argv, "--no-record", "--no-plot", "--keep-going"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        def world_at(t_s: float) -> bool:  # of this run: its pids.json written once the last run's files are gone
+            try:
+                d = json.loads((folder / "pids.json").read_text())
+                return d["launcher"] == run.pid and "world" in d["pids"] and json.loads(
+                    (folder / "status.json").read_text())["time_s"] >= t_s
+            except (OSError, ValueError, KeyError):
+                return False
+
+        assert wait_until(lambda: world_at(1.0), 120)
+        world = json.loads((folder / "pids.json").read_text())["pids"]["world"]
+        killed = subprocess.run([*vform, "kill", "world", "--runs-dir", str(tmp_path)], capture_output=True,
+                                text=True, env=env, timeout=30)
+        assert killed.returncode == 0 and f"SIGKILL to the world (pid {world})" in killed.stdout, killed
+        out, err = run.communicate(timeout=120)
+    finally:
+        run.kill()
+    assert run.returncode == EXIT_WORLD_FAILED, err
+    s = json.loads(out)
+    assert not s["success"] and "the world wrote no summary" in s["error"] and s["formed_at_s"] is None, s
+    assert json.loads((folder / "summary.json").read_text()) == s
+    left = sorted(name for name in RUN_OUTPUTS if (folder / name).exists())
+    assert left == ["status.json", "summary.json"], left  # this run's: no recording, CSV or plot asked for
+    assert not pids_with(run_id)
 
 
 def test_a_realtime_fault_at_formed_fires_at_the_formation_and_says_when(vform, env, tmp_path):

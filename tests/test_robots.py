@@ -138,12 +138,16 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
                                 text=True, env=env, timeout=30)
         header, row = listed.stdout.splitlines()  # a vform robots' folder: no scenario, world or logger
         assert header.split()[:3] == ["RUN", "STARTED", "BY"], listed.stdout
-        assert row.split() == [run_id, "vform", "robots", str(p.pid), *"-----", "2", "of", "2", "-", "-",
+        assert row.split() == [run_id, "vform", "robots", str(p.pid), *"------", "2", "of", "2", "-", "-",
                                str(folder)], listed.stdout
         nothing = subprocess.run([*vform, "kill", "world", "--runs-dir", str(tmp_path / "runs")],
                                  capture_output=True, text=True, env=env, timeout=30)
         assert nothing.returncode == 1 and (f"run {run_id} ({folder}) has no world started on this host: vform "
                                             "robots starts robots only") in nothing.stderr, nothing
+        who = subprocess.run([*vform, "kill", "leader", "--runs-dir", str(tmp_path / "runs")],
+                             capture_output=True, text=True, env=env, timeout=30)
+        assert who.returncode == 2 and ("the run's world is not on this host: run vform kill leader on the host of "
+                                        "its vform run") in who.stderr, who
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
     finally:

@@ -152,12 +152,14 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
     }
 
 
-def _write_status(path: Path, state, monitor: RunMonitor, request: dict | None = None) -> None:
+def _write_status(path: Path, state, monitor: RunMonitor, leader: int, request: dict | None = None) -> None:
     """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it, or carries out
-    the world's request: {"seq", "kind", "robots"} while the lockstep clock holds for it)."""
+    the world's request: {"seq", "kind", "robots"} while the lockstep clock holds for it; vform kill leader
+    signals the robot that leads now, an heir once the first leader died)."""
     tmp = path.with_suffix(".tmp")
     write_text(tmp, json.dumps({"tick": state.tick, "time_s": state.time_s, "alive": int(state.alive.sum()),
-                            "formed": monitor.tracker.first_formed_s is not None, "request": request}))
+                            "formed": monitor.tracker.first_formed_s is not None, "leader": leader,
+                            "request": request}))
     tmp.replace(path)
 
 
@@ -198,6 +200,7 @@ class World:
         self.fault_timeout_s = 30.0
         self.requests = 0
         self.last_tick = -1  # the last tick served, for the end notice
+        self.leader = 0  # the robot that said it leads at the last tick served (the status file's): the first, robot 0
         self.history: deque = deque(maxlen=HISTORY_TICKS)  # (tick, world/state payload), for a logger to fill in
         self.loggers_seen: set[int] = set()  # every logger whose token was up in the run: each is waited for at the end
         self.loggers_done: set[int] = set()  # those that said logger/done
@@ -437,8 +440,9 @@ class World:
             self.last_tick = state.tick
             if progress is not None and state.tick % 10 == 0:
                 progress(monitor, state)
+            self.leader = msg["leader"]
             if self.status_path is not None:
-                _write_status(self.status_path, state, monitor)
+                _write_status(self.status_path, state, monitor, self.leader)
             if done or self.stop.is_set() or (duration_s is not None and state.time_s >= duration_s - 1e-9):
                 break  # stopped: the summary is of this tick, the last served, as in-process
             state = advance(state, v, w, cfg)
@@ -461,7 +465,8 @@ class World:
         self.requests += 1
         self._say_hold(state.tick - 1)  # this tick's frames are not out yet
         if self.status_path is not None:
-            _write_status(self.status_path, state, monitor, {"seq": self.requests, "kind": kind, "robots": robots})
+            _write_status(self.status_path, state, monitor, self.leader,
+                          {"seq": self.requests, "kind": kind, "robots": robots})
         was_up, went = set(robots) & self.tokens, set()
         returning = kind in ("respawn", "cont")
         todo = set(robots) if returning else set(was_up)  # a robot already gone is done
