@@ -505,8 +505,13 @@ def cmd_kill(args) -> int:
     # a run only vform robots started on this host: its world and logger are elsewhere (vform world, vform viz)
     world_dir = next((d for d in run_dirs if not names[d][2]), None)
     leader = leader_of(world_dir) if LEADER in args.targets else None
-    targets = list(dict.fromkeys(leader if who == LEADER else who for who in args.targets))
+    targets = [t for t in dict.fromkeys(leader if who == LEADER else who for who in args.targets) if t is not None]
     code = 0
+    if LEADER in args.targets and leader is None:
+        where, when, _, _ = names[world_dir]
+        print(f"vform kill: no robot of run {where} leads{when}: its leader died, and no heir has said it leads yet "
+              "(one does within seconds); the leader not signalled", file=sys.stderr)
+        code = 1
     for who, pid, run_dir, sent in signal_processes(run_dirs, targets, args.signal):
         where, when, group, launcher = names[run_dir]
         name = f"{named(who)} (the leader)" if who == leader else named(who)

@@ -32,15 +32,17 @@ def target(text: str) -> int | str:
     raise argparse.ArgumentTypeError(f"a robot id (0 is the first leader), leader, world or logger (got {text!r})")
 
 
-def leader_of(world_dir: Path | None) -> int:
+def leader_of(world_dir: Path | None) -> int | None:
     """The robot that leads now, from the status file the world writes each tick into its vform run's folder
-    (world_dir); robot 0 before the first tick. A ScenarioError without that folder: this host has only vform robots
-    of the run, and its world is on another host."""
+    (world_dir); robot 0 before the first tick; None while none does (the leader died, and no heir has yet taken
+    over). A ScenarioError without that folder: this host has only vform robots of the run, and its world is on
+    another host."""
     if world_dir is None:
         raise ScenarioError("which robot leads is in the world's status file, and the run's world is not on this host: "
                             "run vform kill leader on the host of its vform run, or give the robot's id")
     try:
-        return int(json.loads((world_dir / "status.json").read_text())["leader"])
+        leader = json.loads((world_dir / "status.json").read_text())["leader"]
+        return None if leader is None else int(leader)
     except FileNotFoundError:  # the world has not served its first tick
         return 0
     except (OSError, ValueError, KeyError, TypeError) as exc:

@@ -359,7 +359,8 @@ def test_vform_kill_leader_signals_the_robot_leading_now_the_heir_once_the_first
         assert wait_until(lambda: status.exists() and now()["time_s"] >= 10.0, 120)
         first = vform_out("kill", "leader")
         assert first.returncode == 0 and "SIGKILL to robot 0 (the leader) (pid" in first.stdout, first
-        assert wait_until(lambda: now()["leader"] != 0, 60), now()  # an heir says it leads
+        # none leads until an heir says it does (some 5 s): robot 0, dead, is not named the leader meanwhile
+        assert wait_until(lambda: now()["leader"] not in (0, None), 60), now()
         heir = now()["leader"]
         [row] = json.loads(vform_out("ps", "--json").stdout)
         assert row["leader"] == heir and row["robots_up"] == 4, row

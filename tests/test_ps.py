@@ -30,12 +30,32 @@ def test_the_table_says_each_run_s_cells_and_a_dash_where_a_row_has_nothing():
 
 def test_the_leader_is_the_world_status_files_robot_0_before_it_and_none_without_the_world(tmp_path):
     """vform kill leader and vform ps read who leads from the status file the world writes each tick in its vform
-    run's folder."""
+    run's folder (the cases of a real run are in test_faults.py)."""
     assert leader_of(tmp_path) == 0  # no status yet: the world has not served tick 0, and robot 0 leads
     (tmp_path / "status.json").write_text('{"tick": 412, "time_s": 41.2, "leader": 3, "request": null}')
     assert leader_of(tmp_path) == 3  # an heir
+    (tmp_path / "status.json").write_text('{"tick": 413, "time_s": 41.3, "leader": null, "request": null}')
+    assert leader_of(tmp_path) is None  # the leader died, and no heir has said it leads yet
     (tmp_path / "status.json").write_text('{"tick": 412, "time_s": 41.2}')  # a world of before
     with pytest.raises(ScenarioError, match=f"{tmp_path / 'status.json'}: no leader in it"):
         leader_of(tmp_path)
     with pytest.raises(ScenarioError, match="the run's world is not on this host"):
         leader_of(None)  # vform robots only, on this host
+
+
+def test_vform_kill_leader_while_none_leads_signals_nobody_and_says_why(tmp_path, capsys):
+    """Between a leader's death and an heir saying it leads (some 5 s of sim time), the world's status names no leader:
+    vform kill leader signals no robot (the dead leader's id was taken for the leader), and says so. A run folder as
+    vform run writes it, its launcher this test's process."""
+    import json
+    import os
+
+    from deploy.cli import main
+
+    folder = tmp_path / "r1"
+    folder.mkdir()
+    (folder / "pids.json").write_text(json.dumps({"launcher": os.getpid(), "run_id": "r1", "pids": {}}))
+    (folder / "status.json").write_text('{"tick": 413, "time_s": 41.3, "leader": null, "request": null}')
+    assert main(["kill", "leader", "--runs-dir", str(tmp_path)]) == 1
+    assert ("vform kill: no robot of run r1 leads at t = 41.3 s: its leader died, and no heir has said it leads yet"
+            in capsys.readouterr().err)

@@ -152,7 +152,7 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
     }
 
 
-def _write_status(path: Path, state, monitor: RunMonitor, leader: int, request: dict | None = None) -> None:
+def _write_status(path: Path, state, monitor: RunMonitor, leader: int | None, request: dict | None = None) -> None:
     """Sim time for tools that hold no Zenoh session (the launcher schedules faults by it, or carries out
     the world's request: {"seq", "kind", "robots"} while the lockstep clock holds for it; vform kill leader
     signals the robot that leads now, an heir once the first leader died)."""
@@ -200,7 +200,7 @@ class World:
         self.fault_timeout_s = 30.0
         self.requests = 0
         self.last_tick = -1  # the last tick served, for the end notice
-        self.leader = 0  # the robot that said it leads at the last tick served (the status file's): the first, robot 0
+        self.leader: int | None = 0  # the robot leading at the last tick served (the status file's): robot 0 first
         self.history: deque = deque(maxlen=HISTORY_TICKS)  # (tick, world/state payload), for a logger to fill in
         self.loggers_seen: set[int] = set()  # every logger whose token was up in the run: each is waited for at the end
         self.loggers_done: set[int] = set()  # those that said logger/done
@@ -440,7 +440,9 @@ class World:
             self.last_tick = state.tick
             if progress is not None and state.tick % 10 == 0:
                 progress(monitor, state)
-            self.leader = msg["leader"]
+            # None while no live robot leads: the leader died, and no heir has yet said it leads (world/state names
+            # the dead one, as in-process)
+            self.leader = msg["leader"] if state.alive[msg["leader"]] else None
             if self.status_path is not None:
                 _write_status(self.status_path, state, monitor, self.leader)
             if done or self.stop.is_set() or (duration_s is not None and state.time_s >= duration_s - 1e-9):
