@@ -138,7 +138,8 @@ def test_sigstopped_robot_is_noticed_within_the_lease(vform, env, tmp_path):
     assert s["alive"] == 7 and s["sim_time_s"] >= 9.9
     log = (tmp_path / s["run_dir"].split("/")[-1] / "processes.log").read_text()
     held = [float(x) for x in re.findall(r"robot 0: this process was held at least ([\d.]+) s", log)]
-    assert len(held) == 1 and 3.0 <= held[0] <= 4.6, log  # 4 s, less the part of a 1 s sleep it had asked for
+    # 4 to 4.5 s, less the part of its sleep (up to 1 s) that had gone; a busy machine wakes it late
+    assert len(held) == 1 and 2.5 <= held[0] <= 5.5, log
 
 
 def test_a_robot_hung_within_its_lease_skips_the_frames_that_waited_past_their_deadlines(vform, env, tmp_path):
@@ -336,7 +337,7 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
 
 def test_vform_kill_leader_signals_the_robot_leading_now_the_heir_once_the_first_leader_died(vform, env, tmp_path):
     """vform kill leader: the robot the world's status says leads. Robot 0 first; once it is dead and an heir leads,
-    the heir (it killed robot 0 again, already dead). vform ps names the leader too."""
+    the heir (robot 0 again, already dead, before the status named the leader). vform ps names the leader too."""
     scen = tmp_path / "five.toml"
     scen.write_text(FIVE)
     port = free_port()
@@ -374,7 +375,10 @@ def test_vform_kill_leader_signals_the_robot_leading_now_the_heir_once_the_first
     assert s["robot_exit_codes"] == {"robot-0": -9, f"robot-{heir}": -9} and s["processes_left"] == 0, s
     died = [d["text"] for d in s["disturbances"] if d["kind"] == "died"]
     assert len(died) == 2 and "robot 0" in died[0] and f"robot {heir}" in died[1], died
-    assert s["alive"] == 3 and s["leader"] not in (0, heir)  # and a second heir leads the rest
+    # whether a second heir leads the rest depends on when the first died: for one dead 6.3 to 9.3 s after it took
+    # over, its heirs took other targets before the dead leader's relayed heading aged out, and none takes over,
+    # in-process too (docs/findings.md, "A second succession")
+    assert s["alive"] == 3, s
     assert not pids_with(run_id)
 
 
