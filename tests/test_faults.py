@@ -296,17 +296,22 @@ def test_a_hang_is_let_go_its_hold_after_it_fired():
     assert faults_from_json(faults_to_json(parse_faults(hang_leader="10:2.5")))[0].hold_s == 2.5
 
 
-def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
-    """vform kill, with no --run, finds the run still going and SIGKILLs robot 3; the world notices. Robot 2, asked
-    with USR2, writes its threads' stacks to the run's processes.log and goes on."""
+def _five_going(vform, env, tmp_path, duration_s: int, *args: str) -> tuple[subprocess.Popen, str]:
+    """A run of FIVE past its formation to duration_s (--keep-going), for vform kill to signal; and its run id."""
     scen = tmp_path / "five.toml"
     scen.write_text(FIVE)
     port = free_port()
     run_id = f"k{port}"
     run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                            "--runs-dir", str(tmp_path), "--no-record", "--no-plot", "--json", "--keep-going",
-                            "--duration", "60"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            "--runs-dir", str(tmp_path), "--no-plot", "--json", "--keep-going", "--duration",
+                            str(duration_s), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return run, run_id
+
+
+def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
+    """vform kill, with no --run, finds the run still going and SIGKILLs robot 3; the world notices. Robot 2, asked
+    with USR2, writes its threads' stacks to the run's processes.log and goes on."""
+    run, run_id = _five_going(vform, env, tmp_path, 60, "--no-record")
     try:
         status = tmp_path / run_id / "status.json"
         assert wait_until(lambda: status.exists() and json.loads(status.read_text())["time_s"] >= 10.0, 120)
@@ -338,14 +343,7 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
 def test_vform_kill_leader_signals_the_robot_leading_now_the_heir_once_the_first_leader_died(vform, env, tmp_path):
     """vform kill leader: the robot the world's status says leads. Robot 0 first; once it is dead and an heir leads,
     the heir (robot 0 again, already dead, before the status named the leader). vform ps names the leader too."""
-    scen = tmp_path / "five.toml"
-    scen.write_text(FIVE)
-    port = free_port()
-    run_id = f"k{port}"
-    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                            "--runs-dir", str(tmp_path), "--no-record", "--no-plot", "--json", "--keep-going",
-                            "--duration", "80"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    run, run_id = _five_going(vform, env, tmp_path, 80, "--no-record")
 
     def vform_out(*argv: str) -> subprocess.CompletedProcess:
         return subprocess.run([*vform, *argv, "--runs-dir", str(tmp_path)], capture_output=True, text=True, env=env,
@@ -405,14 +403,8 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_t
     world ended, and nothing is left. vform ps lists the run while it goes, with its processes up, and none after."""
     from deploy.launcher import EXIT_WORLD_FAILED
 
-    scen = tmp_path / "five.toml"
-    scen.write_text(FIVE)
-    port = free_port()
-    run_id = f"k{port}"
     # its whole time limit: at about 14x real time, 200 s of it leave some 10 s of wall time for the asks
-    run = subprocess.Popen([*vform, "run", str(scen), "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id,
-                            "--runs-dir", str(tmp_path), "--no-plot", "--json", "--keep-going", "--duration", "200"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    run, run_id = _five_going(vform, env, tmp_path, 200)
 
     def kill(*argv: str) -> subprocess.CompletedProcess:
         return subprocess.run([*vform, "kill", *argv, "--runs-dir", str(tmp_path)], capture_output=True, text=True,
@@ -435,7 +427,7 @@ def test_vform_kill_asks_and_kills_the_world_and_the_logger_and_vform_ps_lists_t
                                 text=True, env=env, timeout=30)
         [row] = json.loads(listed.stdout)  # the run going on, both asked and still up
         assert (row["run_id"], row["started_by"], row["launcher_pid"]) == (run_id, "vform run", run.pid), row
-        assert (row["scenario"], row["seed"], row["mode"]) == (str(scen), 0, "lockstep"), row
+        assert (row["scenario"], row["seed"], row["mode"]) == (str(tmp_path / "five.toml"), 0, "lockstep"), row
         assert (row["robots_up"], row["robots_started"], row["world"], row["logger"]) == (5, 5, True, True), row
         assert row["time_s"] >= 5.0 and row["folder"] == str(tmp_path / run_id), row
         killed = kill("world")
