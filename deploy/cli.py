@@ -830,7 +830,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) "
-                 "by id, or a vform run's world or logger")
+                 "by id or as the one leading, or a vform run's world or logger")
     p.add_argument("targets", type=target, nargs="+", metavar="ID",
                    help="robot ids to signal (0 is the first leader); leader: the robot leading now, as the world's "
                    "status says (an heir, once the first leader died); or world, logger: a vform run's (killed, the "
