@@ -502,7 +502,9 @@ def test_a_realtime_fault_at_formed_fires_at_the_formation_and_says_when(vform, 
     scen.write_text(STRAIGHT.replace("[scenario]\n", "[scenario]\nformed_hold_s = 1.0\n"))
     s = _run(vform, env, tmp_path, str(scen), "--mode", "realtime", "--kill", "2@formed", "--duration", "7")
     (kill,) = s["faults"]
-    assert kill["kind"] == "kill" and s["first_formed_at_s"] + 1.0 <= kill["time_s"] < s["first_formed_at_s"] + 2.0
+    # at the soonest, the tick the formation is confirmed: 2.4000000000000004 + 1.0 is past that tick's 3.4 (it failed)
+    formed_s = s["first_formed_at_s"]
+    assert kill["kind"] == "kill" and formed_s + 1.0 - 1e-9 <= kill["time_s"] < formed_s + 2.0, (kill, formed_s)
     died = [d for d in s["disturbances"] if d["kind"] == "died"]
     assert len(died) == 1 and "robot 2" in died[0]["text"] and s["alive"] == 2
 
