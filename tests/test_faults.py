@@ -342,7 +342,7 @@ def test_vform_kill_signals_a_robot_of_the_running_swarm(vform, env, tmp_path):
 
 def test_vform_kill_leader_signals_the_robot_leading_now_the_heir_once_the_first_leader_died(vform, env, tmp_path):
     """vform kill leader: the robot the world's status says leads. Robot 0 first; once it is dead and an heir leads,
-    the heir (robot 0 again, already dead, before the status named the leader). vform ps names the leader too."""
+    the heir, not robot 0 again. vform ps names the leader too."""
     run, run_id = _five_going(vform, env, tmp_path, 80, "--no-record")
 
     def vform_out(*argv: str) -> subprocess.CompletedProcess:

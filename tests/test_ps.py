@@ -1,8 +1,12 @@
 """vform ps's table, from rows as deploy/ps.run_rows makes them (the rows themselves are tested on real runs in
 test_faults.py and test_robots.py)."""
 
+import json
+import os
+
 import pytest
 
+from deploy.cli import main
 from deploy.kill import leader_of
 from deploy.ps import format_runs
 from world.scenario import ScenarioError
@@ -44,14 +48,9 @@ def test_the_leader_is_the_world_status_files_robot_0_before_it_and_none_without
 
 
 def test_vform_kill_leader_while_none_leads_signals_nobody_and_says_why(tmp_path, capsys):
-    """Between a leader's death and an heir saying it leads (some 5 s of sim time), the world's status names no leader:
-    vform kill leader signals no robot (the dead leader's id was taken for the leader), and says so. A run folder as
-    vform run writes it, its launcher this test's process."""
-    import json
-    import os
-
-    from deploy.cli import main
-
+    """Between a leader's death and an heir saying it leads (some 5 s of sim time), the world's status names no leader
+    (world/state names the dead one): vform kill leader signals no robot, and says so. A run folder as vform run
+    writes it, its launcher this test's process."""
     folder = tmp_path / "r1"
     folder.mkdir()
     (folder / "pids.json").write_text(json.dumps({"launcher": os.getpid(), "run_id": "r1", "pids": {}}))
