@@ -844,8 +844,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "where they go)")
     p.set_defaults(func=cmd_kill)
 
-    p = _command(sub, "ps", "the runs going on this host (vform run, vform robots): how far each is, which of its "
-                 "processes still run")
+    p = _command(sub, "ps", "the runs going on this host (vform run, vform robots): how far each is, who leads, "
+                 "which of its processes still run")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
     p.add_argument("--json", action="store_true", help="print a JSON list, an object per run, on stdout")
     p.set_defaults(func=cmd_ps)
