@@ -27,6 +27,7 @@ from agent.code_id import agent_code_id
 from agent.codec import WIRE_LAYOUT, WireError, pack_broadcast, pack_command, unpack_frame
 from agent.controller import decide, initial_memory
 from agent.freshness import FrameAge
+from agent.leads_file import LeadsFile
 from agent.params import params_from_dict
 from agent.profiling import CallbackProfile, profiled
 from agent.startup import on_ending_signals, second_signal_ends
@@ -44,7 +45,7 @@ from agent.transport import (
     zenoh_reason,
 )
 from agent.warmup import warm_up
-from agent.wire import Command
+from agent.wire import LEADER, Command
 from agent.world_link import WorldLink
 
 STOP = Command(tick=-1, v_mps=0.0, omega_radps=0.0)  # tick -1: not an answer to a frame
@@ -104,7 +105,8 @@ def wait_id_free(session, k: dict, robot_id: int, stop: threading.Event) -> int 
 
 
 def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, watchdog_s: float,
-        world_timeout_s: float = 5.0, rejoin: bool = False, access: Access = OPEN, other_code: bool = False) -> int:
+        world_timeout_s: float = 5.0, rejoin: bool = False, access: Access = OPEN, other_code: bool = False,
+        leads_file: str | None = None) -> int:
     k = keys(run_id)
     stop = threading.Event()
     # wakes the main loop: news of the world (its token, its end), a signal, a decision that failed
@@ -129,14 +131,16 @@ def run(robot_id: int, connect: list[str], run_id: str, wait_world_s: float, wat
     second_signal_ends(f"robot {robot_id}: a second signal: ended at once, closing nothing", EXIT_INTERRUPTED)
     code = EXIT_FAILED  # a traceback's, if the loop raises
     try:
-        code = _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code)
+        code = _loop(session, robot_id, k, wait_world_s, watchdog_s, world_timeout_s, stop, wake, rejoin, other_code,
+                     leads_file)
         return code
     finally:
         close_or_end(session, f"robot {robot_id}", code)
 
 
 def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: float, world_timeout_s: float,
-          stop: threading.Event, wake: queue.SimpleQueue, rejoin: bool = False, other_code: bool = False) -> int:
+          stop: threading.Event, wake: queue.SimpleQueue, rejoin: bool = False, other_code: bool = False,
+          leads_file: str | None = None) -> int:
     try:
         setup = fetch_setup(session, k["scenario"], wait_world_s, stop)
         if setup is None:
@@ -179,7 +183,9 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     cmd_pub = session.declare_publisher(k["cmd"].format(id=robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
     bc_pub = session.declare_publisher(k["bcast"].format(id=robot_id),
                                        congestion_control=zenoh.CongestionControl.BLOCK)
-    steer = Steering(robot_id, memory, params, instance, cmd_pub, bc_pub, stop, wake)
+    lead = LeadsFile(leads_file, lambda text: log(robot_id, text))
+    lead.set(memory.role == LEADER)  # the first leader from the start, as the world's status has it before tick 0
+    steer = Steering(robot_id, memory, params, instance, cmd_pub, bc_pub, stop, wake, lead)
     warm_up(robot_id, memory, params)  # before the token: the world waits for it, the run's first ticks do not
 
     def on_world_liveliness(sample):
@@ -205,8 +211,8 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     code = EXIT_OK
     try:
         while not stop.is_set():
-            asked_s = _wait_s(time.monotonic(), steer.last_frame, steer.stopped_wheels, watchdog_s, world_timeout_s)
             asleep_from = time.monotonic()
+            asked_s = _wait_s(asleep_from, steer.last_frame, steer.stopped_wheels, watchdog_s, world_timeout_s)
             _drain(wake, asked_s)
             held_s = time.monotonic() - asleep_from - asked_s
             if held_s > HELD_SAY_S:  # what follows (frames skipped, the link dropped and back) is told by this
@@ -281,6 +287,7 @@ def _loop(session, robot_id: int, k: dict, wait_world_s: float, watchdog_s: floa
     finally:
         steer.done = True
         sub.undeclare()  # first: no frame is answered while the rest goes
+        lead.set(False)
         profile.close()
         if steer.bad_frames:
             log(robot_id, f"ignored {steer.bad_frames} bad sensor frames in all")
@@ -306,8 +313,8 @@ class Steering:
     world and the watchdog, which read last_frame, stopped_wheels and last_tick."""
 
     def __init__(self, robot_id: int, memory, params, instance: int, cmd_pub, bc_pub, stop: threading.Event,
-                 wake: queue.SimpleQueue):
-        self.robot_id, self.memory, self.params, self.instance = robot_id, memory, params, instance
+                 wake: queue.SimpleQueue, lead: LeadsFile):
+        self.robot_id, self.memory, self.params, self.instance, self.lead = robot_id, memory, params, instance, lead
         self.cmd_pub, self.bc_pub, self.stop, self.wake = cmd_pub, bc_pub, stop, wake
         self.last_tick = -1
         self.last_frame: float | None = None  # the watchdog arms at the first frame: before it the wheels never turned
@@ -360,6 +367,7 @@ class Steering:
             cmd, bc, self.memory = decide(obs, self.memory, self.params)
             self.bc_pub.put(pack_broadcast(obs.tick, bc, self.instance))
             self.cmd_pub.put(pack_command(cmd, self.instance))
+            self.lead.set(bc.role == LEADER)  # a file written only as the role changes: an heir, a leader gone
         except Exception:
             if not self.done:  # a put on publishers undeclared as the robot ends is no failure
                 self.error = (obs.tick, traceback.format_exc())
@@ -419,6 +427,9 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap.add_argument("--rejoin", action="store_true",
                     help="a restart mid-run: join as a follower even with the leader's id")
     add_access_options(ap, part=True)
+    ap.add_argument("--leads-file", metavar="FILE",
+                    help="a file that is there while this robot's broadcasts say it leads (vform robots gives each "
+                    "robot one in its folder, so that vform kill leader and vform ps on this host know who leads)")
     ap.add_argument("--other-code", action="store_true",
                     help="run even though this machine's agent code differs from the world's (refused otherwise)")
     return ap
@@ -435,5 +446,5 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     os.environ.setdefault("RUST_LOG", "error")
     os.environ.setdefault("ZENOH_RUNTIME", ONE_ZENOH_RUNTIME)  # read when the first session opens; a set one wins
     return profiled(lambda: run(args.id, connect, args.run_id, args.wait_world, args.watchdog, args.world_timeout,
-                                args.rejoin, access, args.other_code),
+                                args.rejoin, access, args.other_code, args.leads_file),
                     f"robot-{args.id}")

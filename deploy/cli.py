@@ -486,7 +486,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import LEADER, find_runs, leader_of, named, robots_only, signal_processes
+    from deploy.kill import LEADER, find_runs, leader_of, leads_here, named, robots_only, signal_processes
     from deploy.launcher import sim_status
 
     def said(run_dir):
@@ -504,13 +504,21 @@ def cmd_kill(args) -> int:
     names = {d: said(d) for d in run_dirs}
     # a run only vform robots started on this host: its world and logger are elsewhere (vform world, vform viz)
     world_dir = next((d for d in run_dirs if not names[d][2]), None)
-    leader = leader_of(world_dir) if LEADER in args.targets else None
+    leader = None
+    if LEADER in args.targets:
+        leader = leader_of(world_dir) if world_dir is not None else leads_here(run_dirs)
     targets = [t for t in dict.fromkeys(leader if who == LEADER else who for who in args.targets) if t is not None]
     code = 0
     if LEADER in args.targets and leader is None:
-        where, when, _, _ = names[world_dir]
-        print(f"vform kill: no robot of run {where} leads{when}: its leader died, and no heir has said it leads yet "
-              "(one does within seconds); the leader not signalled", file=sys.stderr)
+        if world_dir is not None:
+            where, when, _, _ = names[world_dir]
+            print(f"vform kill: no robot of run {where} leads{when}: its leader died, and no heir has said it leads "
+                  "yet (one does within seconds); the leader not signalled", file=sys.stderr)
+        else:
+            run = json.loads((run_dirs[0] / "pids.json").read_text())["run_id"]
+            print(f"vform kill: no robot of run {run} that vform robots started on this host "
+                  "says it leads: the leader runs on another host (vform kill leader there), or it died and no heir "
+                  "has said it leads yet (one does within seconds); the leader not signalled", file=sys.stderr)
         code = 1
     for who, pid, run_dir, sent in signal_processes(run_dirs, targets, args.signal):
         where, when, group, launcher = names[run_dir]
@@ -833,7 +841,8 @@ def build_parser() -> argparse.ArgumentParser:
                  "by id or as the one leading, or a vform run's world or logger")
     p.add_argument("targets", type=target, nargs="+", metavar="ID",
                    help="robot ids to signal (0 is the first leader); leader: the robot leading now, as the world's "
-                   "status says (an heir, once the first leader died); or world, logger: a vform run's (killed, the "
+                   "status says (an heir, once the first leader died), or on a host of vform robots only the robot "
+                   "of theirs that says it leads; or world, logger: a vform run's (killed, the "
                    "world is a world that failed: the run ends, its robots stop their wheels and leave)")
     p.add_argument("--run", metavar="RUN_ID",
                    help="the run's id or folder (default: the run going on this host; with several going, say which)")

@@ -11,6 +11,7 @@ import os
 import signal
 from pathlib import Path
 
+from agent.leads_file import NAME as LEADS_FILE
 from agent.startup import STACKS_SIGNAL
 from world.scenario import ScenarioError
 
@@ -20,7 +21,9 @@ SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCON
 OTHERS = {"world": "world", "logger": "viz"}
 
 
-LEADER = "leader"  # the robot leading now, as the world's status file says (an heir once the first leader died)
+# the robot leading now, as the world's status file says (an heir once the first leader died), or on a host of vform
+# robots only its robots' leads files
+LEADER = "leader"
 
 
 def target(text: str) -> int | str:
@@ -32,14 +35,10 @@ def target(text: str) -> int | str:
     raise argparse.ArgumentTypeError(f"a robot id (0 is the first leader), leader, world or logger (got {text!r})")
 
 
-def leader_of(world_dir: Path | None) -> int | None:
+def leader_of(world_dir: Path) -> int | None:
     """The robot that leads now, from the status file the world writes each tick into its vform run's folder
     (world_dir); robot 0 before the first tick; None while none does (the leader died, and no heir has yet taken
-    over). A ScenarioError without that folder: this host has only vform robots of the run, and its world is on
-    another host."""
-    if world_dir is None:
-        raise ScenarioError("which robot leads is in the world's status file, and the run's world is not on this host: "
-                            "run vform kill leader on the host of its vform run, or give the robot's id")
+    over)."""
     try:
         leader = json.loads((world_dir / "status.json").read_text())["leader"]
         return None if leader is None else int(leader)
@@ -47,6 +46,22 @@ def leader_of(world_dir: Path | None) -> int | None:
         return 0
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ScenarioError(f"{world_dir / 'status.json'}: no leader in it ({exc})") from None
+
+
+def leads_here(group_dirs: list[Path]) -> int | None:
+    """The robot that says it leads among those vform robots started on this host (where the world's status is not):
+    one whose leads file is in its group's folder and whose process still runs, lowest id first as the world has it.
+    None when none of them does: the leader runs on another host, or it died and no heir has yet taken over."""
+    ids = []
+    for folder in group_dirs:
+        try:
+            d = json.loads((folder / "pids.json").read_text())
+            run_id, pids = str(d["run_id"]), dict(d["pids"])
+        except (OSError, ValueError, KeyError, TypeError):  # ended since it was found
+            continue
+        ids += [int(n) for name, pid in pids.items() if (n := name.removeprefix("robot-")).isdigit()
+                and (folder / LEADS_FILE.format(id=n)).exists() and runs_as(pid, int(n), run_id)]
+    return min(ids, default=None)
 
 
 def named(who: int | str) -> str:

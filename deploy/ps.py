@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deploy.kill import OTHERS, going_runs, leader_of, robots_only, runs_as
+from deploy.kill import OTHERS, going_runs, leader_of, leads_here, robots_only, runs_as
 from deploy.launcher import sim_status
 from world.scenario import ScenarioError
 
@@ -14,7 +14,8 @@ from world.scenario import ScenarioError
 def run_rows(runs_dir: str) -> list[dict]:
     """A row per run folder whose launcher is alive. world and logger are None where the folder has none (a vform
     robots' folder, a run with --no-record); time_s, formed and leader (the robot leading now) None before the world's
-    first status, and leader None in a vform robots' folder (the world's status is on its host)."""
+    first status; in a vform robots' folder (the world's status is on its host) leader is the robot of its own that
+    says it leads, None if none does."""
     rows = []
     for folder, run_id in going_runs(runs_dir):
         try:
@@ -28,7 +29,7 @@ def run_rows(runs_dir: str) -> list[dict]:
         t, formed, _ = sim_status(folder / "status.json")
         group = robots_only(folder, run_id)
         try:
-            leader = None if group or t < 0 else leader_of(folder)
+            leader = leads_here([folder]) if group else None if t < 0 else leader_of(folder)
         except ScenarioError:  # a status file of a world before it said who leads
             leader = None
         rows.append({"run_id": run_id, "folder": str(folder),

@@ -55,6 +55,10 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
     if "--id" in rest or any(a.startswith("--id=") for a in rest):
         print("vform robots: error: give the ids before '--', not --id", file=sys.stderr)
         raise SystemExit(2)
+    if any(a == "--leads-file" or a.startswith("--leads-file=") for a in rest):
+        print("vform robots: error: give no --leads-file: vform robots gives each robot its own, in its folder",
+              file=sys.stderr)
+        raise SystemExit(2)
     options = build_parser(prog="vform robots IDS --").parse_args(["--id", "0", *rest])
     access = access_of(options)
     try:
@@ -70,6 +74,7 @@ def robot_options(rest: list[str], ids: list[int] = ()) -> argparse.Namespace:
 
 
 def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=print) -> int:
+    from agent.leads_file import NAME as LEADS_FILE
     from deploy.capacity import check_capacity
     from deploy.launcher import ROBOT_NICE, Swarm
 
@@ -90,8 +95,9 @@ def run_robots(ids: list[int], rest: list[str], runs_dir: str = "runs", log=prin
             for i in ids:
                 if stop:  # else a Ctrl-C waited for every robot to start
                     break
-                swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), *rest], inherit_stderr=True,
-                            nice=ROBOT_NICE)
+                leads = run_dir / LEADS_FILE.format(id=i)  # vform kill leader reads who leads here
+                swarm.spawn(f"robot-{i}", ["-m", "agent", "--id", str(i), *rest, "--leads-file", str(leads)],
+                            inherit_stderr=True, nice=ROBOT_NICE)
             log(f"vform robots: {len(swarm.procs)} robot processes of run {run_id} (pids in {run_dir}/pids.json: "
                 f"vform kill finds them)")
             while swarm.alive() and not stop:

@@ -32,7 +32,7 @@ def test_the_table_says_each_run_s_cells_and_a_dash_where_a_row_has_nothing():
     assert format_runs([], "here") == "no run is going under here/"
 
 
-def test_the_leader_is_the_world_status_files_robot_0_before_it_and_none_without_the_world(tmp_path):
+def test_the_leader_is_the_world_status_files_robot_0_before_it(tmp_path):
     """vform kill leader and vform ps read who leads from the status file the world writes each tick in its vform
     run's folder (the cases of a real run are in test_faults.py)."""
     assert leader_of(tmp_path) == 0  # no status yet: the world has not served tick 0, and robot 0 leads
@@ -43,8 +43,6 @@ def test_the_leader_is_the_world_status_files_robot_0_before_it_and_none_without
     (tmp_path / "status.json").write_text('{"tick": 412, "time_s": 41.2}')  # a world of before
     with pytest.raises(ScenarioError, match=f"{tmp_path / 'status.json'}: no leader in it"):
         leader_of(tmp_path)
-    with pytest.raises(ScenarioError, match="the run's world is not on this host"):
-        leader_of(None)  # vform robots only, on this host
 
 
 def test_vform_kill_leader_while_none_leads_signals_nobody_and_says_why(tmp_path, capsys):

@@ -3,6 +3,7 @@
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -146,8 +147,8 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
                                             "robots starts robots only") in nothing.stderr, nothing
         who = subprocess.run([*vform, "kill", "leader", "--runs-dir", str(tmp_path / "runs")],
                              capture_output=True, text=True, env=env, timeout=30)
-        assert who.returncode == 2 and ("the run's world is not on this host: run vform kill leader on the host of "
-                                        "its vform run") in who.stderr, who
+        assert who.returncode == 1 and (f"no robot of run {run_id} that vform robots started on this host says it "
+                                        "leads") in who.stderr, who  # robot 0 says so once it has its world
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
     finally:
@@ -226,6 +227,72 @@ def test_vform_kill_finds_a_robot_in_whichever_robots_group_of_its_run_runs_it_a
     assert not pids_with(run_id) and not pids_with(other)
 
 
+def test_vform_kill_leader_on_a_host_of_robots_only_signals_the_robot_of_theirs_that_says_it_leads(
+        vform, env, tmp_path):
+    """A run over several hosts has no vform run: its world runs alone, and the robots' hosts have no status file.
+    There each robot says whether it leads in its group's folder, and vform kill leader signals the one that does:
+    robot 0 first, then the heir that took over, in whichever group it runs; vform ps names it in its group's row.
+    vform kill leader there said to run it on the world's host, which had no vform run folder either."""
+    from tests.test_faults import FIVE
+
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    port = free_port()
+    run_id, ep = f"rbl{port}", f"tcp/127.0.0.1:{port}"
+    status, summary, runs = tmp_path / "status.json", tmp_path / "summary.json", tmp_path / "runs"
+
+    def vform_out(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*vform, *argv, "--runs-dir", str(runs)], capture_output=True, text=True, env=env,
+                              timeout=30)
+
+    world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--listen", ep, "--run-id", run_id, "--quiet",
+                              "--run-past-formation", "--duration", "80", "--status-out", str(status),
+                              "--summary-out", str(summary)], env=env)
+    groups = [subprocess.Popen([*vform, "robots", ids, "--runs-dir", str(runs), "--", "--connect", ep, "--run-id",
+                                run_id], stderr=subprocess.DEVNULL, env=env) for ids in ("0-2", "3-4")]
+    try:
+        assert wait_until(lambda: status.exists() and json.loads(status.read_text())["time_s"] >= 10.0, 120)
+        first = vform_out("kill", "leader")
+        assert first.returncode == 0 and "SIGKILL to robot 0 (the leader) (pid" in first.stdout, first
+
+        def heir() -> int | None:
+            return next((r["leader"] for r in json.loads(vform_out("ps", "--json").stdout) if r["leader"] is not None),
+                        None)
+
+        assert wait_until(lambda: heir() is not None, 60, step_s=0.2)
+        second = vform_out("kill", "leader")  # the heir vform ps named, or a lower id also saying it leads just now
+        took_over = re.search(r"SIGKILL to robot (\d) \(the leader\) \(pid", second.stdout)
+        assert second.returncode == 0 and took_over and took_over[1] != "0", second
+        took_over = int(took_over[1])
+        assert world.wait(timeout=240) == 0
+        for g in groups:
+            g.wait(timeout=60)
+    finally:
+        for p in (world, *groups):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    died = [d["text"] for d in json.loads(summary.read_text())["disturbances"] if d["kind"] == "died"]
+    assert len(died) == 2 and "robot 0" in died[0] and f"robot {took_over}" in died[1], died
+    assert not pids_with(run_id)
+
+
+def test_vform_kill_leader_where_no_robot_of_this_host_says_it_leads_signals_nobody_and_says_why(tmp_path, capsys):
+    """A vform robots' folder whose robots do not lead (the leader on another host, or none leading yet after a
+    death), or whose leader's file outlived its process (killed while it led): nobody is signalled."""
+    from deploy.cli import main
+
+    folder = tmp_path / f"r7-robots-{os.getpid()}"
+    folder.mkdir()
+    (folder / "pids.json").write_text(json.dumps({"run_id": "r7", "launcher": os.getpid(),
+                                                  "pids": {"robot-0": os.getpid(), "robot-3": os.getpid()}}))
+    (folder / "robot-0.leads").touch()  # this process does not run as robot 0: its file is a dead leader's
+    assert main(["kill", "leader", "--runs-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert ("vform kill: no robot of run r7 that vform robots started on this host says it leads: the leader runs on "
+            "another host (vform kill leader there), or it died and no heir has said it leads yet") in err, err
+
+
 def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_path):
     """Among them, that each robot has a certificate in a --tls folder holding only robots' own (vform certs
     --robots, copied to a robots' host), and that it is its own (a folder renamed: the robot checks only the name)."""
@@ -241,6 +308,7 @@ def test_robot_options_are_checked_once_before_any_robot_starts(vform, env, tmp_
     renamed = ["--connect", "tls/127.0.0.1:1", "--tls", str(tmp_path / "renamed")]
     for args, says in ((["0-1", "--connect", "x"], "the robots' options go after '--'"),
                        (["0-1", "--", "--id", "3"], "give the ids before '--'"),
+                       (["0-1", "--", "--leads-file", "x"], "give no --leads-file: vform robots gives each robot"),
                        (["0-1", "--", "--wait-world", "-1"], "argument --wait-world: must be > 0 seconds"),
                        (["0-1", "--", "--connect", "tcp/h"], "--connect tcp/h: expected PROTOCOL/HOST:PORT"),
                        (["0-1", "--", *tls_only_1], f"--tls {tls}: no robot-0/ (it holds the certificates of robots 1"),

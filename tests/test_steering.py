@@ -11,7 +11,9 @@ import msgpack
 
 from agent.codec import pack_observation, unpack_broadcast, unpack_command, unpack_frame
 from agent.controller import initial_memory
+from agent.leads_file import LeadsFile
 from agent.process import Steering
+from agent.wire import LEADER
 from world.scenario import load_scenario
 from world.step import BroadcastTable, WorldConfig, initial_state, sense
 
@@ -42,12 +44,12 @@ def _frames(ticks: int, stamps=None, to: int | None = INSTANCE) -> list[bytes]:
                              stamps[k] if stamps else None, to) for k in range(ticks)]
 
 
-def _steering(fail: bool = False):
+def _steering(fail: bool = False, leads: bool = False, lead: LeadsFile | None = None):
     s = load_scenario("obstacles")
     sent: list = []
     wake: queue.SimpleQueue = queue.SimpleQueue()
-    steer = Steering(1, initial_memory(1, False, 0), s.params, INSTANCE, _Pub(sent, "cmd", fail), _Pub(sent, "bcast"),
-                     threading.Event(), wake)
+    steer = Steering(1, initial_memory(1, leads, 0), s.params, INSTANCE, _Pub(sent, "cmd", fail), _Pub(sent, "bcast"),
+                     threading.Event(), wake, lead or LeadsFile(None, print))
     return steer, sent, wake
 
 
@@ -168,3 +170,26 @@ def test_python_m_agent_warmup_times_each_decision_it_is_asked_for():
     out = subprocess.run([sys.executable, "-m", "agent.warmup", "--decisions", "5"], capture_output=True, text=True,
                          timeout=60, check=True).stdout.split()
     assert out[-1] == "ms" and len(out) == 6 and all(float(ms) > 0 for ms in out[:-1])
+
+
+def test_a_robot_s_leads_file_is_there_while_its_broadcasts_say_it_leads(tmp_path):
+    """vform kill leader on a host of vform robots only reads these files (the world's status is on its host)."""
+    said: list[str] = []
+    path = tmp_path / "robot-1.leads"
+    path.touch()  # left by a robot before this one, killed while it led
+    follower = LeadsFile(str(path), said.append)
+    assert not path.exists()
+    steer, sent, _ = _steering(lead=follower)
+    steer.on_frame(_sample(_frames(1)[0]))
+    assert sent and not path.exists()  # answered, as a follower
+    leader = LeadsFile(str(path), said.append)
+    steer, sent, _ = _steering(leads=True, lead=leader)
+    steer.on_frame(_sample(_frames(1)[0]))
+    assert unpack_broadcast(sent[0][1])[1].role == LEADER and path.exists()
+    leader.set(False)  # it stopped leading, or it ends
+    assert not path.exists() and not said
+    nowhere = LeadsFile(str(tmp_path / "no-such-folder" / "robot-1.leads"), said.append)
+    nowhere.set(True)
+    nowhere.set(False)
+    nowhere.set(True)
+    assert len(said) == 1 and "cannot write" in said[0] and "no-such-folder" in said[0]  # said once, and on it goes
