@@ -486,7 +486,17 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kill(args) -> int:
-    from deploy.kill import LEADER, find_runs, leader_of, leads_here, named, robots_only, signal_processes
+    from agent.access import id_ranges
+    from deploy.kill import (
+        LEADER,
+        find_runs,
+        leader_of,
+        leads_here,
+        named,
+        robots_listed,
+        robots_only,
+        signal_processes,
+    )
     from deploy.launcher import sim_status
 
     def said(run_dir):
@@ -527,6 +537,11 @@ def cmd_kill(args) -> int:
         if pid is None and isinstance(who, str) and world_dir is None:
             print(f"vform kill: run {where} has no {who} started on this host: vform robots starts robots only "
                   f"(signal the {who} where it runs)", file=sys.stderr)
+            code = 1
+        elif pid is None and world_dir is None and who not in (here := robots_listed(run_dirs)):
+            run = json.loads((run_dir / "pids.json").read_text())["run_id"]
+            print(f"vform kill: {name} of run {run} was not started on this host (vform robots started robots "
+                  f"{id_ranges(here)} here): signal it on the host that runs it", file=sys.stderr)
             code = 1
         elif pid is None:
             print(f"vform kill: {name} of run {where} is not running", file=sys.stderr)

@@ -64,6 +64,18 @@ def leads_here(group_dirs: list[Path]) -> int | None:
     return min(ids, default=None)
 
 
+def robots_listed(run_dirs: list[Path]) -> list[int]:
+    """The ids of the robots started in these run folders (running or not), in order."""
+    ids: set[int] = set()
+    for folder in run_dirs:
+        try:
+            pids = json.loads((folder / "pids.json").read_text())["pids"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        ids.update(int(n) for name in pids if (n := name.removeprefix("robot-")).isdigit())
+    return sorted(ids)
+
+
 def named(who: int | str) -> str:
     """As vform kill says it: robot 3, the world."""
     return f"the {who}" if isinstance(who, str) else f"robot {who}"

@@ -214,7 +214,11 @@ def test_vform_kill_finds_a_robot_in_whichever_robots_group_of_its_run_runs_it_a
         assert which.returncode == 2 and "2 runs are going" in which.stderr and run_id in which.stderr, which.stderr
         assert other in which.stderr and "--run RUN_ID" in which.stderr
         gone = kill("9", "--run", run_id)
-        assert gone.returncode == 1 and "robot 9 of run" in gone.stderr
+        assert gone.returncode == 1 and (f"robot 9 of run {run_id} was not started on this host (vform robots "
+                                         "started robots 0-5 here): signal it on the host that runs it") in gone.stderr
+        ended = kill("1", "--run", run_id)  # started here, and killed above
+        assert ended.returncode == 1 and f"robot 1 of run {run_id} (" in ended.stderr, ended.stderr
+        assert "is not running" in ended.stderr
     finally:
         for g in groups:
             g.send_signal(signal.SIGINT)
