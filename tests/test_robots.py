@@ -250,7 +250,7 @@ def test_vform_kill_leader_on_a_host_of_robots_only_signals_the_robot_of_theirs_
                               timeout=30)
 
     world = subprocess.Popen([sys.executable, "-m", "world", str(scen), "--listen", ep, "--run-id", run_id, "--quiet",
-                              "--run-past-formation", "--duration", "80", "--status-out", str(status),
+                              "--run-past-formation", "--duration", "190", "--status-out", str(status),
                               "--summary-out", str(summary)], env=env)
     groups = [subprocess.Popen([*vform, "robots", ids, "--runs-dir", str(runs), "--", "--connect", ep, "--run-id",
                                 run_id], stderr=subprocess.DEVNULL, env=env) for ids in ("0-2", "3-4")]
