@@ -19,6 +19,7 @@ SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCON
            "USR2": STACKS_SIGNAL}  # USR2: the process writes where its threads are, and goes on
 # a vform run's processes beside its robots, by what follows -m in their command lines
 OTHERS = {"world": "world", "logger": "viz"}
+DEFAULT_RUN_ID = "default"  # a robot's, the world's and the logger's --run-id when none is given
 
 
 # the robot leading now, as the world's status file says (an heir once the first leader died), or on a host of vform
@@ -143,7 +144,20 @@ def runs_as(pid: int, who: int | str, run_id: str) -> bool:
     args = _cmdline(pid)
     pairs = set(zip(args, args[1:], strict=False))
     own = ("-m", OTHERS[who]) if isinstance(who, str) else ("--id", str(who))
-    return own in pairs and ("--run-id", run_id) in pairs
+    return own in pairs and _run_id_of(args) == run_id
+
+
+def _run_id_of(args: list[str]) -> str:
+    """The run id a process's command line gives it, as its parser reads it: the last --run-id (also as
+    --run-id=ID), else the parsers' default. A vform robots without --run-id runs its robots as run 'default', and
+    they were taken for not running."""
+    run_id = DEFAULT_RUN_ID
+    for arg, value in zip(args, [*args[1:], None], strict=True):
+        if arg == "--run-id" and value is not None:
+            run_id = value
+        elif arg.startswith("--run-id="):
+            run_id = arg.removeprefix("--run-id=")
+    return run_id
 
 
 LOCK_FILE = "launcher.lock"

@@ -79,6 +79,43 @@ def test_ctrl_c_stops_every_robot_and_a_vform_kill_finds_them(vform, env, tmp_pa
     assert not pids_with(run_id)
 
 
+def test_robots_given_no_run_id_are_found_as_run_default(vform, env, tmp_path):
+    """A robot given no --run-id runs as run 'default', as its parser has it, and vform robots writes that run id in
+    its folder; vform ps counted such robots as not up, and vform kill said they were not running."""
+    at = f"tcp/127.0.0.1:{free_port()}"  # no world there: the robots wait for one, their command lines ours alone
+    p = subprocess.Popen([*vform, "robots", "0-1", "--runs-dir", str(tmp_path), "--", "--connect", at,
+                          "--wait-world", "60"], stderr=subprocess.PIPE, text=True, env=env)
+    robots = f"--connect {at} --wait-world 60 --leads-file"  # in the robots' command lines, not in vform robots'
+    try:
+        assert wait_until(lambda: len(pids_with(robots)) == 2, 30), pids_with(at)
+        [row] = json.loads(subprocess.run([*vform, "ps", "--json", "--runs-dir", str(tmp_path)], capture_output=True,
+                                          text=True, env=env, timeout=30).stdout)
+        assert row["run_id"] == "default" and row["robots_up"] == 2, row
+        killed = subprocess.run([*vform, "kill", "1", "--runs-dir", str(tmp_path)], capture_output=True, text=True,
+                                env=env, timeout=30)
+        assert killed.returncode == 0 and "SIGKILL to robot 1 (pid" in killed.stdout, killed.stderr
+        assert wait_until(lambda: len(pids_with(robots)) == 1, 10)
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert not pids_with(at)
+
+
+def test_the_run_id_vform_kill_reads_from_a_command_line_is_the_one_its_parsers_take():
+    from agent.process import build_parser as agent_parser
+    from deploy.kill import DEFAULT_RUN_ID, _run_id_of
+    from viz.logger import build_parser as viz_parser
+    from world.process import build_parser as world_parser
+
+    assert {parser().get_default("run_id") for parser in (agent_parser, world_parser, viz_parser)} == {DEFAULT_RUN_ID}
+    assert _run_id_of(["python", "-m", "agent", "--id", "3"]) == DEFAULT_RUN_ID
+    assert _run_id_of(["python", "-m", "agent", "--run-id", "a", "--id", "3", "--run-id=b"]) == "b"  # the last
+    assert _run_id_of(["python", "-m", "agent", "--run-id"]) == DEFAULT_RUN_ID  # no value: its parser refuses it
+
+
 def test_a_second_ctrl_c_kills_at_once_the_robots_that_did_not_end_at_the_first(vform, env, tmp_path):
     """A robot that does not end at its SIGTERM (here stopped, SIGSTOP) was given its 5 s grace whatever came."""
     run_id = f"rb2{free_port()}"
