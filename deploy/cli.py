@@ -370,9 +370,11 @@ def _logger_names(text: str) -> list[str]:
 
 
 def cmd_world(args) -> int:
+    from deploy.world_alone import listed
     from world.process import main as world_main
 
-    return world_main(_rest(args), prog="vform world")
+    with listed(_rest(args)) as rest:  # in runs/, for vform ps and vform kill on this host
+        return world_main(rest, prog="vform world")
 
 
 def cmd_agent(args) -> int:
@@ -494,26 +496,28 @@ def cmd_kill(args) -> int:
         leads_here,
         named,
         robots_listed,
-        robots_only,
         signal_processes,
+        started_by,
     )
     from deploy.launcher import sim_status
 
     def said(run_dir):
-        """How a folder of the run is named, when (a vform run's status; vform robots' folders have none), whether
-        it is a vform robots' (robots only), and where its processes' stderr goes: a vform run's processes.log, but
-        its world's is the vform run's own, as a vform robots' robots' is the vform robots' own."""
+        """How a folder of the run is named, when (its world's status: a vform run's, or a vform world's alone), what
+        started it, and where its processes' stderr goes: a vform run's processes.log, but its world's is the vform
+        run's own, as a vform robots' robots' are the vform robots' own (and a vform world's, its own)."""
         pids = json.loads((run_dir / "pids.json").read_text())
-        run = pids["run_id"]
-        group = robots_only(run_dir, run)
+        run, kind = pids["run_id"], started_by(run_dir, pids)
         t, _, _ = sim_status(run_dir / "status.json")
-        launcher = f"the stderr of its vform {'robots' if group else 'run'} (pid {pids['launcher']})"
-        return f"{run} ({run_dir})" if group else run, f" at t = {t:.1f} s" if t >= 0 else "", group, launcher
+        where = run if kind == "vform run" else f"{run} ({run_dir})"
+        return where, f" at t = {t:.1f} s" if t >= 0 else "", kind, f"the stderr of its {kind} (pid {pids['launcher']})"
 
     run_dirs = find_runs(args.runs_dir, args.run)
     names = {d: said(d) for d in run_dirs}
-    # a run only vform robots started on this host: its world and logger are elsewhere (vform world, vform viz)
-    world_dir = next((d for d in run_dirs if not names[d][2]), None)
+    run = json.loads((run_dirs[0] / "pids.json").read_text())["run_id"]
+    # the world's status, where the world runs on this host: a vform run's folder, or a vform world's alone
+    world_dir = next((d for d in run_dirs if names[d][2] != "vform robots"), None)
+    # else this host runs only some of the run's robots, its world and logger elsewhere (vform world, vform viz)
+    whole = any(names[d][2] == "vform run" for d in run_dirs)
     leader = None
     if LEADER in args.targets:
         leader = leader_of(world_dir) if world_dir is not None else leads_here(run_dirs)
@@ -525,23 +529,23 @@ def cmd_kill(args) -> int:
             print(f"vform kill: no robot of run {where} leads{when}: its leader died, and no heir has said it leads "
                   "yet (one does within seconds); the leader not signalled", file=sys.stderr)
         else:
-            run = json.loads((run_dirs[0] / "pids.json").read_text())["run_id"]
             print(f"vform kill: no robot of run {run} that vform robots started on this host "
                   "says it leads: the leader runs on another host (vform kill leader there), or it died and no heir "
                   "has said it leads yet (one does within seconds); the leader not signalled", file=sys.stderr)
         code = 1
+    only = {"vform robots": "vform robots starts robots only", "vform world": "vform world starts the world alone"}
     for who, pid, run_dir, sent in signal_processes(run_dirs, targets, args.signal):
-        where, when, group, launcher = names[run_dir]
+        where, when, kind, launcher = names[run_dir]
         name = f"{named(who)} (the leader)" if who == leader else named(who)
-        stderr = launcher if group or who == "world" else run_dir / "processes.log"
-        if pid is None and isinstance(who, str) and world_dir is None:
-            print(f"vform kill: run {where} has no {who} started on this host: vform robots starts robots only "
-                  f"(signal the {who} where it runs)", file=sys.stderr)
+        stderr = launcher if kind != "vform run" or who == "world" else run_dir / "processes.log"
+        if pid is None and isinstance(who, str) and not whole:
+            print(f"vform kill: run {where} has no {who} started on this host: {only[kind]} (signal the {who} where "
+                  "it runs)", file=sys.stderr)
             code = 1
-        elif pid is None and world_dir is None and who not in (here := robots_listed(run_dirs)):
-            run = json.loads((run_dir / "pids.json").read_text())["run_id"]
-            print(f"vform kill: {name} of run {run} was not started on this host (vform robots started robots "
-                  f"{id_ranges(here)} here): signal it on the host that runs it", file=sys.stderr)
+        elif pid is None and not whole and who not in (here := robots_listed(run_dirs)):
+            runs_here = f"vform robots started robots {id_ranges(here)} here" if here else "no robot of it runs here"
+            print(f"vform kill: {name} of run {run} was not started on this host ({runs_here}): signal it on the host "
+                  "that runs it", file=sys.stderr)
             code = 1
         elif pid is None:
             print(f"vform kill: {name} of run {where} is not running", file=sys.stderr)
@@ -853,12 +857,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = _command(sub, "kill", "signal robots of a running swarm (started by vform run or vform robots on this host) "
-                 "by id or as the one leading, or a vform run's world or logger")
+                 "by id or as the one leading, or a vform run's world or logger, or a vform world's")
     p.add_argument("targets", type=target, nargs="+", metavar="ID",
                    help="robot ids to signal (0 is the first leader); leader: the robot leading now, as the world's "
                    "status says (an heir, once the first leader died), or on a host of vform robots only the robot "
-                   "of theirs that says it leads; or world, logger: a vform run's (killed, the "
-                   "world is a world that failed: the run ends, its robots stop their wheels and leave)")
+                   "of theirs that says it leads; or world, logger: a vform run's, or a vform world's alone (killed, "
+                   "the world is a world that failed: the run ends, its robots stop their wheels and leave)")
     p.add_argument("--run", metavar="RUN_ID",
                    help="the run's id or folder (default: the run going on this host; with several going, say which)")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
@@ -868,8 +872,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "where they go)")
     p.set_defaults(func=cmd_kill)
 
-    p = _command(sub, "ps", "the runs going on this host (vform run, vform robots): how far each is, who leads, "
-                 "which of its processes still run")
+    p = _command(sub, "ps", "the runs going on this host (vform run, vform robots, vform world): how far each is, "
+                 "who leads, which of its processes still run")
     p.add_argument("--runs-dir", default="runs", help="where vform run keeps its runs (default runs)")
     p.add_argument("--json", action="store_true", help="print a JSON list, an object per run, on stdout")
     p.set_defaults(func=cmd_ps)

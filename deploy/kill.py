@@ -1,5 +1,5 @@
 """vform kill: signal robots of a swarm that `vform run` or `vform robots` started on this host, by robot id, or
-a vform run's world or logger."""
+a vform run's world or logger, or a vform world's alone."""
 
 from __future__ import annotations
 
@@ -82,9 +82,10 @@ def named(who: int | str) -> str:
     return f"the {who}" if isinstance(who, str) else f"robot {who}"
 
 
-def robots_only(folder: Path, run_id: str) -> bool:
-    """A vform robots' folder (RUN_ID-robots-PID): robots only, where a vform run's folder is its run id."""
-    return folder.name != run_id
+def started_by(folder: Path, pids: dict) -> str:
+    """What started the processes a run folder lists: vform run (the folder named for its run id), vform robots
+    (RUN_ID-robots-PID: robots only) or vform world (RUN_ID-world-PID: a world alone, its pids.json says so)."""
+    return pids.get("started_by") or ("vform run" if folder.name == pids["run_id"] else "vform robots")
 
 
 def _alive(pid: int) -> bool:
@@ -143,8 +144,12 @@ def runs_as(pid: int, who: int | str, run_id: str) -> bool:
     reused)."""
     args = _cmdline(pid)
     pairs = set(zip(args, args[1:], strict=False))
-    own = ("-m", OTHERS[who]) if isinstance(who, str) else ("--id", str(who))
-    return own in pairs and _run_id_of(args) == run_id
+    if isinstance(who, str):  # python -m world, as vform run starts it, or vform world alone
+        own = ("-m", OTHERS[who]) in pairs or any(Path(a).name in ("vform", "deploy.cli") and b == OTHERS[who]
+                                                  for a, b in pairs)
+    else:
+        own = ("--id", str(who)) in pairs
+    return own and _run_id_of(args) == run_id
 
 
 def _run_id_of(args: list[str]) -> str:

@@ -1,21 +1,24 @@
-"""vform ps: the runs going on this host (started by vform run or vform robots), from their folders' pids.json
-and the world's status.json: how far each is and which of its processes still run."""
+"""vform ps: the runs going on this host (started by vform run, vform robots or vform world), from their folders'
+pids.json and the world's status.json: how far each is and which of its processes still run."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from deploy.kill import OTHERS, going_runs, leader_of, leads_here, robots_only, runs_as
+from deploy.kill import OTHERS, going_runs, leader_of, leads_here, runs_as, started_by
 from deploy.launcher import sim_status
+from deploy.world_alone import WORLD_ALONE
 from world.scenario import ScenarioError
 
 
 def run_rows(runs_dir: str) -> list[dict]:
-    """A row per run folder whose launcher is alive. world and logger are None where the folder has none (a vform
-    robots' folder, a run with --no-record); time_s, formed and leader (the robot leading now) None before the world's
-    first status; in a vform robots' folder (the world's status is on its host) leader is the robot of its own that
-    says it leads, None if none does."""
+    """A row per run folder whose launcher is alive: a vform run's, a vform robots' (robots only) or a vform world's
+    (the world alone). world and logger are None where the folder has none (a vform robots' folder, a run with
+    --no-record); time_s, formed and leader (the robot leading now) None before the world's first status; in a vform
+    robots' folder (the world's status is on its host) leader is the robot of its own that says it leads, None if
+    none does. A world alone lists no robot processes: its robots_up is the robots alive in its status, and
+    robots_started None."""
     rows = []
     for folder, run_id in going_runs(runs_dir):
         try:
@@ -27,19 +30,35 @@ def run_rows(runs_dir: str) -> list[dict]:
         up = {name for name, pid in pids.items() if name in OTHERS and runs_as(pid, name, run_id)
               or name in robots and runs_as(pid, int(name.removeprefix("robot-")), run_id)}
         t, formed, _ = sim_status(folder / "status.json")
-        group = robots_only(folder, run_id)
+        kind = started_by(folder, d)
         try:
-            leader = leads_here([folder]) if group else None if t < 0 else leader_of(folder)
+            leader = leads_here([folder]) if kind == "vform robots" else None if t < 0 else leader_of(folder)
         except ScenarioError:  # a status file of a world before it said who leads
             leader = None
-        rows.append({"run_id": run_id, "folder": str(folder),
-                     "started_by": "vform robots" if group else "vform run",
+        robots_up, started = sum(n in up for n in robots), len(robots)
+        if kind == WORLD_ALONE:
+            robots_up, started = (_alive_in(folder / "status.json") if t >= 0 else None), None
+        rows.append({"run_id": run_id, "folder": str(folder), "started_by": kind,
                      **{k: d.get(k) for k in ("scenario", "seed", "mode")},  # None for vform robots: the world's
                      "launcher_pid": int(d["launcher"]), "time_s": t if t >= 0 else None,
-                     "formed": formed if t >= 0 else None, "leader": leader, "robots_up": sum(n in up for n in robots),
-                     "robots_started": len(robots),
+                     "formed": formed if t >= 0 else None, "leader": leader, "robots_up": robots_up,
+                     "robots_started": started,
                      **{other: (other in up if other in pids else None) for other in OTHERS}})
     return rows
+
+
+def _alive_in(status: Path) -> int | None:
+    try:
+        return int(json.loads(status.read_text())["alive"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def robots_up(row: dict) -> str:
+    """3 of 7 (robot processes up of those started here); for a world alone, the robots alive in its status."""
+    if row["robots_started"] is None:
+        return "-" if row["robots_up"] is None else f"{row['robots_up']} alive"
+    return f"{row['robots_up']} of {row['robots_started']}"
 
 
 def format_runs(rows: list[dict], runs_dir: str) -> str:
@@ -56,7 +75,7 @@ def format_runs(rows: list[dict], runs_dir: str) -> str:
               "WORLD", "LOGGER", "FOLDER")]
     table += [(r["run_id"], r["started_by"], cell(r["launcher_pid"]), cell(r["scenario"]), cell(r["seed"]),
                cell(r["mode"]), cell(r["time_s"]), cell(r["formed"]), cell(r["leader"]),
-               f"{r['robots_up']} of {r['robots_started']}",
+               robots_up(r),
                cell(r["world"], "up", "ended"), cell(r["logger"], "up", "ended"), r["folder"]) for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(table[0]) - 1)]
     return "\n".join("  ".join([*(c.ljust(w) for c, w in zip(row, widths, strict=False)), row[-1]]) for row in table)

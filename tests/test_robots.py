@@ -318,6 +318,74 @@ def test_vform_kill_leader_on_a_host_of_robots_only_signals_the_robot_of_theirs_
     assert not pids_with(run_id)
 
 
+def test_a_world_alone_is_listed_by_vform_ps_on_its_host_and_vform_kill_finds_it_there(vform, env, tmp_path):
+    """vform world on a host of its own writes its pid and status into runs/RUN_ID-world-PID/: vform ps lists the run
+    (its sim time, who leads, the robots alive), vform kill asks the world there, and vform kill leader names the
+    robot leading and says it runs on another host. The folder goes with the world. Before, a world alone was
+    "no run going" to both."""
+    from tests.test_faults import FIVE
+
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    port = free_port()
+    run_id, ep = f"rbw{port}", f"tcp/127.0.0.1:{port}"
+
+    def vform_out(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*vform, *argv, "--runs-dir", str(tmp_path / "runs")], capture_output=True, text=True,
+                              env=env, timeout=30)
+
+    err = tmp_path / "world.err"
+    with open(err, "w") as f:  # in tmp_path: its runs/ there
+        world = subprocess.Popen([*vform, "world", "--", str(scen), "--listen", ep, "--run-id", run_id,
+                                  "--run-past-formation", "--duration", "190", "--quiet"], stderr=f, env=env,
+                                 cwd=tmp_path)
+    # the robots on "another host": their folder is elsewhere
+    robots = subprocess.Popen([*vform, "robots", "0-4", "--runs-dir", str(tmp_path / "elsewhere"), "--", "--connect",
+                               ep, "--run-id", run_id], stderr=subprocess.DEVNULL, env=env)
+    folder = tmp_path / "runs" / f"{run_id}-world-{world.pid}"
+    try:
+        assert wait_until(lambda: (folder / "status.json").exists(), 60), err.read_text()
+        [row] = json.loads(vform_out("ps", "--json").stdout)
+        assert row["started_by"] == "vform world" and row["world"] and row["folder"] == str(folder), row
+        assert row["scenario"] == str(scen) and row["leader"] == 0 and row["robots_up"] == 5, row
+        asked = vform_out("kill", "world", "--signal", "USR2")
+        assert asked.returncode == 0 and (f"SIGUSR2 to the world (pid {world.pid}) of run {run_id} ({folder}) at t = "
+                                          in asked.stdout), asked
+        assert f"its threads' stacks go to the stderr of its vform world (pid {world.pid})" in asked.stdout
+        assert wait_until(lambda: "(most recent call first)" in err.read_text(), 5)
+        leader = vform_out("kill", "leader")
+        assert leader.returncode == 1 and (f"robot 0 (the leader) of run {run_id} was not started on this host (no "
+                                           "robot of it runs here): signal it on the host that runs it"
+                                           in leader.stderr), leader
+        assert world.wait(timeout=240) == 0 and robots.wait(timeout=60) == 0
+    finally:
+        for p in (world, robots):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert not folder.exists()  # gone with the world
+    assert not pids_with(run_id)
+
+
+def test_a_world_alone_given_options_its_parser_refuses_or_a_folder_it_cannot_write_runs_as_it_would(tmp_path,
+                                                                                                     capsys):
+    from deploy.world_alone import listed
+
+    with listed(["obstacles", "--seed", "x"], str(tmp_path / "runs")) as rest:
+        assert rest == ["obstacles", "--seed", "x"]  # the world's own parser says what is wrong
+    assert not (tmp_path / "runs").exists()
+    status = tmp_path / "mine.json"
+    with listed(["obstacles", "--run-id", "r1", "--status-out", str(status)], str(tmp_path / "runs")) as rest:
+        [folder] = (tmp_path / "runs").iterdir()
+        assert rest == ["obstacles", "--run-id", "r1", "--status-out", str(status)]  # its own, linked in the folder
+        assert (folder / "status.json").resolve() == status.resolve() and folder.name.startswith("r1-world-")
+    assert not folder.exists()
+    (tmp_path / "file").write_text("")
+    with listed(["obstacles"], str(tmp_path / "file")) as rest:
+        assert rest == ["obstacles"]
+    assert "cannot write" in capsys.readouterr().err
+
+
 def test_vform_kill_leader_where_no_robot_of_this_host_says_it_leads_signals_nobody_and_says_why(tmp_path, capsys):
     """A vform robots' folder whose robots do not lead (the leader on another host, or none leading yet after a
     death), or whose leader's file outlived its process (killed while it led): nobody is signalled."""

@@ -1,0 +1,51 @@
+"""vform world on a host of its own (a run over several machines): its pid and its status in a folder under runs/,
+RUN_ID-world-PID, so that vform ps lists it there and vform kill finds it (a vform run's world is in its run's
+folder already)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+WORLD_ALONE = "vform world"  # a pids.json's started_by
+
+
+@contextlib.contextmanager
+def listed(rest: list[str], runs_dir: str = "runs"):
+    """The world's options, with --status-out into its folder added (a --status-out given is linked there instead);
+    the folder goes when the world ends. Options the world's parser refuses, or --help, are passed on alone: the
+    world says what is wrong. A folder that cannot be written is said, and the world runs without it."""
+    from world.process import build_parser
+
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            opts = build_parser().parse_args(rest)
+    except SystemExit:
+        yield rest
+        return
+    folder = Path(runs_dir) / f"{opts.run_id}-world-{os.getpid()}"
+    status = folder / "status.json"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if opts.status_out:
+            status.symlink_to(Path(opts.status_out).resolve())
+        tmp = folder / "pids.json.tmp"
+        tmp.write_text(json.dumps({"launcher": os.getpid(), "run_id": opts.run_id, "pids": {"world": os.getpid()},
+                                   "started_by": WORLD_ALONE, "scenario": opts.scenario, "seed": opts.seed,
+                                   "mode": opts.mode}))
+        tmp.replace(folder / "pids.json")
+    except OSError as exc:
+        shutil.rmtree(folder, ignore_errors=True)
+        print(f"vform world: warning: cannot write {folder} ({exc.strerror}): vform ps and vform kill on this host "
+              "will not find this world", file=sys.stderr)
+        yield rest
+        return
+    try:
+        yield rest if opts.status_out else [*rest, "--status-out", str(status)]
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
