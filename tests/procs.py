@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 
@@ -38,3 +39,17 @@ def pid_alive(pid: int) -> bool:
         return ") Z " not in Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return False
+
+
+def main_thread_stacks(dump: str) -> list[list[str]]:
+    """The main thread's stacks in faulthandler's dumps (its "File" lines, innermost first), one a dump: the thread
+    whose outermost frame is a module's. Not the one marked "Current thread": that mark is for the thread the signal
+    reached when it is a Python thread, and the kernel gives a process's signal to any of its threads, Zenoh's and
+    Rerun's native ones too (then every thread is a plain "Thread", one run in some hundreds)."""
+    stacks: list[list[str]] = []
+    for line in dump.splitlines():
+        if re.match(r"(Current thread|Thread) 0x[0-9a-f]+ \(most recent call first\):$", line):
+            stacks.append([])
+        elif stacks and line.startswith('  File "'):
+            stacks[-1].append(line)
+    return [s for s in stacks if s and s[-1].endswith(" in <module>")]

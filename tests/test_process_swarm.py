@@ -20,7 +20,7 @@ from deploy.kill import handles
 from deploy.launcher import EXIT_INTERRUPTED, free_port, sim_status
 from deploy.summary import format_summary
 from tests.conftest import ROOT
-from tests.procs import pid_alive, pids_with, wait_until
+from tests.procs import main_thread_stacks, pid_alive, pids_with, wait_until
 from viz.compare import compare
 from viz.record import StateFeed
 from viz.trajectory_csv import TrajectoryCsv
@@ -432,7 +432,7 @@ def test_a_swarm_process_asked_writes_where_its_threads_are_and_goes_on(vform, e
         err = proc.communicate(timeout=10)[1]
     finally:
         _end(router, proc)
-    assert "Current thread" in err and "(most recent call first)" in err, err
+    assert main_thread_stacks(err), err  # where the main thread was, whichever thread the signal reached
 
 
 OWN_CODE = {"robot": ROOT / "agent" / "process.py", "world": ROOT / "world" / "process.py",
@@ -455,8 +455,7 @@ def test_a_swarm_process_asked_in_its_zenoh_open_writes_where_it_is_and_goes_on(
         if handles(proc.pid, STACKS_SIGNAL):
             proc.send_signal(STACKS_SIGNAL)
             time.sleep(0.1)
-        innermost = [d.splitlines()[1] for d in err.read_text().split("Current thread ")[1:] if d.count("\n") > 1]
-        return any(frame.startswith(f'  File "{OWN_CODE[who]}"') for frame in innermost)
+        return any(stack[0].startswith(f'  File "{OWN_CODE[who]}"') for stack in main_thread_stacks(err.read_text()))
 
     try:
         assert wait_until(in_its_own_code, 30, step_s=0.4), err.read_text()

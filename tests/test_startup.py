@@ -77,3 +77,21 @@ def test_the_second_ending_signal_ends_at_once_and_other_handled_signals_do_not_
     p = subprocess.run([sys.executable, "-c", COUNTED], capture_output=True, text=True, env=env, cwd=ROOT,
                        timeout=60)
     assert (p.returncode, p.stdout, p.stderr) == (130, "after one\n", "world: at once\n")
+
+
+def test_the_main_thread_s_stack_is_found_whichever_thread_the_signal_reached():
+    """A dump of a logger whose SIGUSR2 reached a native (Rerun or Zenoh) thread: no thread is "Current thread".
+    The USR2 tests asked for that mark, and failed about one run in two hundred."""
+    from tests.procs import main_thread_stacks
+
+    dump = ('Thread 0x00007f84058f96c0 (most recent call first):\n'
+            '  File "/work/main/agent/startup.py", line 99 in count\n'
+            '  File "/usr/lib/python3.11/threading.py", line 1002 in _bootstrap\n\n'
+            'Thread 0x00007f8468a26b80 (most recent call first):\n'
+            '  File "/work/main/viz/rerun_log.py", line 105 in __init__\n'
+            '  File "/work/main/.venv/bin/vform", line 6 in <module>\n')
+    assert main_thread_stacks(dump) == [['  File "/work/main/viz/rerun_log.py", line 105 in __init__',
+                                         '  File "/work/main/.venv/bin/vform", line 6 in <module>']]
+    current = dump.replace("Thread 0x00007f8468a26b80", "Current thread 0x00007f8468a26b80")
+    assert main_thread_stacks(current) == main_thread_stacks(dump)
+    assert main_thread_stacks(dump.split("\n\n")[0]) == []  # the main thread's stack not in it
