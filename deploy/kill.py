@@ -88,7 +88,7 @@ def started_by(folder: Path, pids: dict) -> str:
     return pids.get("started_by") or ("vform run" if folder.name == pids["run_id"] else "vform robots")
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -104,7 +104,7 @@ def going_runs(runs_dir: str) -> list[tuple[Path, str]]:
     for f in sorted(Path(runs_dir).glob("*/pids.json")):
         try:
             d = json.loads(f.read_text())
-            if _alive(int(d["launcher"])):
+            if pid_alive(int(d["launcher"])):
                 going.append((f.parent, str(d["run_id"])))
         except (OSError, ValueError, KeyError, TypeError):
             continue
@@ -193,7 +193,7 @@ def _its_launcher(run_dir: Path) -> str:
         launcher = int(json.loads((run_dir / "pids.json").read_text())["launcher"])
     except (OSError, ValueError, KeyError, TypeError):  # not written yet: the run is starting
         return ""
-    return f" (its launcher is pid {launcher})" if _alive(launcher) else ""
+    return f" (its launcher is pid {launcher})" if pid_alive(launcher) else ""
 
 
 def handles(pid: int, signum: int) -> bool:

@@ -28,6 +28,7 @@ def listed(rest: list[str], runs_dir: str = "runs"):
     except SystemExit:
         yield rest
         return
+    _clear_ended(Path(runs_dir))
     folder = Path(runs_dir) / f"{opts.run_id}-world-{os.getpid()}"
     status = folder / "status.json"
     try:
@@ -49,3 +50,18 @@ def listed(rest: list[str], runs_dir: str = "runs"):
         yield rest if opts.status_out else [*rest, "--status-out", str(status)]
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def _clear_ended(runs_dir: Path) -> None:
+    """Remove the folders of worlds alone that ended without removing theirs: killed, or ended at once (a second
+    signal, a Zenoh close that did not return) by os._exit, which skips every finally."""
+    from deploy.kill import pid_alive
+
+    for pids in runs_dir.glob("*-world-*/pids.json"):
+        try:
+            d = json.loads(pids.read_text())
+            ended = d["started_by"] == WORLD_ALONE and not pid_alive(int(d["launcher"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if ended:
+            shutil.rmtree(pids.parent, ignore_errors=True)

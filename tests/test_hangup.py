@@ -203,7 +203,8 @@ def test_a_logger_started_alone_ends_its_recording_whole_when_its_terminal_hangs
     rrd, account = tmp_path / "demo.rrd", tmp_path / "recorded.json"
     world = subprocess.Popen([*vform, "world", str(straight), "--listen", at, "--run-id", run_id, "--wait-logger",
                               "--mode", "realtime", "--run-past-formation", "--quiet",
-                              "--status-out", str(tmp_path / "status.json")], stderr=subprocess.DEVNULL, env=env)
+                              "--status-out", str(tmp_path / "status.json")], stderr=subprocess.DEVNULL, env=env,
+                             cwd=tmp_path)
     robots = subprocess.Popen([*vform, "robots", "0-2", "--runs-dir", str(tmp_path), "--", "--connect", at,
                                "--run-id", run_id, "--wait-world", "60"], stderr=subprocess.DEVNULL, env=env)
     try:

@@ -346,12 +346,14 @@ def test_a_world_given_a_second_signal_ends_at_once(vform, env, tmp_path):
     assert p.returncode == 130 and not [pid for pid in pids.values() if pid_alive(pid)], err
 
 
-def _joined_to_a_router(vform, env, *argv: str, stopped: bool = True) -> tuple[subprocess.Popen, subprocess.Popen]:
+def _joined_to_a_router(vform, env, *argv: str, stopped: bool = True,
+                        cwd=None) -> tuple[subprocess.Popen, subprocess.Popen]:
     """A vform process (argv) connected to a router, and that router then stopped (SIGSTOP, as a host suspended):
-    the process's Zenoh close now waits for a reconnection that cannot come. Not stopped, with stopped False."""
+    the process's Zenoh close now waits for a reconnection that cannot come. Not stopped, with stopped False. cwd: a
+    world alone's runs/ goes there (one ended at once leaves its folder)."""
     at = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*vform, "router", "--listen", at], stderr=subprocess.DEVNULL, env=env)
-    proc = subprocess.Popen([*vform, *argv, "--connect", at], stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen([*vform, *argv, "--connect", at], stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
     # connected: its handlers are set once its session is open
     if wait_until(lambda: handles(proc.pid, signal.SIGTERM), 30) and stopped:
         time.sleep(0.5)
@@ -397,7 +399,7 @@ def test_a_process_told_to_stop_waits_for_its_zenoh_close_at_most_close_wait_s(v
 
     argv = _linked_router() if who == "vform router" else _waiting(who.split()[0], tmp_path)
     code = 130 if who == "world" else 0  # the world interrupted; the others stopped as they were told
-    router, proc = _joined_to_a_router(vform, env, *argv)
+    router, proc = _joined_to_a_router(vform, env, *argv, cwd=tmp_path)
     try:
         assert handles(proc.pid, signal.SIGTERM), "it did not connect"
         time.sleep(PAST_THE_LEASE_S)
@@ -423,7 +425,7 @@ def test_a_swarm_process_asked_writes_where_its_threads_are_and_goes_on(vform, e
     signal's default ended it)."""
     from agent.startup import STACKS_SIGNAL
 
-    router, proc = _joined_to_a_router(vform, env, *_waiting(who, tmp_path), stopped=False)
+    router, proc = _joined_to_a_router(vform, env, *_waiting(who, tmp_path), stopped=False, cwd=tmp_path)
     try:
         proc.send_signal(STACKS_SIGNAL)
         time.sleep(0.5)
@@ -449,7 +451,7 @@ def test_a_swarm_process_asked_in_its_zenoh_open_writes_where_it_is_and_goes_on(
     err = tmp_path / "err.txt"
     with open(err, "w") as f:
         proc = subprocess.Popen([*vform, *_waiting(who, tmp_path), "--connect", f"tcp/127.0.0.1:{free_port()}"],
-                                stderr=f, env=env)
+                                stderr=f, env=env, cwd=tmp_path)
 
     def in_its_own_code() -> bool:  # asked again until it is past its imports (it says where it is each time)
         if handles(proc.pid, STACKS_SIGNAL):

@@ -384,6 +384,16 @@ def test_a_world_alone_given_options_its_parser_refuses_or_a_folder_it_cannot_wr
     with listed(["obstacles"], str(tmp_path / "file")) as rest:
         assert rest == ["obstacles"]
     assert "cannot write" in capsys.readouterr().err
+    # a world alone ended at once (os._exit skips every finally) left its folder: the next one removes it
+    ended = subprocess.Popen(["true"])
+    ended.wait()
+    for name, by in (("r0-world-1", "vform world"), ("r0-world-2", "vform robots"), ("r0-world-3", "vform world")):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        launcher = os.getpid() if name.endswith("3") else ended.pid  # the third still going
+        (tmp_path / "runs" / name / "pids.json").write_text(json.dumps({"started_by": by, "launcher": launcher}))
+    with listed(["obstacles", "--run-id", "r2"], str(tmp_path / "runs")):
+        left = sorted(f.name for f in (tmp_path / "runs").iterdir())
+        assert left[:2] == ["r0-world-2", "r0-world-3"] and left[2].startswith("r2-world-") and len(left) == 3
 
 
 def test_vform_kill_leader_where_no_robot_of_this_host_says_it_leads_signals_nobody_and_says_why(tmp_path, capsys):
