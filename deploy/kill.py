@@ -17,7 +17,7 @@ from world.scenario import ScenarioError
 
 SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "CONT": signal.SIGCONT, "TERM": signal.SIGTERM,
            "USR2": STACKS_SIGNAL}  # USR2: the process writes where its threads are, and goes on
-# a vform run's processes beside its robots, by what follows -m in their command lines
+# a vform run's processes beside its robots, by what follows -m in their command lines (or vform: vform world alone)
 OTHERS = {"world": "world", "logger": "viz"}
 DEFAULT_RUN_ID = "default"  # a robot's, the world's and the logger's --run-id when none is given
 
@@ -37,9 +37,9 @@ def target(text: str) -> int | str:
 
 
 def leader_of(world_dir: Path) -> int | None:
-    """The robot that leads now, from the status file the world writes each tick into its vform run's folder
-    (world_dir); robot 0 before the first tick; None while none does (the leader died, and no heir has yet taken
-    over)."""
+    """The robot that leads now, from the status file the world writes each tick into its vform run's folder, or a
+    vform world's alone (world_dir); robot 0 before the first tick; None while none does (the leader died, and no
+    heir has yet taken over)."""
     try:
         leader = json.loads((world_dir / "status.json").read_text())["leader"]
         return None if leader is None else int(leader)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
+import subprocess
 import time
 from pathlib import Path
 
@@ -53,3 +55,14 @@ def main_thread_stacks(dump: str) -> list[list[str]]:
         elif stacks and line.startswith('  File "'):
             stacks[-1].append(line)
     return [s for s in stacks if s and s[-1].endswith(" in <module>")]
+
+
+@contextlib.contextmanager
+def killed_if_left(p: subprocess.Popen):
+    """Whatever the test asserts inside, p does not outlive it: killed and reaped if it is still running."""
+    try:
+        yield p
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()

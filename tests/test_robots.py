@@ -15,7 +15,7 @@ import pytest
 from deploy.launcher import free_port
 from deploy.robots import parse_ids
 from tests.conftest import ROOT
-from tests.procs import pids_with, wait_until
+from tests.procs import killed_if_left, pids_with, wait_until
 
 
 def test_ids_read_as_ranges_and_lists():
@@ -86,7 +86,7 @@ def test_robots_given_no_run_id_are_found_as_run_default(vform, env, tmp_path):
     p = subprocess.Popen([*vform, "robots", "0-1", "--runs-dir", str(tmp_path), "--", "--connect", at,
                           "--wait-world", "60"], stderr=subprocess.PIPE, text=True, env=env)
     robots = f"--connect {at} --wait-world 60 --leads-file"  # in the robots' command lines, not in vform robots'
-    try:
+    with killed_if_left(p):
         assert wait_until(lambda: len(pids_with(robots)) == 2, 30), pids_with(at)
         [row] = json.loads(subprocess.run([*vform, "ps", "--json", "--runs-dir", str(tmp_path)], capture_output=True,
                                           text=True, env=env, timeout=30).stdout)
@@ -97,10 +97,6 @@ def test_robots_given_no_run_id_are_found_as_run_default(vform, env, tmp_path):
         assert wait_until(lambda: len(pids_with(robots)) == 1, 10)
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
     assert not pids_with(at)
 
 
@@ -162,7 +158,7 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
                                     capture_output=True, text=True, env=env, timeout=30))
         return in_its_open in err.read_text()
 
-    try:
+    with killed_if_left(p):
         ours = f"--run-id {run_id}"
         assert wait_until(lambda: len(pids_with(ours)) == 3 and list(tmp_path.glob("runs/*/pids.json")), 30)
         folder = next(tmp_path.glob("runs/*/pids.json")).parent
@@ -188,10 +184,6 @@ def test_vform_kill_usr2_has_a_robot_write_where_its_threads_are_even_while_it_c
                                         "leads") in who.stderr, who  # robot 0 says so once it has its world
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
     assert not pids_with(run_id)
 
 
