@@ -539,6 +539,7 @@ def cmd_kill(args) -> int:
         name = f"{named(who)} (the leader)" if who == leader else named(who)
         stderr = launcher if kind != "vform run" or who == "world" else run_dir / "processes.log"
         if pid is None and isinstance(who, str) and not whole:
+            where, _, kind, _ = names[world_dir or run_dir]  # a world alone's folder says more than a group's
             print(f"vform kill: run {where} has no {who} started on this host: {only[kind]} (signal the {who} where "
                   "it runs)", file=sys.stderr)
             code = 1

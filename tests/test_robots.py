@@ -388,6 +388,23 @@ def test_a_world_alone_given_options_its_parser_refuses_or_a_folder_it_cannot_wr
         assert left[:2] == ["r0-world-2", "r0-world-3"] and left[2].startswith("r2-world-") and len(left) == 3
 
 
+def test_vform_kill_logger_beside_a_world_alone_and_a_robots_group_says_the_world_runs_alone(tmp_path, capsys):
+    """With a world alone and a group of robots of one run on a host, a logger asked for is named missing by the world's
+    folder, not by whichever folder came first."""
+    from deploy.cli import main
+
+    me = os.getpid()
+    for name, pids in (("r9-robots-1", {"robot-0": me}), ("r9-world-2", {"world": me})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "pids.json").write_text(json.dumps({"run_id": "r9", "launcher": me, "pids": pids,
+                                                               **({"started_by": "vform world"} if "world" in pids
+                                                                  else {})}))
+    assert main(["kill", "logger", "--runs-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert (f"vform kill: run r9 ({tmp_path / 'r9-world-2'}) has no logger started on this host: vform world starts "
+            "the world alone") in err, err
+
+
 def test_vform_kill_leader_where_no_robot_of_this_host_says_it_leads_signals_nobody_and_says_why(tmp_path, capsys):
     """A vform robots' folder whose robots do not lead (the leader on another host, or none leading yet after a
     death), or whose leader's file outlived its process (killed while it led): nobody is signalled."""
