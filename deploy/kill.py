@@ -60,9 +60,14 @@ def leads_here(group_dirs: list[Path]) -> int | None:
             run_id, pids = str(d["run_id"]), dict(d["pids"])
         except (OSError, ValueError, KeyError, TypeError):  # ended since it was found
             continue
-        ids += [int(n) for name, pid in pids.items() if (n := name.removeprefix("robot-")).isdigit()
-                and (folder / LEADS_FILE.format(id=n)).exists() and runs_as(pid, int(n), run_id)]
+        ids += [i for i, pid in robot_pids(pids).items()
+                if (folder / LEADS_FILE.format(id=i)).exists() and runs_as(pid, i, run_id)]
     return min(ids, default=None)
+
+
+def robot_pids(pids: dict) -> dict[int, int]:
+    """{robot id: pid} of a pids.json's processes, the robots among them (robot-N)."""
+    return {int(n): pid for name, pid in pids.items() if (n := name.removeprefix("robot-")).isdigit()}
 
 
 def robots_listed(run_dirs: list[Path]) -> list[int]:
@@ -70,10 +75,9 @@ def robots_listed(run_dirs: list[Path]) -> list[int]:
     ids: set[int] = set()
     for folder in run_dirs:
         try:
-            pids = json.loads((folder / "pids.json").read_text())["pids"]
-        except (OSError, ValueError, KeyError, TypeError):
+            ids.update(robot_pids(json.loads((folder / "pids.json").read_text())["pids"]))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
             continue
-        ids.update(int(n) for name in pids if (n := name.removeprefix("robot-")).isdigit())
     return sorted(ids)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deploy.kill import OTHERS, going_runs, leader_of, leads_here, runs_as, started_by
+from deploy.kill import OTHERS, going_runs, leader_of, leads_here, robot_pids, runs_as, started_by
 from deploy.launcher import sim_status
 from deploy.world_alone import WORLD_ALONE
 from world.scenario import ScenarioError
@@ -26,16 +26,15 @@ def run_rows(runs_dir: str) -> list[dict]:
             pids: dict = dict(d["pids"])
         except (OSError, ValueError, KeyError, TypeError):  # ended since going_runs read it, or not one of ours
             continue
-        robots = [name for name in pids if name.removeprefix("robot-").isdigit()]
-        up = {name for name, pid in pids.items() if name in OTHERS and runs_as(pid, name, run_id)
-              or name in robots and runs_as(pid, int(name.removeprefix("robot-")), run_id)}
+        robots = robot_pids(pids)
+        up = {name for name, pid in pids.items() if name in OTHERS and runs_as(pid, name, run_id)}
         t, formed, _ = sim_status(folder / "status.json")
         kind = started_by(folder, d)
         try:
             leader = leads_here([folder]) if kind == "vform robots" else None if t < 0 else leader_of(folder)
         except ScenarioError:  # a status file of a world before it said who leads
             leader = None
-        robots_up, started = sum(n in up for n in robots), len(robots)
+        robots_up, started = sum(runs_as(pid, i, run_id) for i, pid in robots.items()), len(robots)
         if kind == WORLD_ALONE:
             robots_up, started = (_alive_in(folder / "status.json") if t >= 0 else None), None
         rows.append({"run_id": run_id, "folder": str(folder), "started_by": kind,
