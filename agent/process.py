@@ -406,7 +406,7 @@ PROG = "python -m agent"  # vform agent gives its own name
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, description="One robot of a vformation swarm, as its own process.",
-        epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM/SIGHUP; {EXIT_FAILED} a decision failed; "
+        epilog=f"exit codes: {EXIT_OK} stopped by SIGINT/SIGTERM/SIGHUP/SIGQUIT; {EXIT_FAILED} a decision failed; "
         f"{EXIT_BAD_SETUP} unusable setup (id out of range, another vformation version's message layout or agent "
         f"code, the id held by another process); {EXIT_NO_WORLD} no world reachable; {EXIT_WORLD_GONE} the world "
         f"ended or is gone; {EXIT_INTERRUPTED} a second signal (ended at once, its Zenoh session not closed)")

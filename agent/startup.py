@@ -12,9 +12,10 @@ import stat
 import sys
 import threading
 
-# Ctrl-C, SIGTERM and SIGHUP (its terminal hung up: a window closed, an SSH session dropped) end a process alike:
-# what it was writing is written, what it started is stopped
-ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+# Ctrl-C, SIGTERM, SIGHUP (its terminal hung up: a window closed, an SSH session dropped) and Ctrl-\ (SIGQUIT, whose
+# default ended a launcher at once, its children with it and its run's summary lost) end a process alike: what it
+# was writing is written, what it started is stopped
+ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 STACKS_SIGNAL = signal.SIGUSR2  # where a process is stuck: every thread's stack on stderr (stacks_on_signal)
 SAY_AT_END_S = 0.5  # a second signal's line waits this long for a terminal that takes no output (Ctrl-S)
 
@@ -105,7 +106,7 @@ def second_signal_ends(said: str, code: int) -> None:
 
 
 def interrupt(signum, frame) -> None:
-    """A handler: SIGTERM and SIGHUP end what runs as Ctrl-C does (its finally blocks remove what it made)."""
+    """A handler: SIGTERM, SIGHUP and SIGQUIT end what runs as Ctrl-C does (its finally blocks remove what it made)."""
     raise KeyboardInterrupt
 
 

@@ -158,7 +158,11 @@ def cmd_sim(args) -> int:
         hooks.append(StateFeed(sinks).on_tick)
     if args.trace is not None:
         hooks.append(tracer(args.trace, s.params.dt_s, bar.note))
-    interrupted = []  # Ctrl-C, SIGTERM or SIGHUP ends the run at the tick: its summary, plot and recording so far kept
+    last = {}  # the last tick's state: the plot marks who died, as vform run's and vform report's do
+    if args.plot:
+        hooks.append(lambda state, *rest: last.__setitem__("state", state))
+    # Ctrl-C, Ctrl-\, SIGTERM or SIGHUP ends the run at the tick: its summary, plot and recording so far kept
+    interrupted = []
     try:
         with ending_signals(lambda signum, frame: interrupted.append(signum)):
             summary, monitor = run_inproc(
@@ -179,7 +183,8 @@ def cmd_sim(args) -> int:
         from viz.plot import plot_trajectories
 
         _written(failed, args.plot, lambda: plot_trajectories(monitor.trail, s, args.plot, roles=monitor.final_roles,
-                                                              targets=monitor.final_targets))
+                                                              targets=monitor.final_targets,
+                                                              alive=last["state"].alive if last else None))
     if frames is not None:
         from viz.plot import plot_snapshots
 

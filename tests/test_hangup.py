@@ -1,15 +1,18 @@
 """A terminal that hangs up (a closed window, a dropped `ssh -t` session) ends a run as SIGTERM does: summary,
 recording and plot written, nothing left running; under nohup the run goes on. Real ptys, real hang-ups. And the
-other ways a standard stream fails: a pipe whose reader has gone, a stderr closed from the start."""
+other ways a standard stream fails: a pipe whose reader has gone, a stderr closed from the start. And Ctrl-\\ typed on
+a run's terminal, which ends it as Ctrl-C does."""
 
 import json
 import os
 import pty
+import re
 import select
 import signal
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
@@ -106,6 +109,47 @@ def test_a_run_whose_terminal_hangs_up_writes_its_summary_and_recording_and_leav
     assert code == 130 and s["interrupted"] and s["processes_left"] == 0, s
     assert 2.0 <= s["sim_time_s"] < 40.0
     assert s["recording_missing"] == [] and s["recorded_ticks"], s  # the recording whole up to the last tick
+
+
+CTRL_BACKSLASH = b"\x1c"  # the terminal sends SIGQUIT to its foreground process group
+
+
+def typed(key: bytes, argv: list[str], env: dict, under_way, end_s: float = 60) -> tuple[int, bytes]:
+    """argv run on a terminal as its session leader, key typed once under_way(what it showed) holds: the exit code
+    and what the terminal showed."""
+    term = Terminal("leader", argv, env)
+    try:
+        assert wait_until(lambda: under_way(term.text), 90), term.text[-2000:]
+        os.write(term.master, key)
+        code = term.proc.wait(end_s)
+        time.sleep(0.3)  # the reader takes the last lines
+        return code, term.text
+    finally:
+        term.close()
+
+
+def test_ctrl_backslash_on_a_runs_terminal_ends_it_as_ctrl_c_does(vform, env, tmp_path, straight):
+    """SIGQUIT's default ended the launcher at once (exit -3); its children went with it (PR_SET_PDEATHSIG), and the
+    run folder held no summary."""
+    run_id = f"quit-{os.getpid()}"
+    code, text = typed(CTRL_BACKSLASH, [*vform, "run", str(straight), "--listen", f"tcp/127.0.0.1:{free_port()}",
+                                        "--run-id", run_id, "--runs-dir", str(tmp_path), "--no-plot", "--keep-going"],
+                       env, ticking(tmp_path / run_id))
+    assert wait_until(lambda: not pids_with(run_id), 10), "processes were left running"
+    summary_file = tmp_path / run_id / "summary.json"
+    assert summary_file.exists(), f"exit {code}: no summary; the terminal showed {text[-1500:]!r}"
+    s = json.loads(summary_file.read_text())
+    assert code == 130 and s["interrupted"] and s["processes_left"] == 0, s
+    assert 2.0 <= s["sim_time_s"] < 40.0 and s["recording_missing"] == [] and s["recorded_ticks"], s
+    assert b"vform: stopping: the world writes its summary" in text, text[-1500:]
+    assert re.search(rb"processes left +0", text), text[-1500:]
+
+
+def test_ctrl_backslash_on_a_sims_terminal_keeps_its_plot(vform, env, tmp_path):
+    png = tmp_path / "run.png"
+    code, text = typed(CTRL_BACKSLASH, [*vform, "sim", "turn", "--plot", str(png)], env, lambda text: b"t=" in text)
+    assert code == 130 and png.stat().st_size > 0, text[-1500:]
+    assert b"vform: interrupted at t = " in text, text[-1500:]
 
 
 def test_a_sim_whose_terminal_hangs_up_writes_its_plot_and_recording(vform, env, tmp_path):

@@ -10,6 +10,12 @@ import numpy as np
 from world.shapes import Circle, Rect
 
 ROLE_COLORS = {0: "#888888", 1: "#1f77b4", 2: "#d62728", 3: "#111111"}
+DEAD_COLOR = "#555555"  # a dead robot is a cross where it died: drawn black, as before, it looked like the leader
+LEGEND = "blue = left part, red = right part, black = leader, green = targets"
+
+
+def legend(alive) -> str:
+    return LEGEND + (", × = died" if alive is not None and not np.all(alive) else "")
 
 
 def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, targets=None, title: str = "",
@@ -26,7 +32,7 @@ def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, tar
         ax.plot(trail[:, i, 0], trail[:, i, 1], "-", color=c, lw=0.7 if i else 1.4, alpha=0.8)
         ax.plot(trail[0, i, 0], trail[0, i, 1], "o", ms=3, mfc="none", color=c)
     _draw_swarm(ax, trail[-1], roles, alive, targets, 2.5)
-    ax.set_title(title or f"{scenario.name}: blue = left part, red = right part, black = leader, green = targets")
+    ax.set_title(title or f"{scenario.name}: {legend(alive)}")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -64,7 +70,7 @@ def plot_snapshots(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, n
         ax.set_ylim(y0 - 2, y1 + 2)
         _draw_swarm(ax, pose, roles, alive, targets, max(2.5, 0.015 * max(x1 - x0, y1 - y0)))
         ax.set_title(title, fontsize=10)
-    fig.suptitle(f"{scenario.name}: blue = left part, red = right part, black = leader, green = targets", fontsize=10)
+    fig.suptitle(f"{scenario.name}: {legend(np.concatenate([f[3] for f in frames]))}", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title above the panels
     fig.savefig(path)
     plt.close(fig)
@@ -99,8 +105,8 @@ def _draw_ground(ax, scenario) -> None:
 
 
 def _draw_swarm(ax, pose: np.ndarray, roles, alive, targets, arrow_m: float) -> None:
-    """Each robot as an arrow along its heading, coloured by its part (the dead black), and each follower's link
-    to its target."""
+    """Each live robot as an arrow along its heading, coloured by its part, each dead one as a cross where it died,
+    and each follower's link to its target."""
     n = len(pose)
     roles = np.zeros(n, int) if roles is None else np.asarray(roles)
     if targets is not None:
@@ -108,10 +114,12 @@ def _draw_swarm(ax, pose: np.ndarray, roles, alive, targets, arrow_m: float) -> 
             if 0 <= j < n and i != j:
                 ax.plot([pose[i, 0], pose[j, 0]], [pose[i, 1], pose[j, 1]], "-", color="#2ca02c", lw=1.0)
     for i in range(n):
-        dead = alive is not None and not alive[i]
         x, y, a = pose[i]
+        if alive is not None and not alive[i]:
+            ax.plot(x, y, "x", color=DEAD_COLOR, ms=7, mew=2)
+            continue
         ax.arrow(x, y, arrow_m * math.cos(a), arrow_m * math.sin(a), width=(0.5 if i == 0 else 0.3) * arrow_m / 2.5,
-                 color="k" if dead else ROLE_COLORS.get(int(roles[i]), "#888888"), length_includes_head=True)
+                 color=ROLE_COLORS.get(int(roles[i]), "#888888"), length_includes_head=True)
 
 
 def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dict | None = None) -> None:

@@ -13,6 +13,7 @@ import warnings
 import numpy as np
 import pyarrow as pa
 
+from viz.colours import DEAD_PACKED
 from viz.ticks import missing_ticks, ranges_text, tick_ranges
 from world.metrics import FormationTracker
 
@@ -175,7 +176,7 @@ def _read_chunks(file: str, path: str, skip: tuple[str, ...]) -> tuple[Chunks, b
 
 def recorded_trail(chunks, every_ticks: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(poses (T, N, 3) every every_ticks and at the last tick; at the last tick each robot's part, whether it is
-    alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead drawn black),
+    alive and its target, -1 for none), from world/robots (positions, parts as class ids, the dead by their colour),
     world/headings and world/links (its last tick's only)."""
     robots = _cells(chunks, "/world/robots", _ROBOT_COLUMNS)
     headings = _cells(chunks, "/world/headings", ("Arrows2D:vectors",))
@@ -208,7 +209,7 @@ def _targets_by_link(xy: list, strips: list) -> np.ndarray:
 
 
 def _alive_by_colour(colors: list) -> np.ndarray:
-    return np.array([v != 0xFF for v in colors], bool)  # the dead are drawn black, opaque
+    return np.array([v not in DEAD_PACKED for v in colors], bool)
 
 
 def _is_number(t) -> bool:
@@ -260,7 +261,7 @@ def _cells(chunks, entity: str, columns: tuple[str, ...], ticks: set[int] | None
 def recorded_states(chunks, progress: str | None = None):
     """Each tick the recording holds, in tick order, as a world/state-like dict (the fields vform report --csv
     writes). Speeds and FSM states come from robot_states; a recording from before it kept them has None there,
-    and its roles, life and targets are read from the drawing (class ids, the dead drawn black, the links).
+    and its roles, life and targets are read from the drawing (class ids, the dead by their colour, the links).
     With progress, a progress line of that label on stderr (a whole `large` run is 30,000 ticks of 201 robots)."""
     from world.progress import Progress
 

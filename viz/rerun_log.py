@@ -27,10 +27,11 @@ if _OWN_FILTER:
     os.environ["RUST_LOG"] = "warn,re_grpc_client::write=error"
 import rerun as rr  # noqa: E402
 
+from viz.colours import DEAD_RGBA, ROLE_RGB  # noqa: E402
+
 if _OWN_FILTER:
     del os.environ["RUST_LOG"]
 
-ROLE_RGB = {0: (150, 150, 150), 1: (31, 119, 180), 2: (214, 39, 40), 3: (20, 20, 20)}
 TRAIL_EVERY_TICKS = 10  # trails and FOV sectors are refreshed once a simulated second
 TRAIL_POINTS = 600  # last 600 s of trail
 FOV_ARC_POINTS = 12
@@ -190,10 +191,10 @@ class RunLog:
         alive = np.asarray(msg["alive"], bool)
         role = np.asarray(msg["role"], int)
         target = np.asarray(msg["target"], int)
-        colors = np.array([ROLE_RGB.get(int(r), ROLE_RGB[0]) for r in role], np.uint8)
-        colors[~alive] = (0, 0, 0)
-        rec.log("world/robots", rr.Points2D(pose[:, :2], radii=0.3, colors=colors,
-                                            labels=[str(i) for i in range(n)], class_ids=role))
+        colors = np.array([(*ROLE_RGB.get(int(r), ROLE_RGB[0]), 255) for r in role], np.uint8).reshape(-1, 4)
+        colors[~alive] = DEAD_RGBA
+        labels = [str(i) if alive[i] else f"{i} dead" for i in range(n)]
+        rec.log("world/robots", rr.Points2D(pose[:, :2], radii=0.3, colors=colors, labels=labels, class_ids=role))
         rec.log("world/headings", rr.Arrows2D(origins=pose[:, :2],
                                               vectors=np.c_[np.cos(pose[:, 2]), np.sin(pose[:, 2])] * 1.5,
                                               colors=colors))

@@ -1,0 +1,61 @@
+"""The static plots (viz/plot.py): a robot that died is drawn as such, not in the leader's black."""
+
+import numpy as np
+from matplotlib.patches import FancyArrow
+
+from viz import plot
+
+
+def test_a_dead_robot_is_a_cross_where_it_died_and_the_live_ones_arrows():
+    """A dead robot was an arrow in the leader's black: a killed leader and its heir looked like two leaders."""
+    plt = plot._pyplot()
+    fig, ax = plt.subplots()
+    pose = np.array([[0.0, 0.0, 0.0], [10.0, -5.0, 1.0], [-10.0, -5.0, 2.0]])
+    plot._draw_swarm(ax, pose, [0, 3, 2], np.array([False, True, True]), [-1, -1, 1], 2.5)
+    arrows = [p for p in ax.patches if isinstance(p, FancyArrow)]
+    assert sorted(tuple(a.get_facecolor()[:3]) for a in arrows) == sorted(
+        tuple(int(plot.ROLE_COLORS[r][k:k + 2], 16) / 255 for k in (1, 3, 5)) for r in (3, 2))
+    crosses = [ln for ln in ax.lines if ln.get_marker() == "x"]
+    assert len(crosses) == 1 and crosses[0].get_xydata().tolist() == [[0.0, 0.0]]
+    assert crosses[0].get_color() == plot.DEAD_COLOR != plot.ROLE_COLORS[3]
+    plt.close(fig)
+
+
+def test_the_title_says_what_a_cross_is_only_when_someone_died():
+    assert "died" not in plot.legend(None) and "died" not in plot.legend(np.array([True, True]))
+    assert plot.legend(np.array([True, False])).endswith(", × = died")
+
+
+def test_vform_sim_hands_its_plot_who_died(monkeypatch, tmp_path, capsys):
+    """vform run's and vform report's plots had who was alive; vform sim's did not, so its dead were drawn alive."""
+    from deploy.cli import main
+    from tests.test_faults import FIVE
+
+    drawn = {}
+    monkeypatch.setattr(plot, "plot_trajectories", lambda trail, s, path, **kw: drawn.update(kw))
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    assert main(["sim", str(scen), "--kill", "2@3", "--duration", "6", "--plot", str(tmp_path / "k.png")]) == 0
+    assert drawn["alive"].tolist() == [True, True, False, True, True]
+
+
+def test_a_recording_draws_its_dead_faint_and_vform_report_reads_them_back_old_recordings_too(vform, env, tmp_path):
+    """In the viewer a dead robot was opaque black, and the leader (20, 20, 20) is all but black."""
+    import subprocess
+
+    from tests.test_faults import FIVE
+    from viz.colours import DEAD_RGBA, ROLE_RGB
+    from viz.report import _alive_by_colour, _cells, read_recording, recorded_trail
+
+    scen, rrd = tmp_path / "five.toml", tmp_path / "kill.rrd"
+    scen.write_text(FIVE)
+    subprocess.run([*vform, "sim", str(scen), "--kill", "2@3", "--duration", "6", "--record", str(rrd)],
+                   check=True, capture_output=True, env=env, timeout=120)
+    chunks = read_recording(str(rrd))[0]
+    _, parts, alive, _ = recorded_trail(chunks)
+    assert alive.tolist() == [True, True, False, True, True]
+    robots = _cells(chunks, "/world/robots", ("Points2D:colors",))
+    colours = robots[max(robots)][1].tolist()
+    packed = [int.from_bytes(bytes(c), "big") for c in (DEAD_RGBA, (*ROLE_RGB[3], 255))]
+    assert colours[2] == packed[0] and colours[int(np.flatnonzero(parts == 3)[0])] == packed[1]
+    assert _alive_by_colour([0x000000FF, packed[0], packed[1]]).tolist() == [False, False, True]
