@@ -103,7 +103,30 @@ def _faults(args, s) -> list:
         if f.robot >= s.robots:
             raise ScenarioError(f"fault {f.kind} {f.robot}@{f.time_s:g}: {s.name} has robots 0..{s.robots - 1}")
     _check_counts(faults, s)
+    _check_the_dead(faults, args.kill_leader)
     return faults
+
+
+def _check_the_dead(faults, kill_leader) -> None:
+    """A fault of a robot killed earlier, and not respawned since, did nothing, unsaid: --kill 0@10
+    --kill-leader 50 reads as the heir killed at 50 s, and killed robot 0 a second time. Faults at 'formed' have
+    no time to order them by, and are left alone."""
+    from world.faults import AT_FORMATION
+    from world.scenario import ScenarioError
+
+    killed_at: dict[int, float] = {}
+    for f in sorted((f for f in faults if f.robot >= 0 and f.time_s != AT_FORMATION), key=lambda f: f.time_s):
+        if f.kind == "respawn":
+            killed_at.pop(f.robot, None)
+        elif f.robot in killed_at:
+            done = {"kill": "killed", "stop": "stopped", "cont": "continued"}[f.kind]
+            why = (" --kill-leader kills robot 0, the scenario's leader, not an heir that took over: kill the heir "
+                   "by its id, or with vform kill leader on a swarm that runs (vform run --keep-going)."
+                   if kill_leader is not None and f.robot == 0 else "")
+            raise ScenarioError(f"faults: robot {f.robot} would be {done} at {f.time_s:g} s, but it is dead from "
+                                f"{killed_at[f.robot]:g} s (--respawn {f.robot}@T brings it back first).{why}")
+        elif f.kind == "kill":
+            killed_at[f.robot] = f.time_s
 
 
 def _check_counts(faults, s) -> None:
@@ -692,7 +715,8 @@ def _fault_options(p: argparse.ArgumentParser, processes: bool) -> None:
     p.add_argument("--kill", action="append", default=[], metavar="ID@T", help=f"{kill} robot ID at sim time T")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help=f"{kill} K random followers at sim time T (seeded by --seed)")
-    p.add_argument("--kill-leader", metavar="T", help=f"{kill} the leader at sim time T (or 'formed')")
+    p.add_argument("--kill-leader", metavar="T", help=f"{kill} the leader, robot 0, at sim time T (or 'formed'); "
+                                                     "not an heir that took over")
     p.add_argument("--stop", action="append", default=[], metavar="ID@T", help=f"{stop} robot ID (a hung robot)")
     p.add_argument("--cont", action="append", default=[], metavar="ID@T",
                    help=f"{cont} robot ID, stopped earlier: it rejoins with the memory it had"
@@ -822,7 +846,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "as vform run makes it (no recording), its row's faults column saying so")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
-    p.add_argument("--kill-leader", metavar="T", help="kill the leader at T (seconds or 'formed')")
+    p.add_argument("--kill-leader", metavar="T", help="kill the leader, robot 0, at T (seconds or 'formed')")
     p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
     p.add_argument("--channel", action="append", default=[], metavar="KEY=V[,V...]",
                    help=CHANNEL_HELP + "; with values joined by ',' a sweep, as --set's")

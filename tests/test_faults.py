@@ -204,11 +204,31 @@ def test_fault_specs_are_checked(vform, env, tmp_path):
         out = subprocess.run([*vform, cmd, "obstacles", "--kill", "9@5"], capture_output=True, text=True, env=env,
                              timeout=60)
         assert out.returncode == 2 and "robots 0..6" in out.stderr, cmd
+        # robot 0 killed at 10 s: --kill-leader 50 killed it again, silently, where the heir was meant
+        out = subprocess.run([*vform, cmd, "obstacles", "--kill", "0@10", "--kill-leader", "50"], capture_output=True,
+                             text=True, env=env, timeout=60)
+        assert out.returncode == 2, (cmd, out.stderr)
+        assert "robot 0 would be killed at 50 s, but it is dead from 10 s" in out.stderr, cmd
+        assert "not an heir that took over" in out.stderr, cmd
     for cmd in (("run", "obstacles"), ("sim", "obstacles"), ("stats", "obstacles", "turn", "--seeds", "1")):
         out = subprocess.run([*vform, *cmd, "--kill-random", "7@formed"], capture_output=True, text=True, env=env,
                              timeout=60, cwd=tmp_path)  # it killed all six followers of obstacles, unsaid
         assert out.returncode == 2 and "--kill-random 7@formed: obstacles has 6 followers" in out.stderr, cmd
 
+
+
+def test_a_fault_of_a_robot_already_dead_is_refused_unless_it_was_respawned():
+    """A robot killed, then stopped, continued or killed again: the later fault did nothing, and nothing said so."""
+    from deploy.cli import _check_the_dead
+
+    for bad, said in ((dict(kill=["3@10"], stop=["3@20"]), "robot 3 would be stopped at 20 s, but it is dead from"),
+                      (dict(kill=["3@10", "3@10"]), "robot 3 would be killed at 10 s, but it is dead from 10 s"),
+                      (dict(kill=["3@10", "3@30"], respawn=["3@40"]), "robot 3 would be killed at 30 s")):
+        with pytest.raises(ScenarioError, match=said):
+            _check_the_dead(parse_faults(**bad), None)
+    for good in (dict(kill=["3@10", "3@30"], respawn=["3@20"]), dict(stop=["3@10"], kill=["3@20"]),
+                 dict(kill=["3@formed", "3@20"]), dict(kill=["3@10", "4@10"]), dict(kill_leader="50")):
+        _check_the_dead(parse_faults(**good), None)
 
 def test_vform_sim_takes_the_fault_options_and_runs_them_in_process(vform, env, tmp_path):
     """vform sim --kill-leader / --hang-leader / --stop / --cont: the engine's faults, the summary vform run gives
