@@ -442,17 +442,22 @@ def cmd_stats(args) -> int:
             raise ScenarioError("give one or more scenarios, or --paper")
         radii = args.radius or [None]
         specs = [(s, r, args.seeds or 10) for s in args.scenario for r in radii]
-    # values of a --channel key joined by ',' sweep it, as --set's do: a condition for each
-    conds = [stats.Condition(tuple(args.kill_random), args.kill_leader, tuple(combo), args.hang_leader, args.mode)
-             for combo in stats.sweep_settings(args.channel)]
+    # values of a --channel key joined by ',' sweep it, as --set's do, and so do --kill-leader's: a condition each
+    kill_leader = args.kill_leader.split(",") if args.kill_leader is not None else [None]
+    conds = [stats.Condition(tuple(args.kill_random), when, tuple(combo), args.hang_leader, args.mode)
+             for when in dict.fromkeys(kill_leader) for combo in stats.sweep_settings(args.channel)]
     # realtime runs share the machine's cores with each other: one at a time unless told
     workers = args.workers or (1 if args.mode == "realtime" else 2)
-    faults = conds[0].faults()  # fail early on a bad spec
+    for cond in conds:
+        cond.faults()  # fail early on a bad spec
+    faults = conds[0].faults()
     labels = {}  # scenario -> the variants run, with what --set sets (checked against each scenario's parameters)
     most = 0  # robots of the largest scenario: as processes, a run of it on each worker at once
+    limits = {}  # scenario -> its time limit: a fault late in a run leaves it less time to form again
     for s, r, _ in specs:  # and on a bad name, radius or setting
         sc = load_scenario(s)
         most = max(most, sc.robots)
+        limits[sc.name] = sc.time_limit_s
         if r is not None:
             sc.with_radius(r)
         _check_counts(faults, sc)
@@ -467,15 +472,17 @@ def cmd_stats(args) -> int:
     jobs = [(s, r, v, seed, cond) for s, r, n in specs for v in labels[s] for cond in dict.fromkeys(conds)
             for seed in range(args.seed_start, args.seed_start + n)]
     swept = stats.swept_keys(args.set) + stats.swept_keys(args.channel)
+    swept += [stats.KILL_LEADER] if len(kill_leader) > 1 else []
     if args.plot and len(swept) > 1:
-        raise ScenarioError(f"--plot draws against one swept --set or --channel key, and {' and '.join(swept)} "
-                            "are swept")
-    for key, _, values in (item.partition("=") for item in args.set + args.channel):
+        raise ScenarioError(f"--plot draws against one swept --set, --channel or --kill-leader key, and "
+                            f"{' and '.join(swept)} are swept")
+    items = [*args.set, *args.channel, *([f"{stats.KILL_LEADER}={args.kill_leader}"] if args.kill_leader else [])]
+    for key, _, values in (item.partition("=") for item in items):
         if args.plot and swept == [key] and not all(_is_number(v) for v in values.split(",")):
             raise ScenarioError(f"--plot draws against {key}, and its values are not all numbers ({values})")
     if args.plot and not swept and not any(s == "large" for s, _, _ in specs):
-        raise ScenarioError("--plot draws the large swarm against R, or any scenario against a --set or --channel "
-                            "key given several values: include 'large' (or use --paper), or sweep a key")
+        raise ScenarioError("--plot draws the large swarm against R, or any scenario against a --set, --channel or "
+                            "--kill-leader key given several values: include 'large' (or use --paper), or sweep a key")
     done = stats.run_all(jobs, Path(args.results), workers, progress=True, run=not args.table_only,
                          remeasure=args.remeasure)
     rows = stats.table(jobs, done)
@@ -485,7 +492,11 @@ def cmd_stats(args) -> int:
     if args.plot:
         from viz.plot import plot_sweep
 
-        if swept:
+        if swept == [stats.KILL_LEADER]:
+            plot_sweep(stats.sweep_points(rows, swept[0]), args.plot, "the leader killed at (s, simulated)",
+                       "the leader (robot 0) killed: " + ", ".join(f"{n}, its runs ending at {t:g} s"
+                                                                   for n, t in limits.items()), after_faults=True)
+        elif swept:
             plot_sweep(stats.sweep_points(rows, swept[0]), args.plot, swept[0],
                        ", ".join(dict.fromkeys(r["scenario"] for r in rows)))
         else:
@@ -846,7 +857,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "as vform run makes it (no recording), its row's faults column saying so")
     p.add_argument("--kill-random", action="append", default=[], metavar="K@T",
                    help="kill K random followers at T (seconds, or 'formed': at the first formation)")
-    p.add_argument("--kill-leader", metavar="T", help="kill the leader, robot 0, at T (seconds or 'formed')")
+    p.add_argument("--kill-leader", metavar="T[,T...]",
+                   help="kill the leader, robot 0, at T (seconds or 'formed'); several times: a row for each")
     p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
     p.add_argument("--channel", action="append", default=[], metavar="KEY=V[,V...]",
                    help=CHANNEL_HELP + "; with values joined by ',' a sweep, as --set's")

@@ -120,6 +120,18 @@ def swept_keys(items: list[str]) -> list[str]:
     return sorted({key for key, _, values in (i.partition("=") for i in items) if "," in values})
 
 
+KILL_LEADER = "kill-leader"  # swept by --kill-leader T1,T2,...: its row's faults say "kill-leader @T"
+
+
+def _swept_value(key: str, settings: list[str]) -> str | None:
+    """The value a variant's setting or a row's fault gives key: "k=v" or, for the leader's kill, "kill-leader @T"."""
+    for s in settings:
+        name, sep, value = s.partition(" @" if key == KILL_LEADER else "=")
+        if sep and name == key:
+            return value
+    return None
+
+
 def sweep_points(rows: list[dict], key: str | None) -> list[dict]:
     """Table rows as points of a sweep plot (viz.plot.plot_sweep): against the value of the --set or --channel key
     swept, read off each row's variant or faults, the series being the rest of them (with the scenario and R where
@@ -132,9 +144,9 @@ def sweep_points(rows: list[dict], key: str | None) -> list[dict]:
             continue
         name, settings = _split_label(r["variant"])
         faults = [] if r["condition"] == "none" else r["condition"].split(", ")
-        x = float(next(s.partition("=")[2] for s in settings + faults if s.partition("=")[0] == key))
+        x = float(_swept_value(key, settings + faults))
         series = [r["scenario"]] * many["scenario"] + [f"R {r['radius_m']:g} m"] * many["radius_m"]
-        series += [name] + [s for s in settings + faults if s.partition("=")[0] != key]
+        series += [name] + [s for s in settings + faults if _swept_value(key, [s]) is None]
         points.append({**r, "x": x, "series": " ".join(series)})
     return points
 

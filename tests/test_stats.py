@@ -121,6 +121,10 @@ def test_a_swept_key_is_read_off_each_row_and_the_rest_of_the_label_is_its_serie
     lossy = [{**rows[0], "condition": f"kill-leader @formed, broadcast_loss={x}"} for x in ("0", "0.2")]
     assert [(p["x"], p["series"]) for p in sweep_points(lossy, "broadcast_loss")] == \
         [(x, "default fov_deg=180.0 k_l_per_s=1.0 kill-leader @formed") for x in (0.0, 0.2)]
+    # when the leader is killed, read off its fault
+    killed = [{**rows[0], "condition": f"kill-leader @{t}, broadcast_loss=0.1"} for t in ("20", "40")]
+    assert [(p["x"], p["series"]) for p in sweep_points(killed, "kill-leader")] == \
+        [(t, "default fov_deg=180.0 k_l_per_s=1.0 broadcast_loss=0.1") for t in (20.0, 40.0)]
 
 
 def test_a_variant_keeps_its_colour_in_both_panels_when_another_never_formed(tmp_path, monkeypatch):
@@ -372,6 +376,30 @@ def test_a_channel_key_given_several_values_is_a_sweep_of_conditions(vform, env,
                           "--channel", "broadcast_loss=0,1.5"], capture_output=True, text=True, env=env, timeout=60)
     assert bad.returncode == 2 and "broadcast_loss" in bad.stderr
 
+
+
+def test_the_leader_killed_at_several_times_is_a_sweep_of_conditions(vform, env, tmp_path):
+    """--kill-leader 20,40: a row for each, and a plot of the rate and time of forming again against it (a sweep of
+    kill times took a shell loop of vform sim runs)."""
+    from tests.test_faults import FIVE
+
+    f = tmp_path / "five.toml"
+    f.write_text(FIVE)
+    png, results = tmp_path / "killed.png", str(tmp_path / "r.jsonl")
+    out = subprocess.run([*vform, "stats", str(f), "--seeds", "2", "--results", results, "--json",
+                          "--kill-leader", "20,40,20", "--plot", str(png)], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    assert [(r["condition"], r["runs"]) for r in rows] == [("kill-leader @20", 2), ("kill-leader @40", 2)]
+    assert all(r["mean_time_to_reform_s"] is not None for r in rows), rows  # FIVE forms again after either
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = subprocess.run([*vform, "stats", str(f), "--results", results, "--kill-leader", "20,formed", "--plot",
+                          str(png)], capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "--plot draws against kill-leader, and its values are not all numbers" in bad.stderr
+    bad = subprocess.run([*vform, "stats", str(f), "--results", results, "--kill-leader", "20,soon"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "--kill-leader 'soon'" in bad.stderr
 
 def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_path):
     """Below the table, each row's failed seeds and the vform sim command of the first: run, it gives the stored

@@ -122,10 +122,13 @@ def _draw_swarm(ax, pose: np.ndarray, roles, alive, targets, arrow_m: float) -> 
                  color=ROLE_COLORS.get(int(roles[i]), "#888888"), length_includes_head=True)
 
 
-def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dict | None = None) -> None:
+def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dict | None = None,
+               after_faults: bool = False) -> None:
     """Success rate (with its 95 % interval) and mean formation time against a swept value, one line per series,
     beside the paper's points if given ({x: (success %, mean s)}). rows: vform stats' table rows, each with its
-    "x" and "series" (the variant, say, or the scenario and what else was set)."""
+    "x" and "series" (the variant, say, or the scenario and what else was set). after_faults: of a sweep of when
+    a fault comes, the rate of runs that formed again after it and their mean time to do so."""
+    time_key = "mean_time_to_reform_s" if after_faults else "mean_formed_s"
     plt = _pyplot()
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 7), dpi=110, sharex=True)
@@ -138,7 +141,7 @@ def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dic
         hi = np.array([100 * r["ci95"][1] for r in mine]) - rate
         label = f"{series} ({', '.join(str(r['runs']) for r in mine)} runs)"
         top.errorbar(xs, rate, yerr=[lo, hi], marker="o", capsize=4, label=label, color=color)
-        timed = [(r["x"], r["mean_formed_s"]) for r in mine if r["mean_formed_s"] is not None]
+        timed = [(r["x"], r[time_key]) for r in mine if r[time_key] is not None]
         if timed:
             bottom.plot(*zip(*timed, strict=True), marker="o", label=series, color=color)
     if paper:
@@ -146,9 +149,9 @@ def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dic
         top.plot(xs, [paper[x][0] for x in xs], "kx", ms=9, mew=2, label="paper, Table 1")
         timed = [(x, paper[x][1]) for x in xs if paper[x][1] is not None]
         bottom.plot(*zip(*timed, strict=True), "kx", ms=9, mew=2, label="paper, Table 1")
-    top.set_ylabel("success (%), 95 % interval")
+    top.set_ylabel(f"{'formed again' if after_faults else 'success'} (%), 95 % interval")
     top.set_ylim(-5, 105)
-    bottom.set_ylabel("mean time to formation (s)")
+    bottom.set_ylabel("mean time to form again (s)" if after_faults else "mean time to formation (s)")
     bottom.set_xlabel(x_label)
     top.set_title(title)
     for ax in (top, bottom):
