@@ -431,6 +431,10 @@ def cmd_stats(args) -> int:
     from deploy import stats
     from world.scenario import ScenarioError, load_scenario
 
+    if args.again:
+        return _stats_again(args)
+    if args.code is not None:
+        raise ScenarioError("--code picks the stored runs --again makes again: give --again too")
     if args.paper:
         given = [o for o, v in (("SCENARIO", args.scenario), ("--radius", args.radius), ("--seeds", args.seeds)) if v]
         if given:  # they were ignored
@@ -506,6 +510,59 @@ def cmd_stats(args) -> int:
     print(json.dumps(rows) if args.json else md + stats.failed_seeds(rows))
     return 0
 
+
+
+def _stats_again(args) -> int:
+    """vform stats --again: every run the results file holds (with --code, those measured with that code), run
+    again with this code where it was measured with other code, each compared with what it gave then; realtime
+    runs one at a time after the rest. A controller changed: the stored tables measured again by one command."""
+    from pathlib import Path
+
+    from deploy import stats
+    from world.scenario import ScenarioError, load_scenario
+
+    given = [o for o, v in (("SCENARIO", args.scenario), ("--paper", args.paper), ("--seeds", args.seeds),
+                            ("--radius", args.radius), ("--kill-random", args.kill_random),
+                            ("--kill-leader", args.kill_leader), ("--hang-leader", args.hang_leader),
+                            ("--channel", args.channel), ("--set", args.set), ("--plot", args.plot),
+                            ("--table-only", args.table_only), ("--variant", args.variant != ["default"]),
+                            ("--mode", args.mode != "inproc"), ("--seed-start", args.seed_start)) if v]
+    if given:  # each run says its own
+        raise ScenarioError(f"--again makes the stored runs again, as they were made: not with {', '.join(given)}")
+    path = Path(args.results)
+    if not path.exists():
+        raise ScenarioError(f"--again: {path}: no such results file")
+    jobs, left = stats.stored_jobs(path, args.code)
+    kept, most = [], {False: 0, True: 0}  # robots of the largest scenario, in-process and as processes
+    for j in jobs:
+        name, *settings = j[2].split(" ")
+        try:
+            sc = load_scenario(j[0]).with_variant(name).with_settings(settings)
+        except ScenarioError as exc:  # a variant since renamed, a scenario file gone
+            left.append(f"{stats.job_key(*j)}: {exc}")
+            continue
+        kept.append(j)
+        most[j[4].processes] = max(most[j[4].processes], sc.robots)
+    for why in left:
+        print(f"vform stats: not made again: {why}", file=sys.stderr)
+    if not kept:
+        raise ScenarioError(f"--again: {path} holds no run to make again" + (f" measured with {args.code}"
+                                                                            if args.code else ""))
+    workers = args.workers or 2
+    for processes, robots in most.items():
+        if robots:
+            _fits(robots, f"--again --workers {workers}", workers, processes)
+    realtime = [j for j in kept if j[4].mode == "realtime"]
+    done = stats.run_all([j for j in kept if j not in realtime], path, workers, remeasure=True) if \
+        len(realtime) < len(kept) else {}
+    if realtime:
+        done = stats.run_all(realtime, path, args.workers or 1, remeasure=True)
+    rows = stats.table(kept, done)
+    md = stats.markdown(rows)
+    if args.markdown:
+        Path(args.markdown).write_text(md + "\n", encoding="utf-8")
+    print(json.dumps(rows) if args.json else md + stats.failed_seeds(rows))
+    return 0
 
 def cmd_bench(args) -> int:
     from deploy.bench import bench_logger, bench_tls, bench_transport, format_bench
@@ -872,10 +929,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "or the scenarios changed since), each compared with what it gave then; the new result counts")
     p.add_argument("--table-only", action="store_true",
                    help="run nothing: tabulate the runs already in the results file (say, of a sweep still going)")
+    p.add_argument("--again", action="store_true",
+                   help="make every run the results file holds again with this code, where it was measured with "
+                        "other code (the controller changed: its tables measured again), each compared with what "
+                        "it gave then; no SCENARIO or sweep options: each run says its own")
+    p.add_argument("--code", metavar="HASH",
+                   help="with --again: only the runs measured with that code (a summary's 'code', vform --version)")
     p.add_argument("--markdown", type=output_file, metavar="FILE.md", help="also write the table as Markdown")
     p.add_argument("--plot", type=image_file, metavar="FILE.png",
-                   help="also plot success and formation time against the one swept --set or --channel key, or "
-                        "else against R (the large swarm, beside the paper's)")
+                   help="also plot success and formation time against the one swept --set or --channel key (or "
+                        "forming again, and how soon, against --kill-leader's times), or else against R (the large "
+                        "swarm, beside the paper's)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_stats)
 

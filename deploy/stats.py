@@ -71,6 +71,41 @@ class Condition:
                                   hang_leader=self.hang_leader))
 
 
+def condition_of(label: str) -> Condition:
+    """The Condition a label names (Condition.label read back): to make a stored run's job again."""
+    kill_random, channel, kw = [], [], {}
+    for part in [] if label == "none" else label.split(", "):
+        if part.endswith(" processes"):
+            kw["mode"] = part.removesuffix(" processes")
+        elif part.startswith("kill-random "):
+            kill_random.append(part.removeprefix("kill-random "))
+        elif part.startswith("kill-leader @"):
+            kw["kill_leader"] = part.removeprefix("kill-leader @")
+        elif part.startswith("hang-leader @"):
+            when, _, hold = part.removeprefix("hang-leader @").removesuffix(" s").partition(" for ")
+            kw["hang_leader"] = f"{when}:{hold}"
+        else:
+            channel.append(part)
+    return Condition(tuple(kill_random), channel=tuple(channel), **kw)
+
+
+def stored_jobs(path: Path, code: str | None = None) -> tuple[list[tuple], list[str]]:
+    """The jobs of the runs a results file holds (each key's last line; with code, of the runs measured with that
+    code only), to run them again with this code (vform stats --again); and those that cannot be, each with why:
+    a scenario file changed since, or gone."""
+    jobs, left = [], []
+    for key, r in load_results(path).items():
+        if code is not None and r.get("code") != code:
+            continue
+        scen, radius, variant, label, seed = key.rsplit("|", 4)
+        name = scen.rpartition("#")[0] or scen  # a file is known by its path and its content's hash
+        if name != scen and scenario_id(name) != scen:
+            left.append(f"{key}: {name} no longer holds what it held then")
+            continue
+        jobs.append((name, None if radius == "-" else float(radius), variant, int(seed), condition_of(label)))
+    return jobs, left
+
+
 def job_key(scenario: str, radius: float | None, variant: str, seed: int, cond: Condition = Condition()) -> str:
     return f"{scenario_id(scenario)}|{radius if radius is not None else '-'}|{variant}|{cond.label}|{seed}"
 

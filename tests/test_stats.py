@@ -401,6 +401,49 @@ def test_the_leader_killed_at_several_times_is_a_sweep_of_conditions(vform, env,
                          capture_output=True, text=True, env=env, timeout=60)
     assert bad.returncode == 2 and "--kill-leader 'soon'" in bad.stderr
 
+
+def test_again_makes_every_stored_run_again_as_it_was_made(vform, env, tmp_path):
+    """A controller changed: every table's runs measured again by one command, not by each table's own command
+    given again. Each run is made from its stored key (scenario, R, variant and settings, faults, seed)."""
+    from deploy.stats import Condition, condition_of
+    from tests.test_faults import FIVE
+
+    for c in (Condition(), Condition(("2@60", "1@formed"), "formed", ("broadcast_loss=0.1", "range_noise_frac=0.02"),
+                                     None, "realtime"), Condition(hang_leader="formed:30", mode="lockstep")):
+        assert condition_of(c.label) == c
+    f = tmp_path / "five.toml"
+    f.write_text(FIVE)
+    results = tmp_path / "r.jsonl"
+    made = [[*vform, "stats", str(f), "--seeds", "1", "--results", str(results), "--json", *more] for more in
+            (["--kill-leader", "20"], ["--set", "k_l_per_s=0.5", "--channel", "broadcast_loss=0.1"])]
+    for cmd in made:
+        assert subprocess.run(cmd, capture_output=True, env=env, timeout=300).returncode == 0
+    lines = [json.loads(x) for x in results.read_text().splitlines()]
+    assert len(lines) == 2
+    measured = lines[1]["formed_at_s"]
+    lines[1]["formed_at_s"] = 1.0  # as if the code before had given another time
+    stale = [{**lines[0], "code": "0123456789ab"}, {**lines[1], "code": "ba9876543210"},
+             {**lines[0], "key": lines[0]["key"].replace("|default|", "|nosuch|"), "code": "0123456789ab"}]
+    results.write_text("".join(json.dumps(r) + "\n" for r in stale))
+    again = [*vform, "stats", "--again", "--results", str(results), "--json"]
+    one = subprocess.run([*again, "--code", "ba9876543210"], capture_output=True, text=True, env=env, timeout=300)
+    assert one.returncode == 0, one.stderr
+    assert "1 runs, 0 already in" in one.stderr and f"{lines[1]['key']}: formed_at_s 1.0 -> {measured}" in one.stderr
+    rest = subprocess.run(again, capture_output=True, text=True, env=env, timeout=300)
+    assert rest.returncode == 0, rest.stderr
+    assert "measured again with this code: 1 as before in every outcome, 0 changed" in rest.stderr
+    assert "not made again: " + stale[2]["key"] in rest.stderr  # its variant is no variant
+    rows = json.loads(rest.stdout)
+    assert sorted(r["condition"] for r in rows) == ["broadcast_loss=0.1", "kill-leader @20"]
+    assert [json.loads(x).get("remeasured") for x in results.read_text().splitlines()[3:]] == \
+        ["ba9876543210", "0123456789ab"]
+    for bad, said in (([str(f)], "not with SCENARIO"), (["--kill-leader", "20"], "not with --kill-leader")):
+        out = subprocess.run([*again, *bad], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2 and said in out.stderr, out.stderr
+    out = subprocess.run([*vform, "stats", str(f), "--code", "0123456789ab"], capture_output=True, text=True,
+                         env=env, timeout=60)
+    assert out.returncode == 2 and "give --again too" in out.stderr
+
 def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_path):
     """Below the table, each row's failed seeds and the vform sim command of the first: run, it gives the stored
     outcome field by field (a 2 s time limit: the three robots form at 2.7 s)."""
