@@ -687,7 +687,10 @@ def cmd_report(args) -> int:
         print(json.dumps(r))
     else:
         for k, v in r.items():
-            if k != "notes":
+            if k == "events":
+                lines = [f"{t:.1f} s {text}" for t, _, text in v] or ["-"]
+                print("\n".join(f"{k if i == 0 else '':<18} {line}" for i, line in enumerate(lines)))
+            elif k != "notes":
                 print(f"{k:<18} {v}")
     return 0
 

@@ -45,7 +45,7 @@ def test_a_recording_draws_its_dead_faint_and_vform_report_reads_them_back_old_r
 
     from tests.test_faults import FIVE
     from viz.colours import DEAD_RGBA, ROLE_RGB
-    from viz.report import _alive_by_colour, _cells, read_recording, recorded_trail
+    from viz.report import _alive_by_colour, _cells, read_recording, recorded_trail, report
 
     scen, rrd = tmp_path / "five.toml", tmp_path / "kill.rrd"
     scen.write_text(FIVE)
@@ -53,6 +53,11 @@ def test_a_recording_draws_its_dead_faint_and_vform_report_reads_them_back_old_r
                    check=True, capture_output=True, env=env, timeout=120)
     chunks = read_recording(str(rrd))[0]
     _, parts, alive, _ = recorded_trail(chunks)
+    # its events at their own times, as the run's summary has them (a formation's was at the tick it was told)
+    events = [[3.0, "died", "robot 2 died (kill)"]]
+    assert report(str(rrd))["events"] == events
+    told = subprocess.run([*vform, "report", str(rrd)], capture_output=True, text=True, env=env, timeout=60).stdout
+    assert "events             3.0 s robot 2 died (kill)\n" in told
     assert alive.tolist() == [True, True, False, True, True]
     robots = _cells(chunks, "/world/robots", ("Points2D:colors",))
     colours = robots[max(robots)][1].tolist()

@@ -258,6 +258,23 @@ def _cells(chunks, entity: str, columns: tuple[str, ...], ticks: set[int] | None
     return out
 
 
+def recorded_events(chunks, dt_s: float) -> list[list]:
+    """The run's events ([time s, kind, text], as its summary's: a death, a new leader, the disturbances over, a
+    formation) in time order, from the events log. A recording from before the fifty-first session logged each at
+    the tick it was told, a formation's once it had held (its text says when it began)."""
+    found = []
+    for c in chunks:
+        if str(c.entity_path) != "/events" or c.is_static:
+            continue
+        rb = c.to_record_batch()
+        for k, text in zip(rb.column("tick").to_numpy().tolist(), _column_rows(rb.column("TextLog:text")),
+                           strict=True):
+            text = text[0] if isinstance(text, list) else text
+            kind, _, said = text.partition("] ")
+            found.append((k, len(found), [round(k * dt_s, 3), kind.removeprefix("["), said]))
+    return [e for *_, e in sorted(found)]
+
+
 def recorded_states(chunks, progress: str | None = None):
     """Each tick the recording holds, in tick order, as a world/state-like dict (the fields vform report --csv
     writes). Speeds and FSM states come from robot_states; a recording from before it kept them has None there,
@@ -363,6 +380,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
     missing = missing_ticks(tick_ranges(ticks.tolist()), int(ticks[-1]))
     if missing:  # the formation is judged across the gap as if it held
         notes.append(f"lacks ticks {ranges_text(missing)}")
+    events = recorded_events(chunks, float(info["params"]["dt_s"]))
     _, contacts = _scalar_series(chunks, "/metrics/contacts")
     _, alive = _scalar_series(chunks, "/metrics/alive")
     settled_at = _settled_by_tick(chunks, info, notes)
@@ -399,6 +417,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         "first_formed_at_s": tracker.first_formed_s,
         "contacts": int(contacts[-1]) if len(contacts) else 0,
         "alive": int(alive[-1]) if len(alive) else None,
+        "events": events,
         "cut_short": cut_short,
         **({"csv_rows": csv_rows} if csv_path else {}),
         "notes": notes,

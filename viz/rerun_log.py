@@ -119,6 +119,7 @@ class RunLog:
         self.trail: list[np.ndarray] = []
         self.fov_rad = math.radians(250.0)
         self.radius_m = 30.0
+        self.dt_s = 0.1
 
     def _watch(self, stall_s: float) -> None:
         """Flushes the live stream about once a second, off the logging thread: one not done within stall_s means
@@ -162,6 +163,7 @@ class RunLog:
         rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         p = info.get("params", {})
         self.fov_rad = float(p.get("fov_rad", self.fov_rad))
+        self.dt_s = float(p.get("dt_s", self.dt_s))
         self.radius_m = float(info.get("sensing_radius_m", self.radius_m))
         rects = [o for o in info.get("obstacles", []) if o["kind"] == "rect"]
         circles = [o for o in info.get("obstacles", []) if o["kind"] == "circle"]
@@ -221,8 +223,14 @@ class RunLog:
         states = np.asarray(msg["state"], int)
         for code, name in ((1, "search"), (2, "avoid"), (3, "form")):
             rec.log(f"metrics/fsm/{name}", rr.Scalars(float(np.sum((states == code) & alive))))
-        for ev in msg.get("events", []):
-            rec.log("events", rr.TextLog(f"[{ev[1]}] {ev[2]}", level=rr.TextLogLevel.INFO))
+        if events := msg.get("events"):
+            for at_s, kind, text in events:
+                # at the event's own time: a formation is told once it has held, and began that long before
+                rec.set_time("tick", sequence=round(float(at_s) / self.dt_s))
+                rec.set_time("sim_time", duration=float(at_s))
+                rec.log("events", rr.TextLog(f"[{kind}] {text}", level=rr.TextLogLevel.INFO))
+            rec.set_time("tick", sequence=k)
+            rec.set_time("sim_time", duration=t)
         if k % TRAIL_EVERY_TICKS == 0 and not late:
             self.trail.append(pose[:, :2].copy())
             self.trail = self.trail[-TRAIL_POINTS:]
