@@ -511,7 +511,6 @@ def cmd_stats(args) -> int:
     return 0
 
 
-
 def _stats_again(args) -> int:
     """vform stats --again: every run the results file holds (with --code, those measured with that code), run
     again with this code where it was measured with other code, each compared with what it gave then; realtime
@@ -552,17 +551,16 @@ def _stats_again(args) -> int:
     for processes, robots in most.items():
         if robots:
             _fits(robots, f"--again --workers {workers}", workers, processes)
-    realtime = [j for j in kept if j[4].mode == "realtime"]
-    done = stats.run_all([j for j in kept if j not in realtime], path, workers, remeasure=True) if \
-        len(realtime) < len(kept) else {}
-    if realtime:
-        done = stats.run_all(realtime, path, args.workers or 1, remeasure=True)
+    for realtime, n in ((False, workers), (True, args.workers or 1)):  # realtime runs keep the wall clock: alone
+        if batch := [j for j in kept if (j[4].mode == "realtime") == realtime]:
+            done = stats.run_all(batch, path, n, remeasure=True)  # every finished run, the batches before too
     rows = stats.table(kept, done)
     md = stats.markdown(rows)
     if args.markdown:
         Path(args.markdown).write_text(md + "\n", encoding="utf-8")
     print(json.dumps(rows) if args.json else md + stats.failed_seeds(rows))
     return 0
+
 
 def cmd_bench(args) -> int:
     from deploy.bench import bench_logger, bench_tls, bench_transport, format_bench
