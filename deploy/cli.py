@@ -684,10 +684,12 @@ def cmd_report(args) -> int:
     if args.json:
         print(json.dumps(r))
     else:
+        from deploy.summary import disturbance_lines
+
+        listed = {"events": lambda v: [f"{t:.1f} s {text}" for t, _, text in v], "disturbances": disturbance_lines}
         for k, v in r.items():
-            if k == "events":
-                lines = [f"{t:.1f} s {text}" for t, _, text in v] or ["-"]
-                print("\n".join(f"{k if i == 0 else '':<18} {line}" for i, line in enumerate(lines)))
+            if k in listed:
+                print("\n".join(f"{k if i == 0 else '':<18} {line}" for i, line in enumerate(listed[k](v) or ["-"])))
             elif k != "notes":
                 print(f"{k:<18} {v}")
     return 0

@@ -22,10 +22,8 @@ def format_summary(s: dict) -> str:
         f"  simulated      {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['robot_steps_per_s'] or 0:,.0f} robot-steps/s)",
     ]
-    for i, d in enumerate(s.get("disturbances") or ()):  # kills, hangs, new leaders: when, and the re-formation
-        after = ("not re-formed" if d.get("time_to_reform_s") is None
-                 else f"re-formed after {d['time_to_reform_s']:.1f} s")
-        lines.append(f"  {'disturbances' if i == 0 else '':<14} {d['time_s']:.1f} s {d['text']}: {after}")
+    lines += [f"  {'disturbances' if i == 0 else '':<14} {d}"
+              for i, d in enumerate(disturbance_lines(s.get("disturbances")))]
     if "late_command_fraction" in s:  # realtime: the robots that could not keep up with the world's clock
         latency = ("no command came" if s["latency_p50_ms"] is None
                    else f"p50 {s['latency_p50_ms']:.0f} ms, p99 {s['latency_p99_ms']:.0f} ms")
@@ -47,3 +45,10 @@ def format_summary(s: dict) -> str:
         if key in s:
             lines.append(f"  {key.replace('_', ' '):<14} {s[key]}")
     return "\n".join(lines)
+
+
+def disturbance_lines(disturbances) -> list[str]:
+    """Kills, hangs, new leaders: when, and the re-formation after each (a summary's, or vform report's)."""
+    return [f"{d['time_s']:.1f} s {d['text']}: " + ("not re-formed" if d.get("time_to_reform_s") is None
+                                                      else f"re-formed after {d['time_to_reform_s']:.1f} s")
+            for d in disturbances or ()]

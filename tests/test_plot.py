@@ -1,4 +1,7 @@
-"""The static plots (viz/plot.py): a robot that died is drawn as such, not in the leader's black."""
+"""The static plots (viz/plot.py) and the recording: a robot that died is drawn as such, not in the leader's black;
+a recording's events and disturbances read back as the run's summary has them."""
+
+import json
 
 import numpy as np
 from matplotlib.patches import FancyArrow
@@ -40,7 +43,9 @@ def test_vform_sim_hands_its_plot_who_died(monkeypatch, tmp_path, capsys):
 
 
 def test_a_recording_draws_its_dead_faint_and_vform_report_reads_them_back_old_recordings_too(vform, env, tmp_path):
-    """In the viewer a dead robot was opaque black, and the leader (20, 20, 20) is all but black."""
+    """In the viewer a dead robot was opaque black, and the leader (20, 20, 20) is all but black. The report reads
+    the run's events and disturbances back as its summary has them: a formation's event was logged at the tick it
+    was told, 10 s late, and the report had neither."""
     import subprocess
 
     from tests.test_faults import FIVE
@@ -49,18 +54,22 @@ def test_a_recording_draws_its_dead_faint_and_vform_report_reads_them_back_old_r
 
     scen, rrd = tmp_path / "five.toml", tmp_path / "kill.rrd"
     scen.write_text(FIVE)
-    subprocess.run([*vform, "sim", str(scen), "--kill", "2@3", "--duration", "6", "--record", str(rrd)],
-                   check=True, capture_output=True, env=env, timeout=120)
+    out = subprocess.run([*vform, "sim", str(scen), "--kill", "2@30", "--kill-leader", "50", "--duration", "150",
+                          "--record", str(rrd), "--json"], capture_output=True, text=True, env=env, timeout=120)
+    summary = json.loads(out.stdout)
     chunks = read_recording(str(rrd))[0]
     _, parts, alive, _ = recorded_trail(chunks)
-    # its events at their own times, as the run's summary has them (a formation's was at the tick it was told)
-    events = [[3.0, "died", "robot 2 died (kill)"]]
-    assert report(str(rrd))["events"] == events
-    told = subprocess.run([*vform, "report", str(rrd)], capture_output=True, text=True, env=env, timeout=60).stdout
-    assert "events             3.0 s robot 2 died (kill)\n" in told
-    assert alive.tolist() == [True, True, False, True, True]
+    assert alive.tolist() == [False, True, False, True, True]
     robots = _cells(chunks, "/world/robots", ("Points2D:colors",))
-    colours = robots[max(robots)][1].tolist()
+    colours = robots[max(robots)][1].tolist()  # at the last tick
     packed = [int.from_bytes(bytes(c), "big") for c in (DEAD_RGBA, (*ROLE_RGB[3], 255))]
-    assert colours[2] == packed[0] and colours[int(np.flatnonzero(parts == 3)[0])] == packed[1]
+    assert colours[0] == colours[2] == packed[0] and colours[int(np.flatnonzero(parts == 3)[0])] == packed[1]
     assert _alive_by_colour([0x000000FF, packed[0], packed[1]]).tolist() == [False, False, True]
+    r = report(str(rrd))
+    assert [e[1] for e in r["events"]] == ["formed", "died", "formed", "died", "leader", "formed"], r["events"]
+    assert (r["events"], r["disturbances"]) == (summary["events"], summary["disturbances"])
+    assert all(d["time_to_reform_s"] is not None for d in r["disturbances"])
+    told = subprocess.run([*vform, "report", str(rrd)], capture_output=True, text=True, env=env, timeout=60).stdout
+    assert "\nevents             0.2 s formed at 0.2 s (held 10 s)\n" in told
+    assert "\n                   30.0 s robot 2 died (kill)\n" in told
+    assert "disturbances       30.0 s robot 2 died (kill): re-formed after" in told

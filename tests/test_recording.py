@@ -129,7 +129,7 @@ def test_report_equals_the_runs_own_summary(vform, env, tmp_path, text):
     assert summary["success"] and summary["variant"] == "default k_phi_per_s=0.4"  # the recording says what ran
     r = report(str(tmp_path / "rep" / "run.rrd"))
     for key in ("success", "formed_at_s", "first_formed_at_s", "contacts", "alive", "sim_time_s", "variant",
-                "sensing_radius_m", "code", "scenario_id", "events"):
+                "sensing_radius_m", "code", "scenario_id", "events", "disturbances"):
         assert r[key] == summary[key], key
     # what made it: this code, the file as it was (its content's hash), the command that ran it
     assert summary["code"] == code_fingerprint(processes=True) and summary["scenario_id"] == scenario_id(str(scen))

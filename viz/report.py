@@ -387,11 +387,18 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
     hold_s = float(info["formed_hold_s"])
     tracker = FormationTracker(hold_s)
     formed_at, by_tick = None, {}
+    # as the run's monitor counts them: re-formed after one once a formed window held from it (or from its start)
+    disturbances = [{"kind": kind, "time_s": at, "text": text, "reformed_at_s": None, "time_to_reform_s": None}
+                    for at, kind, text in events if kind in ("died", "rejoined", "leader")]
     for k, t, ok in zip(ticks.tolist(), times.tolist(), formed.tolist(), strict=True):
         by_tick[k] = (ok > 0.5, settled_at(k))
         final = tracker.update(t, *by_tick[k])
         if final is not None and formed_at is None:
             formed_at = final
+        for d in disturbances if tracker.run_start_s is not None else ():
+            start = max(tracker.run_start_s, d["time_s"])
+            if d["reformed_at_s"] is None and t - start >= hold_s - 1e-9:
+                d["reformed_at_s"], d["time_to_reform_s"] = round(start, 3), round(start - d["time_s"], 3)
     frames = None
     if snapshots:
         from viz.snapshots import Frames
@@ -418,6 +425,7 @@ def report(path: str, plot: str | None = None, csv_path: str | None = None, snap
         "contacts": int(contacts[-1]) if len(contacts) else 0,
         "alive": int(alive[-1]) if len(alive) else None,
         "events": events,
+        "disturbances": disturbances,
         "cut_short": cut_short,
         **({"csv_rows": csv_rows} if csv_path else {}),
         "notes": notes,
