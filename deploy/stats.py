@@ -292,9 +292,23 @@ def _ends_a_line(path: Path) -> bool:
 _SCRATCH: str | None = None  # a worker's: where its runs as processes keep their folders (run_all removes it)
 
 
+def _tracker_outlasting_ctrl_backslash() -> None:
+    """multiprocessing's resource tracker, started now with SIGQUIT ignored (an ignored signal stays so across its
+    exec). A terminal sends Ctrl-\\ to its whole foreground group, and the tracker, which ignores only SIGINT and
+    SIGTERM, died of it: "resource_tracker: process died unexpectedly, relaunching. Some resources might leak"."""
+    from multiprocessing import resource_tracker
+
+    before = signal.signal(signal.SIGQUIT, signal.SIG_IGN)
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        signal.signal(signal.SIGQUIT, before)
+
+
 def _worker_start(scratch: str | None = None) -> None:
     global _SCRATCH
     _SCRATCH = scratch
+    signal.signal(signal.SIGQUIT, signal.SIG_IGN)  # a terminal's Ctrl-\ reaches it too: the sweep stops it
     parent = parent_process()
     die_with_parent(parent.pid if parent is not None else None)  # the sweep may die before this worker asks
 
@@ -383,6 +397,7 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
     if any(_condition(j).processes for j in todo):
         remove_stale_scratch()
         scratch = tempfile.mkdtemp(prefix=f"vform-stats-{os.getpid()}-")
+    _tracker_outlasting_ctrl_backslash()
     # workers die with this process however it ends (even SIGKILL): a sweep leaves nothing running
     with _removed(scratch), results_path.open("a") as out, ProcessPoolExecutor(
             workers, mp_context=get_context("spawn"), initializer=_worker_start, initargs=(scratch,)) as pool:
@@ -419,8 +434,9 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                         sys.stderr.write(f"{line}: {r['key']} {outcome}\n")
                     sys.stderr.flush()
         except BaseException:  # Ctrl-C, a full disk, a run that raised: the pool's exit would wait for every run
-            for f in futures:
-                f.cancel()
+            # its workers killed, the pool is broken and runs nothing more. Its futures are not cancelled: the pool's
+            # thread then set each one's BrokenProcessPool and raised on a cancelled one (Python 3.11's
+            # InvalidStateError, its traceback on the terminal after 2 Ctrl-C of 6)
             for proc in list(getattr(pool, "_processes", {}).values()):  # a running job is not waited for
                 proc.kill()
             raise

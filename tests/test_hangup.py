@@ -152,6 +152,21 @@ def test_ctrl_backslash_on_a_sims_terminal_keeps_its_plot(vform, env, tmp_path):
     assert b"vform: interrupted at t = " in text, text[-1500:]
 
 
+
+@pytest.mark.parametrize("key", [b"\x03", CTRL_BACKSLASH], ids=["ctrl-c", "ctrl-backslash"])
+def test_a_key_on_a_sweeps_terminal_stops_it_with_its_finished_runs_kept_and_no_traceback(vform, env, tmp_path, key):
+    """The terminal's key reaches the sweep's workers and multiprocessing's resource tracker too. At Ctrl-\\ the
+    tracker died, warning that resources might leak; at Ctrl-C, 2 times in 6, the pool's thread raised on a run
+    the sweep had cancelled (InvalidStateError), its traceback on the terminal."""
+    results = tmp_path / "r.jsonl"
+    code, text = typed(key, [*vform, "stats", "obstacles", "--seeds", "30", "--results", str(results)], env,
+                       lambda text: b"1/30 done" in text)
+    said = text.decode(errors="replace")
+    assert code == 130 and "vform: interrupted" in said, said[-1500:]
+    assert "Traceback" not in said and "resource_tracker" not in said, said[-1500:]
+    assert 1 <= len(results.read_text().splitlines()) < 30
+    assert wait_until(lambda: not pids_with(str(results)), 10)  # its workers, orphaned, conftest would find
+
 def test_a_sim_whose_terminal_hangs_up_writes_its_plot_and_recording(vform, env, tmp_path):
     rrd, png = tmp_path / "run.rrd", tmp_path / "run.png"
     code, text = hung_up("leader", [*vform, "sim", "turn", "--record", str(rrd), "--plot", str(png)], env,
