@@ -230,6 +230,28 @@ def test_a_fault_of_a_robot_already_dead_is_refused_unless_it_was_respawned():
                  dict(kill=["3@formed", "3@20"]), dict(kill=["3@10", "4@10"]), dict(kill_leader="50")):
         _check_the_dead(parse_faults(**good), None)
 
+
+def test_a_fault_that_did_not_happen_is_said(vform, env, tmp_path, capsys):
+    """Scheduled past the run's end, or at a formation that never came: the run had no such fault, and its summary
+    simply lacked it."""
+    from deploy.cli import _say_unfired
+
+    faults = parse_faults(kill=["3@50", "2@10"], kill_random=["2@formed"], hang_leader="20:30")
+    _say_unfired(faults, {"sim_time_s": 30.0, "first_formed_at_s": None})
+    said = capsys.readouterr().err.splitlines()
+    assert said == ["vform: warning: the hang of robot 0 for 30 s from 20 s had not ended when the run did (30 s)",
+                    "vform: warning: the kill of robot 3 at 50 s did not happen: the run ended at 30 s",
+                    "vform: warning: the kill of 2 random followers at the formation did not happen: the swarm "
+                    "never formed"]
+    _say_unfired(faults, {"sim_time_s": 60.0, "first_formed_at_s": 25.0})
+    assert capsys.readouterr().err == ""
+    scen = tmp_path / "five.toml"
+    scen.write_text(FIVE)
+    out = subprocess.run([*vform, "sim", str(scen), "--kill", "3@50", "--duration", "20", "--json"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0 and json.loads(out.stdout)["faults"] == []
+    assert "the kill of robot 3 at 50 s did not happen: the run ended at 20 s" in out.stderr
+
 def test_vform_sim_takes_the_fault_options_and_runs_them_in_process(vform, env, tmp_path):
     """vform sim --kill-leader / --hang-leader / --stop / --cont: the engine's faults, the summary vform run gives
     (the faults fired, the disturbances), and the plot of the run."""
