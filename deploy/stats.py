@@ -434,9 +434,9 @@ def run_all(jobs: list[tuple], results_path: Path, workers: int, progress: bool 
                         sys.stderr.write(f"{line}: {r['key']} {outcome}\n")
                     sys.stderr.flush()
         except BaseException:  # Ctrl-C, a full disk, a run that raised: the pool's exit would wait for every run
-            # its workers killed, the pool is broken and runs nothing more. Its futures are not cancelled: the pool's
-            # thread then set each one's BrokenProcessPool and raised on a cancelled one (Python 3.11's
-            # InvalidStateError, its traceback on the terminal after 2 Ctrl-C of 6)
+            # its workers killed, the pool is broken and runs nothing more. Its futures are left as they are: the
+            # pool's thread sets each one's BrokenProcessPool, and raised on those cancelled here before (Python
+            # 3.11's InvalidStateError, a traceback on the terminal after 2 Ctrl-C of 6)
             for proc in list(getattr(pool, "_processes", {}).values()):  # a running job is not waited for
                 proc.kill()
             raise
