@@ -152,7 +152,6 @@ def test_ctrl_backslash_on_a_sims_terminal_keeps_its_plot(vform, env, tmp_path):
     assert b"vform: interrupted at t = " in text, text[-1500:]
 
 
-
 @pytest.mark.parametrize("key", [b"\x03", CTRL_BACKSLASH], ids=["ctrl-c", "ctrl-backslash"])
 def test_a_key_on_a_sweeps_terminal_stops_it_with_its_finished_runs_kept_and_no_traceback(vform, env, tmp_path, key):
     """The terminal's key reaches the sweep's workers and multiprocessing's resource tracker too. At Ctrl-\\ the

@@ -29,7 +29,7 @@ def test_the_title_says_what_a_cross_is_only_when_someone_died():
     assert plot.legend(np.array([True, False])).endswith(", × = died")
 
 
-def test_vform_sim_hands_its_plot_who_died(monkeypatch, tmp_path, capsys):
+def test_vform_sim_hands_its_plot_who_died(monkeypatch, tmp_path):
     """vform run's and vform report's plots had who was alive; vform sim's did not, so its dead were drawn alive."""
     from deploy.cli import main
     from tests.test_faults import FIVE
