@@ -73,3 +73,10 @@ def test_a_recording_draws_its_dead_faint_and_vform_report_reads_them_back_old_r
     assert "\nevents             0.2 s formed at 0.2 s (held 10 s)\n" in told
     assert "\n                   30.0 s robot 2 died (kill)\n" in told
     assert "disturbances       30.0 s robot 2 died (kill): re-formed after" in told
+
+
+def test_a_title_too_long_for_the_figure_goes_on_two_lines():
+    """With ", × = died" the title of obstacles' plot (7 in wide) was cut at both ends."""
+    assert "\n" not in plot._title("obstacles", None)
+    lines = plot._title("obstacles", np.array([True, False])).split("\n")
+    assert len(lines) == 2 and max(map(len, lines)) <= plot.TITLE_CHARS and lines[1].endswith("× = died")

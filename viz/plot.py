@@ -14,8 +14,19 @@ DEAD_COLOR = "#555555"  # a dead robot is a cross where it died: drawn black, as
 LEGEND = "blue = left part, red = right part, black = leader, green = targets"
 
 
+TITLE_CHARS = 80  # a line of the title that fits the narrowest figure (7 in wide): the rest goes on a second
+
+
 def legend(alive) -> str:
     return LEGEND + (", × = died" if alive is not None and not np.all(alive) else "")
+
+
+def _title(name: str, alive) -> str:
+    """The scenario and what the colours mean, on two lines if it would not fit on one (with "× = died" the
+    title of a tall arena's plot was cut at both ends)."""
+    import textwrap
+
+    return "\n".join(textwrap.wrap(f"{name}: {legend(alive)}", TITLE_CHARS))
 
 
 def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, targets=None, title: str = "",
@@ -32,7 +43,7 @@ def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, tar
         ax.plot(trail[:, i, 0], trail[:, i, 1], "-", color=c, lw=0.7 if i else 1.4, alpha=0.8)
         ax.plot(trail[0, i, 0], trail[0, i, 1], "o", ms=3, mfc="none", color=c)
     _draw_swarm(ax, trail[-1], roles, alive, targets, 2.5)
-    ax.set_title(title or f"{scenario.name}: {legend(alive)}")
+    ax.set_title(title or _title(scenario.name, alive))
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
