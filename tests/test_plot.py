@@ -79,4 +79,4 @@ def test_a_title_too_long_for_the_figure_goes_on_two_lines():
     """With ", × = died" the title of obstacles' plot (7 in wide) was cut at both ends."""
     assert "\n" not in plot._title("obstacles", None)
     lines = plot._title("obstacles", np.array([True, False])).split("\n")
-    assert len(lines) == 2 and max(map(len, lines)) <= plot.TITLE_CHARS and lines[1].endswith("× = died")
+    assert len(lines) == 2 and max(map(len, lines)) <= plot.TITLE_CHARS and lines[1] == "× = died"

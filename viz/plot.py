@@ -22,11 +22,17 @@ def legend(alive) -> str:
 
 
 def _title(name: str, alive) -> str:
-    """The scenario and what the colours mean, on two lines if it would not fit on one (with "× = died" the
-    title of a tall arena's plot was cut at both ends)."""
-    import textwrap
-
-    return "\n".join(textwrap.wrap(f"{name}: {legend(alive)}", TITLE_CHARS))
+    """The scenario and what the colours mean, on more lines if it would not fit on one (with "× = died" the
+    title of a tall arena's plot was cut at both ends), each colour's meaning whole on its line."""
+    first, *parts = f"{name}: {legend(alive)}".split(", ")
+    lines = [first]
+    for part in parts:
+        if len(lines[-1]) + 2 + len(part) <= TITLE_CHARS:
+            lines[-1] += ", " + part
+        else:
+            lines[-1] += ","
+            lines.append(part)
+    return "\n".join(lines)
 
 
 def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, targets=None, title: str = "",
