@@ -518,9 +518,7 @@ def cmd_stats(args) -> int:
     done = stats.run_all(jobs, Path(args.results), workers, progress=True, run=not args.table_only,
                          remeasure=args.remeasure)
     rows = stats.table(jobs, done)
-    md = stats.markdown(rows)
-    if args.markdown:
-        Path(args.markdown).write_text(md + "\n", encoding="utf-8")  # its "−" and "–", whatever the locale
+    table = _tabulated(args, rows)
     if args.plot:
         from viz.plot import plot_sweep
 
@@ -535,8 +533,21 @@ def cmd_stats(args) -> int:
             plot_sweep(stats.sweep_points([r for r in rows if r["scenario"] == "large"], None), args.plot,
                        "sensing radius R (m)", "large: 201 robots",
                        {r: v[:2] for (s, r), v in stats.PAPER.items() if s == "large"})
-    print(json.dumps(rows) if args.json else md + stats.failed_seeds(rows))
+    print(table)
     return 0
+
+
+def _tabulated(args, rows: list[dict]) -> str:
+    """vform stats' table as it prints it (JSON with --json, else Markdown and the failed seeds), its Markdown
+    written to --markdown first."""
+    from pathlib import Path
+
+    from deploy import stats
+
+    md = stats.markdown(rows)
+    if args.markdown:
+        Path(args.markdown).write_text(md + "\n", encoding="utf-8")  # its "−" and "–", whatever the locale
+    return json.dumps(rows) if args.json else md + stats.failed_seeds(rows)
 
 
 def _stats_again(args) -> int:
@@ -582,11 +593,7 @@ def _stats_again(args) -> int:
     for realtime, n in ((False, workers), (True, args.workers or 1)):  # realtime runs keep the wall clock: alone
         if batch := [j for j in kept if (j[4].mode == "realtime") == realtime]:
             done = stats.run_all(batch, path, n, remeasure=True)  # every finished run, the batches before too
-    rows = stats.table(kept, done)
-    md = stats.markdown(rows)
-    if args.markdown:
-        Path(args.markdown).write_text(md + "\n", encoding="utf-8")
-    print(json.dumps(rows) if args.json else md + stats.failed_seeds(rows))
+    print(_tabulated(args, stats.table(kept, done)))
     return 0
 
 
