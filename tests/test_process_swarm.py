@@ -1177,17 +1177,23 @@ def test_a_second_process_for_a_live_id_exits_naming_the_holder_and_one_for_a_fr
             took_s = time.monotonic() - t0
             assert code == 2 and "robot 3 is running in another process (token alive/3/" in err, err
             assert "waiting up to 4 s for it to go" in err and took_s > 4.0, (took_s, err)
+            k = keys(run_id)
+            first_holds = id_holder(z, k, 3)
             assert first.poll() is None and _robot_tokens(z, run_id) == 1  # the first runs on
             first.kill()  # SIGKILL: its connection closes, and its token goes with it
             first.wait(timeout=10)
             third = _robot(env, ep, run_id, 3)
-            assert wait_until(lambda: _robot_tokens(z, run_id) == 1, 60), "robot 3 could not be started again"
-            assert third.poll() is None
+            # the third's own token: on a busy machine the router can still show the first's (CI once counted that
+            # one, started the fourth while the third was warming up, before its token, and both took the id)
+            assert wait_until(lambda: id_holder(z, k, 3) not in (None, first_holds), 60), \
+                "robot 3 could not be started again"
+            assert third.poll() is None and _robot_tokens(z, run_id) == 1
             # a holder that hangs keeps its token for the 2 s lease (nothing closes its connection): a robot
             # waiting for the id takes it once the token goes
-            k, held_by = keys(run_id), id_holder(z, keys(run_id), 3)
+            held_by = id_holder(z, k, 3)
             fourth = _robot(env, ep, run_id, 3)
-            assert select.select([fourth.stderr], [], [], 60)[0], "the fourth robot 3 said nothing"
+            assert select.select([fourth.stderr], [], [], 60)[0], \
+                f"the fourth robot 3 said nothing ({_robot_tokens(z, run_id)} robot tokens, the third {third.poll()})"
             said = fourth.stderr.readline()
             assert "another process holds this id" in said, said
             third.send_signal(signal.SIGSTOP)
