@@ -129,30 +129,10 @@ def _check_the_dead(faults, kill_leader) -> None:
             killed_at[f.robot] = f.time_s
 
 
-def _say_unfired(faults, summary: dict) -> None:
-    """A fault scheduled past the run's end, or at a formation that never came, did not happen, and nothing said so
-    (a --kill 3@50 in a run of --duration 30 gave a summary with no kill in it)."""
-    from world.faults import AT_FORMATION
-
-    end_s, formed_s = summary.get("sim_time_s"), summary.get("first_formed_at_s")
-    if end_s is None:  # the run ended before its first tick: said already
-        return
-    for f in faults:
-        what = (f"kill of {f.count} random followers" if f.kind == "kill_random" else
-                f"hang of robot {f.robot} for {f.hold_s:g} s" if f.hold_s else f"{f.kind} of robot {f.robot}")
-        if f.time_s == AT_FORMATION:
-            if formed_s is None:
-                print(f"vform: warning: the {what} at the formation did not happen: the swarm never formed",
-                      file=sys.stderr)
-            elif f.hold_s and formed_s + f.hold_s > end_s:
-                print(f"vform: warning: the {what} from the formation ({formed_s:g} s) had not ended when the run "
-                      f"did ({end_s:g} s)", file=sys.stderr)
-        elif f.time_s > end_s + 1e-9:
-            print(f"vform: warning: the {what} at {f.time_s:g} s did not happen: the run ended at {end_s:g} s",
-                  file=sys.stderr)
-        elif f.hold_s and f.time_s + f.hold_s > end_s + 1e-9:
-            print(f"vform: warning: the {what} from {f.time_s:g} s had not ended when the run did ({end_s:g} s)",
-                  file=sys.stderr)
+def _say_unfired(summary: dict) -> None:
+    """The faults that did not happen, from the summary (vform run's summary.json keeps them too)."""
+    for said in summary.get("faults_unfired", ()):
+        print(f"vform: warning: {said}", file=sys.stderr)
 
 
 def _check_counts(faults, s) -> None:
@@ -167,7 +147,7 @@ def _check_counts(faults, s) -> None:
 
 
 def cmd_sim(args) -> int:
-    from deploy.summary import format_summary
+    from deploy.summary import format_summary, unfired_faults
     from world.engine import run_inproc
     from world.fingerprint import provenance
     from world.monitor import tracer
@@ -222,6 +202,7 @@ def cmd_sim(args) -> int:
                 stop=lambda: bool(interrupted),
             )
             summary.update(made_by)
+            summary["faults_unfired"] = unfired_faults(faults, summary)
     finally:
         bar.close()
         if recorder:
@@ -243,7 +224,7 @@ def cmd_sim(args) -> int:
         if not picked:
             _no_snapshots(args.snapshots)
     print(json.dumps(summary) if args.json else format_summary(summary))
-    _say_unfired(faults, summary)
+    _say_unfired(summary)
     for said in failed:
         print(f"vform: error: {said}", file=sys.stderr)
     if summary["interrupted"]:
@@ -290,7 +271,7 @@ def cmd_run(args) -> int:
             print(json.dumps(summary))
         return code or 3
     print(json.dumps(summary) if args.json else format_summary(summary))
-    _say_unfired(faults, summary)
+    _say_unfired(summary)
     if summary.get("processes_left"):
         print(f"vform: warning: {summary['processes_left']} processes outlived the run", file=sys.stderr)
     if "recorded_ticks" in summary and summary["recorded_ticks"] is None:

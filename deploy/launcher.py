@@ -21,6 +21,7 @@ from agent.access import OPEN, Access
 from agent.startup import STACKS_SIGNAL, ending_signals
 from deploy.capacity import check_capacity
 from deploy.kill import handles, holding_run
+from deploy.summary import unfired_faults
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.progress import stderr_behind
@@ -509,6 +510,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                 summary["error"] = f"{start_failed} before tick 0"
         if record and wrote:
             summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
+        if wrote:
+            summary["faults_unfired"] = unfired_faults(faults, summary)
         if command:
             summary["command"] = command
         summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from world.faults import AT_FORMATION
 from world.metrics import format_out_of_slot
 
 
@@ -52,3 +53,27 @@ def disturbance_lines(disturbances) -> list[str]:
     return [f"{d['time_s']:.1f} s {d['text']}: " + ("not re-formed" if d.get("time_to_reform_s") is None
                                                       else f"re-formed after {d['time_to_reform_s']:.1f} s")
             for d in disturbances or ()]
+
+
+def unfired_faults(faults, summary: dict) -> list[str]:
+    """The faults asked for that did not happen, or not whole: scheduled past the run's end, or at a formation that
+    never came (a --kill 3@50 in a run of --duration 30 gave a summary with no kill in it, and nothing said so).
+    None of them for a run that ended before its first tick."""
+    end_s, formed_s = summary.get("sim_time_s"), summary.get("first_formed_at_s")
+    if end_s is None:
+        return []
+    said = []
+    for f in faults:
+        what = (f"kill of {f.count} random followers" if f.kind == "kill_random" else
+                f"hang of robot {f.robot} for {f.hold_s:g} s" if f.hold_s else f"{f.kind} of robot {f.robot}")
+        if f.time_s == AT_FORMATION:
+            if formed_s is None:
+                said.append(f"the {what} at the formation did not happen: the swarm never formed")
+            elif f.hold_s and formed_s + f.hold_s > end_s:
+                said.append(f"the {what} from the formation ({formed_s:g} s) had not ended when the run did "
+                            f"({end_s:g} s)")
+        elif f.time_s > end_s + 1e-9:
+            said.append(f"the {what} at {f.time_s:g} s did not happen: the run ended at {end_s:g} s")
+        elif f.hold_s and f.time_s + f.hold_s > end_s + 1e-9:
+            said.append(f"the {what} from {f.time_s:g} s had not ended when the run did ({end_s:g} s)")
+    return said

@@ -6,6 +6,7 @@ import re
 import subprocess
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -231,26 +232,33 @@ def test_a_fault_of_a_robot_already_dead_is_refused_unless_it_was_respawned():
         _check_the_dead(parse_faults(**good), None)
 
 
-def test_a_fault_that_did_not_happen_is_said(vform, env, tmp_path, capsys):
+def test_a_fault_that_did_not_happen_is_said(vform, env, tmp_path):
     """Scheduled past the run's end, or at a formation that never came: the run had no such fault, and its summary
-    simply lacked it."""
-    from deploy.cli import _say_unfired
+    simply lacked it. Said on stderr, and kept in the summary (vform run's summary.json too, read later)."""
+    from deploy.summary import unfired_faults
 
     faults = parse_faults(kill=["3@50", "2@10"], kill_random=["2@formed"], hang_leader="20:30")
-    _say_unfired(faults, {"sim_time_s": 30.0, "first_formed_at_s": None})
-    said = capsys.readouterr().err.splitlines()
-    assert said == ["vform: warning: the hang of robot 0 for 30 s from 20 s had not ended when the run did (30 s)",
-                    "vform: warning: the kill of robot 3 at 50 s did not happen: the run ended at 30 s",
-                    "vform: warning: the kill of 2 random followers at the formation did not happen: the swarm "
-                    "never formed"]
-    _say_unfired(faults, {"sim_time_s": 60.0, "first_formed_at_s": 25.0})
-    assert capsys.readouterr().err == ""
+    assert unfired_faults(faults, {"sim_time_s": 30.0, "first_formed_at_s": None}) == [
+        "the hang of robot 0 for 30 s from 20 s had not ended when the run did (30 s)",
+        "the kill of robot 3 at 50 s did not happen: the run ended at 30 s",
+        "the kill of 2 random followers at the formation did not happen: the swarm never formed"]
+    assert unfired_faults(faults, {"sim_time_s": 60.0, "first_formed_at_s": 25.0}) == []
+    assert unfired_faults(faults, {"sim_time_s": None}) == []  # ended before its first tick
     scen = tmp_path / "five.toml"
     scen.write_text(FIVE)
     out = subprocess.run([*vform, "sim", str(scen), "--kill", "3@50", "--duration", "20", "--json"],
                          capture_output=True, text=True, env=env, timeout=60)
-    assert out.returncode == 0 and json.loads(out.stdout)["faults"] == []
-    assert "the kill of robot 3 at 50 s did not happen: the run ended at 20 s" in out.stderr
+    said = "the kill of robot 3 at 50 s did not happen: the run ended at 20 s"
+    assert out.returncode == 0 and f"vform: warning: {said}" in out.stderr.splitlines()
+    s = json.loads(out.stdout)
+    assert s["faults"] == [] and s["faults_unfired"] == [said]
+    err: list[str] = []
+    s = _run(vform, env, tmp_path, str(scen), "--kill", "3@50", "--kill", "2@2", "--duration", "4", stderr=err)
+    said = "the kill of robot 3 at 50 s did not happen: the run ended at 4 s"
+    assert s["faults"] == [{"kind": "kill", "robot": 2, "time_s": 2.0}] and s["faults_unfired"] == [said]
+    assert json.loads((Path(s["run_dir"]) / "summary.json").read_text())["faults_unfired"] == [said]
+    assert f"vform: warning: {said}" in err[0].splitlines()
+
 
 def test_vform_sim_takes_the_fault_options_and_runs_them_in_process(vform, env, tmp_path):
     """vform sim --kill-leader / --hang-leader / --stop / --cont: the engine's faults, the summary vform run gives
