@@ -80,3 +80,24 @@ def test_a_title_too_long_for_the_figure_goes_on_two_lines():
     assert "\n" not in plot._title("obstacles", None)
     lines = plot._title("obstacles", np.array([True, False])).split("\n")
     assert len(lines) == 2 and max(map(len, lines)) <= plot.TITLE_CHARS and lines[1] == "× = died"
+
+
+def test_snapshots_keep_their_title_and_axis_labels_inside_the_figure(monkeypatch, tmp_path):
+    """One panel's figure (4.2 in wide) cut the title at both ends; a row of panels left the x axis label below the
+    figure's foot (tight_layout and equal-aspect panels), and the saved image had it half."""
+    from world.scenario import load_scenario
+
+    plt = plot._pyplot()
+    figs, close = [], plt.close
+    monkeypatch.setattr(plt, "close", figs.append)
+    pose = np.array([[0.0, 0.0, 1.5], [-5.0, -5.0, 1.5], [5.0, -5.0, 1.5]])
+    for name, panels in (("obstacles", 1), ("turn", 2), ("turn", 3), ("turn", 4)):
+        s = load_scenario(name)
+        frame = ("t = 0 s", pose, np.array([3, 1, 2]), np.array([True, False, True]), np.array([-1, 0, 0]))
+        plot.plot_snapshots([frame] * panels, s, str(tmp_path / f"{name}{panels}.png"), s.params.fov_rad, 30.0)
+        fig = figs[-1]
+        drawn = fig.get_tightbbox(fig.canvas.get_renderer())
+        assert drawn.x0 >= 0 and drawn.y0 >= 0, (name, panels, drawn)
+        assert drawn.x1 <= fig.get_figwidth() and drawn.y1 <= fig.get_figheight(), (name, panels, drawn)
+        assert "died" in fig.get_suptitle()
+        close(fig)

@@ -21,13 +21,13 @@ def legend(alive) -> str:
     return LEGEND + (", × = died" if alive is not None and not np.all(alive) else "")
 
 
-def _title(name: str, alive) -> str:
-    """The scenario and what the colours mean, on more lines if it would not fit on one (with "× = died" the
-    title of a tall arena's plot was cut at both ends), each colour's meaning whole on its line."""
+def _title(name: str, alive, chars: int = TITLE_CHARS) -> str:
+    """The scenario and what the colours mean, on more lines if it would not fit on one of chars (with "× = died"
+    the title of a tall arena's plot was cut at both ends), each colour's meaning whole on its line."""
     first, *parts = f"{name}: {legend(alive)}".split(", ")
     lines = [first]
     for part in parts:
-        if len(lines[-1]) + 2 + len(part) <= TITLE_CHARS:
+        if len(lines[-1]) + 2 + len(part) <= chars:
             lines[-1] += ", " + part
         else:
             lines[-1] += ","
@@ -68,7 +68,9 @@ def plot_snapshots(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, n
     cols = 2 if len(frames) == 4 else min(3, len(frames))
     rows = math.ceil(len(frames) / cols)
     tall = bool(scenario.arena_x_m) and np.ptp(scenario.arena_y_m) > np.ptp(scenario.arena_x_m)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, (6.5 if tall else 4.4) * rows), dpi=110, squeeze=False)
+    # constrained: tight_layout left a row of equal-aspect panels' x axis label below the figure's foot, cut off
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, (6.5 if tall else 4.4) * rows), dpi=110, squeeze=False,
+                             layout="constrained")
     for ax in axes.ravel()[len(frames):]:
         ax.set_visible(False)
     for ax, (title, pose, roles, alive, targets) in zip(axes.ravel(), frames, strict=False):
@@ -87,8 +89,11 @@ def plot_snapshots(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, n
         ax.set_ylim(y0 - 2, y1 + 2)
         _draw_swarm(ax, pose, roles, alive, targets, max(2.5, 0.015 * max(x1 - x0, y1 - y0)))
         ax.set_title(title, fontsize=10)
-    fig.suptitle(f"{scenario.name}: {legend(np.concatenate([f[3] for f in frames]))}", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title above the panels
+    # a title of 10 pt fits 1.2 times the characters of the plot's 12 pt one per inch: one panel's figure (4.2 in)
+    # cut it at both ends
+    title = _title(scenario.name, np.concatenate([f[3] for f in frames]),
+                   int(TITLE_CHARS * 1.2 * fig.get_figwidth() / 7))
+    fig.suptitle(title, fontsize=10)
     fig.savefig(path)
     plt.close(fig)
 
