@@ -7,9 +7,11 @@ import math
 
 import numpy as np
 
+from viz.colours import ROLE_RGB
 from world.shapes import Circle, Rect
 
-ROLE_COLORS = {0: "#888888", 1: "#1f77b4", 2: "#d62728", 3: "#111111"}
+# the recording's colours (viz/colours.py): a plot and the viewer each had their own, nearly alike
+ROLE_COLORS = {role: "#{:02x}{:02x}{:02x}".format(*rgb) for role, rgb in ROLE_RGB.items()}
 DEAD_COLOR = "#555555"  # a dead robot is a cross where it died: drawn black, as before, it looked like the leader
 LEGEND = "blue = left part, red = right part, black = leader, green = targets"
 
@@ -45,7 +47,7 @@ def plot_trajectories(trail: np.ndarray, scenario, path: str, *, roles=None, tar
     fig, ax = plt.subplots(figsize=(7, 9) if scenario.arena_x_m else (8, 8), dpi=110)
     _draw_ground(ax, scenario)
     for i in range(n):
-        c = ROLE_COLORS.get(int(roles[i]), "#888888")
+        c = ROLE_COLORS.get(int(roles[i]), ROLE_COLORS[0])
         ax.plot(trail[:, i, 0], trail[:, i, 1], "-", color=c, lw=0.7 if i else 1.4, alpha=0.8)
         ax.plot(trail[0, i, 0], trail[0, i, 1], "o", ms=3, mfc="none", color=c)
     _draw_swarm(ax, trail[-1], roles, alive, targets, 2.5)
@@ -141,7 +143,7 @@ def _draw_swarm(ax, pose: np.ndarray, roles, alive, targets, arrow_m: float) -> 
             ax.plot(x, y, "x", color=DEAD_COLOR, ms=7, mew=2)
             continue
         ax.arrow(x, y, arrow_m * math.cos(a), arrow_m * math.sin(a), width=(0.5 if i == 0 else 0.3) * arrow_m / 2.5,
-                 color=ROLE_COLORS.get(int(roles[i]), "#888888"), length_includes_head=True)
+                 color=ROLE_COLORS.get(int(roles[i]), ROLE_COLORS[0]), length_includes_head=True)
 
 
 def plot_sweep(rows: list[dict], path: str, x_label: str, title: str, paper: dict | None = None,
