@@ -697,18 +697,22 @@ def cmd_report(args) -> int:
               "the formation is judged across the gap", file=sys.stderr)
     if r.get("snapshots") == 0:
         _no_snapshots(args.snapshots)
-    if args.json:
-        print(json.dumps(r))
-    else:
-        from deploy.summary import disturbance_lines
-
-        listed = {"events": lambda v: [f"{t:.1f} s {text}" for t, _, text in v], "disturbances": disturbance_lines}
-        for k, v in r.items():
-            if k in listed:
-                print("\n".join(f"{k if i == 0 else '':<18} {line}" for i, line in enumerate(listed[k](v) or ["-"])))
-            elif k != "notes":
-                print(f"{k:<18} {v}")
+    print(json.dumps(r) if args.json else _report_text(r))
     return 0
+
+
+def _report_text(r: dict) -> str:
+    """vform report's table: a key a line, the events and disturbances a line each."""
+    from deploy.summary import disturbance_lines
+
+    listed = {"events": lambda v: [f"{t:.1f} s {text}" for t, _, text in v], "disturbances": disturbance_lines}
+    lines = []
+    for k, v in r.items():
+        if k in listed:
+            lines += [f"{k if i == 0 else '':<18} {line}" for i, line in enumerate(listed[k](v) or ["-"])]
+        elif k != "notes":  # a time of tick x dt as the tick has it, not 136.20000000000002
+            lines.append(f"{k:<18} {f'{v:.10g}' if isinstance(v, float) else v}")
+    return "\n".join(lines)
 
 
 def cmd_view(args) -> int:

@@ -101,3 +101,13 @@ def test_snapshots_keep_their_title_and_axis_labels_inside_the_figure(monkeypatc
         assert drawn.x1 <= fig.get_figwidth() and drawn.y1 <= fig.get_figheight(), (name, panels, drawn)
         assert "died" in fig.get_suptitle()
         close(fig)
+
+
+def test_vform_reports_times_as_the_ticks_have_them():
+    """obstacles seed 0 formed at tick 1362 of 0.1 s: the report said 136.20000000000002."""
+    from deploy.cli import _report_text
+
+    told = _report_text({"sim_time_s": 1463 * 0.1, "formed_at_s": 1362 * 0.1, "ticks": 1463, "success": True,
+                         "events": [[1362 * 0.1, "formed", "formed"]], "disturbances": [], "notes": ["x"]})
+    assert told.split("\n") == ["sim_time_s         146.3", "formed_at_s        136.2", "ticks              1463",
+                                 "success            True", "events             136.2 s formed", "disturbances       -"]
