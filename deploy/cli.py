@@ -33,7 +33,12 @@ def _scenario(args) -> object:
         s = s.with_channel(args.channel)
     if getattr(args, "variant", None):  # sim and run: one variant
         s = s.with_variant(args.variant)
-    return s.with_settings(getattr(args, "set", None) or [])
+    s = s.with_settings(getattr(args, "set", None) or [])
+    if getattr(args, "time_limit", None) is None:  # vform run: the world process takes its scenario's own
+        return s
+    from deploy.stats import with_time_limit
+
+    return with_time_limit(s, args.time_limit)
 
 
 def _fits(robots: int, what: str, runs: int = 1, processes: bool = False) -> None:
@@ -52,6 +57,8 @@ def _fits(robots: int, what: str, runs: int = 1, processes: bool = False) -> Non
         raise ScenarioError(str(exc)) from None
 
 
+TIME_LIMIT_HELP = ("end the run at S simulated seconds at the latest, not at the scenario's own time limit (a fault "
+                   "late in a run leaves it that much more time to form again)")
 HANG_HELP = ("the leader hung (SIGSTOP) at T (seconds or 'formed') and let go (SIGCONT) S seconds later, "
              "e.g. formed:30")
 SET_HELP = ("controller parameter KEY=VALUE, KEY as a scenario file's [controller] section names it (the keys and "
@@ -457,7 +464,11 @@ def cmd_stats(args) -> int:
         specs = [(s, r, args.seeds or 10) for s in args.scenario for r in radii]
     # values of a --channel key joined by ',' sweep it, as --set's do, and so do --kill-leader's: a condition each
     kill_leader = args.kill_leader.split(",") if args.kill_leader is not None else [None]
-    conds = [stats.Condition(tuple(args.kill_random), when, tuple(combo), args.hang_leader, args.mode)
+    if args.time_limit is not None and args.mode != "inproc":
+        raise ScenarioError(f"--time-limit is of in-process runs: the world process of --mode {args.mode} ends at "
+                            "its scenario's own time limit")
+    conds = [stats.Condition(tuple(args.kill_random), when, tuple(combo), args.hang_leader, args.mode,
+                             args.time_limit)
              for when in dict.fromkeys(kill_leader) for combo in stats.sweep_settings(args.channel)]
     # realtime runs share the machine's cores with each other: one at a time unless told
     workers = args.workers or (1 if args.mode == "realtime" else 2)
@@ -470,7 +481,7 @@ def cmd_stats(args) -> int:
     for s, r, _ in specs:  # and on a bad name, radius or setting
         sc = load_scenario(s)
         most = max(most, sc.robots)
-        limits[sc.name] = sc.time_limit_s
+        limits[sc.name] = args.time_limit or sc.time_limit_s
         if r is not None:
             sc.with_radius(r)
         _check_counts(faults, sc)
@@ -543,7 +554,8 @@ def _stats_again(args) -> int:
     given = [o for o, v in (("SCENARIO", args.scenario), ("--paper", args.paper), ("--seeds", args.seeds),
                             ("--radius", args.radius), ("--kill-random", args.kill_random),
                             ("--kill-leader", args.kill_leader), ("--hang-leader", args.hang_leader),
-                            ("--channel", args.channel), ("--set", args.set), ("--plot", args.plot),
+                            ("--time-limit", args.time_limit), ("--channel", args.channel), ("--set", args.set),
+                            ("--plot", args.plot),
                             ("--table-only", args.table_only), ("--variant", args.variant != ["default"]),
                             ("--mode", args.mode != "inproc"), ("--seed-start", args.seed_start)) if v]
     if given:  # each run says its own
@@ -884,6 +896,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write every robot's pose, speeds, role, state and target at every tick")
     _snapshot_options(p)
     _fault_options(p, processes=False)
+    p.add_argument("--time-limit", type=positive_seconds, metavar="S", help=TIME_LIMIT_HELP)
     add_trace_option(p)
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
@@ -940,6 +953,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill-leader", metavar="T[,T...]",
                    help="kill the leader, robot 0, at T (seconds or 'formed'); several times: a row for each")
     p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
+    p.add_argument("--time-limit", type=positive_seconds, metavar="S", help=TIME_LIMIT_HELP + "; in-process only")
     p.add_argument("--channel", action="append", default=[], metavar="KEY=V[,V...]",
                    help=CHANNEL_HELP + "; with values joined by ',' a sweep, as --set's")
     p.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",

@@ -15,7 +15,7 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing import get_context, parent_process
 from pathlib import Path
 
@@ -47,6 +47,7 @@ class Condition:
     channel: tuple[str, ...] = ()
     hang_leader: str | None = None  # T:S
     mode: str = "inproc"  # or a run as real processes (vform run): "lockstep", "realtime"
+    time_limit_s: float | None = None  # the scenario's own unless given (in-process only)
 
     @property
     def processes(self) -> bool:
@@ -60,6 +61,7 @@ class Condition:
         if self.hang_leader is not None:
             when, _, hold = self.hang_leader.partition(":")
             parts.append(f"hang-leader @{when} for {hold} s")
+        parts += [f"time limit {self.time_limit_s:g} s"] if self.time_limit_s is not None else []
         parts += list(self.channel)
         return ", ".join(parts) or "none"
 
@@ -84,6 +86,8 @@ def condition_of(label: str) -> Condition:
         elif part.startswith("hang-leader @"):
             when, _, hold = part.removeprefix("hang-leader @").removesuffix(" s").partition(" for ")
             kw["hang_leader"] = f"{when}:{hold}"
+        elif part.startswith("time limit "):
+            kw["time_limit_s"] = float(part.removeprefix("time limit ").removesuffix(" s"))
         else:
             channel.append(part)
     return Condition(tuple(kill_random), channel=tuple(channel), **kw)
@@ -123,7 +127,8 @@ def rerun_command(job: tuple, seed: int) -> str:
     parts += ["--variant", name] if name != "default" else []
     options = [("--set", settings), ("--channel", cond.channel), ("--kill-random", cond.kill_random),
                ("--kill-leader", [cond.kill_leader] if cond.kill_leader is not None else []),
-               ("--hang-leader", [cond.hang_leader] if cond.hang_leader is not None else [])]
+               ("--hang-leader", [cond.hang_leader] if cond.hang_leader is not None else []),
+               ("--time-limit", [f"{cond.time_limit_s:g}"] if cond.time_limit_s is not None else [])]
     for opt, values in options:
         for v in values:
             parts += [opt, v]
@@ -231,7 +236,7 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
         if cond.channel:
             s = s.with_channel(list(cond.channel))
         name, settings = _split_label(variant)
-        s = s.with_variant(name).with_settings(settings)
+        s = with_time_limit(s.with_variant(name).with_settings(settings), cond.time_limit_s)
         summary, _ = run_inproc(s, seed, faults=cond.faults())
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
             "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot",
@@ -245,6 +250,13 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
                reformed=bool(reform) and all(t is not None for t in reform),
                time_to_reform_s=max(reform) if reform and all(t is not None for t in reform) else None)
     return out
+
+
+def with_time_limit(s, limit_s: float | None):
+    """The scenario s, ending at limit_s (simulated seconds) at the latest rather than at its own time limit: a
+    fault late in a run, which leaves it little time to form again (in-process only: the world process takes its
+    scenario's own)."""
+    return s if limit_s is None else replace(s, time_limit_s=float(limit_s))
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

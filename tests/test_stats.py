@@ -4,6 +4,7 @@ import json
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 
@@ -443,6 +444,43 @@ def test_again_makes_every_stored_run_again_as_it_was_made(vform, env, tmp_path)
     out = subprocess.run([*vform, "stats", str(f), "--code", "0123456789ab"], capture_output=True, text=True,
                          env=env, timeout=60)
     assert out.returncode == 2 and "give --again too" in out.stderr
+
+def test_a_time_limit_of_its_own_gives_a_late_fault_time_to_form_again(vform, env, tmp_path):
+    """A sweep's runs ended at their scenario's time limit: a leader killed 10 s before it left no time to form
+    again, and the row said "not re-formed" of a swarm that does, given time. --time-limit S: a row of its own,
+    stored under a key of its own, its failed runs' command saying it."""
+    import shlex
+
+    from deploy.stats import Condition, condition_of, rerun_command
+    from tests.test_faults import FIVE
+
+    f = tmp_path / "five.toml"
+    f.write_text(FIVE.replace("time_limit_s = 200.0", "time_limit_s = 50.0"))
+    results = str(tmp_path / "r.jsonl")
+    rows = []
+    for more in ([], ["--time-limit", "120"]):
+        out = subprocess.run([*vform, "stats", str(f), "--seeds", "1", "--results", results, "--json",
+                              "--kill-leader", "40", *more], capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stderr
+        rows += json.loads(out.stdout)
+    assert [(r["condition"], r["successes"]) for r in rows] == [("kill-leader @40", 0),
+                                                                ("kill-leader @40, time limit 120 s", 1)], rows
+    stored = [json.loads(x) for x in Path(results).read_text().splitlines()]
+    assert [r["sim_time_s"] for r in stored] == [50.0, 120.0]
+    cond = Condition(kill_leader="40", time_limit_s=120.0)
+    assert condition_of(cond.label) == cond
+    command = rerun_command((str(f), None, "default", 0, cond), 0)
+    assert command.endswith("--kill-leader 40 --time-limit 120")
+    again = subprocess.run([*vform, *shlex.split(command)[1:], "--json"], capture_output=True, text=True, env=env,
+                           timeout=300)
+    run = json.loads(again.stdout)  # vform sim takes it too: the very run
+    assert (run["sim_time_s"], run["success"], run["formed_at_s"]) == (120.0, True, stored[1]["formed_at_s"])
+    for bad, said in ((["--mode", "lockstep"], "--time-limit is of in-process runs"),
+                      (["--again"], "not with --time-limit")):
+        out = subprocess.run([*vform, "stats", *([] if "--again" in bad else [str(f)]), "--results", results,
+                              "--time-limit", "120", *bad], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2 and said in out.stderr, out.stderr
+
 
 def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_path):
     """Below the table, each row's failed seeds and the vform sim command of the first: run, it gives the stored
