@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shlex
@@ -34,11 +35,7 @@ def _scenario(args) -> object:
     if getattr(args, "variant", None):  # sim and run: one variant
         s = s.with_variant(args.variant)
     s = s.with_settings(getattr(args, "set", None) or [])
-    if getattr(args, "time_limit", None) is None:  # vform run: the world process takes its scenario's own
-        return s
-    from deploy.stats import with_time_limit
-
-    return with_time_limit(s, args.time_limit)
+    return s if args.time_limit is None else dataclasses.replace(s, time_limit_s=args.time_limit)
 
 
 def _fits(robots: int, what: str, runs: int = 1, processes: bool = False) -> None:
@@ -270,6 +267,7 @@ def cmd_run(args) -> int:
                            command=args.command_line, access=access, variant=args.variant, settings=args.set,
                            channel=args.channel,
                            extra_world_args=["--tick-timeout", str(args.tick_timeout),
+                                             *(("--time-limit", str(args.time_limit)) if args.time_limit else ()),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
     if "error" in summary:  # the world wrote no summary (stopped before tick 0, or failed): --json still gets one
         print(f"vform: {summary['error']}; {summary['processes_left']} of {summary['processes_started']} processes "
@@ -464,9 +462,6 @@ def cmd_stats(args) -> int:
         specs = [(s, r, args.seeds or 10) for s in args.scenario for r in radii]
     # values of a --channel key joined by ',' sweep it, as --set's do, and so do --kill-leader's: a condition each
     kill_leader = args.kill_leader.split(",") if args.kill_leader is not None else [None]
-    if args.time_limit is not None and args.mode != "inproc":
-        raise ScenarioError(f"--time-limit is of in-process runs: the world process of --mode {args.mode} ends at "
-                            "its scenario's own time limit")
     conds = [stats.Condition(tuple(args.kill_random), when, tuple(combo), args.hang_leader, args.mode,
                              args.time_limit)
              for when in dict.fromkeys(kill_leader) for combo in stats.sweep_settings(args.channel)]
@@ -838,6 +833,7 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="random seed for the start layout and robots (default 0)")
     p.add_argument("--radius", type=positive_metres, help="override the sensing radius R in metres")
     p.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
+    p.add_argument("--time-limit", type=positive_seconds, metavar="S", help=TIME_LIMIT_HELP)
 
 
 def version_text() -> str:
@@ -896,7 +892,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write every robot's pose, speeds, role, state and target at every tick")
     _snapshot_options(p)
     _fault_options(p, processes=False)
-    p.add_argument("--time-limit", type=positive_seconds, metavar="S", help=TIME_LIMIT_HELP)
     add_trace_option(p)
     _variant_option(p)
     p.set_defaults(func=cmd_sim)
@@ -953,7 +948,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill-leader", metavar="T[,T...]",
                    help="kill the leader, robot 0, at T (seconds or 'formed'); several times: a row for each")
     p.add_argument("--hang-leader", metavar="T:S", help=HANG_HELP)
-    p.add_argument("--time-limit", type=positive_seconds, metavar="S", help=TIME_LIMIT_HELP + "; in-process only")
+    p.add_argument("--time-limit", type=positive_seconds, metavar="S", help=TIME_LIMIT_HELP)
     p.add_argument("--channel", action="append", default=[], metavar="KEY=V[,V...]",
                    help=CHANNEL_HELP + "; with values joined by ',' a sweep, as --set's")
     p.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",

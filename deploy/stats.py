@@ -47,7 +47,7 @@ class Condition:
     channel: tuple[str, ...] = ()
     hang_leader: str | None = None  # T:S
     mode: str = "inproc"  # or a run as real processes (vform run): "lockstep", "realtime"
-    time_limit_s: float | None = None  # the scenario's own unless given (in-process only)
+    time_limit_s: float | None = None  # the scenario's own unless given: a late fault given time to re-form
 
     @property
     def processes(self) -> bool:
@@ -210,7 +210,8 @@ def _process_run(scenario: str, radius: float | None, variant: str, seed: int, c
             _, summary = launch(scenario, load_scenario(scenario).robots, seed, cond.mode,
                                 f"tcp/127.0.0.1:{free_port()}", "stats", radius, None, record=False, runs_dir=tmp,
                                 plot=False, variant=name, settings=settings, channel=cond.channel,
-                                faults=list(cond.faults()))
+                                faults=list(cond.faults()),
+                                extra_world_args=["--time-limit", str(cond.time_limit_s)] if cond.time_limit_s else [])
         finally:
             sys.stderr.flush()
             os.dup2(saved, 2)
@@ -236,7 +237,9 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
         if cond.channel:
             s = s.with_channel(list(cond.channel))
         name, settings = _split_label(variant)
-        s = with_time_limit(s.with_variant(name).with_settings(settings), cond.time_limit_s)
+        s = s.with_variant(name).with_settings(settings)
+        if cond.time_limit_s is not None:
+            s = replace(s, time_limit_s=cond.time_limit_s)
         summary, _ = run_inproc(s, seed, faults=cond.faults())
     keep = ("scenario", "seed", "robots", "sensing_radius_m", "success", "formed_at_s", "first_formed_at_s",
             "sim_time_s", "wall_time_s", "contacts", "min_separation_m", "left", "right", "in_slot",
@@ -250,13 +253,6 @@ def run_job(scenario: str, radius: float | None, variant: str, seed: int, cond: 
                reformed=bool(reform) and all(t is not None for t in reform),
                time_to_reform_s=max(reform) if reform and all(t is not None for t in reform) else None)
     return out
-
-
-def with_time_limit(s, limit_s: float | None):
-    """The scenario s, ending at limit_s (simulated seconds) at the latest rather than at its own time limit: a
-    fault late in a run, which leaves it little time to form again (in-process only: the world process takes its
-    scenario's own)."""
-    return s if limit_s is None else replace(s, time_limit_s=float(limit_s))
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

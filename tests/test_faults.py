@@ -253,9 +253,11 @@ def test_a_fault_that_did_not_happen_is_said(vform, env, tmp_path):
     s = json.loads(out.stdout)
     assert s["faults"] == [] and s["faults_unfired"] == [said]
     err: list[str] = []
-    s = _run(vform, env, tmp_path, str(scen), "--kill", "3@50", "--kill", "2@2", "--duration", "4", stderr=err)
+    # ended by --time-limit: the world process's, not the scenario's 200 s
+    s = _run(vform, env, tmp_path, str(scen), "--kill", "3@50", "--kill", "2@2", "--time-limit", "4", stderr=err)
     said = "the kill of robot 3 at 50 s did not happen: the run ended at 4 s"
     assert s["faults"] == [{"kind": "kill", "robot": 2, "time_s": 2.0}] and s["faults_unfired"] == [said]
+    assert s["sim_time_s"] == 4.0
     assert json.loads((Path(s["run_dir"]) / "summary.json").read_text())["faults_unfired"] == [said]
     assert f"vform: warning: {said}" in err[0].splitlines()
 

@@ -448,7 +448,7 @@ def test_again_makes_every_stored_run_again_as_it_was_made(vform, env, tmp_path)
 def test_a_time_limit_of_its_own_gives_a_late_fault_time_to_form_again(vform, env, tmp_path):
     """A sweep's runs ended at their scenario's time limit: a leader killed 10 s before it left no time to form
     again, and the row said "not re-formed" of a swarm that does, given time. --time-limit S: a row of its own,
-    stored under a key of its own, its failed runs' command saying it."""
+    stored under a key of its own, its failed runs' command saying it; as real processes, the world's limit."""
     import shlex
 
     from deploy.stats import Condition, condition_of, rerun_command
@@ -458,15 +458,17 @@ def test_a_time_limit_of_its_own_gives_a_late_fault_time_to_form_again(vform, en
     f.write_text(FIVE.replace("time_limit_s = 200.0", "time_limit_s = 50.0"))
     results = str(tmp_path / "r.jsonl")
     rows = []
-    for more in ([], ["--time-limit", "120"]):
+    for more in ([], ["--time-limit", "120"], ["--time-limit", "120", "--mode", "lockstep"]):
         out = subprocess.run([*vform, "stats", str(f), "--seeds", "1", "--results", results, "--json",
                               "--kill-leader", "40", *more], capture_output=True, text=True, env=env, timeout=300)
         assert out.returncode == 0, out.stderr
         rows += json.loads(out.stdout)
-    assert [(r["condition"], r["successes"]) for r in rows] == [("kill-leader @40", 0),
-                                                                ("kill-leader @40, time limit 120 s", 1)], rows
+    assert [(r["condition"], r["successes"]) for r in rows] == [
+        ("kill-leader @40", 0), ("kill-leader @40, time limit 120 s", 1),
+        ("lockstep processes, kill-leader @40, time limit 120 s", 1)], rows
     stored = [json.loads(x) for x in Path(results).read_text().splitlines()]
-    assert [r["sim_time_s"] for r in stored] == [50.0, 120.0]
+    assert [r["sim_time_s"] for r in stored] == [50.0, 120.0, 120.0]  # the world process's limit too
+    assert stored[2]["formed_at_s"] == stored[1]["formed_at_s"]
     cond = Condition(kill_leader="40", time_limit_s=120.0)
     assert condition_of(cond.label) == cond
     command = rerun_command((str(f), None, "default", 0, cond), 0)
@@ -475,11 +477,9 @@ def test_a_time_limit_of_its_own_gives_a_late_fault_time_to_form_again(vform, en
                            timeout=300)
     run = json.loads(again.stdout)  # vform sim takes it too: the very run
     assert (run["sim_time_s"], run["success"], run["formed_at_s"]) == (120.0, True, stored[1]["formed_at_s"])
-    for bad, said in ((["--mode", "lockstep"], "--time-limit is of in-process runs"),
-                      (["--again"], "not with --time-limit")):
-        out = subprocess.run([*vform, "stats", *([] if "--again" in bad else [str(f)]), "--results", results,
-                              "--time-limit", "120", *bad], capture_output=True, text=True, env=env, timeout=60)
-        assert out.returncode == 2 and said in out.stderr, out.stderr
+    out = subprocess.run([*vform, "stats", "--again", "--results", results, "--time-limit", "120"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "not with --time-limit" in out.stderr, out.stderr
 
 
 def test_the_command_for_a_failed_run_makes_that_very_run_again(vform, env, tmp_path):

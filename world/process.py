@@ -14,6 +14,7 @@ import threading
 import time
 from array import array
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -586,6 +587,8 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
                     help="random seed for the start layout and the robots, which take it from the world (default 0)")
     ap.add_argument("--radius", type=positive_metres, help="override the sensing radius R in metres")
     ap.add_argument("--duration", type=positive_seconds, help="stop after this many simulated seconds")
+    ap.add_argument("--time-limit", type=positive_seconds, metavar="S",
+                    help="end the run at S simulated seconds at the latest, not at the scenario's own time limit")
     ap.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
                     help="channel fault, e.g. broadcast_loss=0.1 or bearing_noise_deg=1 (repeatable)")
     ap.add_argument("--variant", default="default", help="named algorithm variant (agent.params.VARIANTS)")
@@ -657,6 +660,8 @@ def _main(argv: list[str] | None, prog: str = PROG) -> int:
         if args.channel:
             s = s.with_channel(args.channel)
         s = s.with_variant(args.variant).with_settings(args.set)
+        if args.time_limit is not None:
+            s = replace(s, time_limit_s=args.time_limit)
         faults = faults_from_json(args.faults) if args.faults else []
     except ScenarioError as exc:
         print(f"world: error: {exc}", file=sys.stderr)
