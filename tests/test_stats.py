@@ -445,6 +445,7 @@ def test_again_makes_every_stored_run_again_as_it_was_made(vform, env, tmp_path)
                          env=env, timeout=60)
     assert out.returncode == 2 and "give --again too" in out.stderr
 
+
 def test_a_time_limit_of_its_own_gives_a_late_fault_time_to_form_again(vform, env, tmp_path):
     """A sweep's runs ended at their scenario's time limit: a leader killed 10 s before it left no time to form
     again, and the row said "not re-formed" of a swarm that does, given time. --time-limit S: a row of its own,
