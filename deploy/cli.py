@@ -151,7 +151,7 @@ def _check_counts(faults, s) -> None:
 
 
 def cmd_sim(args) -> int:
-    from deploy.summary import format_summary, unfired_faults
+    from deploy.summary import format_summary, note_ending, unfired_faults
     from world.engine import run_inproc
     from world.fingerprint import provenance
     from world.monitor import tracer
@@ -207,6 +207,7 @@ def cmd_sim(args) -> int:
             )
             summary.update(made_by)
             summary["faults_unfired"] = unfired_faults(faults, summary)
+            note_ending(summary, s.time_limit_s, args.duration, bool(faults))
     finally:
         bar.close()
         if recorder:
@@ -265,9 +266,8 @@ def cmd_run(args) -> int:
                            args.duration, record=not args.no_record, runs_dir=args.runs_dir, plot=not args.no_plot,
                            faults=faults, keep_going=args.keep_going, csv=args.csv, live=args.live,
                            command=args.command_line, access=access, variant=args.variant, settings=args.set,
-                           channel=args.channel,
+                           channel=args.channel, time_limit=args.time_limit,
                            extra_world_args=["--tick-timeout", str(args.tick_timeout),
-                                             *(("--time-limit", str(args.time_limit)) if args.time_limit else ()),
                                              *(("--trace", str(args.trace)) if args.trace else ())])
     if "error" in summary:  # the world wrote no summary (stopped before tick 0, or failed): --json still gets one
         print(f"vform: {summary['error']}; {summary['processes_left']} of {summary['processes_started']} processes "

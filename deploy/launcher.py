@@ -21,11 +21,11 @@ from agent.access import OPEN, Access
 from agent.startup import STACKS_SIGNAL, ending_signals
 from deploy.capacity import check_capacity
 from deploy.kill import handles, holding_run
-from deploy.summary import unfired_faults
+from deploy.summary import note_ending, unfired_faults
 from viz.ticks import missing_ticks
 from world.faults import Fault, faults_to_json, take_due
 from world.progress import stderr_behind
-from world.scenario import ScenarioError
+from world.scenario import ScenarioError, load_scenario
 
 EXIT_OK, EXIT_WORLD_FAILED, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_START_FAILED = 0, 3, 2, 130, 4
 START_CHECK_S = 0.5  # how often the processes are looked at before tick 0, for one that has exited
@@ -334,8 +334,10 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            extra_world_args: list[str] | None = None, on_started=None,
            faults: list[Fault] = (), keep_going: bool = False, csv: bool = False,
            live: str | None = None, command: str | None = None, access: Access = OPEN,
-           variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = ()) -> tuple[int, dict]:
+           variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = (),
+           time_limit: float | None = None) -> tuple[int, dict]:
     try:
+        time_limit_s = time_limit or load_scenario(scenario).time_limit_s  # for the summary's why it ended
         check_capacity(robots, scenario)
         access.check_endpoints([listen], "--listen")
         for i in range(robots):  # each its own certificate and sign-in line, or the world's: else it would not start
@@ -386,6 +388,8 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             world_args += ["--radius", str(radius)]
         if duration is not None:
             world_args += ["--duration", str(duration)]
+        if time_limit is not None:
+            world_args += ["--time-limit", str(time_limit)]
         signed = access.args()  # the world's router takes only who signs in, and with TLS who shows a certificate
         world_args += signed
         status = run_dir / "status.json"  # sim time, for the fault schedule and `vform kill`
@@ -512,6 +516,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
             summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
         if wrote:
             summary["faults_unfired"] = unfired_faults(faults, summary)
+        note_ending(summary, time_limit_s, duration, bool(faults) or keep_going)
         if command:
             summary["command"] = command
         summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,
@@ -593,7 +598,6 @@ def _plot(run_dir: Path, scenario: str, radius: float | None) -> None:
     import numpy as np
 
     from viz.plot import plot_trajectories
-    from world.scenario import load_scenario
 
     s = load_scenario(scenario)
     d = np.load(run_dir / "trail.npz")

@@ -210,8 +210,7 @@ def _process_run(scenario: str, radius: float | None, variant: str, seed: int, c
             _, summary = launch(scenario, load_scenario(scenario).robots, seed, cond.mode,
                                 f"tcp/127.0.0.1:{free_port()}", "stats", radius, None, record=False, runs_dir=tmp,
                                 plot=False, variant=name, settings=settings, channel=cond.channel,
-                                faults=list(cond.faults()), extra_world_args=[] if cond.time_limit_s is None else
-                                ["--time-limit", str(cond.time_limit_s)])
+                                faults=list(cond.faults()), time_limit=cond.time_limit_s)
         finally:
             sys.stderr.flush()
             os.dup2(saved, 2)

@@ -252,13 +252,15 @@ def test_a_fault_that_did_not_happen_is_said(vform, env, tmp_path):
     assert out.returncode == 0 and f"vform: warning: {said}" in out.stderr.splitlines()
     s = json.loads(out.stdout)
     assert s["faults"] == [] and s["faults_unfired"] == [said]
+    assert (s["ended"], s["time_limit_s"]) == ("duration", 200.0)
     err: list[str] = []
     # ended by --time-limit: the world process's, not the scenario's 200 s
     s = _run(vform, env, tmp_path, str(scen), "--kill", "3@50", "--kill", "2@2", "--time-limit", "4", stderr=err)
     said = "the kill of robot 3 at 50 s did not happen: the run ended at 4 s"
     assert s["faults"] == [{"kind": "kill", "robot": 2, "time_s": 2.0}] and s["faults_unfired"] == [said]
-    assert s["sim_time_s"] == 4.0
-    assert json.loads((Path(s["run_dir"]) / "summary.json").read_text())["faults_unfired"] == [said]
+    assert s["sim_time_s"] == 4.0 and (s["ended"], s["time_limit_s"]) == ("time limit", 4.0)
+    written = json.loads((Path(s["run_dir"]) / "summary.json").read_text())
+    assert written["faults_unfired"] == [said] and written["ended"] == "time limit"
     assert f"vform: warning: {said}" in err[0].splitlines()
 
 

@@ -79,7 +79,7 @@ def test_lockstep_over_zenoh_equals_inprocess(vform, env, tmp_path):
     table = TrajectoryCsv(str(tmp_path / "inproc.csv"))
     ref, _ = run_inproc(load_scenario("obstacles"), 3, duration_s=40.0, on_tick=StateFeed([table.tick]).on_tick)
     table.close()
-    assert zen["mode"] == "lockstep"
+    assert zen["mode"] == "lockstep" and zen["ended"] == "duration"
     assert zen["final_poses"] == ref["final_poses"]  # exactly, not approximately
     # every robot at every tick, byte for byte (vform run --csv, written by the world)
     assert (tmp_path / run_id / "trajectory.csv").read_bytes() == (tmp_path / "inproc.csv").read_bytes()

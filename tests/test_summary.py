@@ -7,7 +7,7 @@ import pytest
 
 from agent.wire import Command
 from deploy.launcher import recording_account, world_summary
-from deploy.summary import format_summary
+from deploy.summary import format_summary, note_ending
 from viz.ticks import missing_ticks, tick_ranges
 from world import progress
 from world.engine import run_inproc
@@ -147,3 +147,27 @@ def test_a_world_summary_cut_short_is_none_as_one_not_written(tmp_path):
     assert world_summary(path) is None
     path.write_text('{"scenario": "obstacles", "ticks": 3}')
     assert world_summary(path) == {"scenario": "obstacles", "ticks": 3}
+
+
+def test_a_summary_says_why_the_run_ended_where_it_did():
+    """A summary with success "no" did not say whether the run ran out of its time limit or was cut short by
+    --duration; one that formed, whether it stopped there or (faults, --keep-going) went on past its formation."""
+    def ended(sim_time_s, formed_at_s=None, duration_s=None, past=False, **more):
+        s = {"sim_time_s": sim_time_s, "formed_at_s": formed_at_s, **more}
+        note_ending(s, 180.0, duration_s, past)
+        return s["ended"], s["time_limit_s"]
+
+    assert ended(180.0) == ("time limit", 180.0)
+    assert ended(146.2, formed_at_s=136.2) == ("formed", 180.0)
+    assert ended(180.0, formed_at_s=136.2, past=True) == ("time limit", 180.0)  # on past it, to the end
+    assert ended(20.0, duration_s=20.0) == ("duration", 180.0)
+    assert ended(180.0, duration_s=200.0) == ("time limit", 180.0)  # the limit came first
+    assert ended(180.0, formed_at_s=150.0, duration_s=180.0, past=True) == ("duration", 180.0)
+    assert ended(33.3, interrupted=True) == ("interrupted", 180.0)
+    assert ended(12.0, error="the world wrote no summary (it stopped at t = 12.0 s)") == (None, 180.0)
+    s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=1.0)
+    note_ending(s, 30.0, None, False)
+    assert s["ended"] is None and "simulated      1.0 s in " in format_summary(s)  # stopped by none of them
+    for why, words in (("time limit", "1.0 s (to its time limit, 30 s) in "), ("duration", "1.0 s (to --duration) in "),
+                       ("formed", "1.0 s (formed and held) in "), ("interrupted", "1.0 s (interrupted) in ")):
+        assert f"simulated      {words}" in format_summary({**s, "ended": why}), why
