@@ -8,6 +8,7 @@ import json
 import os
 import shlex
 import sys
+from typing import NamedTuple
 
 from agent.argtypes import (
     non_negative_int,
@@ -467,9 +468,7 @@ def cmd_stats(args) -> int:
              for when in dict.fromkeys(kill_leader) for combo in stats.sweep_settings(args.channel)]
     # realtime runs share the machine's cores with each other: one at a time unless told
     workers = args.workers or (1 if args.mode == "realtime" else 2)
-    for cond in conds:
-        cond.faults()  # fail early on a bad spec
-    faults = conds[0].faults()
+    faults = [cond.faults() for cond in conds][0]  # each parsed: a bad spec fails before any run
     labels = {}  # scenario -> the variants run, with what --set sets (checked against each scenario's parameters)
     most = 0  # robots of the largest scenario: as processes, a run of it on each worker at once
     limits = {}  # scenario -> its time limit: a fault late in a run leaves it less time to form again
@@ -604,6 +603,15 @@ def cmd_bench(args) -> int:
         return 1 if b.get("failed") else 0
 
 
+class _RunFolder(NamedTuple):
+    """A folder of a run, as vform kill says it."""
+    run: str  # the run id
+    where: str  # the run id, and for a vform robots' or vform world's folder its path
+    when: str  # " at t = 12.3 s" from its world's status, or "" before it
+    kind: str  # what started it: vform run, vform robots, vform world
+    stderr: str  # where its processes' stderr goes
+
+
 def cmd_kill(args) -> int:
     from agent.access import id_ranges
     from deploy.kill import (
@@ -626,15 +634,16 @@ def cmd_kill(args) -> int:
         run, kind = pids["run_id"], started_by(run_dir, pids)
         t, _, _ = sim_status(run_dir / "status.json")
         where = run if kind == "vform run" else f"{run} ({run_dir})"
-        return where, f" at t = {t:.1f} s" if t >= 0 else "", kind, f"the stderr of its {kind} (pid {pids['launcher']})"
+        return _RunFolder(run, where, f" at t = {t:.1f} s" if t >= 0 else "", kind,
+                          f"the stderr of its {kind} (pid {pids['launcher']})")
 
     run_dirs = find_runs(args.runs_dir, args.run)
     names = {d: said(d) for d in run_dirs}
-    run = json.loads((run_dirs[0] / "pids.json").read_text())["run_id"]
+    run = names[run_dirs[0]].run
     # the world's status, where the world runs on this host: a vform run's folder, or a vform world's alone
-    world_dir = next((d for d in run_dirs if names[d][2] != "vform robots"), None)
+    world_dir = next((d for d in run_dirs if names[d].kind != "vform robots"), None)
     # else this host runs only some of the run's robots, its world and logger elsewhere (vform world, vform viz)
-    whole = any(names[d][2] == "vform run" for d in run_dirs)
+    whole = any(names[d].kind == "vform run" for d in run_dirs)
     leader = None
     if LEADER in args.targets:
         leader = leader_of(world_dir) if world_dir is not None else leads_here(run_dirs)
@@ -642,7 +651,7 @@ def cmd_kill(args) -> int:
     code = 0
     if LEADER in args.targets and leader is None:
         if world_dir is not None:
-            where, when, _, _ = names[world_dir]
+            where, when = names[world_dir].where, names[world_dir].when
             print(f"vform kill: no robot of run {where} leads{when}: its leader died, and no heir has said it leads "
                   "yet (one does within seconds); the leader not signalled", file=sys.stderr)
         else:
@@ -652,11 +661,12 @@ def cmd_kill(args) -> int:
         code = 1
     only = {"vform robots": "vform robots starts robots only", "vform world": "vform world starts the world alone"}
     for who, pid, run_dir, sent in signal_processes(run_dirs, targets, args.signal):
-        where, when, kind, launcher = names[run_dir]
+        _, where, when, kind, launcher = names[run_dir]
         name = f"{named(who)} (the leader)" if who == leader else named(who)
         stderr = launcher if kind != "vform run" or who == "world" else run_dir / "processes.log"
         if pid is None and isinstance(who, str) and not whole:
-            where, _, kind, _ = names[world_dir or run_dir]  # a world alone's folder says more than a group's
+            told = names[world_dir or run_dir]  # a world alone's folder says more than a group's
+            where, kind = told.where, told.kind
             print(f"vform kill: run {where} has no {who} started on this host: {only[kind]} (signal the {who} where "
                   "it runs)", file=sys.stderr)
             code = 1

@@ -6,10 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deploy.kill import OTHERS, going_runs, leader_of, leads_here, robot_pids, runs_as, started_by
-from deploy.launcher import sim_status
+from deploy.kill import OTHERS, going_runs, leads_here, robot_pids, runs_as, started_by
 from deploy.world_alone import WORLD_ALONE
-from world.scenario import ScenarioError
 
 
 def run_rows(runs_dir: str) -> list[dict]:
@@ -28,15 +26,13 @@ def run_rows(runs_dir: str) -> list[dict]:
             continue
         robots = robot_pids(pids)
         up = {name for name, pid in pids.items() if name in OTHERS and runs_as(pid, name, run_id)}
-        t, formed, _ = sim_status(folder / "status.json")
+        t, formed, leader, alive = _status(folder / "status.json")
         kind = started_by(folder, d)
-        try:
-            leader = leads_here([folder]) if kind == "vform robots" else None if t < 0 else leader_of(folder)
-        except ScenarioError:  # a status file of a world before it said who leads
-            leader = None
+        if kind == "vform robots":
+            leader = leads_here([folder])
         robots_up, started = sum(runs_as(pid, i, run_id) for i, pid in robots.items()), len(robots)
         if kind == WORLD_ALONE:
-            robots_up, started = (_alive_in(folder / "status.json") if t >= 0 else None), None
+            robots_up, started = alive, None
         rows.append({"run_id": run_id, "folder": str(folder), "started_by": kind,
                      **{k: d.get(k) for k in ("scenario", "seed", "mode")},  # None for vform robots: the world's
                      "launcher_pid": int(d["launcher"]), "time_s": t if t >= 0 else None,
@@ -46,11 +42,22 @@ def run_rows(runs_dir: str) -> list[dict]:
     return rows
 
 
-def _alive_in(status: Path) -> int | None:
+def _status(path: Path) -> tuple[float, bool, int | None, int | None]:
+    """(sim time, formed yet, the robot leading now, robots alive) from one reading of the world's status file: it
+    is written again each tick, and a row of several readings could mix ticks. (-1, False, None, None) before it
+    is written; leader None while none leads (or before the world said who does), alive None if not said."""
     try:
-        return int(json.loads(status.read_text())["alive"])
+        d = json.loads(path.read_text())
+        t, formed = float(d["time_s"]), bool(d.get("formed"))
     except (OSError, ValueError, KeyError, TypeError):
-        return None
+        return -1.0, False, None, None
+
+    def whole(key: str) -> int | None:
+        try:
+            return int(d[key])
+        except (KeyError, ValueError, TypeError):
+            return None
+    return t, formed, whole("leader"), whole("alive")
 
 
 def robots_up(row: dict) -> str:
