@@ -152,7 +152,8 @@ def _check_counts(faults, s) -> None:
 
 
 def cmd_sim(args) -> int:
-    from deploy.summary import format_summary, note_ending, unfired_faults
+    from deploy.summary import format_summary, unfired_faults
+    from world.ending import note_ending
     from world.engine import run_inproc
     from world.fingerprint import provenance
     from world.monitor import tracer
@@ -413,10 +414,11 @@ def _logger_names(text: str) -> list[str]:
 
 
 def cmd_world(args) -> int:
-    from deploy.world_alone import listed
+    from deploy.world_alone import listed, summed_up
     from world.process import main as world_main
 
-    with listed(_rest(args)) as rest:  # in runs/, for vform ps and vform kill on this host
+    # in runs/, for vform ps and vform kill on this host; its summary printed at its end, as vform run's
+    with summed_up(_rest(args)) as rest, listed(rest) as rest:
         return world_main(rest, prog="vform world")
 
 

@@ -21,8 +21,9 @@ from agent.access import OPEN, Access
 from agent.startup import STACKS_SIGNAL, ending_signals
 from deploy.capacity import check_capacity
 from deploy.kill import handles, holding_run
-from deploy.summary import note_ending, unfired_faults
+from deploy.summary import unfired_faults
 from viz.ticks import missing_ticks
+from world.ending import note_ending
 from world.faults import Fault, faults_to_json, take_due
 from world.progress import stderr_behind
 from world.scenario import ScenarioError, load_scenario
@@ -337,7 +338,7 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
            variant: str = "default", settings: Sequence[str] = (), channel: Sequence[str] = (),
            time_limit: float | None = None) -> tuple[int, dict]:
     try:
-        time_limit_s = time_limit or load_scenario(scenario).time_limit_s  # for the summary's why it ended
+        time_limit_s = time_limit or load_scenario(scenario).time_limit_s  # for a summary the world did not write
         check_capacity(robots, scenario)
         access.check_endpoints([listen], "--listen")
         for i in range(robots):  # each its own certificate and sign-in line, or the world's: else it would not start
@@ -512,11 +513,11 @@ def launch(scenario: str, robots: int, seed: int, mode: str, listen: str, run_id
                                         if "world" in swarm.procs else None)
             if start_failed is not None:
                 summary["error"] = f"{start_failed} before tick 0"
+            note_ending(summary, time_limit_s, duration, bool(faults) or keep_going)  # the world's says it
         if record and wrote:
             summary.update(recording_account(run_dir / "recorded.json", summary["ticks"]))
         if wrote:
             summary["faults_unfired"] = unfired_faults(faults, summary)
-        note_ending(summary, time_limit_s, duration, bool(faults) or keep_going)
         if command:
             summary["command"] = command
         summary.update(processes_started=swarm.started, processes_left=left, run_dir=str(run_dir), faults=fired,

@@ -10,6 +10,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 WORLD_ALONE = "vform world"  # a pids.json's started_by
@@ -20,12 +21,8 @@ def listed(rest: list[str], runs_dir: str = "runs"):
     """The world's options, with --status-out into its folder added (a --status-out given is linked there instead);
     the folder goes when the world ends. Options the world's parser refuses, or --help, are passed on alone: the
     world says what is wrong. A folder that cannot be written is said, and the world runs without it."""
-    from world.process import build_parser
-
-    try:
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            opts = build_parser().parse_args(rest)
-    except SystemExit:
+    opts = _parsed(rest)
+    if opts is None:
         yield rest
         return
     _clear_ended(Path(runs_dir))
@@ -50,6 +47,38 @@ def listed(rest: list[str], runs_dir: str = "runs"):
         yield rest if opts.status_out else [*rest, "--status-out", str(status)]
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def _parsed(rest: list[str]):
+    """The world's options, or None for those its parser refuses (or --help): the world says what is wrong."""
+    from world.process import build_parser
+
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            return build_parser().parse_args(rest)
+    except SystemExit:
+        return None
+
+
+@contextlib.contextmanager
+def summed_up(rest: list[str]):
+    """The world's options, with a --summary-out of a temporary folder's added where none is given; once the world
+    has ended and written it, its summary printed on stdout as vform run prints its own. A world alone printed
+    none unless given --json (then it prints its JSON, and nothing more is)."""
+    opts = _parsed(rest)
+    if opts is None or opts.json:
+        yield rest
+        return
+    with tempfile.TemporaryDirectory(prefix="vform-world-") as tmp:
+        path = Path(opts.summary_out or Path(tmp) / "summary.json")
+        yield rest if opts.summary_out else [*rest, "--summary-out", str(path)]
+        try:
+            summary = json.loads(path.read_text())
+        except (OSError, ValueError):  # none written: the world failed, or ended before tick 0, and said why
+            return
+        from deploy.summary import format_summary
+
+        print(format_summary(summary))
 
 
 def _clear_ended(runs_dir: Path) -> None:

@@ -252,7 +252,7 @@ def test_a_world_started_alone_writes_its_summary_when_its_terminal_hangs_up(vfo
             robots.wait(30)
     assert code == 130, text[-1500:]
     s = json.loads(out.read_text())
-    assert s["interrupted"] and 2.0 <= s["sim_time_s"] < 40.0
+    assert s["interrupted"] and 2.0 <= s["sim_time_s"] < 40.0 and s["ended"] == "interrupted"
     assert not pids_with(run_id)
 
 

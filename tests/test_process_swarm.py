@@ -547,6 +547,7 @@ def test_a_world_that_does_not_end_within_its_time_after_a_stop_is_killed(monkey
     assert code == EXIT_INTERRUPTED and summary["processes_left"] == 0, summary
     assert summary["error"].startswith("the world wrote no summary (it stopped at t = "), summary
     assert summary["error"].endswith(" s; the world was killed by SIGKILL)"), summary
+    assert summary["ended"] == "interrupted"  # the launcher's word, the world's summary lost
     assert "vform: the world did not end within 1 s of the stop: killed" in capfd.readouterr().err
     assert time.monotonic() - t0 < 60  # 200 s of sim time: stopped, not run out
 

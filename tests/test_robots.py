@@ -326,11 +326,11 @@ def test_a_world_alone_is_listed_by_vform_ps_on_its_host_and_vform_kill_finds_it
         return subprocess.run([*vform, *argv, "--runs-dir", str(tmp_path / "runs")], capture_output=True, text=True,
                               env=env, timeout=30)
 
-    err = tmp_path / "world.err"
-    with open(err, "w") as f:  # in tmp_path: its runs/ there
+    err, out = tmp_path / "world.err", tmp_path / "world.out"
+    with open(err, "w") as f, open(out, "w") as o:  # in tmp_path: its runs/ there
         world = subprocess.Popen([*vform, "world", "--", str(scen), "--listen", ep, "--run-id", run_id,
-                                  "--run-past-formation", "--duration", "190", "--quiet"], stderr=f, env=env,
-                                 cwd=tmp_path)
+                                  "--run-past-formation", "--duration", "190", "--quiet"], stdout=o, stderr=f,
+                                 env=env, cwd=tmp_path)
     # the robots on "another host": their folder is elsewhere
     robots = subprocess.Popen([*vform, "robots", "0-4", "--runs-dir", str(tmp_path / "elsewhere"), "--", "--connect",
                                ep, "--run-id", run_id], stderr=subprocess.DEVNULL, env=env)
@@ -357,6 +357,10 @@ def test_a_world_alone_is_listed_by_vform_ps_on_its_host_and_vform_kill_finds_it
                 p.wait()
     assert not folder.exists()  # gone with the world
     assert not pids_with(run_id)
+    # its summary, as vform run prints its own (it printed none without --json)
+    said = out.read_text()
+    assert said.startswith(f"scenario {scen.stem}  seed 0  robots 5  mode lockstep") and (
+        "\n  simulated      190.0 s (to --duration) in " in said) and "\n  code           " in said, said
 
 
 def test_a_world_alone_given_options_its_parser_refuses_or_a_folder_it_cannot_write_runs_as_it_would(tmp_path,

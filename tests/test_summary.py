@@ -7,9 +7,10 @@ import pytest
 
 from agent.wire import Command
 from deploy.launcher import recording_account, world_summary
-from deploy.summary import format_summary, note_ending
+from deploy.summary import format_summary
 from viz.ticks import missing_ticks, tick_ranges
 from world import progress
+from world.ending import note_ending
 from world.engine import run_inproc
 from world.process import LatencyLog, LateWindow, latency_percentiles
 from world.scenario import load_scenario

@@ -42,6 +42,7 @@ from agent.transport import (
     zenoh_reason,
 )
 from agent.world_link import end_notice, hold_notice, notice_value
+from world.ending import note_ending
 from world.faults import apply_fault, due_faults, faults_from_json
 from world.files import DISK_ERRORS, write_text
 from world.fingerprint import provenance
@@ -729,6 +730,7 @@ def _serve(world: World, args: argparse.Namespace, s: Scenario, listen: list[str
                                                                              f"{m.last.followers}"),
                             on_tick=tracer(args.trace, s.params.dt_s, bar.note) if args.trace else None)
         summary.update(robots_up_s=round(robots_up_s, 3), **world.provenance)
+        note_ending(summary, s.time_limit_s, args.duration, world.run_past_formation)
         bar.close()
         if args.summary_out:
             write_text(Path(args.summary_out), json.dumps(summary, indent=1))
