@@ -71,14 +71,25 @@ def summed_up(rest: list[str]):
         return
     with tempfile.TemporaryDirectory(prefix="vform-world-") as tmp:
         path = Path(opts.summary_out or Path(tmp) / "summary.json")
+        before = _written_at(path)  # a --summary-out of an earlier run is not this one's
         yield rest if opts.summary_out else [*rest, "--summary-out", str(path)]
         try:
-            summary = json.loads(path.read_text())
-        except (OSError, ValueError):  # none written: the world failed, or ended before tick 0, and said why
+            summary = json.loads(path.read_text()) if _written_at(path) != before else None
+        except (OSError, ValueError):
+            summary = None
+        if summary is None:  # none written: the world failed, or ended before tick 0, and said why
             return
         from deploy.summary import format_summary
 
         print(format_summary(summary))
+
+
+def _written_at(path: Path) -> tuple[int, int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_ino
 
 
 def _clear_ended(runs_dir: Path) -> None:

@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -16,6 +17,8 @@ from deploy.launcher import free_port
 from deploy.robots import parse_ids
 from tests.conftest import ROOT
 from tests.procs import killed_if_left, pids_with, wait_until
+from world.engine import run_inproc
+from world.scenario import load_scenario
 
 
 def test_ids_read_as_ranges_and_lists():
@@ -361,6 +364,30 @@ def test_a_world_alone_is_listed_by_vform_ps_on_its_host_and_vform_kill_finds_it
     said = out.read_text()
     assert said.startswith(f"scenario {scen.stem}  seed 0  robots 5  mode lockstep") and (
         "\n  simulated      190.0 s (to --duration) in " in said) and "\n  code           " in said, said
+
+
+def test_a_world_alone_prints_the_summary_it_wrote_and_not_one_left_from_before(tmp_path, capsys):
+    """vform world prints its summary at its end, from its --summary-out when given: a file there from an earlier
+    run, which this world did not write (no robots came), is not printed as this run's."""
+    from deploy.world_alone import summed_up
+
+    with summed_up(["obstacles", "--json"]) as rest:
+        assert rest == ["obstacles", "--json"]  # the world prints its JSON itself
+    with summed_up(["obstacles"]) as rest:
+        assert rest[:2] == ["obstacles", "--summary-out"]  # a file of its own, in a folder gone after
+        summary, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=2.0)
+        Path(rest[2]).write_text(json.dumps(summary))
+    assert capsys.readouterr().out.startswith("scenario obstacles  seed 0  robots 7  mode inproc")
+    assert not Path(rest[2]).exists()
+    old = tmp_path / "s.json"
+    old.write_text(json.dumps(summary))
+    with summed_up(["obstacles", "--summary-out", str(old)]) as rest:
+        assert rest == ["obstacles", "--summary-out", str(old)]  # the world ended before writing it
+    assert capsys.readouterr().out == ""
+    with summed_up(["obstacles", "--summary-out", str(old)]):
+        time.sleep(0.05)  # past a tick of the file system's clock (a world runs for seconds), and then written anew
+        old.write_text(json.dumps({**summary, "seed": 5}))
+    assert capsys.readouterr().out.startswith("scenario obstacles  seed 5")
 
 
 def test_a_world_alone_given_options_its_parser_refuses_or_a_folder_it_cannot_write_runs_as_it_would(tmp_path,
