@@ -1128,7 +1128,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_certs)
 
     for name, text, func in (
-            ("world", "the world process alone (for multi-host runs); see 'vform world -- --help'", cmd_world),
+            ("world", "the world process alone (for multi-host runs), its summary printed at its end; see "
+                      "'vform world -- --help'", cmd_world),
             ("agent", "one robot process (for multi-host runs); see 'vform agent -- --help'", cmd_agent),
             ("viz", "the Rerun logger alone: record a running swarm; see 'vform viz -- --help'", cmd_viz)):
         p = sub.add_parser(name, help=text, add_help=False)
