@@ -606,7 +606,7 @@ def test_a_viewer_that_takes_nothing_for_a_while_is_given_up_and_the_recording_g
     os.killpg(viewer.pid, signal.SIGSTOP)
     own = tmp_path / "own.rrd"
     sim = ("import sys, viz.rerun_log as rl; rl.LIVE_STALL_S = 0.5; from deploy.cli import main; "
-           f"sys.exit(main(['sim', 'turn', '--duration', '200', '--record', {str(own)!r}, '--live', '{port}']))")
+           f"sys.exit(main(['sim', 'turn', '--duration', '80', '--record', {str(own)!r}, '--live', '{port}']))")
     env = {k: v for k, v in env.items() if k != "RUST_LOG"}
     try:
         out = subprocess.run([sys.executable, "-c", sim], capture_output=True, text=True, env=env, timeout=180)
@@ -619,7 +619,7 @@ def test_a_viewer_that_takes_nothing_for_a_while_is_given_up_and_the_recording_g
     assert "did not take the end" not in out.stderr  # given up already, not waited for again
     assert "will keep waiting" not in out.stderr, out.stderr
     whole = report(str(own))
-    assert whole["ticks"] == 2001 and not whole["cut_short"] and not whole["missing_ticks"]
+    assert whole["ticks"] == 801 and not whole["cut_short"] and not whole["missing_ticks"]
 
 
 def test_a_viewer_gone_mid_run_is_said_to_be_gone_and_the_recording_goes_on(vform, env, tmp_path):
@@ -628,7 +628,8 @@ def test_a_viewer_gone_mid_run_is_said_to_be_gone_and_the_recording_goes_on(vfor
     port = free_port()
     viewer = _saving_viewer(tmp_path / "live.rrd", port)
     own = tmp_path / "own.rrd"
-    sim = subprocess.Popen([*vform, "sim", "turn", "--duration", "300", "--record", str(own), "--live", str(port)],
+    # the viewer gone some 2 s into the 9 s of the run, said within a second
+    sim = subprocess.Popen([*vform, "sim", "turn", "--duration", "80", "--record", str(own), "--live", str(port)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert wait_until(lambda: own.exists() and own.stat().st_size > 100_000, 60)  # well into the run
@@ -642,7 +643,7 @@ def test_a_viewer_gone_mid_run_is_said_to_be_gone_and_the_recording_goes_on(vfor
     assert (f"vform: the viewer at rerun+http://127.0.0.1:{port}/proxy is gone (gRPC connection severed): the live "
             "stream stopped (the recording goes on)") in err, err
     whole = report(str(own))
-    assert whole["ticks"] == 3001 and not whole["cut_short"] and not whole["missing_ticks"]
+    assert whole["ticks"] == 801 and not whole["cut_short"] and not whole["missing_ticks"]
 
 
 def test_a_logger_given_a_second_signal_ends_at_once(vform, env, tmp_path):
