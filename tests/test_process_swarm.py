@@ -521,12 +521,14 @@ def test_a_process_given_a_second_signal_ends_at_once_inside_its_zenoh_close(vfo
 
 def _stopped_then_ctrl_c(monkeypatch, tmp_path, who: str, run_id: str, record: bool) -> tuple[int, dict]:
     """A 7-robot obstacles run launched from here whose process `who` is stopped (SIGSTOP) at t = 0.5 s, then
-    given a Ctrl-C, the launcher's wait for its world cut to 1 s (WORLD_STOP_S): its exit code and summary."""
+    given a Ctrl-C, the launcher's wait for its world cut to 1 s (WORLD_STOP_S), and for a logger that does not
+    finish to 1 s (LOGGER_FINISH_S, 15 s: a stopped logger took 14 s of the test): its exit code and summary."""
     import threading
 
     import deploy.launcher as dl
 
     monkeypatch.setattr(dl, "WORLD_STOP_S", 1.0)
+    monkeypatch.setattr(dl, "LOGGER_FINISH_S", 1.0)
 
     def stop_then_ctrl_c(swarm):
         def later():
