@@ -209,7 +209,7 @@ def cmd_sim(args) -> int:
             )
             summary.update(made_by)
             summary["faults_unfired"] = unfired_faults(faults, summary)
-            note_ending(summary, s.time_limit_s, args.duration, bool(faults))
+            note_ending(summary, s.time_limit_s, args.duration, monitor.run_past_formation)
     finally:
         bar.close()
         if recorder:
