@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 
 WORLD_ALONE = "vform world"  # a pids.json's started_by
+TEMP_PREFIX = "vform-world-"  # a temporary folder's, for the summary of a world given no --summary-out
 
 
 @contextlib.contextmanager
@@ -69,7 +70,8 @@ def summed_up(rest: list[str]):
     if opts is None or opts.json:
         yield rest
         return
-    with tempfile.TemporaryDirectory(prefix="vform-world-") as tmp:
+    _clear_ended_temp()
+    with tempfile.TemporaryDirectory(prefix=f"{TEMP_PREFIX}{os.getpid()}-") as tmp:
         path = Path(opts.summary_out or Path(tmp) / "summary.json")
         before = _written_at(path)  # a --summary-out of an earlier run is not this one's
         yield rest if opts.summary_out else [*rest, "--summary-out", str(path)]
@@ -82,6 +84,17 @@ def summed_up(rest: list[str]):
         from deploy.summary import format_summary
 
         print(format_summary(summary))
+
+
+def _clear_ended_temp() -> None:
+    """Remove the temporary folders of worlds alone that were killed or ended at once (os._exit skips every finally):
+    each is named after its world's pid, the way the runs/ folders are."""
+    from deploy.kill import pid_alive
+
+    for folder in Path(tempfile.gettempdir()).glob(f"{TEMP_PREFIX}*-*"):
+        pid = folder.name.removeprefix(TEMP_PREFIX).split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _written_at(path: Path) -> tuple[int, int] | None:

@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -388,6 +389,28 @@ def test_a_world_alone_prints_the_summary_it_wrote_and_not_one_left_from_before(
         time.sleep(0.05)  # past a tick of the file system's clock (a world runs for seconds), and then written anew
         old.write_text(json.dumps({**summary, "seed": 5}))
     assert capsys.readouterr().out.startswith("scenario obstacles  seed 5")
+
+
+def test_a_world_alone_clears_the_temporary_folders_of_worlds_killed_before_it(tmp_path, monkeypatch):
+    """A world alone killed (vform kill world: SIGKILL), or ended at once, left its summary's temporary folder: two
+    of them in /tmp after each make test. The next world alone removes those whose world is gone."""
+    from deploy.world_alone import summed_up
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    ended = subprocess.Popen([sys.executable, "-c", ""])
+    ended.wait()
+    killed = tmp_path / f"vform-world-{ended.pid}-k1ll3d"
+    killed.mkdir()
+    (killed / "summary.json").write_text("{}")
+    going = tmp_path / f"vform-world-{os.getppid()}-g01ng"  # a world alive
+    going.mkdir()
+    not_a_world = tmp_path / "vform-world-notes-1"
+    not_a_world.mkdir()
+    with summed_up(["obstacles"]) as rest:
+        own = Path(rest[2]).parent
+        assert own.name.startswith(f"vform-world-{os.getpid()}-")
+        assert not killed.exists() and going.exists() and not_a_world.exists()
+    assert not own.exists()
 
 
 def test_a_world_alone_given_options_its_parser_refuses_or_a_folder_it_cannot_write_runs_as_it_would(tmp_path,
