@@ -179,6 +179,20 @@ def test_a_leader_hung_past_an_heirs_wait_in_lockstep_is_the_in_process_run(vfor
     assert s["alive"] == 7 and s["missed_ticks"] == 0
 
 
+def test_while_none_leads_after_an_heir_died_the_events_keep_the_heir_not_the_dead_first_leader():
+    """The monitor took the scenario's leader, robot 0, for the leader while no live robot said it led: the events
+    of a run whose heir died said "robot 0 leads now (was 6)" of robot 0, dead for 30 s, and formation was sampled
+    against its body."""
+    from world.engine import run_inproc
+    from world.scenario import load_scenario
+
+    faults = (Fault("kill", 60.0, 0), Fault("kill", 90.0, 6))  # robot 6: seed 0's heir
+    s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=100, faults=faults)
+    assert [text for _, kind, text in s["events"] if kind == "leader"] == [
+        "robot 6 leads now (was 0)", "robot 2 leads now (was 6)"], s["events"]
+    assert s["leader"] == 2 and s["leaders"] == 1
+
+
 def test_fault_specs_are_checked(vform, env, tmp_path):
     assert [f.kind for f in parse_faults(kill=["2@5"], kill_leader=7, stop=["1@1"])] == ["stop", "kill", "kill"]
     assert [f.kind for f in parse_faults(stop=["1@1", "1@9"], cont=["1@4", "1@12"])] == ["stop", "cont"] * 2

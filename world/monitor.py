@@ -46,11 +46,15 @@ def on_the_last_leg(heading_rad: float, scenario: Scenario) -> bool:
     return abs(math.remainder(heading_rad - route[-1].heading_rad, math.tau)) <= ROUTE_END_TOLERANCE_RAD
 
 
-def current_leader(state: WorldState, table: BroadcastTable) -> int:
-    """The live robot that says it leads, lowest id first (after a succession there may briefly be two);
-    the scenario's leader until anyone has spoken."""
+def current_leader(state: WorldState, table: BroadcastTable, last: int | None = None) -> int:
+    """The live robot that says it leads, lowest id first (after a succession there may briefly be two). While
+    none does (the leader died, and no heir has said it leads yet), last, the one that led last, dead or not:
+    the scenario's leader was taken before, and a run whose heir died said the dead robot 0 led again. The
+    scenario's leader until anyone has spoken."""
     says = _say_they_lead(state, table)
-    return int(says[0]) if len(says) else state.leader
+    if len(says):
+        return int(says[0])
+    return state.leader if last is None else last
 
 
 @dataclass
@@ -81,7 +85,7 @@ class RunMonitor:
         if self.start_apart is None:
             linked = reachable_within(state.pose[:, :2], s.sensing_radius_m, state.leader)
             self.start_apart = int((~linked & state.alive).sum())
-        lead = current_leader(state, table)
+        lead = current_leader(state, table, self._leader)
         if lead != self._leader:
             if self._leader is not None:
                 self.event(state.time_s, "leader", f"robot {lead} leads now (was {self._leader})")
@@ -128,10 +132,14 @@ class RunMonitor:
     def final_table(self, table: BroadcastTable) -> None:
         _, self.final_roles, self.final_targets = heard_fields(table)
 
+    def leader(self, state: WorldState, table: BroadcastTable) -> int:
+        """The robot leading now, as observe() last took it (current_leader)."""
+        return current_leader(state, table, self._leader)
+
     def out_of_slot(self, state: WorldState, table: BroadcastTable) -> dict[str, int]:
         """The live followers out of slot now, by reason (metrics.OUT_OF_SLOT_REASONS)."""
         p = self.scenario.params
-        return out_of_slot_reasons(state.pose, state.alive, *heard_fields(table), current_leader(state, table),
+        return out_of_slot_reasons(state.pose, state.alive, *heard_fields(table), self.leader(state, table),
                                    p.desired_distance_m, p.desired_bearing_rad(LEFT))
 
     def event(self, time_s: float, kind: str, text: str) -> None:
@@ -166,7 +174,7 @@ class RunMonitor:
             "left": int(np.sum(roles == LEFT)),
             "right": int(np.sum(roles == RIGHT)),
             "alive": int(state.alive.sum()),
-            "leader": current_leader(state, table),
+            "leader": self.leader(state, table),
             "leaders": len(_say_they_lead(state, table)),
             "in_slot": self.last.in_slot if self.last else 0,
             "out_of_slot": self.out_of_slot(state, table),  # live followers out of slot at the end, by reason

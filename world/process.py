@@ -47,7 +47,7 @@ from world.faults import apply_fault, due_faults, faults_from_json
 from world.files import DISK_ERRORS, write_text
 from world.fingerprint import provenance
 from world.inbox import Inbox
-from world.monitor import RunMonitor, current_leader, heard_fields, tracer
+from world.monitor import RunMonitor, heard_fields, tracer
 from world.progress import Progress, add_trace_option, stderr_behind
 from world.scenario import Scenario, ScenarioError, load_scenario
 from world.shapes import Circle, Rect
@@ -147,7 +147,7 @@ def state_dict(state, table: BroadcastTable, v, w, monitor: RunMonitor, new_even
         "pose": state.pose.ravel().tolist(), "alive": state.alive.tolist(),
         "v_mps": np.asarray(v).tolist(), "omega_radps": np.asarray(w).tolist(),
         "state": states.tolist(), "role": roles.tolist(), "target": targets.tolist(),
-        "contacts": state.contacts, "leader": current_leader(state, table),
+        "contacts": state.contacts, "leader": monitor.leader(state, table),
         "in_slot": smp.in_slot, "followers": smp.followers,
         "max_abs_el_frac": smp.max_abs_el_frac, "max_abs_ephi_rad": smp.max_abs_ephi_rad,
         "formed": smp.ok, "settled": monitor.tracker.settle_time_s is not None, "events": new_events,
