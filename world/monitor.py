@@ -47,9 +47,8 @@ def on_the_last_leg(heading_rad: float, scenario: Scenario) -> bool:
 
 
 def current_leader(state: WorldState, table: BroadcastTable, last: int | None = None) -> int:
-    """The live robot that says it leads, lowest id first (after a succession there may briefly be two). While
-    none does (the leader died, and no heir has said it leads yet), last, the one that led last, dead or not:
-    the scenario's leader was taken before, and a run whose heir died said the dead robot 0 led again. The
+    """The live robot that says it leads, lowest id first (after a succession there may briefly be two); while
+    none does (the leader died, and no heir has said it leads yet), last, the one that led last, dead or not; the
     scenario's leader until anyone has spoken."""
     says = _say_they_lead(state, table)
     if len(says):
