@@ -17,7 +17,8 @@ def format_summary(s: dict) -> str:
         f"  success        {'yes' if s['success'] else 'no'}",
         f"  formed at      {t(s['formed_at_s'])} (first formed {t(s['first_formed_at_s'])}, "
         f"disturbances over {t(s['settled_at_s'])})",
-        f"  in slot        {s['in_slot']}/{s['alive'] - 1} followers; left {s['left']}, right {s['right']}",
+        # at the last tick: a run gone on past its formation (faults) may end with its V broken again, success yes
+        f"  in slot        {s['in_slot']}/{s['alive'] - 1} followers at the end; left {s['left']}, right {s['right']}",
         *([f"  out of slot    {out}"] if out else []),
         f"  contacts       {s['contacts']}  min separation {s['min_separation_m']} m",
         f"  simulated      {s['sim_time_s']:.1f} s{_ended_words(s)} in {s['wall_time_s']:.1f} s wall "

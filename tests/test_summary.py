@@ -169,6 +169,8 @@ def test_a_summary_says_why_the_run_ended_where_it_did():
     s, _ = run_inproc(load_scenario("obstacles"), 0, duration_s=1.0)
     note_ending(s, 30.0, None, False)
     assert s["ended"] is None and "simulated      1.0 s in " in format_summary(s)  # stopped by none of them
+    # its V as it was then: a run with faults formed, and at its time limit had none in slot, "success yes" above it
+    assert f"in slot        {s['in_slot']}/6 followers at the end; left " in format_summary(s)
     for why, words in (("time limit", "1.0 s (to its time limit, 30 s) in "), ("duration", "1.0 s (to --duration) in "),
                        ("formed", "1.0 s (formed and held) in "), ("interrupted", "1.0 s (interrupted) in ")):
         assert f"simulated      {words}" in format_summary({**s, "ended": why}), why
